@@ -1,0 +1,550 @@
+//! Read and write the episode CSV of `docs/data-format.md`.
+//!
+//! Reading validates as it goes: a missing required column, an unparsable number or a
+//! file that is not CSV is an error naming the file, row and column. Rows whose required
+//! values are not finite, and steps in `t` other than [`DT`], end a segment: the episode
+//! is split there and every split is listed in [`ReadReport::warnings`], so partial
+//! input is used as far as it is valid and the caller can say so.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::fs;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Sample interval of every episode, seconds.
+pub const DT: f64 = 0.02;
+/// Tolerance on the step between consecutive `t` values, seconds.
+pub const DT_TOLERANCE: f64 = 1e-5;
+
+/// The 12 state names in file and model order.
+pub const STATE_NAMES: [&str; 12] =
+    ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"];
+/// The control column names, in model order.
+pub const CONTROL_NAMES: [&str; 4] =
+    ["ctrl_elevator", "ctrl_aileron", "ctrl_rudder", "ctrl_throttle"];
+/// The wind column names (NED, m/s), in model order.
+pub const WIND_NAMES: [&str; 3] = ["wind_n", "wind_e", "wind_d"];
+/// The observation column names (`y_` + state name).
+pub const OBS_NAMES: [&str; 12] = [
+    "y_u", "y_v", "y_w", "y_p", "y_q", "y_r", "y_phi", "y_theta", "y_psi", "y_pn", "y_pe", "y_pd",
+];
+
+/// Every column a reader requires, in the order writers put them.
+pub const REQUIRED_COLUMNS: [&str; 35] = [
+    "episode_id", "t", "split", "ctrl_elevator", "ctrl_aileron", "ctrl_rudder", "ctrl_throttle",
+    "wind_n", "wind_e", "wind_d", "obs_mask", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi",
+    "pn", "pe", "pd", "y_u", "y_v", "y_w", "y_p", "y_q", "y_r", "y_phi", "y_theta", "y_psi",
+    "y_pn", "y_pe", "y_pd",
+];
+
+/// One contiguous, uniformly sampled flight record.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Episode {
+    /// `episode_id` column.
+    pub id: i64,
+    /// `split` column (e.g. `id_test`, `real`).
+    pub split: String,
+    /// Human-readable name: `<file stem>#<id>` (plus `.<segment>` after a split) when read.
+    pub name: String,
+    /// Sample times, seconds.
+    pub t: Vec<f64>,
+    /// Controls `[elevator, aileron, rudder, throttle]` per sample.
+    pub controls: Vec<[f64; 4]>,
+    /// Wind NED m/s per sample.
+    pub wind: Vec<[f64; 3]>,
+    /// `obs_mask` per sample.
+    pub obs_mask: Vec<u8>,
+    /// Clean (or estimated) state per sample, order [`STATE_NAMES`].
+    pub state: Vec<[f64; 12]>,
+    /// Stored noisy observation per sample (may hold NaN where `obs_mask` is 0).
+    pub obs: Vec<[f64; 12]>,
+    /// Names of further columns, in file order.
+    pub extra_names: Vec<String>,
+    /// Values of the further columns, `extra[row][k]` for `extra_names[k]`.
+    pub extra: Vec<Vec<f64>>,
+}
+
+impl Episode {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    /// True when the episode holds no samples.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+    /// Values of a further column by name, if present.
+    pub fn extra_column(&self, name: &str) -> Option<Vec<f64>> {
+        let k = self.extra_names.iter().position(|n| n == name)?;
+        Some(self.extra.iter().map(|r| r[k]).collect())
+    }
+}
+
+/// Errors reading or writing episode files.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The file could not be opened, read, written or renamed.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// The CSV layer failed (bad quoting, ragged row, not UTF-8).
+    #[error("{path}: not a valid episode CSV: {message}")]
+    Csv { path: PathBuf, message: String },
+    /// A required column is absent.
+    #[error("{path}: missing required column(s) {columns:?}")]
+    MissingColumns { path: PathBuf, columns: Vec<String> },
+    /// A cell does not parse as a number.
+    #[error("{path}: row {row}, column `{column}`: cannot parse {value:?} as a number")]
+    BadNumber { path: PathBuf, row: usize, column: String, value: String },
+    /// `t` goes backwards or repeats inside one episode.
+    #[error("{path}: row {row}: time {t} does not increase (previous {prev}) in episode {id}")]
+    NonIncreasingTime { path: PathBuf, row: usize, id: i64, t: f64, prev: f64 },
+    /// The rows of one episode are not contiguous.
+    #[error("{path}: row {row}: episode {id} appears again after other episodes")]
+    InterleavedEpisode { path: PathBuf, row: usize, id: i64 },
+    /// Nothing usable was found.
+    #[error("{path}: no usable samples ({reason})")]
+    Empty { path: PathBuf, reason: String },
+    /// Writing was asked for inconsistent data.
+    #[error("{path}: episode {id}: {message}")]
+    Inconsistent { path: PathBuf, id: i64, message: String },
+}
+
+/// A non-fatal finding while reading: the data were split or rows were dropped.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReadWarning {
+    /// The time step between two rows was not [`DT`]; the episode was split.
+    TimeGap { episode: i64, row: usize, t_before: f64, t_after: f64 },
+    /// Rows with non-finite required values were dropped and the episode was split.
+    NonFinite { episode: i64, first_row: usize, rows: usize, column: String },
+    /// A segment shorter than [`ReadOptions::min_samples`] was dropped.
+    ShortSegment { episode: i64, first_row: usize, samples: usize },
+}
+
+impl fmt::Display for ReadWarning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ReadWarning::TimeGap { episode, row, t_before, t_after } => write!(
+                f,
+                "episode {episode}: time gap at row {row} ({t_before} s -> {t_after} s); split there"
+            ),
+            ReadWarning::NonFinite { episode, first_row, rows, column } => write!(
+                f,
+                "episode {episode}: {rows} row(s) from row {first_row} have non-finite `{column}`; dropped and split there"
+            ),
+            ReadWarning::ShortSegment { episode, first_row, samples } => write!(
+                f,
+                "episode {episode}: segment from row {first_row} has only {samples} samples; skipped"
+            ),
+        }
+    }
+}
+
+/// Options for [`read_episodes`].
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    /// Segments with fewer samples are dropped with a warning. Default 1.
+    pub min_samples: usize,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        ReadOptions { min_samples: 1 }
+    }
+}
+
+/// What [`read_episodes`] found.
+#[derive(Debug, Clone, Default)]
+pub struct ReadReport {
+    /// Usable segments, in file order.
+    pub episodes: Vec<Episode>,
+    /// Every split, drop and skip, in file order.
+    pub warnings: Vec<ReadWarning>,
+    /// Data rows in the file.
+    pub rows: usize,
+}
+
+struct Cols {
+    id: usize,
+    t: usize,
+    split: usize,
+    ctrl: [usize; 4],
+    wind: [usize; 3],
+    mask: usize,
+    state: [usize; 12],
+    obs: [usize; 12],
+    extra: Vec<(usize, String)>,
+}
+
+fn parse_num(path: &Path, row: usize, col: &str, s: &str) -> Result<f64, EpisodeError> {
+    s.trim().parse::<f64>().map_err(|_| EpisodeError::BadNumber {
+        path: path.to_path_buf(),
+        row,
+        column: col.to_string(),
+        value: s.to_string(),
+    })
+}
+
+/// Reads every episode of one CSV file (see the module docs for what is split or dropped).
+pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, EpisodeError> {
+    let data = fs::read(path).map_err(|e| EpisodeError::Io { path: path.into(), source: e })?;
+    let mut rdr = csv::ReaderBuilder::new().has_headers(true).from_reader(&data[..]);
+    let csv_err = |e: csv::Error| EpisodeError::Csv { path: path.into(), message: e.to_string() };
+    let headers = rdr.headers().map_err(csv_err)?.clone();
+    let index: HashMap<&str, usize> = headers.iter().enumerate().map(|(i, h)| (h, i)).collect();
+    let missing: Vec<String> = REQUIRED_COLUMNS
+        .iter()
+        .filter(|c| !index.contains_key(*c))
+        .map(|c| c.to_string())
+        .collect();
+    if !missing.is_empty() {
+        return Err(EpisodeError::MissingColumns { path: path.into(), columns: missing });
+    }
+    let col = |n: &str| index[n];
+    let cols = Cols {
+        id: col("episode_id"),
+        t: col("t"),
+        split: col("split"),
+        ctrl: CONTROL_NAMES.map(col),
+        wind: WIND_NAMES.map(col),
+        mask: col("obs_mask"),
+        state: STATE_NAMES.map(col),
+        obs: OBS_NAMES.map(col),
+        extra: headers
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| !REQUIRED_COLUMNS.contains(h))
+            .map(|(i, h)| (i, h.to_string()))
+            .collect(),
+    };
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut report = ReadReport::default();
+    let mut finished: std::collections::HashSet<i64> = Default::default();
+    let mut cur_id: Option<i64> = None;
+    let mut cur: Option<Episode> = None;
+    let mut segment = 0usize;
+    let mut seg_first_row = 0usize;
+    // (first row, count, column) of a run of rows with non-finite required values.
+    let mut bad_run: Option<(usize, usize, String)> = None;
+    let mut rec = csv::StringRecord::new();
+    let mut row = 0usize;
+
+    let close = |ep: Option<Episode>, first_row: usize, report: &mut ReadReport| {
+        if let Some(ep) = ep {
+            if ep.len() < opts.min_samples {
+                report.warnings.push(ReadWarning::ShortSegment { episode: ep.id, first_row, samples: ep.len() });
+            } else {
+                report.episodes.push(ep);
+            }
+        }
+    };
+    let flush_bad = |bad: &mut Option<(usize, usize, String)>, id: i64, report: &mut ReadReport| {
+        if let Some((first_row, rows, column)) = bad.take() {
+            report.warnings.push(ReadWarning::NonFinite { episode: id, first_row, rows, column });
+        }
+    };
+
+    loop {
+        match rdr.read_record(&mut rec) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => return Err(csv_err(e)),
+        }
+        row += 1;
+        let id_s = &rec[cols.id];
+        let id = id_s.trim().parse::<i64>().map_err(|_| EpisodeError::BadNumber {
+            path: path.into(),
+            row,
+            column: "episode_id".into(),
+            value: id_s.to_string(),
+        })?;
+        let t = parse_num(path, row, "t", &rec[cols.t])?;
+        let mut ctrl = [0.0; 4];
+        for (k, &c) in cols.ctrl.iter().enumerate() {
+            ctrl[k] = parse_num(path, row, CONTROL_NAMES[k], &rec[c])?;
+        }
+        let mut wind = [0.0; 3];
+        for (k, &c) in cols.wind.iter().enumerate() {
+            wind[k] = parse_num(path, row, WIND_NAMES[k], &rec[c])?;
+        }
+        let mask = parse_num(path, row, "obs_mask", &rec[cols.mask])?;
+        let mut state = [0.0; 12];
+        for (k, &c) in cols.state.iter().enumerate() {
+            state[k] = parse_num(path, row, STATE_NAMES[k], &rec[c])?;
+        }
+        let mut obs = [0.0; 12];
+        for (k, &c) in cols.obs.iter().enumerate() {
+            obs[k] = parse_num(path, row, OBS_NAMES[k], &rec[c])?;
+        }
+        let mut extra = Vec::with_capacity(cols.extra.len());
+        for (c, name) in &cols.extra {
+            extra.push(parse_num(path, row, name, &rec[*c])?);
+        }
+
+        // A new episode id closes the current one.
+        if cur_id != Some(id) {
+            if let Some(prev) = cur_id {
+                flush_bad(&mut bad_run, prev, &mut report);
+                close(cur.take(), seg_first_row, &mut report);
+                finished.insert(prev);
+            }
+            if finished.contains(&id) {
+                return Err(EpisodeError::InterleavedEpisode { path: path.into(), row, id });
+            }
+            cur_id = Some(id);
+            segment = 0;
+        }
+
+        // Non-finite required values: drop the row, split the episode.
+        let bad_col = if !t.is_finite() {
+            Some("t")
+        } else if let Some(k) = ctrl.iter().position(|v| !v.is_finite()) {
+            Some(CONTROL_NAMES[k])
+        } else if let Some(k) = wind.iter().position(|v| !v.is_finite()) {
+            Some(WIND_NAMES[k])
+        } else if let Some(k) = state.iter().position(|v| !v.is_finite()) {
+            Some(STATE_NAMES[k])
+        } else if !mask.is_finite() {
+            Some("obs_mask")
+        } else {
+            None
+        };
+        if let Some(c) = bad_col {
+            match bad_run.as_mut() {
+                Some((_, n, _)) => *n += 1,
+                None => bad_run = Some((row, 1, c.to_string())),
+            }
+            if cur.is_some() {
+                close(cur.take(), seg_first_row, &mut report);
+                segment += 1;
+            }
+            continue;
+        }
+        flush_bad(&mut bad_run, id, &mut report);
+
+        // Time steps: backwards is an error, a gap splits.
+        if let Some(e) = cur.as_ref() {
+            let prev = *e.t.last().expect("segments are never empty");
+            if t <= prev {
+                return Err(EpisodeError::NonIncreasingTime { path: path.into(), row, id, t, prev });
+            }
+            if (t - prev - DT).abs() > DT_TOLERANCE {
+                report.warnings.push(ReadWarning::TimeGap { episode: id, row, t_before: prev, t_after: t });
+                close(cur.take(), seg_first_row, &mut report);
+                segment += 1;
+            }
+        }
+        let ep = cur.get_or_insert_with(|| {
+            seg_first_row = row;
+            Episode {
+                id,
+                split: rec[cols.split].to_string(),
+                name: if segment == 0 { format!("{stem}#{id}") } else { format!("{stem}#{id}.{segment}") },
+                extra_names: cols.extra.iter().map(|(_, n)| n.clone()).collect(),
+                ..Default::default()
+            }
+        });
+        ep.t.push(t);
+        ep.controls.push(ctrl);
+        ep.wind.push(wind);
+        ep.obs_mask.push(if mask != 0.0 { 1 } else { 0 });
+        ep.state.push(state);
+        ep.obs.push(obs);
+        ep.extra.push(extra);
+    }
+    if let Some(id) = cur_id {
+        flush_bad(&mut bad_run, id, &mut report);
+    }
+    close(cur.take(), seg_first_row, &mut report);
+    report.rows = row;
+    if report.episodes.is_empty() {
+        let reason = if row == 0 {
+            "no data rows".to_string()
+        } else {
+            format!("{} row(s), none usable: {}", row, report.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>().join("; "))
+        };
+        return Err(EpisodeError::Empty { path: path.into(), reason });
+    }
+    Ok(report)
+}
+
+fn fmt_f64(v: f64, out: &mut String) {
+    use std::fmt::Write as _;
+    if v.is_nan() {
+        out.push_str("nan");
+    } else if v.is_infinite() {
+        out.push_str(if v > 0.0 { "inf" } else { "-inf" });
+    } else {
+        let _ = write!(out, "{v}");
+    }
+}
+
+/// Writes episodes to `path` atomically (`path.tmp`, then rename). All episodes must share
+/// the same further columns.
+pub fn write_episodes(path: &Path, episodes: &[Episode]) -> Result<(), EpisodeError> {
+    let extra_names: &[String] = episodes.first().map(|e| &e.extra_names[..]).unwrap_or(&[]);
+    for e in episodes {
+        let n = e.t.len();
+        let ok = e.controls.len() == n
+            && e.wind.len() == n
+            && e.obs_mask.len() == n
+            && e.state.len() == n
+            && e.obs.len() == n
+            && e.extra.len() == n
+            && e.extra.iter().all(|r| r.len() == e.extra_names.len());
+        if !ok || e.extra_names != extra_names {
+            return Err(EpisodeError::Inconsistent {
+                path: path.into(),
+                id: e.id,
+                message: "column lengths or further-column names differ".into(),
+            });
+        }
+        if e.split.contains(',') || e.split.contains('\n') {
+            return Err(EpisodeError::Inconsistent { path: path.into(), id: e.id, message: "split label contains a comma or newline".into() });
+        }
+    }
+    let tmp = path.with_extension(match path.extension() {
+        Some(x) => format!("{}.tmp", x.to_string_lossy()),
+        None => "tmp".into(),
+    });
+    let io = |e: std::io::Error| EpisodeError::Io { path: tmp.clone(), source: e };
+    let file = fs::File::create(&tmp).map_err(io)?;
+    let mut w = BufWriter::with_capacity(1 << 20, file);
+    let mut line = REQUIRED_COLUMNS.join(",");
+    for n in extra_names {
+        line.push(',');
+        line.push_str(n);
+    }
+    line.push('\n');
+    w.write_all(line.as_bytes()).map_err(io)?;
+    for e in episodes {
+        for i in 0..e.t.len() {
+            line.clear();
+            line.push_str(&e.id.to_string());
+            line.push(',');
+            fmt_f64(e.t[i], &mut line);
+            line.push(',');
+            line.push_str(&e.split);
+            for v in e.controls[i].iter().chain(e.wind[i].iter()) {
+                line.push(',');
+                fmt_f64(*v, &mut line);
+            }
+            line.push(',');
+            line.push_str(if e.obs_mask[i] != 0 { "1" } else { "0" });
+            for v in e.state[i].iter().chain(e.obs[i].iter()).chain(e.extra[i].iter()) {
+                line.push(',');
+                fmt_f64(*v, &mut line);
+            }
+            line.push('\n');
+            w.write_all(line.as_bytes()).map_err(io)?;
+        }
+    }
+    let file = w.into_inner().map_err(|e| io(e.into_error()))?;
+    file.sync_all().map_err(io)?;
+    drop(file);
+    fs::rename(&tmp, path).map_err(|e| EpisodeError::Io { path: path.into(), source: e })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(id: i64, n: usize, t0: f64) -> Episode {
+        Episode {
+            id,
+            split: "id_test".into(),
+            name: String::new(),
+            t: (0..n).map(|k| t0 + k as f64 * DT).collect(),
+            controls: (0..n).map(|k| [0.1, -0.2, 0.0, 0.6 + k as f64 * 1e-3]).collect(),
+            wind: vec![[0.5, -0.25, 0.0]; n],
+            obs_mask: vec![1; n],
+            state: (0..n).map(|k| {
+                let mut s = [0.0; 12];
+                for (j, v) in s.iter_mut().enumerate() {
+                    *v = (j as f64 + 1.0) * 0.1 + k as f64 * 1e-2 + 1.0 / 3.0;
+                }
+                s
+            }).collect(),
+            obs: vec![[f64::NAN; 12]; n],
+            extra_names: vec!["pn_direct".into()],
+            extra: (0..n).map(|k| vec![k as f64]).collect(),
+        }
+    }
+
+    #[test]
+    fn write_then_read_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("eps.csv");
+        let eps = vec![episode(3, 10, 0.0), episode(4, 5, 100.0)];
+        write_episodes(&path, &eps).unwrap();
+        let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
+        assert!(rep.warnings.is_empty());
+        assert_eq!(rep.episodes.len(), 2);
+        for (a, b) in rep.episodes.iter().zip(&eps) {
+            assert_eq!(a.t, b.t);
+            assert_eq!(a.state, b.state);
+            assert_eq!(a.controls, b.controls);
+            assert_eq!(a.extra, b.extra);
+            assert!(a.obs[0][0].is_nan());
+        }
+        assert_eq!(rep.episodes[0].name, "eps#3");
+        assert!(!dir.path().join("eps.csv.tmp").exists());
+    }
+
+    #[test]
+    fn missing_column_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.csv");
+        std::fs::write(&path, "episode_id,t,split\n0,0,id_test\n").unwrap();
+        let err = read_episodes(&path, &ReadOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("bad.csv") && err.contains("ctrl_elevator"), "{err}");
+    }
+
+    #[test]
+    fn time_gap_splits_and_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gap.csv");
+        let mut e = episode(1, 20, 0.0);
+        for k in 10..20 {
+            e.t[k] += 1.0;
+        }
+        write_episodes(&path, &[e]).unwrap();
+        let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
+        assert_eq!(rep.episodes.len(), 2);
+        assert_eq!(rep.episodes[1].name, "gap#1.1");
+        assert!(matches!(rep.warnings[0], ReadWarning::TimeGap { row: 11, .. }));
+    }
+
+    #[test]
+    fn nan_state_rows_are_dropped_split_and_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("nan.csv");
+        let mut e = episode(2, 30, 0.0);
+        e.state[10][4] = f64::NAN;
+        e.state[11][4] = f64::NAN;
+        write_episodes(&path, &[e, episode(5, 4, 0.0)]).unwrap();
+        let rep = read_episodes(&path, &ReadOptions { min_samples: 5 }).unwrap();
+        // 10 good rows, 2 dropped (a gap follows them too), 18 good rows; episode 5 too short.
+        assert_eq!(rep.episodes.len(), 2);
+        assert_eq!(rep.episodes[0].len(), 10);
+        assert_eq!(rep.episodes[1].len(), 18);
+        assert!(rep.warnings.iter().any(|w| matches!(w, ReadWarning::NonFinite { rows: 2, column, .. } if column == "q")));
+        assert!(rep.warnings.iter().any(|w| matches!(w, ReadWarning::ShortSegment { episode: 5, .. })));
+    }
+
+    #[test]
+    fn bad_number_and_backwards_time_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("e.csv");
+        write_episodes(&path, &[episode(1, 3, 0.0)]).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap().replacen("0.02,id_test", "abc,id_test", 1);
+        std::fs::write(&path, text).unwrap();
+        let err = read_episodes(&path, &ReadOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("row 2") && err.contains("`t`"), "{err}");
+        let mut e = episode(1, 3, 0.0);
+        e.t[2] = 0.0;
+        write_episodes(&path, &[e]).unwrap();
+        assert!(matches!(read_episodes(&path, &ReadOptions::default()), Err(EpisodeError::NonIncreasingTime { .. })));
+    }
+}

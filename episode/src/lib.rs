@@ -1,0 +1,15 @@
+//! The shared 50 Hz episode format and the small numerical pieces every ustar part needs.
+//!
+//! - [`format`]: the episode CSV described in `docs/data-format.md` (read with
+//!   validation, gap splitting and clear errors; write atomically).
+//! - [`frames`]: Euler angles, quaternions and body/NED rotations (FRD body, NED world).
+//! - [`resample`]: put irregular signals onto one 50 Hz clock (linear, hold, slerp).
+
+pub mod format;
+pub mod frames;
+pub mod resample;
+
+pub use format::{
+    read_episodes, write_episodes, Episode, EpisodeError, ReadOptions, ReadReport, ReadWarning,
+    CONTROL_NAMES, DT, REQUIRED_COLUMNS, STATE_NAMES, WIND_NAMES,
+};

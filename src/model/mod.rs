@@ -1,0 +1,1 @@
+//! Checkpoint loading (model.safetensors + model.json) and the float64 forward pass.

@@ -1,0 +1,1 @@
+//! One-step and recursive replay of flights against Persistence.

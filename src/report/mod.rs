@@ -1,0 +1,1 @@
+//! Per-flight reports: flights.csv, report.json, report.md, report.html.

@@ -1,0 +1,1 @@
+//! Live MAVLink shadow prediction beside a flying vehicle.
