@@ -1,12 +1,188 @@
-//! `ustar import`: not yet implemented.
+//! `ustar import`: PX4 ULog files or ulog2csv folders to episode CSVs, many at once.
+//!
+//! Flags are checked before any log is read. Each input is imported on the rayon pool;
+//! each airborne fixed-wing segment becomes `<stem>.<k>.csv` (one episode, `split` =
+//! `real`) and each input gets `<stem>.summary.json` (the [`ImportSummary`], or the
+//! reason it was refused). Every file is written to a temporary name and renamed.
 
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use ulog_import::{import_path, Airframe, ImportOptions, ImportSummary, WindSource};
 
 /// Flags of `ustar import`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// `.ulg` files and/or folders of pyulog `ulog2csv` CSVs.
+    #[arg(required = true, value_name = "LOG_OR_FOLDER")]
+    pub inputs: Vec<PathBuf>,
+    /// Output folder (created if absent).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// TOML airframe file overriding the servo mapping of the logs' CA_SV_CS* parameters.
+    #[arg(long, value_name = "FILE")]
+    pub airframe: Option<PathBuf>,
+    /// Wind estimate: auto, airspeed-sensor, sideslip, ekf or zero.
+    #[arg(long, default_value = "auto", value_parser = parse_wind)]
+    pub wind_source: WindSource,
+    /// A gap longer than this (seconds) in a needed topic splits a flight.
+    #[arg(long, default_value_t = 0.5, value_name = "SECONDS")]
+    pub gap: f64,
+    /// Segments shorter than this (seconds) are skipped.
+    #[arg(long, default_value_t = 2.0, value_name = "SECONDS")]
+    pub min_segment: f64,
+    /// Seconds trimmed from each end of every segment.
+    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    pub trim: f64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+}
 
-/// Runs `ustar import`.
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`ustar import` is not implemented yet")
+fn parse_wind(s: &str) -> Result<WindSource, String> {
+    s.parse()
+}
+
+/// Input stem used for output names: file stem, or folder name.
+fn stem(p: &Path) -> String {
+    let s = if p.is_dir() { p.file_name() } else { p.file_stem() };
+    s.map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "log".into())
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    f.write_all(bytes).and_then(|_| f.sync_all()).with_context(|| format!("writing {}", tmp.display()))?;
+    drop(f);
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+enum Outcome {
+    Done(ImportSummary, Vec<PathBuf>),
+    Failed(String),
+}
+
+fn import_one(input: &Path, out: &Path, opts: &ImportOptions) -> anyhow::Result<Outcome> {
+    let st = stem(input);
+    let summary_path = out.join(format!("{st}.summary.json"));
+    match import_path(input, opts) {
+        Ok(imp) => {
+            let mut written = Vec::new();
+            for (k, ep) in imp.episodes.iter().enumerate() {
+                let p = out.join(format!("{st}.{k}.csv"));
+                ustar_episode::write_episodes(&p, std::slice::from_ref(ep))?;
+                written.push(p);
+            }
+            let json = serde_json::to_vec_pretty(&imp.summary)?;
+            write_atomic(&summary_path, &json)?;
+            Ok(Outcome::Done(imp.summary, written))
+        }
+        Err(e) => {
+            let msg = e.to_string();
+            let json = serde_json::to_vec_pretty(&serde_json::json!({
+                "input": input, "status": "refused", "error": msg,
+            }))?;
+            write_atomic(&summary_path, &json)?;
+            Ok(Outcome::Failed(msg))
+        }
+    }
+}
+
+/// Runs `ustar import`. Exit status 0 when every input imported, 1 when some were refused.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    // Validate everything before reading any log.
+    if !(args.gap.is_finite() && args.gap > 0.0) {
+        bail!("--gap must be a positive number of seconds, got {}", args.gap);
+    }
+    if !(args.min_segment.is_finite() && args.min_segment >= 0.0) {
+        bail!("--min-segment must be zero or more seconds, got {}", args.min_segment);
+    }
+    if !(args.trim.is_finite() && args.trim >= 0.0) {
+        bail!("--trim must be zero or more seconds, got {}", args.trim);
+    }
+    if args.jobs == Some(0) {
+        bail!("--jobs must be at least 1");
+    }
+    let mut stems = std::collections::HashMap::new();
+    for p in &args.inputs {
+        if !p.exists() {
+            bail!("{}: no such file or folder", p.display());
+        }
+        if let Some(prev) = stems.insert(stem(p), p.clone()) {
+            bail!("{} and {} would write the same output names; import them into different --out folders", prev.display(), p.display());
+        }
+    }
+    if let Some(a) = &args.airframe {
+        Airframe::from_toml_file(a)?;
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let opts = ImportOptions {
+        airframe: args.airframe.clone(),
+        wind_source: args.wind_source,
+        gap_threshold_s: args.gap,
+        min_segment_s: args.min_segment,
+        trim_s: args.trim,
+        ..ImportOptions::default()
+    };
+    let pool = {
+        let mut b = rayon::ThreadPoolBuilder::new();
+        if let Some(j) = args.jobs {
+            b = b.num_threads(j);
+        }
+        b.build().context("starting the worker pool")?
+    };
+    let bar = ProgressBar::new(args.inputs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} logs {elapsed} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let results: Vec<(PathBuf, anyhow::Result<Outcome>)> = pool.install(|| {
+        args.inputs
+            .par_iter()
+            .map(|p| {
+                let r = import_one(p, &args.out, &opts);
+                bar.set_message(stem(p));
+                bar.inc(1);
+                (p.clone(), r)
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let (mut ok, mut failed) = (0, 0);
+    for (p, r) in &results {
+        match r {
+            Ok(Outcome::Done(s, files)) => {
+                ok += 1;
+                let secs: f64 = s.segments.iter().map(|g| g.samples as f64 * ustar_episode::DT).sum();
+                let trunc = match &s.completeness {
+                    ulog_import::Completeness::Complete => String::new(),
+                    ulog_import::Completeness::Truncated { at_byte, .. } => format!(", truncated at byte {at_byte}"),
+                };
+                println!(
+                    "ok       {}: {} segment(s), {:.1} s; controls {}; wind {}{}; {} warning(s)",
+                    p.display(),
+                    files.len(),
+                    secs,
+                    s.control_mapping.schema,
+                    s.wind.topic,
+                    trunc,
+                    s.warnings.len()
+                );
+            }
+            Ok(Outcome::Failed(msg)) => {
+                failed += 1;
+                println!("refused  {msg}");
+            }
+            Err(e) => {
+                failed += 1;
+                println!("error    {}: {e:#}", p.display());
+            }
+        }
+    }
+    println!("{ok} imported, {failed} refused; output in {}", args.out.display());
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -1,1 +1,191 @@
-//! Checkpoint loading (model.safetensors + model.json) and the float64 forward pass.
+//! Checkpoint loading (`model.safetensors` + `model.json`) and the float64 forward pass.
+//!
+//! The model math is fixed by `docs/checkpoint-format.md`; this module implements it
+//! and nothing else. Weights are stored as F32 and widened to F64 on load; every check
+//! the page lists is done on load, and every failure names the file and the tensor or
+//! field ([`ModelError`]).
+//!
+//! Three entry points run the network:
+//! - [`Model::predict_one`]: one window, batch 1, no heap allocation per call (the live
+//!   shadow predictor calls it every 20 ms);
+//! - [`Model::one_step_flight`]: every one-step window of a flight, batched, with the GRU
+//!   input projection shared between overlapping windows and the recurrence done as
+//!   matrix-matrix products;
+//! - [`Model::rollout`]: the recursive rollout of a flight at batch 1, reusing the input
+//!   projection of the states already in the buffer.
+
+mod card;
+pub mod fixture;
+mod forward;
+pub mod golden;
+mod load;
+pub mod physics;
+
+use std::path::PathBuf;
+
+pub use card::{
+    Architecture, Components, Integrator, MeanScale, ModelCard, PhysicsCard, Scalers, Variant,
+    FORMAT_VERSION, NOMINAL_KEYS, SCALE_NAMES,
+};
+pub use forward::{FlightOneStep, RolloutOutput};
+
+use forward::{Gru, Mlp};
+use physics::Physics;
+
+/// Everything that can go wrong loading a checkpoint or a golden file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A file could not be read.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// `model.json` is not valid JSON or a field has the wrong type or is missing.
+    #[error("{path}: invalid model card: {message}")]
+    Json { path: PathBuf, message: String },
+    /// A card field has an invalid value.
+    #[error("{path}: field `{field}`: {message}")]
+    Card { path: PathBuf, field: String, message: String },
+    /// `format_version` is not one this reader knows.
+    #[error("{path}: field `format_version`: unknown format version {found} (this ustar reads version {supported})")]
+    UnknownVersion { path: PathBuf, found: u64, supported: u64 },
+    /// The safetensors container is truncated or corrupt.
+    #[error("{path}: truncated or corrupt safetensors file: {message}")]
+    Container { path: PathBuf, message: String },
+    /// A tensor the card's components need is absent.
+    #[error("{path}: missing tensor `{tensor}`")]
+    MissingTensor { path: PathBuf, tensor: String },
+    /// A tensor is present that the card's components do not use.
+    #[error("{path}: tensor `{tensor}` is not used by the card's components ({components})")]
+    UnexpectedTensor { path: PathBuf, tensor: String, components: String },
+    /// A tensor has the wrong shape.
+    #[error("{path}: tensor `{tensor}` has shape {found:?}, expected {expected:?}")]
+    Shape { path: PathBuf, tensor: String, expected: Vec<usize>, found: Vec<usize> },
+    /// A tensor has a dtype other than F32/F64.
+    #[error("{path}: tensor `{tensor}` has dtype {found}, expected {expected}")]
+    Dtype { path: PathBuf, tensor: String, found: String, expected: String },
+    /// A tensor holds NaN or infinity.
+    #[error("{path}: tensor `{tensor}` has a non-finite value {value} at flat index {index}")]
+    NonFinite { path: PathBuf, tensor: String, index: usize, value: f64 },
+    /// The card and the tensors disagree.
+    #[error("{path}: field `{field}` does not match tensor `{tensor}`: {message}")]
+    Mismatch { path: PathBuf, field: String, tensor: String, message: String },
+    /// The checkpoint folder does not exist or is not a folder.
+    #[error("{path}: not a checkpoint folder (expected model.safetensors and model.json in it)")]
+    NotADir { path: PathBuf },
+}
+
+/// The outputs of one step (docs/checkpoint-format.md §8-9).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    /// Next-state mean μ (φ and ψ wrapped).
+    pub mean: [f64; 12],
+    /// Fused derivative ẋ.
+    pub xdot: [f64; 12],
+    /// Log-variance s (physical units²), when the checkpoint has `logvar`.
+    pub logvar: Option<[f64; 12]>,
+    /// Trust gate α, when the checkpoint has `gate`.
+    pub gate: Option<[f64; 6]>,
+    /// The physics-only baseline step, when the checkpoint has `physics`.
+    pub physics_mean: Option<[f64; 12]>,
+}
+
+/// Normalisation constants, from the `scaler.*` tensors.
+#[derive(Debug, Clone)]
+pub(crate) struct Norm {
+    pub x_mean: [f64; 12],
+    pub x_scale: [f64; 12],
+    pub u_mean: [f64; 4],
+    pub u_scale: [f64; 4],
+    pub w_mean: [f64; 3],
+    pub w_scale: [f64; 3],
+    pub xdot_mean: [f64; 12],
+    pub xdot_scale: [f64; 12],
+}
+
+/// The encoder and residual head (`components.residual`).
+#[derive(Debug, Clone)]
+pub(crate) struct Encoder {
+    pub gru: Gru,
+    pub residual_head: Mlp,
+}
+
+/// A loaded checkpoint, ready to run.
+#[derive(Debug, Clone)]
+pub struct Model {
+    card: ModelCard,
+    card_sha256: String,
+    dir: PathBuf,
+    history: usize,
+    dt: f64,
+    integrator: Integrator,
+    variant: Variant,
+    gate_floor: f64,
+    logvar_clip: [f64; 2],
+    norm: Norm,
+    encoder: Option<Encoder>,
+    gate_head: Option<Mlp>,
+    logvar_head: Option<(Mlp, [f64; 12])>,
+    tau: Option<f64>,
+    physics: Option<Physics>,
+}
+
+impl Model {
+    /// Loads `dir/model.safetensors` and `dir/model.json` and checks them against each
+    /// other (docs/checkpoint-format.md, "On load").
+    pub fn load(dir: &std::path::Path) -> Result<Model, ModelError> {
+        load::load(dir)
+    }
+    /// The parsed `model.json`.
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+    /// SHA-256 (hex) of the `model.json` bytes.
+    pub fn card_sha256(&self) -> &str {
+        &self.card_sha256
+    }
+    /// The folder the checkpoint was loaded from.
+    pub fn dir(&self) -> &std::path::Path {
+        &self.dir
+    }
+    /// Window length H.
+    pub fn history(&self) -> usize {
+        self.history
+    }
+    /// Sample interval, seconds.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    /// True when the checkpoint has a log-variance head.
+    pub fn has_logvar(&self) -> bool {
+        self.logvar_head.is_some()
+    }
+    /// True when the checkpoint has the physics prior (and so a physics-only baseline).
+    pub fn has_physics(&self) -> bool {
+        self.physics.is_some()
+    }
+    /// True when the checkpoint has a trust gate.
+    pub fn has_gate(&self) -> bool {
+        self.gate_head.is_some()
+    }
+    /// The state scaler `scalers.x.scale` (used by the normalised horizon curve).
+    pub fn x_scale(&self) -> [f64; 12] {
+        self.norm.x_scale
+    }
+    /// The variant.
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+
+    /// One window, oldest first, each slice of length [`Model::history`]; the current
+    /// sample is the last one. Panics if a slice has another length (a caller bug).
+    pub fn predict_one(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> StepOutput {
+        let h = self.history;
+        assert!(
+            x.len() == h && u.len() == h && w.len() == h,
+            "predict_one: window slices must have length {h} (got {}, {}, {})",
+            x.len(),
+            u.len(),
+            w.len()
+        );
+        forward::predict_one(self, x, u, w)
+    }
+}

@@ -1,1 +1,313 @@
-//! One-step and recursive replay of flights against Persistence.
+//! One-step and recursive replay of flights against Persistence (and the checkpoint's
+//! physics-only branch where it has one), and the metrics of each flight and the pool.
+//!
+//! One-step: every window rebuilt from the recorded states (batched, parallel over
+//! windows). Rollout: warm start from the first H recorded states, then the predicted
+//! means fed back with the recorded controls and wind (parallel over flights).
+
+pub mod input;
+
+use std::path::PathBuf;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::metrics::{
+    paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, Uncertainty, GROUPS,
+};
+use crate::model::{FlightOneStep, Model, RolloutOutput};
+pub use input::{read_inputs, InputError, InputFlight, InputWarning, Inputs};
+use ustar_episode::STATE_NAMES;
+
+/// Options of [`replay`].
+#[derive(Debug, Clone)]
+pub struct ReplayOptions {
+    /// Run the recursive rollout. Default true.
+    pub rollout: bool,
+    /// Keep the per-sample predictions for plots. Default true.
+    pub keep_traces: bool,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        ReplayOptions { rollout: true, keep_traces: true }
+    }
+}
+
+/// Rollout sums of one flight, per predictor.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RolloutAccs {
+    /// The model.
+    pub model: RolloutAcc,
+    /// Persistence (holding `x_{H-1}`).
+    pub persistence: RolloutAcc,
+    /// The physics-only baseline, when the checkpoint has physics.
+    pub physics: Option<RolloutAcc>,
+}
+
+impl RolloutAccs {
+    fn merge(&mut self, o: &RolloutAccs) {
+        self.model.merge(&o.model);
+        self.persistence.merge(&o.persistence);
+        match (self.physics.as_mut(), &o.physics) {
+            (Some(a), Some(b)) => a.merge(b),
+            (None, Some(b)) => self.physics = Some(b.clone()),
+            _ => {}
+        }
+    }
+}
+
+/// Everything replay computed for one flight.
+#[derive(Debug, Clone)]
+pub struct FlightResult {
+    /// Episode name (`<file stem>#<id>[.<segment>]`).
+    pub name: String,
+    /// Input file.
+    pub source: PathBuf,
+    /// `split` label.
+    pub split: String,
+    /// Episode id.
+    pub episode_id: i64,
+    /// Samples N.
+    pub samples: usize,
+    /// First and last sample time, seconds.
+    pub t_range: (f64, f64),
+    /// One-step sums.
+    pub one_step: OneStepAcc,
+    /// Rollout sums (None with `--no-rollout`).
+    pub rollout: Option<RolloutAccs>,
+    /// Mean gate over the windows, when the checkpoint has a gate.
+    pub gate_mean: Option<[f64; 6]>,
+    /// Per-sample data for plots (when `keep_traces`).
+    pub traces: Option<Traces>,
+}
+
+/// Per-sample series of one flight, for the plots.
+#[derive(Debug, Clone)]
+pub struct Traces {
+    /// Sample times.
+    pub t: Vec<f64>,
+    /// Recorded states.
+    pub recorded: Vec<[f64; 12]>,
+    /// One-step outputs (index i predicts sample H + i).
+    pub one_step: FlightOneStep,
+    /// Rollout (index k predicts sample H + k).
+    pub rollout: Option<RolloutOutput>,
+}
+
+/// A whole replay: flights, pool, paired comparison, warnings.
+#[derive(Debug, Clone)]
+pub struct ReplayResult {
+    /// Flights replayed, input order.
+    pub flights: Vec<FlightResult>,
+    /// Read warnings and skips.
+    pub warnings: Vec<InputWarning>,
+    /// History H.
+    pub history: usize,
+    /// dt.
+    pub dt: f64,
+}
+
+/// Runs one flight.
+pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> FlightResult {
+    let ep = &f.episode;
+    let h = model.history();
+    let dt = model.dt();
+    let os = model.one_step_flight(&ep.state, &ep.controls, &ep.wind);
+    let acc = OneStepAcc::from_flight(
+        &ep.state,
+        h,
+        dt,
+        &os.mean,
+        &os.xdot,
+        os.logvar.as_deref(),
+        os.physics_mean.as_deref(),
+    );
+    let gate_mean = os.gate.as_ref().filter(|g| !g.is_empty()).map(|g| {
+        let mut s = [0.0; 6];
+        for r in g {
+            for j in 0..6 {
+                s[j] += r[j];
+            }
+        }
+        s.map(|v| v / g.len() as f64)
+    });
+    let (rollout, ro) = if opts.rollout {
+        let r = model.rollout(&ep.state, &ep.controls, &ep.wind, None);
+        let scale = model.x_scale();
+        let pers = vec![ep.state[h - 1]; r.mean.len()];
+        let accs = RolloutAccs {
+            model: RolloutAcc::from_flight(&ep.state, h, dt, &scale, &r.mean),
+            persistence: RolloutAcc::from_flight(&ep.state, h, dt, &scale, &pers),
+            physics: r.physics_mean.as_ref().map(|p| RolloutAcc::from_flight(&ep.state, h, dt, &scale, p)),
+        };
+        (Some(accs), Some(r))
+    } else {
+        (None, None)
+    };
+    FlightResult {
+        name: ep.name.clone(),
+        source: f.source.clone(),
+        split: ep.split.clone(),
+        episode_id: ep.id,
+        samples: ep.len(),
+        t_range: (ep.t[0], *ep.t.last().expect("non-empty episode")),
+        one_step: acc,
+        rollout,
+        gate_mean,
+        traces: opts.keep_traces.then(|| Traces { t: ep.t.clone(), recorded: ep.state.clone(), one_step: os, rollout: ro }),
+    }
+}
+
+/// Replays every flight in parallel; `on_done` is called after each flight.
+pub fn replay(model: &Model, inputs: &Inputs, opts: &ReplayOptions, on_done: &(dyn Fn(&FlightResult) + Sync)) -> ReplayResult {
+    let flights: Vec<FlightResult> = inputs
+        .flights
+        .par_iter()
+        .map(|f| {
+            let r = replay_flight(model, f, opts);
+            on_done(&r);
+            r
+        })
+        .collect();
+    ReplayResult { flights, warnings: inputs.warnings.clone(), history: model.history(), dt: model.dt() }
+}
+
+/// One-step RMSE of the three predictors.
+#[derive(Debug, Clone, Serialize)]
+pub struct OneStepSummary {
+    /// The model.
+    pub model: Groups,
+    /// Persistence.
+    pub persistence: Groups,
+    /// The physics-only baseline (null without physics).
+    pub physics: Option<Groups>,
+}
+
+/// Per-state one-step RMSE, by predictor then state name.
+#[derive(Debug, Clone, Serialize)]
+pub struct PerState {
+    /// The model.
+    pub model: std::collections::BTreeMap<String, Option<f64>>,
+    /// Persistence.
+    pub persistence: std::collections::BTreeMap<String, Option<f64>>,
+    /// The physics-only baseline.
+    pub physics: Option<std::collections::BTreeMap<String, Option<f64>>>,
+}
+
+/// Derivative RMSE.
+#[derive(Debug, Clone, Serialize)]
+pub struct DerivativeSummary {
+    /// Grouped.
+    #[serde(flatten)]
+    pub groups: Groups,
+    /// Per state.
+    pub per_state: std::collections::BTreeMap<String, Option<f64>>,
+}
+
+/// Rollout metrics: the model's at the top level (as the report schema requires), the
+/// baselines beside.
+#[derive(Debug, Clone, Serialize)]
+pub struct RolloutReport {
+    /// The model's rollout.
+    #[serde(flatten)]
+    pub model: RolloutSummary,
+    /// Persistence's rollout.
+    pub persistence: RolloutSummary,
+    /// The physics-only rollout.
+    pub physics: Option<RolloutSummary>,
+}
+
+/// The metrics of one flight or of the pool (report.json "flights" items and "pooled").
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Flight name (pooled: "pooled").
+    pub name: String,
+    /// Samples (pooled: sum).
+    pub samples: usize,
+    /// One-step windows (pooled: sum).
+    pub windows: usize,
+    /// One-step grouped RMSE.
+    pub one_step: OneStepSummary,
+    /// One-step per-state RMSE.
+    pub one_step_per_state: PerState,
+    /// Derivative RMSE of the fused derivative.
+    pub derivative: DerivativeSummary,
+    /// Rollout (null with `--no-rollout`).
+    pub rollout: Option<RolloutReport>,
+    /// Uncertainty (null without a log-variance head).
+    pub uncertainty: Option<Uncertainty>,
+    /// `RMSE_all(Persistence) - RMSE_all(model)`; positive: the model wins.
+    pub diff_vs_persistence: Option<f64>,
+}
+
+fn per_state(a: &SqAcc) -> std::collections::BTreeMap<String, Option<f64>> {
+    let ps = a.per_state();
+    STATE_NAMES.iter().enumerate().map(|(j, n)| (n.to_string(), ps[j])).collect()
+}
+
+/// Builds a [`Summary`] from sums.
+pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&RolloutAccs>) -> Summary {
+    let m = os.model.groups();
+    let p = os.persistence.groups();
+    Summary {
+        name: name.to_string(),
+        samples,
+        windows: os.model.n,
+        one_step: OneStepSummary { model: m, persistence: p, physics: os.physics.as_ref().map(SqAcc::groups) },
+        one_step_per_state: PerState {
+            model: per_state(&os.model),
+            persistence: per_state(&os.persistence),
+            physics: os.physics.as_ref().map(per_state),
+        },
+        derivative: DerivativeSummary { groups: os.derivative.groups(), per_state: per_state(&os.derivative) },
+        rollout: ro.map(|r| RolloutReport {
+            model: r.model.summary(),
+            persistence: r.persistence.summary(),
+            physics: r.physics.as_ref().map(RolloutAcc::summary),
+        }),
+        uncertainty: os.uncertainty.as_ref().map(|u| u.summary()),
+        diff_vs_persistence: match (p.all, m.all) {
+            (Some(a), Some(b)) => Some(a - b),
+            _ => None,
+        },
+    }
+}
+
+impl ReplayResult {
+    /// Per-flight summaries.
+    pub fn flight_summaries(&self) -> Vec<Summary> {
+        self.flights.iter().map(|f| summarize(&f.name, f.samples, &f.one_step, f.rollout.as_ref())).collect()
+    }
+    /// The pooled summary (sums over all flights).
+    pub fn pooled(&self) -> Summary {
+        let mut os = OneStepAcc::default();
+        let mut ro: Option<RolloutAccs> = None;
+        let mut samples = 0;
+        for f in &self.flights {
+            os.merge(&f.one_step);
+            samples += f.samples;
+            if let Some(r) = &f.rollout {
+                match ro.as_mut() {
+                    Some(a) => a.merge(r),
+                    None => ro = Some(r.clone()),
+                }
+            }
+        }
+        summarize("pooled", samples, &os, ro.as_ref())
+    }
+    /// Flight-level paired comparison of one-step all-state RMSE against Persistence.
+    pub fn paired(&self) -> Paired {
+        let d: Vec<f64> = self
+            .flights
+            .iter()
+            .filter_map(|f| Some(f.one_step.persistence.rmse(0..12)? - f.one_step.model.rmse(0..12)?))
+            .collect();
+        paired(&d)
+    }
+}
+
+/// Group names in report order (the `all` group first).
+pub fn group_names() -> [&'static str; 5] {
+    [GROUPS[4].0, GROUPS[0].0, GROUPS[1].0, GROUPS[2].0, GROUPS[3].0]
+}

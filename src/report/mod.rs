@@ -1,1 +1,413 @@
-//! Per-flight reports: flights.csv, report.json, report.md, report.html.
+//! Per-flight reports of a replay: `flights.csv`, `report.json` (schema:
+//! docs/report-schema.md), `report.md` and a self-contained `report.html` with inline SVG
+//! plots. All four are written to temporary names in the output folder first and renamed
+//! only when every one is complete, so a reader never sees a half-written report.
+
+mod html;
+mod svg;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::metrics::{Groups, Paired, HORIZONS};
+use crate::model::Model;
+use crate::replay::{InputWarning, ReplayResult, Summary};
+
+/// Version of the report.json layout.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Errors writing reports.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// The folder or a file could not be written.
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// JSON serialisation failed.
+    #[error("report.json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// The model block of report.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelInfo {
+    /// `name` of the card.
+    pub name: String,
+    /// Variant (`e1` .. `e5`).
+    pub variant: String,
+    /// SHA-256 of model.json.
+    pub card_sha256: String,
+    /// Folder as given.
+    pub dir: String,
+    /// Window length H.
+    pub history: usize,
+    /// Sample interval, seconds.
+    pub dt: f64,
+    /// Integrator.
+    pub integrator: String,
+    /// Physics branch present.
+    pub has_physics: bool,
+    /// Log-variance head present.
+    pub has_logvar: bool,
+    /// `sigmoid(tau_logit)` when present.
+    pub tau: Option<f64>,
+    /// Training profile from the card, when recorded.
+    pub training_profile: Option<String>,
+}
+
+/// One flight in report.json: its metrics plus where it came from.
+#[derive(Debug, Clone, Serialize)]
+pub struct FlightEntry {
+    /// Metrics (name, samples, one_step, rollout, uncertainty, ...).
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// Input file.
+    pub source: String,
+    /// `split` label of the episode.
+    pub split: String,
+    /// `episode_id`.
+    pub episode_id: i64,
+    /// First sample time, seconds.
+    pub t_start: f64,
+    /// Last sample time, seconds.
+    pub t_end: f64,
+    /// Mean gate over the windows (null without a gate).
+    pub gate_mean: Option<[f64; 6]>,
+    /// True when the model's one-step all-state RMSE is below Persistence's.
+    pub beats_persistence: Option<bool>,
+}
+
+/// report.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Always `ustar-replay-report`.
+    pub schema: &'static str,
+    /// [`SCHEMA_VERSION`].
+    pub schema_version: u32,
+    /// `ustar` version that wrote it.
+    pub tool_version: &'static str,
+    /// The checkpoint.
+    pub model: ModelInfo,
+    /// Inputs as given on the command line.
+    pub inputs: Vec<String>,
+    /// Whether the rollout ran.
+    pub rollout: bool,
+    /// Read warnings (gaps, dropped rows, truncation, skipped segments).
+    pub warnings: Vec<InputWarning>,
+    /// Per flight.
+    pub flights: Vec<FlightEntry>,
+    /// Pooled over all flights.
+    pub pooled: Summary,
+    /// Flight-level paired comparison against Persistence.
+    pub paired: Paired,
+}
+
+impl Report {
+    /// Assembles the report of a replay.
+    pub fn new(model: &Model, inputs: &[PathBuf], result: &ReplayResult, rollout: bool) -> Report {
+        let card = model.card();
+        let flights = result
+            .flights
+            .iter()
+            .zip(result.flight_summaries())
+            .map(|(f, s)| FlightEntry {
+                beats_persistence: s.diff_vs_persistence.map(|d| d > 0.0),
+                summary: s,
+                source: f.source.display().to_string(),
+                split: f.split.clone(),
+                episode_id: f.episode_id,
+                t_start: f.t_range.0,
+                t_end: f.t_range.1,
+                gate_mean: f.gate_mean,
+            })
+            .collect();
+        Report {
+            schema: "ustar-replay-report",
+            schema_version: SCHEMA_VERSION,
+            tool_version: env!("CARGO_PKG_VERSION"),
+            model: ModelInfo {
+                name: card.name.clone(),
+                variant: card.variant.as_str().to_string(),
+                card_sha256: model.card_sha256().to_string(),
+                dir: model.dir().display().to_string(),
+                history: model.history(),
+                dt: model.dt(),
+                integrator: format!("{:?}", card.architecture.integrator).to_lowercase(),
+                has_physics: model.has_physics(),
+                has_logvar: model.has_logvar(),
+                tau: card.tau,
+                training_profile: card.training.get("profile").and_then(|v| v.as_str()).map(str::to_string),
+            },
+            inputs: inputs.iter().map(|p| p.display().to_string()).collect(),
+            rollout,
+            warnings: result.warnings.clone(),
+            flights,
+            pooled: result.pooled(),
+            paired: result.paired(),
+        }
+    }
+}
+
+/// Formats a number with 4 significant digits (plain for 1e-4 ≤ |v| < 1e5), `-` for none.
+pub fn sig(v: Option<f64>) -> String {
+    match v {
+        None => "–".into(),
+        Some(v) if !v.is_finite() => format!("{v}"),
+        Some(v) if v == 0.0 => "0".into(),
+        Some(v) => {
+            let a = v.abs();
+            if (1e-4..1e5).contains(&a) {
+                let digits = (3 - a.log10().floor() as i32).max(0) as usize;
+                format!("{v:.digits$}")
+            } else {
+                format!("{v:.3e}")
+            }
+        }
+    }
+}
+
+fn csv_cell(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn num(v: Option<f64>) -> String {
+    match v {
+        Some(v) if v.is_finite() => format!("{v}"),
+        Some(v) => format!("{v}"),
+        None => String::new(),
+    }
+}
+
+fn group_cells(g: &Groups) -> [Option<f64>; 5] {
+    [g.all, g.body_velocity, g.angular_rate, g.attitude, g.position]
+}
+
+const GROUP_COLS: [&str; 5] = ["all", "body_velocity", "angular_rate", "attitude", "position"];
+
+/// flights.csv: one row per flight.
+pub fn flights_csv(r: &Report) -> String {
+    let mut head: Vec<String> = ["name", "source", "split", "episode_id", "samples", "windows"].iter().map(|s| s.to_string()).collect();
+    for p in ["model", "persistence", "physics"] {
+        for g in GROUP_COLS {
+            head.push(format!("one_step_{p}_{g}"));
+        }
+    }
+    head.push("diff_vs_persistence".into());
+    head.push("beats_persistence".into());
+    head.push("derivative_all".into());
+    head.push("rollout_position_rmse".into());
+    head.push("rollout_all".into());
+    for (h, _) in HORIZONS {
+        head.push(format!("rollout_{h}s"));
+    }
+    head.push("rollout_persistence_position_rmse".into());
+    for k in ["picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95"] {
+        head.push(k.into());
+    }
+    let mut out = head.join(",");
+    out.push('\n');
+    for f in &r.flights {
+        let s = &f.summary;
+        let mut row: Vec<String> = vec![
+            csv_cell(&s.name),
+            csv_cell(&f.source),
+            csv_cell(&f.split),
+            f.episode_id.to_string(),
+            s.samples.to_string(),
+            s.windows.to_string(),
+        ];
+        for g in [Some(&s.one_step.model), Some(&s.one_step.persistence), s.one_step.physics.as_ref()] {
+            match g {
+                Some(g) => row.extend(group_cells(g).map(num)),
+                None => row.extend(std::iter::repeat(String::new()).take(5)),
+            }
+        }
+        row.push(num(s.diff_vs_persistence));
+        row.push(f.beats_persistence.map(|b| b.to_string()).unwrap_or_default());
+        row.push(num(s.derivative.groups.all));
+        match &s.rollout {
+            Some(ro) => {
+                row.push(num(ro.model.position_rmse));
+                row.push(num(ro.model.whole_flight.all));
+                row.extend(ro.model.horizons.0.map(num));
+                row.push(num(ro.persistence.position_rmse));
+            }
+            None => row.extend(std::iter::repeat(String::new()).take(9)),
+        }
+        match &s.uncertainty {
+            Some(u) => {
+                row.extend([u.picp90, u.picp95, u.mpiw90, u.mpiw95, u.nll, u.calibration_error95].map(num));
+            }
+            None => row.extend(std::iter::repeat(String::new()).take(6)),
+        }
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// report.md: headline table (like the paper's Table 11), rollout and uncertainty tables,
+/// a row per flight, and the warnings.
+pub fn markdown(r: &Report) -> String {
+    let mut o = String::new();
+    let p = &r.pooled;
+    let _ = writeln!(o, "# ustar replay: {} ({}) on {} flight(s)\n", r.model.name, r.model.variant, r.flights.len());
+    let _ = writeln!(
+        o,
+        "Checkpoint `{}` (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}. {} one-step windows{}.\n",
+        r.model.dir,
+        &r.model.card_sha256[..12.min(r.model.card_sha256.len())],
+        r.model.history,
+        r.model.dt,
+        r.model.integrator,
+        p.windows,
+        if r.rollout { ", recursive rollout from a 50-step warm start" } else { "; rollout not run (--no-rollout)" }
+    );
+    let _ = writeln!(o, "## One-step RMSE, pooled (grouped values mix units and are descriptive)\n");
+    let phys = p.one_step.physics.is_some();
+    let _ = writeln!(o, "| State group | {} RMSE | Persistence RMSE |{}", r.model.variant.to_uppercase(), if phys { " Physics-only RMSE |" } else { "" });
+    let _ = writeln!(o, "|---|---|---|{}", if phys { "---|" } else { "" });
+    let rows = [("Body velocity", 1usize), ("Angular rate", 2), ("Attitude", 3), ("Position", 4), ("All-state", 0)];
+    for (label, idx) in rows {
+        let mv = group_cells(&p.one_step.model)[idx];
+        let pv = group_cells(&p.one_step.persistence)[idx];
+        let ph = p.one_step.physics.as_ref().map(|g| group_cells(g)[idx]);
+        let _ = write!(o, "| {label} | {} | {} |", sig(mv), sig(pv));
+        if let Some(ph) = ph {
+            let _ = write!(o, " {} |", sig(ph));
+        }
+        o.push('\n');
+    }
+    let pr = &r.paired;
+    let _ = writeln!(
+        o,
+        "\nFlight-level paired difference (Persistence − model, one-step all-state RMSE; positive = model better): mean {} , 95 % t interval [{}, {}], n = {}, model better on {} of {} flights.\n",
+        sig(pr.mean_diff),
+        sig(pr.ci95_low),
+        sig(pr.ci95_high),
+        pr.n,
+        pr.model_wins,
+        pr.n
+    );
+    if let Some(ro) = &p.rollout {
+        let _ = writeln!(o, "## Recursive rollout, pooled (RMSE over the first h seconds, all states, mixed units)\n");
+        let mut head = String::from("| Predictor |");
+        let mut sep = String::from("|---|");
+        for (h, _) in HORIZONS {
+            let _ = write!(head, " {h} s |");
+            sep.push_str("---|");
+        }
+        head.push_str(" Whole flight | Position RMSE (m) |");
+        sep.push_str("---|---|");
+        let _ = writeln!(o, "{head}\n{sep}");
+        let mut line = |name: &str, s: &crate::metrics::RolloutSummary| {
+            let _ = write!(o, "| {name} |");
+            for v in s.horizons.0 {
+                let _ = write!(o, " {} |", sig(v));
+            }
+            let _ = writeln!(o, " {} | {} |", sig(s.whole_flight.all), sig(s.position_rmse));
+        };
+        line(&r.model.variant.to_uppercase(), &ro.model);
+        line("Persistence", &ro.persistence);
+        if let Some(ph) = &ro.physics {
+            line("Physics-only", ph);
+        }
+        o.push('\n');
+    }
+    if let Some(u) = &p.uncertainty {
+        let _ = writeln!(o, "## One-step uncertainty, pooled\n");
+        let _ = writeln!(o, "| PICP90 | PICP95 | MPIW90 | MPIW95 | NLL | Calibration error (95 %) |\n|---|---|---|---|---|---|");
+        let _ = writeln!(o, "| {} | {} | {} | {} | {} | {} |\n", sig(u.picp90), sig(u.picp95), sig(u.mpiw90), sig(u.mpiw95), sig(u.nll), sig(u.calibration_error95));
+    }
+    let _ = writeln!(o, "## Per flight\n");
+    let _ = writeln!(o, "| Flight | Samples | {} all | Persistence all | Δ (P − M) | Better | Rollout pos. RMSE (m) | Rollout 20 s | PICP95 |", r.model.variant.to_uppercase());
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|");
+    for f in &r.flights {
+        let s = &f.summary;
+        let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| (ro.model.position_rmse, ro.model.horizons.0[5]));
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            s.name.replace('|', "\\|"),
+            s.samples,
+            sig(s.one_step.model.all),
+            sig(s.one_step.persistence.all),
+            sig(s.diff_vs_persistence),
+            match f.beats_persistence {
+                Some(true) => "model",
+                Some(false) => "Persistence",
+                None => "–",
+            },
+            sig(pos),
+            sig(h20),
+            sig(s.uncertainty.as_ref().and_then(|u| u.picp95)),
+        );
+    }
+    o.push('\n');
+    let _ = writeln!(o, "## Input warnings\n");
+    if r.warnings.is_empty() {
+        let _ = writeln!(o, "None: every input row was used.");
+    } else {
+        for w in &r.warnings {
+            let _ = writeln!(o, "- `{}`: {}", w.source.display(), w.message);
+        }
+    }
+    let diverged: Vec<String> = r
+        .flights
+        .iter()
+        .filter_map(|f| {
+            let ro = f.summary.rollout.as_ref()?;
+            ro.model.diverged_at_step.map(|k| format!("- {}: the model's rollout became non-finite at step {k}; later horizons are blank", f.summary.name))
+        })
+        .collect();
+    for d in diverged {
+        let _ = writeln!(o, "{d}");
+    }
+    o
+}
+
+/// Writes `path.tmp` fully; the caller renames.
+fn write_tmp(path: &Path, data: &[u8]) -> Result<PathBuf, ReportError> {
+    let tmp = path.with_file_name(format!(".{}.tmp", path.file_name().and_then(|s| s.to_str()).unwrap_or("report")));
+    std::fs::write(&tmp, data).map_err(|e| ReportError::Io { path: tmp.clone(), source: e })?;
+    Ok(tmp)
+}
+
+/// Paths of the four files in an output folder.
+pub fn report_paths(out: &Path) -> [PathBuf; 4] {
+    ["flights.csv", "report.json", "report.md", "report.html"].map(|n| out.join(n))
+}
+
+/// Writes the four reports into `out` (created if missing). Returns their paths.
+pub fn write_all(out: &Path, report: &Report, result: &ReplayResult, x_scale: &[f64; 12]) -> Result<[PathBuf; 4], ReportError> {
+    std::fs::create_dir_all(out).map_err(|e| ReportError::Io { path: out.into(), source: e })?;
+    let paths = report_paths(out);
+    let json = serde_json::to_string_pretty(report)?;
+    let contents: [Vec<u8>; 4] = [
+        flights_csv(report).into_bytes(),
+        (json + "\n").into_bytes(),
+        markdown(report).into_bytes(),
+        html::render(report, result, x_scale).into_bytes(),
+    ];
+    let mut tmps = Vec::new();
+    for (p, c) in paths.iter().zip(contents.iter()) {
+        match write_tmp(p, c) {
+            Ok(t) => tmps.push(t),
+            Err(e) => {
+                for t in &tmps {
+                    let _ = std::fs::remove_file(t);
+                }
+                return Err(e);
+            }
+        }
+    }
+    for (t, p) in tmps.iter().zip(paths.iter()) {
+        std::fs::rename(t, p).map_err(|e| ReportError::Io { path: p.clone(), source: e })?;
+    }
+    Ok(paths)
+}

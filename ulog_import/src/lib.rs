@@ -1,1 +1,322 @@
-//! PX4 ULog importer.
+//! PX4 flight logs to 50 Hz ustar episodes.
+//!
+//! Two layers, as in pyulog:
+//! - the file-format layer ([`source`]) reads a `.ulg` file or a folder of pyulog
+//!   `ulog2csv` CSVs into plain topic tables (timestamps and the named fields this
+//!   importer needs), plus parameters and a completeness report;
+//! - the PX4-meaning layer ([`meaning`]) turns those tables into states, controls, wind
+//!   and airborne fixed-wing segments, resampled onto one 50 Hz clock.
+//!
+//! [`import_path`] runs both and returns the episodes with an [`ImportSummary`].
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+pub mod airframe;
+pub mod meaning;
+pub mod source;
+
+pub use airframe::{Airframe, ServoDef, SurfaceRole};
+
+/// Which wind estimate becomes the episode's `wind_n`, `wind_e` (`wind_d` is always 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WindSource {
+    /// `airspeed_wind` from an airspeed sensor (`source` >= 1) if logged, else
+    /// `airspeed_wind` sideslip-only (`source` 0), else EKF2 `wind`, else `wind_estimate`,
+    /// else zero wind with a warning. The default.
+    Auto,
+    /// `airspeed_wind` instance whose `source` field says "airspeed sensor" (>= 1).
+    AirspeedSensor,
+    /// `airspeed_wind` instance whose `source` field is 0 (sideslip fusion only).
+    SideslipOnly,
+    /// EKF2 `wind` (PX4 >= 1.13), or `wind_estimate` in older logs.
+    Ekf,
+    /// Zero wind; no warning.
+    Zero,
+}
+
+impl std::str::FromStr for WindSource {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(WindSource::Auto),
+            "airspeed-sensor" | "airspeed_sensor" => Ok(WindSource::AirspeedSensor),
+            "sideslip" | "sideslip-only" | "sideslip_only" => Ok(WindSource::SideslipOnly),
+            "ekf" => Ok(WindSource::Ekf),
+            "zero" | "none" => Ok(WindSource::Zero),
+            _ => Err(format!(
+                "unknown wind source {s:?} (expected auto, airspeed-sensor, sideslip, ekf or zero)"
+            )),
+        }
+    }
+}
+
+/// Settings of one import. Every field documents its default ([`Default`]).
+#[derive(Debug, Clone)]
+pub struct ImportOptions {
+    /// TOML airframe file that overrides the servo-slot-to-surface mapping the log's
+    /// `CA_SV_CS*` parameters give (see [`airframe`]). Default `None` (use the log).
+    pub airframe: Option<PathBuf>,
+    /// Wind estimate to use. Default [`WindSource::Auto`].
+    pub wind_source: WindSource,
+    /// A gap longer than this (seconds) in any required topic splits the flight there,
+    /// and is reported. Default 0.5 s (25 samples at 50 Hz; the slowest required topic,
+    /// `vehicle_local_position`, is logged at 10 Hz on real aircraft).
+    pub gap_threshold_s: f64,
+    /// Airborne segments shorter than this (seconds) are dropped with a warning.
+    /// Default 2.0 s (100 samples).
+    pub min_segment_s: f64,
+    /// Longest time (seconds) a wind sample is held before it counts as a gap. Wind is
+    /// logged at about 1 Hz on older logs. Default 5.0 s.
+    pub wind_max_age_s: f64,
+    /// Time (seconds) trimmed from each end of an airborne segment so that take-off roll
+    /// and touch-down transients stay out. Default 0.0 s.
+    pub trim_s: f64,
+    /// `episode_id` of the first episode of this file; later ones count up. Default 0.
+    pub first_episode_id: i64,
+}
+
+impl Default for ImportOptions {
+    fn default() -> Self {
+        ImportOptions {
+            airframe: None,
+            wind_source: WindSource::Auto,
+            gap_threshold_s: 0.5,
+            min_segment_s: 2.0,
+            wind_max_age_s: 5.0,
+            trim_s: 0.0,
+            first_episode_id: 0,
+        }
+    }
+}
+
+/// The result of importing one log.
+#[derive(Debug, Clone)]
+pub struct Imported {
+    /// One episode per airborne fixed-wing segment, `split` = `real`, in time order.
+    pub episodes: Vec<ustar_episode::Episode>,
+    /// What was read and decided (written as the per-input summary JSON).
+    pub summary: ImportSummary,
+}
+
+/// Rate, gaps and dropouts of one topic instance as read from the log.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TopicSummary {
+    /// Topic name, e.g. `vehicle_attitude`.
+    pub topic: String,
+    /// Multi-instance id (0 for single-instance topics).
+    pub instance: u8,
+    /// Messages read.
+    pub messages: usize,
+    /// First and last timestamp, seconds on the log clock.
+    pub t_first: f64,
+    /// Last timestamp, seconds.
+    pub t_last: f64,
+    /// Mean rate over the span the topic covers, Hz.
+    pub rate_hz: f64,
+    /// Intervals between consecutive messages longer than the gap threshold.
+    pub gaps: usize,
+    /// Longest interval between consecutive messages, seconds.
+    pub max_gap_s: f64,
+    /// Messages whose timestamp is not after the previous one (reordered or duplicated).
+    pub non_monotonic: usize,
+}
+
+/// The servo/motor-to-command mapping used, and where it came from.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ControlMappingSummary {
+    /// `actuator_servos+actuator_motors` or `actuator_controls_0`.
+    pub schema: String,
+    /// `log parameters CA_SV_CS*`, `airframe file PATH`, or `fixed: control[0..3] = roll, pitch, yaw, throttle`.
+    pub source: String,
+    /// Per servo slot: its role name and torque shares (roll, pitch, yaw).
+    pub servos: Vec<ServoSummary>,
+    /// Rows elevator, aileron, rudder: the weights applied to servo slots
+    /// (`ctrl = W * servo`), after sign conversion to the JSBSim convention.
+    pub unmix: Vec<Vec<f64>>,
+    /// The sign conventions applied.
+    pub convention: String,
+}
+
+/// One servo slot of the mapping.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ServoSummary {
+    /// Slot index in `actuator_servos.control[]`.
+    pub slot: usize,
+    /// Role (e.g. `elevator`, `left_elevon`).
+    pub role: String,
+    /// Roll, pitch, yaw torque shares.
+    pub torque: [f64; 3],
+}
+
+/// The wind estimate used.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct WindSummary {
+    /// Topic used (`airspeed_wind`, `wind`, `wind_estimate`) or `none`.
+    pub topic: String,
+    /// Instance used.
+    pub instance: Option<u8>,
+    /// The `source` field of the chosen `airspeed_wind` instance, if any.
+    pub source_field: Option<u8>,
+    /// Why this one (what was asked for and what was available).
+    pub reason: String,
+}
+
+/// Whether the whole file could be read.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum Completeness {
+    /// Every byte was framed.
+    Complete,
+    /// Reading stopped at byte `at_byte` of `file_bytes`; data before it were used.
+    Truncated {
+        /// Offset of the first byte not used.
+        at_byte: u64,
+        /// File size.
+        file_bytes: u64,
+        /// What was wrong there.
+        reason: String,
+    },
+}
+
+/// One exported flight segment.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SegmentSummary {
+    /// `episode_id` of the episode.
+    pub episode_id: i64,
+    /// First sample time, seconds (log clock).
+    pub t_start: f64,
+    /// Last sample time, seconds.
+    pub t_end: f64,
+    /// Samples (50 Hz rows).
+    pub samples: usize,
+    /// What ended it: `landed`, `gap in TOPIC`, `left fixed-wing mode`, `end of log`...
+    pub ended_by: String,
+}
+
+/// Everything the importer read and decided for one input.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ImportSummary {
+    /// The input path.
+    pub input: PathBuf,
+    /// `ulog` or `ulog2csv`.
+    pub format: String,
+    /// PX4 software version from the log (`ver_sw_release` decoded, or `ver_sw`), if any.
+    pub px4_version: Option<String>,
+    /// Vehicle classification used for the fixed-wing check.
+    pub vehicle: String,
+    /// Per topic instance read: rate, gaps, reordering.
+    pub topics: Vec<TopicSummary>,
+    /// Dropout records in the file (ULog `O` messages): count and total milliseconds.
+    pub dropouts: usize,
+    /// Total dropped milliseconds.
+    pub dropout_ms: u64,
+    /// Control mapping and its source.
+    pub control_mapping: ControlMappingSummary,
+    /// Wind source chosen.
+    pub wind: WindSummary,
+    /// Complete or truncated at byte N.
+    pub completeness: Completeness,
+    /// Exported segments.
+    pub segments: Vec<SegmentSummary>,
+    /// Everything partial, skipped or assumed, in words.
+    pub warnings: Vec<String>,
+}
+
+/// Why a log could not be imported. Each variant names the file and, where it applies,
+/// the topic and field.
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    /// The file or folder could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Not a ULog file and not a folder of ulog2csv CSVs.
+    #[error("{path}: not a PX4 ULog file or ulog2csv folder: {reason}")]
+    NotALog {
+        /// The path.
+        path: PathBuf,
+        /// What was found instead.
+        reason: String,
+    },
+    /// The ULog definitions section is unusable (nothing at all could be read).
+    #[error("{path}: ULog header/definitions unreadable at byte {offset}: {reason}")]
+    Format {
+        /// The path.
+        path: PathBuf,
+        /// Byte offset of the problem.
+        offset: u64,
+        /// What was wrong.
+        reason: String,
+    },
+    /// The vehicle is not a fixed-wing (or a VTOL that never flew as one).
+    #[error("{path}: not a fixed-wing flight log: {reason}")]
+    NotFixedWing {
+        /// The path.
+        path: PathBuf,
+        /// The evidence (vehicle_type, is_vtol, MAV_TYPE, CA_AIRFRAME...).
+        reason: String,
+    },
+    /// Topics the importer needs are absent.
+    #[error("{path}: missing topic(s) {}: {why}", topics.join(", "))]
+    MissingTopics {
+        /// The path.
+        path: PathBuf,
+        /// Missing topic names (with alternatives as `a or b`).
+        topics: Vec<String>,
+        /// What they are needed for.
+        why: String,
+    },
+    /// A topic is present but lacks a field the importer needs.
+    #[error("{path}: topic `{topic}` has no field `{field}`")]
+    MissingField {
+        /// The path.
+        path: PathBuf,
+        /// Topic name.
+        topic: String,
+        /// Field name.
+        field: String,
+    },
+    /// A CSV of a ulog2csv folder is malformed.
+    #[error("{path}: topic `{topic}`: {reason}")]
+    Csv {
+        /// The CSV file.
+        path: PathBuf,
+        /// Topic of that file.
+        topic: String,
+        /// What was wrong (row, column).
+        reason: String,
+    },
+    /// The control mapping is unusable (parameters or airframe file).
+    #[error("{path}: control mapping: {reason}")]
+    Mapping {
+        /// The log or airframe file.
+        path: PathBuf,
+        /// What was wrong.
+        reason: String,
+    },
+    /// Nothing airborne and fixed-wing long enough to export.
+    #[error("{path}: no airborne fixed-wing segment to export: {reason}")]
+    NoFlight {
+        /// The path.
+        path: PathBuf,
+        /// Why (never airborne, too short, gaps...).
+        reason: String,
+    },
+}
+
+/// Imports one `.ulg` file or one folder of `ulog2csv` CSVs (see the module docs).
+pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    let airframe = match &opts.airframe {
+        Some(p) => Some(Airframe::from_toml_file(p)?),
+        None => None,
+    };
+    let log = source::read_path(path, &meaning::NEEDED_TOPICS)?;
+    meaning::build(path, &log, airframe.as_ref(), opts)
+}

@@ -1,0 +1,621 @@
+//! The float64 forward pass of docs/checkpoint-format.md §1-9.
+//!
+//! The GRU input projection `W_ih g_k` is linear, and the only window-dependent part of
+//! `g_k` is the position relative to the current sample (a constant shift within a
+//! window) and `dz_0 = 0`. So for a whole flight we project every sample once,
+//! `P_i = W_z z_i + b_ih` (positions relative to the flight's first sample) and
+//! `Q_i = W_dz dz_i`, and a window ending at t uses `P_{s+k} - C_t + [k > 0] Q_{s+k}` with
+//! `C_t = W_z[:, 9..12] (x_t - x_0)[9..12] / scale`. The recurrence of a batch of windows
+//! is a matrix-matrix product per time step (`matrixmultiply::dgemm`).
+
+use std::cell::RefCell;
+
+use rayon::prelude::*;
+
+use super::card::{Integrator, Variant};
+use super::load::{FEAT, GRU_IN};
+use super::physics::h_kin;
+use super::{Model, StepOutput};
+use ustar_episode::frames::wrap_angle;
+
+/// Windows per batch in [`Model::one_step_flight`].
+const BATCH: usize = 64;
+
+/// A one-layer GRU with PyTorch's gate order (r, z, n).
+#[derive(Debug, Clone)]
+pub(crate) struct Gru {
+    /// Hidden size.
+    pub nh: usize,
+    /// `weight_ih_l0` transposed: `[GRU_IN][3 nh]`.
+    w_ih_t: Vec<f64>,
+    /// `weight_hh_l0` transposed: `[nh][3 nh]`.
+    w_hh_t: Vec<f64>,
+    b_ih: Vec<f64>,
+    b_hh: Vec<f64>,
+}
+
+fn transpose(w: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+    let mut t = vec![0.0; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            t[c * rows + r] = w[r * cols + c];
+        }
+    }
+    t
+}
+
+#[inline]
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `out += a * row` (vectorises).
+#[inline]
+fn axpy(out: &mut [f64], a: f64, row: &[f64]) {
+    for (o, r) in out.iter_mut().zip(row) {
+        *o += a * r;
+    }
+}
+
+impl Gru {
+    pub fn new(nh: usize, inp: usize, w_ih: &[f64], w_hh: &[f64], b_ih: &[f64], b_hh: &[f64]) -> Gru {
+        Gru {
+            nh,
+            w_ih_t: transpose(w_ih, 3 * nh, inp),
+            w_hh_t: transpose(w_hh, 3 * nh, nh),
+            b_ih: b_ih.to_vec(),
+            b_hh: b_hh.to_vec(),
+        }
+    }
+
+    /// `out = b_ih + W_ih[:, cols] v` for the input columns `cols.start..` of `v`'s length.
+    #[inline]
+    fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
+        let g3 = 3 * self.nh;
+        if with_bias {
+            out.copy_from_slice(&self.b_ih);
+        } else {
+            out.fill(0.0);
+        }
+        for (j, &vj) in v.iter().enumerate() {
+            if vj != 0.0 {
+                axpy(out, vj, &self.w_ih_t[(col0 + j) * g3..(col0 + j + 1) * g3]);
+            }
+        }
+    }
+
+    /// `out = b_hh + W_hh h` at batch 1.
+    #[inline]
+    fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
+        let g3 = 3 * self.nh;
+        out.copy_from_slice(&self.b_hh);
+        for (k, &hk) in h.iter().enumerate() {
+            axpy(out, hk, &self.w_hh_t[k * g3..(k + 1) * g3]);
+        }
+    }
+
+    /// The gate update for one sample: `gi` input projection (bias included), `gh`
+    /// hidden projection (bias included), `h` updated in place.
+    #[inline]
+    fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
+        let nh = self.nh;
+        for j in 0..nh {
+            let r = sigmoid(gi[j] + gh[j]);
+            let z = sigmoid(gi[nh + j] + gh[nh + j]);
+            let n = (gi[2 * nh + j] + r * gh[2 * nh + j]).tanh();
+            h[j] = (1.0 - z) * n + z * h[j];
+        }
+    }
+}
+
+/// `Linear → tanh → Linear`.
+#[derive(Debug, Clone)]
+pub(crate) struct Mlp {
+    inp: usize,
+    hid: usize,
+    out: usize,
+    w0_t: Vec<f64>,
+    b0: Vec<f64>,
+    w2_t: Vec<f64>,
+    b2: Vec<f64>,
+}
+
+impl Mlp {
+    pub fn new(inp: usize, hid: usize, out: usize, w0: &[f64], b0: &[f64], w2: &[f64], b2: &[f64]) -> Mlp {
+        Mlp { inp, hid, out, w0_t: transpose(w0, hid, inp), b0: b0.to_vec(), w2_t: transpose(w2, out, hid), b2: b2.to_vec() }
+    }
+
+    /// Evaluates the head; `tmp` has length `hid`, `out` length `out`.
+    #[inline]
+    fn forward(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+        debug_assert_eq!(x.len(), self.inp);
+        tmp.copy_from_slice(&self.b0);
+        for (j, &xj) in x.iter().enumerate() {
+            axpy(tmp, xj, &self.w0_t[j * self.hid..(j + 1) * self.hid]);
+        }
+        for t in tmp.iter_mut() {
+            *t = t.tanh();
+        }
+        out.copy_from_slice(&self.b2);
+        for (j, &tj) in tmp.iter().enumerate() {
+            axpy(out, tj, &self.w2_t[j * self.out..(j + 1) * self.out]);
+        }
+    }
+}
+
+/// Per-thread working memory, so that [`Model::predict_one`] does not allocate.
+#[derive(Default)]
+struct Scratch {
+    gi: Vec<f64>,
+    gh: Vec<f64>,
+    h: Vec<f64>,
+    heads: HeadScratch,
+}
+
+#[derive(Default)]
+struct HeadScratch {
+    ec: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+impl HeadScratch {
+    fn fit(&mut self, nh: usize, hh: usize) {
+        self.ec.resize(nh + FEAT, 0.0);
+        self.tmp.resize(hh, 0.0);
+    }
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// All one-step outputs of a flight; element `i` belongs to the window ending at
+/// sample `H - 1 + i` and predicts sample `H + i`.
+#[derive(Debug, Clone, Default)]
+pub struct FlightOneStep {
+    /// Next-state means.
+    pub mean: Vec<[f64; 12]>,
+    /// Fused derivatives.
+    pub xdot: Vec<[f64; 12]>,
+    /// Log-variances, when the checkpoint has them.
+    pub logvar: Option<Vec<[f64; 12]>>,
+    /// Gates, when the checkpoint has them.
+    pub gate: Option<Vec<[f64; 6]>>,
+    /// Physics-only baseline steps, when the checkpoint has physics.
+    pub physics_mean: Option<Vec<[f64; 12]>>,
+}
+
+/// A recursive rollout; element `k` is the prediction of sample `H + k`.
+#[derive(Debug, Clone, Default)]
+pub struct RolloutOutput {
+    /// Model means fed back.
+    pub mean: Vec<[f64; 12]>,
+    /// The physics-only baseline rolled out the same way, when the checkpoint has physics.
+    pub physics_mean: Option<Vec<[f64; 12]>>,
+}
+
+/// What the learned part contributes to the dynamic derivative.
+#[derive(Clone, Copy)]
+enum Dyn {
+    /// `f6dof` alone (e1 and the physics-only baseline).
+    Physics,
+    /// `res` alone (e2).
+    Learned([f64; 6]),
+    /// `τ f6dof + add` (e3: add = res; e4/e5: add = α ⊙ res).
+    Fused(f64, [f64; 6]),
+}
+
+impl Model {
+    /// `z` of one sample with positions taken relative to `pref` (19 values).
+    #[inline]
+    pub(crate) fn z_rel(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], pref: &[f64; 3], z: &mut [f64]) {
+        let n = &self.norm;
+        for j in 0..9 {
+            z[j] = (x[j] - n.x_mean[j]) / n.x_scale[j];
+        }
+        for j in 0..3 {
+            z[9 + j] = (x[9 + j] - pref[j]) / n.x_scale[9 + j];
+        }
+        for j in 0..4 {
+            z[12 + j] = (u[j] - n.u_mean[j]) / n.u_scale[j];
+        }
+        for j in 0..3 {
+            z[16 + j] = (w[j] - n.w_mean[j]) / n.w_scale[j];
+        }
+    }
+
+    /// `dz` between two consecutive samples (19 values), angles wrapped.
+    #[inline]
+    pub(crate) fn dz(&self, xp: &[f64; 12], up: &[f64; 4], wp: &[f64; 3], x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: &mut [f64]) {
+        let n = &self.norm;
+        for j in 0..12 {
+            d[j] = if (6..9).contains(&j) {
+                wrap_angle(x[j] - xp[j]) / n.x_scale[j]
+            } else if j >= 9 {
+                (x[j] - xp[j]) / n.x_scale[j]
+            } else {
+                (x[j] - n.x_mean[j]) / n.x_scale[j] - (xp[j] - n.x_mean[j]) / n.x_scale[j]
+            };
+        }
+        for j in 0..4 {
+            d[12 + j] = (u[j] - n.u_mean[j]) / n.u_scale[j] - (up[j] - n.u_mean[j]) / n.u_scale[j];
+        }
+        for j in 0..3 {
+            d[16 + j] = (w[j] - n.w_mean[j]) / n.w_scale[j] - (wp[j] - n.w_mean[j]) / n.w_scale[j];
+        }
+    }
+
+    /// `F(x) = [ẋ_dyn, h_kin]`.
+    #[inline]
+    fn deriv(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: Dyn) -> [f64; 12] {
+        let dynp: [f64; 6] = match d {
+            Dyn::Physics => self.physics.as_ref().expect("physics variant").f6dof(x, u, w),
+            Dyn::Learned(r) => r,
+            Dyn::Fused(tau, add) => {
+                let f = self.physics.as_ref().expect("fused variant has physics").f6dof(x, u, w);
+                std::array::from_fn(|j| tau * f[j] + add[j])
+            }
+        };
+        let k = h_kin(x);
+        let mut out = [0.0; 12];
+        out[..6].copy_from_slice(&dynp);
+        out[6..].copy_from_slice(&k);
+        out
+    }
+
+    /// One integration step: `(μ, ẋ)`.
+    fn integrate(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: Dyn) -> ([f64; 12], [f64; 12]) {
+        let dt = self.dt;
+        let xdot = match self.integrator {
+            Integrator::Euler => self.deriv(x, u, w, d),
+            Integrator::Rk4 => {
+                let stage = |k: &[f64; 12], h: f64| -> [f64; 12] { std::array::from_fn(|j| x[j] + h * k[j]) };
+                let k1 = self.deriv(x, u, w, d);
+                let k2 = self.deriv(&stage(&k1, dt / 2.0), u, w, d);
+                let k3 = self.deriv(&stage(&k2, dt / 2.0), u, w, d);
+                let k4 = self.deriv(&stage(&k3, dt), u, w, d);
+                std::array::from_fn(|j| (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0)
+            }
+        };
+        let mut mu: [f64; 12] = std::array::from_fn(|j| x[j] + dt * xdot[j]);
+        mu[6] = wrap_angle(mu[6]);
+        mu[8] = wrap_angle(mu[8]);
+        (mu, xdot)
+    }
+
+    /// The physics-only baseline step (§9), for checkpoints with physics.
+    pub fn physics_step(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) -> Option<[f64; 12]> {
+        self.physics.as_ref()?;
+        Some(self.integrate(x, u, w, Dyn::Physics).0)
+    }
+
+    /// Heads, physics and integration from the embedding `e` (None without encoder).
+    fn finish(&self, e: Option<&[f64]>, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], hs: &mut HeadScratch) -> StepOutput {
+        let mut res = [0.0; 6];
+        let mut gate = None;
+        let mut logvar = None;
+        if let (Some(e), Some(enc)) = (e, self.encoder.as_ref()) {
+            let nh = enc.gru.nh;
+            hs.fit(nh, self.card.architecture.head_hidden);
+            enc.residual_head.forward(e, &mut hs.tmp, &mut res);
+            for j in 0..6 {
+                res[j] *= self.norm.xdot_scale[j];
+            }
+            if self.gate_head.is_some() || self.logvar_head.is_some() {
+                hs.ec[..nh].copy_from_slice(e);
+                // c = z_{H-1}: positions relative to themselves are 0.
+                let pref = [x[9], x[10], x[11]];
+                let mut c = [0.0; FEAT];
+                self.z_rel(x, u, w, &pref, &mut c);
+                hs.ec[nh..].copy_from_slice(&c);
+            }
+            if let Some(g) = &self.gate_head {
+                let mut a = [0.0; 6];
+                g.forward(&hs.ec, &mut hs.tmp, &mut a);
+                for v in a.iter_mut() {
+                    *v = sigmoid(*v).max(self.gate_floor);
+                }
+                gate = Some(a);
+            }
+            if let Some((l, off)) = &self.logvar_head {
+                let mut s = [0.0; 12];
+                l.forward(&hs.ec, &mut hs.tmp, &mut s);
+                for j in 0..12 {
+                    s[j] = s[j].clamp(self.logvar_clip[0], self.logvar_clip[1]) + off[j];
+                }
+                logvar = Some(s);
+            }
+        }
+        let d = match self.variant {
+            Variant::E1 => Dyn::Physics,
+            Variant::E2 => Dyn::Learned(res),
+            Variant::E3 => Dyn::Fused(self.tau.expect("e3 has tau"), res),
+            Variant::E4 | Variant::E5 => {
+                let a = gate.expect("gated variant has a gate");
+                Dyn::Fused(self.tau.expect("gated variant has tau"), std::array::from_fn(|j| a[j] * res[j]))
+            }
+        };
+        let (mean, xdot) = self.integrate(x, u, w, d);
+        let physics_mean = self.physics_step(x, u, w);
+        StepOutput { mean, xdot, logvar, gate, physics_mean }
+    }
+}
+
+pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> StepOutput {
+    let hlen = x.len();
+    let t = hlen - 1;
+    SCRATCH.with(|cell| {
+        let mut s = cell.borrow_mut();
+        let s = &mut *s;
+        let Some(enc) = m.encoder.as_ref() else {
+            return m.finish(None, &x[t], &u[t], &w[t], &mut s.heads);
+        };
+        let gru = &enc.gru;
+        let (nh, g3) = (gru.nh, 3 * gru.nh);
+        s.gi.resize(g3, 0.0);
+        s.gh.resize(g3, 0.0);
+        s.h.clear();
+        s.h.resize(nh, 0.0);
+        let pref = [x[t][9], x[t][10], x[t][11]];
+        let mut g = [0.0; GRU_IN];
+        for k in 0..hlen {
+            m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
+            if k == 0 {
+                g[FEAT..].fill(0.0);
+            } else {
+                m.dz(&x[k - 1], &u[k - 1], &w[k - 1], &x[k], &u[k], &w[k], &mut g[FEAT..]);
+            }
+            gru.project(0, &g, &mut s.gi, true);
+            gru.hidden_proj(&s.h, &mut s.gh);
+            gru.cell(&s.gi, &s.gh, &mut s.h);
+        }
+        m.finish(Some(&s.h), &x[t], &u[t], &w[t], &mut s.heads)
+    })
+}
+
+/// Per-sample input projections of a sequence: `P_i = W_z z_i + b_ih` (positions
+/// relative to `pref`) and `Q_i = W_dz dz_i` (row-major, `3 nh` per sample).
+fn project_samples(m: &Model, gru: &Gru, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]], pref: &[f64; 3]) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    let g3 = 3 * gru.nh;
+    let mut za = vec![0.0; n * FEAT];
+    let mut dz = vec![0.0; n * FEAT];
+    for i in 0..n {
+        m.z_rel(&x[i], &u[i], &w[i], pref, &mut za[i * FEAT..(i + 1) * FEAT]);
+        if i > 0 {
+            m.dz(&x[i - 1], &u[i - 1], &w[i - 1], &x[i], &u[i], &w[i], &mut dz[i * FEAT..(i + 1) * FEAT]);
+        }
+    }
+    let mut p = vec![0.0; n * g3];
+    for row in p.chunks_exact_mut(g3) {
+        row.copy_from_slice(&gru.b_ih);
+    }
+    let mut q = vec![0.0; n * g3];
+    // P (n × g3) += ZA (n × 19) · W_z^T, with W_z^T = w_ih_t rows 0..19.
+    unsafe {
+        matrixmultiply::dgemm(
+            n, FEAT, g3, 1.0,
+            za.as_ptr(), FEAT as isize, 1,
+            gru.w_ih_t.as_ptr(), g3 as isize, 1,
+            1.0, p.as_mut_ptr(), g3 as isize, 1,
+        );
+        matrixmultiply::dgemm(
+            n, FEAT, g3, 1.0,
+            dz.as_ptr(), FEAT as isize, 1,
+            gru.w_ih_t.as_ptr().add(FEAT * g3), g3 as isize, 1,
+            0.0, q.as_mut_ptr(), g3 as isize, 1,
+        );
+    }
+    (p, q)
+}
+
+/// `C = W_z[:, 9..12] (x - pref)[9..12] / scale`.
+fn position_shift(m: &Model, gru: &Gru, x: &[f64; 12], pref: &[f64; 3], c: &mut [f64]) {
+    let g3 = 3 * gru.nh;
+    c.fill(0.0);
+    for j in 0..3 {
+        let v = (x[9 + j] - pref[j]) / m.norm.x_scale[9 + j];
+        axpy(c, v, &gru.w_ih_t[(9 + j) * g3..(10 + j) * g3]);
+    }
+}
+
+impl Model {
+    /// Every one-step window of one flight (`x`, `u`, `w` of equal length N): windows end
+    /// at t = H-1 .. N-2 (N - H of them; none when N <= H). Batched and parallel.
+    pub fn one_step_flight(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> FlightOneStep {
+        let n = x.len().min(u.len()).min(w.len());
+        let hlen = self.history;
+        if n <= hlen {
+            return FlightOneStep {
+                logvar: self.has_logvar().then(Vec::new),
+                gate: self.has_gate().then(Vec::new),
+                physics_mean: self.has_physics().then(Vec::new),
+                ..Default::default()
+            };
+        }
+        let nw = n - hlen;
+        let outs: Vec<StepOutput> = match self.encoder.as_ref() {
+            None => (0..nw)
+                .into_par_iter()
+                .map_init(HeadScratch::default, |hs, i| {
+                    let t = hlen - 1 + i;
+                    self.finish(None, &x[t], &u[t], &w[t], hs)
+                })
+                .collect(),
+            Some(enc) => {
+                let gru = &enc.gru;
+                let pref = [x[0][9], x[0][10], x[0][11]];
+                let (p, q) = project_samples(self, gru, &x[..n], &u[..n], &w[..n], &pref);
+                let starts: Vec<usize> = (0..nw).step_by(BATCH).collect();
+                let chunks: Vec<Vec<StepOutput>> = starts
+                    .into_par_iter()
+                    .map(|w0| {
+                        let b = BATCH.min(nw - w0);
+                        self.batch_windows(gru, &p, &q, &pref, x, u, w, w0, b)
+                    })
+                    .collect();
+                chunks.into_iter().flatten().collect()
+            }
+        };
+        let mut o = FlightOneStep {
+            mean: outs.iter().map(|s| s.mean).collect(),
+            xdot: outs.iter().map(|s| s.xdot).collect(),
+            ..Default::default()
+        };
+        if self.has_logvar() {
+            o.logvar = Some(outs.iter().map(|s| s.logvar.expect("logvar head")).collect());
+        }
+        if self.has_gate() {
+            o.gate = Some(outs.iter().map(|s| s.gate.expect("gate head")).collect());
+        }
+        if self.has_physics() {
+            o.physics_mean = Some(outs.iter().map(|s| s.physics_mean.expect("physics")).collect());
+        }
+        o
+    }
+
+    /// Windows `w0 .. w0 + b` (window i starts at sample i) as one batch.
+    #[allow(clippy::too_many_arguments)]
+    fn batch_windows(
+        &self,
+        gru: &Gru,
+        p: &[f64],
+        q: &[f64],
+        pref: &[f64; 3],
+        x: &[[f64; 12]],
+        u: &[[f64; 4]],
+        w: &[[f64; 3]],
+        w0: usize,
+        b: usize,
+    ) -> Vec<StepOutput> {
+        let hlen = self.history;
+        let (nh, g3) = (gru.nh, 3 * gru.nh);
+        let mut c = vec![0.0; b * g3];
+        for bi in 0..b {
+            let t = w0 + bi + hlen - 1;
+            position_shift(self, gru, &x[t], pref, &mut c[bi * g3..(bi + 1) * g3]);
+        }
+        let mut hs = vec![0.0; b * nh];
+        let mut gh = vec![0.0; b * g3];
+        let mut gi = vec![0.0; g3];
+        for k in 0..hlen {
+            // gh = H · W_hh^T (b × g3); the bias is added per row below.
+            unsafe {
+                matrixmultiply::dgemm(
+                    b, nh, g3, 1.0,
+                    hs.as_ptr(), nh as isize, 1,
+                    gru.w_hh_t.as_ptr(), g3 as isize, 1,
+                    0.0, gh.as_mut_ptr(), g3 as isize, 1,
+                );
+            }
+            for bi in 0..b {
+                let i = w0 + bi + k;
+                let pi = &p[i * g3..(i + 1) * g3];
+                let ci = &c[bi * g3..(bi + 1) * g3];
+                if k == 0 {
+                    for g in 0..g3 {
+                        gi[g] = pi[g] - ci[g];
+                    }
+                } else {
+                    let qi = &q[i * g3..(i + 1) * g3];
+                    for g in 0..g3 {
+                        gi[g] = pi[g] - ci[g] + qi[g];
+                    }
+                }
+                let ghr = &mut gh[bi * g3..(bi + 1) * g3];
+                for (v, bb) in ghr.iter_mut().zip(&gru.b_hh) {
+                    *v += bb;
+                }
+                gru.cell(&gi, ghr, &mut hs[bi * nh..(bi + 1) * nh]);
+            }
+        }
+        let mut heads = HeadScratch::default();
+        (0..b)
+            .map(|bi| {
+                let t = w0 + bi + hlen - 1;
+                self.finish(Some(&hs[bi * nh..(bi + 1) * nh]), &x[t], &u[t], &w[t], &mut heads)
+            })
+            .collect()
+    }
+
+    /// Recursive rollout over one flight (docs/metrics.md "Recursive rollout"): warm start
+    /// from the first H recorded states, then K = N - H steps with the predicted means fed
+    /// back and the recorded controls and wind. `steps` caps K (None: the whole flight).
+    pub fn rollout(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]], steps: Option<usize>) -> RolloutOutput {
+        let n = x.len().min(u.len()).min(w.len());
+        let hlen = self.history;
+        if n <= hlen {
+            return RolloutOutput { mean: Vec::new(), physics_mean: self.has_physics().then(Vec::new) };
+        }
+        let kmax = steps.map_or(n - hlen, |s| s.min(n - hlen));
+        let mut buf: Vec<[f64; 12]> = Vec::with_capacity(hlen + kmax);
+        buf.extend_from_slice(&x[..hlen]);
+        let mut hs = HeadScratch::default();
+        match self.encoder.as_ref() {
+            None => {
+                for k in 0..kmax {
+                    let t = hlen - 1 + k;
+                    let o = self.finish(None, &buf[t], &u[t], &w[t], &mut hs);
+                    buf.push(o.mean);
+                }
+            }
+            Some(enc) => {
+                let gru = &enc.gru;
+                let (nh, g3) = (gru.nh, 3 * gru.nh);
+                let pref = [x[0][9], x[0][10], x[0][11]];
+                // Ring of the window's projections: slot i % H holds sample i.
+                let (mut p, mut q) = project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
+                let mut c = vec![0.0; g3];
+                let mut gi = vec![0.0; g3];
+                let mut gh = vec![0.0; g3];
+                let mut h = vec![0.0; nh];
+                let mut z = [0.0; FEAT];
+                let mut d = [0.0; FEAT];
+                for k in 0..kmax {
+                    let t = hlen - 1 + k;
+                    position_shift(self, gru, &buf[t], &pref, &mut c);
+                    h.fill(0.0);
+                    for kk in 0..hlen {
+                        let slot = (k + kk) % hlen;
+                        let pi = &p[slot * g3..(slot + 1) * g3];
+                        if kk == 0 {
+                            for g in 0..g3 {
+                                gi[g] = pi[g] - c[g];
+                            }
+                        } else {
+                            let qi = &q[slot * g3..(slot + 1) * g3];
+                            for g in 0..g3 {
+                                gi[g] = pi[g] - c[g] + qi[g];
+                            }
+                        }
+                        gru.hidden_proj(&h, &mut gh);
+                        gru.cell(&gi, &gh, &mut h);
+                    }
+                    let o = self.finish(Some(&h), &buf[t], &u[t], &w[t], &mut hs);
+                    buf.push(o.mean);
+                    // Project the new sample into the slot of the one leaving the window.
+                    let i = t + 1;
+                    if k + 1 < kmax {
+                        let slot = i % hlen;
+                        self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
+                        self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], &mut d);
+                        gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
+                        gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
+                    }
+                }
+            }
+        }
+        let mean = buf[hlen..].to_vec();
+        let physics_mean = self.physics.as_ref().map(|_| {
+            let mut xs = x[hlen - 1];
+            (0..kmax)
+                .map(|k| {
+                    let t = hlen - 1 + k;
+                    xs = self.physics_step(&xs, &u[t], &w[t]).expect("physics");
+                    xs
+                })
+                .collect()
+        });
+        RolloutOutput { mean, physics_mean }
+    }
+}

@@ -1,0 +1,175 @@
+//! `golden.safetensors`: PyTorch inputs and outputs for the parity check
+//! (docs/checkpoint-format.md, "golden.safetensors"), and the comparison itself.
+
+use std::path::Path;
+
+use safetensors::Dtype;
+
+use super::load::TensorFile;
+use super::{Model, ModelError};
+
+/// The contents of a golden file.
+#[derive(Debug, Clone)]
+pub struct Golden {
+    /// One-step windows `[N][H]`.
+    pub x: Vec<Vec<[f64; 12]>>,
+    /// Controls `[N][H]`.
+    pub u: Vec<Vec<[f64; 4]>>,
+    /// Wind `[N][H]`.
+    pub w: Vec<Vec<[f64; 3]>>,
+    /// PyTorch means `[N]`.
+    pub mean: Vec<[f64; 12]>,
+    /// PyTorch derivatives `[N]`.
+    pub xdot: Vec<[f64; 12]>,
+    /// PyTorch log-variances, when present.
+    pub logvar: Option<Vec<[f64; 12]>>,
+    /// PyTorch gates, when present.
+    pub gate: Option<Vec<[f64; 6]>>,
+    /// PyTorch physics-only steps, when present.
+    pub physics_mean: Option<Vec<[f64; 12]>>,
+    /// Rollout warm start `[H]`.
+    pub rollout_x: Vec<[f64; 12]>,
+    /// Rollout controls `[H + K]`.
+    pub rollout_u: Vec<[f64; 4]>,
+    /// Rollout wind `[H + K]`.
+    pub rollout_w: Vec<[f64; 3]>,
+    /// PyTorch rollout means `[K]`.
+    pub rollout_mean: Vec<[f64; 12]>,
+}
+
+fn rows<const D: usize>(v: &[f64]) -> Vec<[f64; D]> {
+    v.chunks_exact(D).map(|c| std::array::from_fn(|j| c[j])).collect()
+}
+
+impl Golden {
+    /// Reads a golden file (F64 tensors) for a model with window length `history`.
+    pub fn read(path: &Path, history: usize) -> Result<Golden, ModelError> {
+        let tf = TensorFile::read(path, &[Dtype::F64])?;
+        let (s, _) = tf.get_any("windows.x")?;
+        if s.len() != 3 || s[1] != history || s[2] != 12 {
+            return Err(ModelError::Shape { path: path.into(), tensor: "windows.x".into(), expected: vec![s.first().copied().unwrap_or(0), history, 12], found: s.to_vec() });
+        }
+        let n = s[0];
+        let win = |name: &str, d: usize| -> Result<Vec<f64>, ModelError> { Ok(tf.get(name, &[n, history, d])?.to_vec()) };
+        let split = |v: Vec<f64>, d: usize| -> Vec<Vec<f64>> { v.chunks_exact(history * d).map(|c| c.to_vec()).collect() };
+        let x = split(win("windows.x", 12)?, 12).iter().map(|c| rows::<12>(c)).collect();
+        let u = split(win("windows.u", 4)?, 4).iter().map(|c| rows::<4>(c)).collect();
+        let w = split(win("windows.w", 3)?, 3).iter().map(|c| rows::<3>(c)).collect();
+        let opt = |name: &str, d: usize| -> Result<Option<Vec<f64>>, ModelError> {
+            if tf.tensors.contains_key(name) {
+                Ok(Some(tf.get(name, &[n, d])?.to_vec()))
+            } else {
+                Ok(None)
+            }
+        };
+        let (sk, _) = tf.get_any("rollout.mean")?;
+        if sk.len() != 2 || sk[1] != 12 {
+            return Err(ModelError::Shape { path: path.into(), tensor: "rollout.mean".into(), expected: vec![sk.first().copied().unwrap_or(0), 12], found: sk.to_vec() });
+        }
+        let k = sk[0];
+        Ok(Golden {
+            x,
+            u,
+            w,
+            mean: rows(tf.get("windows.mean", &[n, 12])?),
+            xdot: rows(tf.get("windows.xdot", &[n, 12])?),
+            logvar: opt("windows.logvar", 12)?.map(|v| rows(&v)),
+            gate: opt("windows.gate", 6)?.map(|v| rows(&v)),
+            physics_mean: opt("windows.physics_mean", 12)?.map(|v| rows(&v)),
+            rollout_x: rows(tf.get("rollout.x", &[history, 12])?),
+            rollout_u: rows(tf.get("rollout.u", &[history + k, 4])?),
+            rollout_w: rows(tf.get("rollout.w", &[history + k, 3])?),
+            rollout_mean: rows(tf.get("rollout.mean", &[k, 12])?),
+        })
+    }
+}
+
+/// The worst disagreement found for one output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Worst {
+    /// Output name (`mean`, `xdot`, `logvar`, `gate`, `physics_mean`, `rollout`).
+    pub output: String,
+    /// Window (or rollout step) index.
+    pub index: usize,
+    /// State index.
+    pub component: usize,
+    /// Rust value.
+    pub rust: f64,
+    /// PyTorch value.
+    pub torch: f64,
+    /// `|a - b| / max(|b|, floor)`.
+    pub error: f64,
+}
+
+/// Relative error with an absolute floor: `|a - b| / max(|b|, floor)`.
+pub fn rel_err(a: f64, b: f64, floor: f64) -> f64 {
+    (a - b).abs() / b.abs().max(floor)
+}
+
+/// Compares the model with the golden outputs; returns the worst case per output. Angles
+/// (states 6..9 of `mean` and `rollout`) are compared as wrapped differences.
+pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
+    let outs: Vec<_> = g.x.iter().zip(&g.u).zip(&g.w).map(|((x, u), w)| model.predict_one(x, u, w)).collect();
+    let mut worst: Vec<Worst> = Vec::new();
+    let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
+        let e = if angle { ustar_episode::frames::wrap_angle(a - b).abs() / b.abs().max(floor) } else { rel_err(a, b, floor) };
+        let e = if e.is_nan() { f64::INFINITY } else { e };
+        match worst.iter_mut().find(|w| w.output == name) {
+            Some(w) if w.error >= e => {}
+            Some(w) => *w = Worst { output: name.into(), index: idx, component: comp, rust: a, torch: b, error: e },
+            None => worst.push(Worst { output: name.into(), index: idx, component: comp, rust: a, torch: b, error: e }),
+        }
+    };
+    for (i, o) in outs.iter().enumerate() {
+        for j in 0..12 {
+            track("mean", i, j, o.mean[j], g.mean[i][j], (6..9).contains(&j));
+            track("xdot", i, j, o.xdot[j], g.xdot[i][j], false);
+        }
+        if let (Some(gl), Some(l)) = (&g.logvar, o.logvar) {
+            for j in 0..12 {
+                track("logvar", i, j, l[j], gl[i][j], false);
+            }
+        }
+        if let (Some(gg), Some(a)) = (&g.gate, o.gate) {
+            for j in 0..6 {
+                track("gate", i, j, a[j], gg[i][j], false);
+            }
+        }
+        if let (Some(gp), Some(p)) = (&g.physics_mean, o.physics_mean) {
+            for j in 0..12 {
+                track("physics_mean", i, j, p[j], gp[i][j], (6..9).contains(&j));
+            }
+        }
+    }
+    // Missing/extra outputs are disagreements too.
+    let missing = |name: &str, model_has: bool, golden_has: bool, worst: &mut Vec<Worst>| {
+        if model_has != golden_has {
+            worst.push(Worst { output: format!("{name} (present in only one side)"), index: 0, component: 0, rust: f64::NAN, torch: f64::NAN, error: f64::INFINITY });
+        }
+    };
+    missing("logvar", model.has_logvar(), g.logvar.is_some(), &mut worst);
+    missing("gate", model.has_gate(), g.gate.is_some(), &mut worst);
+    missing("physics_mean", model.has_physics(), g.physics_mean.is_some(), &mut worst);
+
+    let h = model.history();
+    let k = g.rollout_mean.len();
+    let mut x = g.rollout_x.clone();
+    x.extend(std::iter::repeat([0.0; 12]).take(k));
+    let r = model.rollout(&x, &g.rollout_u, &g.rollout_w, Some(k));
+    let mut rw: Option<Worst> = None;
+    for (i, (a, b)) in r.mean.iter().zip(&g.rollout_mean).enumerate() {
+        for j in 0..12 {
+            let e = if (6..9).contains(&j) { ustar_episode::frames::wrap_angle(a[j] - b[j]).abs() / b[j].abs().max(floor) } else { rel_err(a[j], b[j], floor) };
+            let e = if e.is_nan() { f64::INFINITY } else { e };
+            if rw.as_ref().map_or(true, |w| e > w.error) {
+                rw = Some(Worst { output: "rollout".into(), index: i, component: j, rust: a[j], torch: b[j], error: e });
+            }
+        }
+    }
+    if r.mean.len() != k {
+        rw = Some(Worst { output: "rollout (length)".into(), index: r.mean.len(), component: 0, rust: f64::NAN, torch: f64::NAN, error: f64::INFINITY });
+    }
+    let _ = h;
+    worst.extend(rw);
+    worst
+}

@@ -1,0 +1,147 @@
+//! Turning command-line inputs (episode CSVs, folders of them, PX4 `.ulg` logs) into
+//! flights, keeping every read warning (gaps, dropped rows, short segments) so the
+//! reports can say what was left out.
+
+use std::path::{Path, PathBuf};
+
+use ustar_episode::{read_episodes, Episode, ReadOptions};
+
+/// A flight to replay.
+#[derive(Debug, Clone)]
+pub struct InputFlight {
+    /// The file it came from.
+    pub source: PathBuf,
+    /// The episode (one gap-free segment).
+    pub episode: Episode,
+}
+
+/// A non-fatal finding about the inputs, for the reports.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct InputWarning {
+    /// File concerned.
+    pub source: PathBuf,
+    /// What happened (gap split, rows dropped, segment skipped, ...).
+    pub message: String,
+}
+
+/// All flights found, with the warnings.
+#[derive(Debug, Clone, Default)]
+pub struct Inputs {
+    /// Usable flights, in input order (folders: sorted by file name).
+    pub flights: Vec<InputFlight>,
+    /// Warnings from reading.
+    pub warnings: Vec<InputWarning>,
+}
+
+/// Why the inputs could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    /// The path does not exist or cannot be read.
+    #[error("{path}: {message}")]
+    Unreadable { path: PathBuf, message: String },
+    /// A folder holds no `*.csv` or `*.ulg`.
+    #[error("{path}: folder holds no episode CSV (*.csv) or PX4 log (*.ulg)")]
+    EmptyFolder { path: PathBuf },
+    /// An episode CSV is invalid (missing columns, unparsable numbers, ...).
+    #[error(transparent)]
+    Episode(#[from] ustar_episode::EpisodeError),
+    /// The ULog importer failed.
+    #[error("{path}: ULog import failed: {message}")]
+    Ulog { path: PathBuf, message: String },
+    /// The file is neither `.csv` nor `.ulg`.
+    #[error("{path}: unknown input type (expected an episode .csv, a folder of them, or a PX4 .ulg)")]
+    UnknownType { path: PathBuf },
+    /// Nothing usable remained.
+    #[error("no flight with at least {needed} consecutive valid samples (H + 1) in the inputs{detail}")]
+    NoFlights { needed: usize, detail: String },
+}
+
+fn kind(p: &Path) -> Option<&'static str> {
+    match p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()) {
+        Some(e) if e == "csv" => Some("csv"),
+        Some(e) if e == "ulg" => Some("ulg"),
+        _ => None,
+    }
+}
+
+/// Expands folders (non-recursively, sorted) and checks every path exists.
+pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
+    let mut out = Vec::new();
+    for p in paths {
+        let md = std::fs::metadata(p).map_err(|e| InputError::Unreadable { path: p.clone(), message: e.to_string() })?;
+        if md.is_dir() {
+            let rd = std::fs::read_dir(p).map_err(|e| InputError::Unreadable { path: p.clone(), message: e.to_string() })?;
+            let mut files: Vec<PathBuf> =
+                rd.flatten().map(|e| e.path()).filter(|f| f.is_file() && kind(f).is_some()).collect();
+            files.sort();
+            if files.is_empty() {
+                return Err(InputError::EmptyFolder { path: p.clone() });
+            }
+            out.extend(files);
+        } else if kind(p).is_some() {
+            out.push(p.clone());
+        } else {
+            return Err(InputError::UnknownType { path: p.clone() });
+        }
+    }
+    Ok(out)
+}
+
+/// Reads every input. Segments shorter than `min_samples` (H + 1) are skipped with a
+/// warning; an invalid file is an error naming it.
+pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, InputError> {
+    let files = expand(paths)?;
+    let mut inputs = Inputs::default();
+    for f in &files {
+        match kind(f) {
+            Some("csv") => {
+                let rep = match read_episodes(f, &ReadOptions { min_samples }) {
+                    Ok(r) => r,
+                    // A file whose every segment is too short is a skip, not a failure
+                    // of the whole run.
+                    Err(ustar_episode::EpisodeError::Empty { path, reason }) => {
+                        inputs.warnings.push(InputWarning { source: path, message: format!("no usable flight: {reason}") });
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                for w in &rep.warnings {
+                    inputs.warnings.push(InputWarning { source: f.clone(), message: w.to_string() });
+                }
+                for e in rep.episodes {
+                    inputs.flights.push(InputFlight { source: f.clone(), episode: e });
+                }
+            }
+            Some("ulg") => read_ulog(f, min_samples, &mut inputs)?,
+            _ => return Err(InputError::UnknownType { path: f.clone() }),
+        }
+    }
+    if inputs.flights.is_empty() {
+        let detail = if inputs.warnings.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", inputs.warnings.iter().map(|w| format!("{}: {}", w.source.display(), w.message)).collect::<Vec<_>>().join("; "))
+        };
+        return Err(InputError::NoFlights { needed: min_samples, detail });
+    }
+    Ok(inputs)
+}
+
+fn read_ulog(path: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), InputError> {
+    let imported = ulog_import::import_path(path, &ulog_import::ImportOptions::default())
+        .map_err(|e| InputError::Ulog { path: path.to_path_buf(), message: e.to_string() })?;
+    for w in imported.summary.warnings.iter() {
+        inputs.warnings.push(InputWarning { source: path.to_path_buf(), message: w.to_string() });
+    }
+    for e in imported.episodes {
+        if e.len() < min_samples {
+            inputs.warnings.push(InputWarning {
+                source: path.to_path_buf(),
+                message: format!("segment {} has only {} samples (< {min_samples}); skipped", e.name, e.len()),
+            });
+        } else {
+            inputs.flights.push(InputFlight { source: path.to_path_buf(), episode: e });
+        }
+    }
+    Ok(())
+}

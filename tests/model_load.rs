@@ -1,0 +1,265 @@
+//! Loading errors: every corrupt-checkpoint case of docs/checkpoint-format.md gets a
+//! typed error that names the file and the tensor or field.
+
+use std::path::{Path, PathBuf};
+
+use ustar::model::fixture::{write_fixture, FixtureSpec};
+use ustar::model::{Model, ModelError};
+
+fn fixture(spec: &FixtureSpec) -> (tempfile::TempDir, PathBuf) {
+    let td = tempfile::tempdir().unwrap();
+    let dir = td.path().join("m");
+    write_fixture(&dir, spec).unwrap();
+    (td, dir)
+}
+
+fn card(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("model.json")).unwrap()).unwrap()
+}
+
+fn write_card(dir: &Path, v: &serde_json::Value) {
+    std::fs::write(dir.join("model.json"), serde_json::to_string(v).unwrap()).unwrap();
+}
+
+/// Rewrites model.safetensors through `edit(name, shape, f32 values)`; None drops it.
+fn edit_tensors(dir: &Path, edit: impl Fn(&str, Vec<usize>, Vec<f32>) -> Option<(Vec<usize>, Vec<f32>)>, extra: Option<(&str, Vec<usize>, Vec<f32>)>) {
+    let bytes = std::fs::read(dir.join("model.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut out: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, view) in st.tensors() {
+        let vals: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        if let Some((shape, vals)) = edit(&name, view.shape().to_vec(), vals) {
+            out.push((name, shape, vals.iter().flat_map(|v| v.to_le_bytes()).collect()));
+        }
+    }
+    if let Some((n, s, v)) = extra {
+        out.push((n.to_string(), s, v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView)> = out
+        .iter()
+        .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap()))
+        .collect();
+    let data = safetensors::tensor::serialize(views, &None).unwrap();
+    std::fs::write(dir.join("model.safetensors"), data).unwrap();
+}
+
+fn err(dir: &Path) -> ModelError {
+    match Model::load(dir) {
+        Ok(_) => panic!("expected a loading error for {}", dir.display()),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn fixture_loads_for_every_variant() {
+    for v in ["e1", "e2", "e3", "e4", "e5"] {
+        for integ in ["euler", "rk4"] {
+            let (_td, dir) = fixture(&FixtureSpec { variant: v.into(), integrator: integ.into(), ..Default::default() });
+            let m = Model::load(&dir).unwrap_or_else(|e| panic!("{v}/{integ}: {e}"));
+            assert_eq!(m.card().variant.as_str(), v);
+            assert_eq!(m.history(), 50);
+            assert_eq!(m.has_physics(), v != "e2");
+            assert_eq!(m.has_logvar(), v != "e1");
+            assert_eq!(m.card_sha256().len(), 64);
+        }
+    }
+}
+
+#[test]
+fn missing_tensor_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    edit_tensors(&dir, |n, s, v| if n == "gate_head.2.bias" { None } else { Some((s, v)) }, None);
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::MissingTensor { tensor, .. } if tensor == "gate_head.2.bias"), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("model.safetensors") && msg.contains("gate_head.2.bias"), "{msg}");
+}
+
+#[test]
+fn wrong_shape_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    edit_tensors(&dir, |n, s, v| if n == "encoder.weight_hh_l0" { Some((vec![v.len() / 8, 8], v)) } else { Some((s, v)) }, None);
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "encoder.weight_hh_l0" && expected == &vec![48, 16]), "{e}");
+    assert!(e.to_string().contains("model.safetensors"));
+}
+
+#[test]
+fn non_finite_weight_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    edit_tensors(
+        &dir,
+        |n, s, mut v| {
+            if n == "residual_head.0.weight" {
+                v[7] = f32::NAN;
+            }
+            Some((s, v))
+        },
+        None,
+    );
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::NonFinite { tensor, index: 7, .. } if tensor == "residual_head.0.weight"), "{e}");
+}
+
+#[test]
+fn infinite_weight_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    edit_tensors(
+        &dir,
+        |n, s, mut v| {
+            if n == "tau_logit" {
+                v[0] = f32::INFINITY;
+            }
+            Some((s, v))
+        },
+        None,
+    );
+    assert!(matches!(err(&dir), ModelError::NonFinite { tensor, .. } if tensor == "tau_logit"));
+}
+
+#[test]
+fn unknown_format_version_is_reported() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["format_version"] = serde_json::json!(2);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::UnknownVersion { found: 2, supported: 1, .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("model.json") && msg.contains("format_version"), "{msg}");
+}
+
+#[test]
+fn wrong_format_name_is_reported() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["format"] = serde_json::json!("something-else");
+    write_card(&dir, &c);
+    assert!(matches!(err(&dir), ModelError::Card { field, .. } if field == "format"));
+}
+
+#[test]
+fn truncated_safetensors_is_reported() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let p = dir.join("model.safetensors");
+    let bytes = std::fs::read(&p).unwrap();
+    for cut in [bytes.len() - 10, 200, 9, 3, 0] {
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let e = err(&dir);
+        assert!(matches!(&e, ModelError::Container { .. }), "cut {cut}: {e}");
+        assert!(e.to_string().contains("model.safetensors"));
+    }
+}
+
+#[test]
+fn corrupt_safetensors_header_is_reported() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let p = dir.join("model.safetensors");
+    let mut bytes = std::fs::read(&p).unwrap();
+    for b in &mut bytes[8..40] {
+        *b = b'#';
+    }
+    std::fs::write(&p, &bytes).unwrap();
+    assert!(matches!(err(&dir), ModelError::Container { .. }));
+}
+
+#[test]
+fn scaler_mismatch_between_card_and_tensor_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["scalers"]["x"]["scale"][4] = serde_json::json!(123.0);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::Mismatch { field, tensor, .. } if field == "scalers.x.scale[4]" && tensor == "scaler.x_scale"), "{e}");
+}
+
+#[test]
+fn tau_mismatch_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["tau"] = serde_json::json!(0.9);
+    write_card(&dir, &c);
+    assert!(matches!(err(&dir), ModelError::Mismatch { field, tensor, .. } if field == "tau" && tensor == "tau_logit"));
+}
+
+#[test]
+fn physics_scale_mismatch_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["physics"]["scales"][3] = serde_json::json!(2.0);
+    write_card(&dir, &c);
+    assert!(matches!(err(&dir), ModelError::Mismatch { field, .. } if field == "physics.scales[3]"));
+}
+
+#[test]
+fn tensor_not_used_by_components_is_an_error() {
+    let (_td, dir) = fixture(&FixtureSpec { variant: "e3".into(), ..Default::default() });
+    edit_tensors(&dir, |_, s, v| Some((s, v)), Some(("gate_head.2.bias", vec![6], vec![0.0; 6])));
+    assert!(matches!(err(&dir), ModelError::UnexpectedTensor { tensor, .. } if tensor == "gate_head.2.bias"));
+}
+
+#[test]
+fn variant_against_components_is_checked() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["architecture"]["components"]["gate"] = serde_json::json!(false);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::Card { field, .. } if field == "architecture.components"), "{e}");
+}
+
+#[test]
+fn missing_nominal_parameter_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["physics"]["nominal"].as_object_mut().unwrap().remove("Cmq");
+    write_card(&dir, &c);
+    assert!(matches!(err(&dir), ModelError::Card { field, .. } if field == "physics.nominal.Cmq"));
+}
+
+#[test]
+fn missing_card_field_is_reported_with_file() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["architecture"].as_object_mut().unwrap().remove("history");
+    write_card(&dir, &c);
+    let e = err(&dir);
+    let msg = e.to_string();
+    assert!(matches!(&e, ModelError::Json { .. }) && msg.contains("history") && msg.contains("model.json"), "{msg}");
+}
+
+#[test]
+fn card_that_is_not_json_is_reported() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    std::fs::write(dir.join("model.json"), "{ not json").unwrap();
+    assert!(matches!(err(&dir), ModelError::Json { .. }));
+}
+
+#[test]
+fn missing_files_and_folders_are_reported() {
+    let td = tempfile::tempdir().unwrap();
+    assert!(matches!(err(&td.path().join("nope")), ModelError::NotADir { .. }));
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    std::fs::remove_file(dir.join("model.safetensors")).unwrap();
+    let e = err(&dir);
+    assert!(matches!(&e, ModelError::Io { path, .. } if path.ends_with("model.safetensors")), "{e}");
+}
+
+#[test]
+fn wrong_dtype_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let bytes = std::fs::read(dir.join("model.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, safetensors::Dtype, Vec<u8>)> = Vec::new();
+    for (n, v) in st.tensors() {
+        if n == "logvar_offset" {
+            owned.push((n, v.shape().to_vec(), safetensors::Dtype::I32, v.data().to_vec()));
+        } else {
+            owned.push((n, v.shape().to_vec(), v.dtype(), v.data().to_vec()));
+        }
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView)> =
+        owned.iter().map(|(n, s, d, b)| (n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    std::fs::write(dir.join("model.safetensors"), safetensors::tensor::serialize(views, &None).unwrap()).unwrap();
+    assert!(matches!(err(&dir), ModelError::Dtype { tensor, .. } if tensor == "logvar_offset"));
+}

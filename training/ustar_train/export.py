@@ -1,0 +1,274 @@
+"""Checkpoint export and load (docs/checkpoint-format.md): `models/<name>/` with
+model.safetensors (state_dict, F32), model.json (the card) and golden.safetensors (float64
+inputs and PyTorch outputs for the Rust parity test).
+
+Everything is written into a temporary sibling folder and renamed into place, so a reader
+never sees a half-written checkpoint. `ustar-train export` re-exports an existing
+checkpoint folder (e.g. to regenerate its golden file from other data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import hashlib
+import json
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from .episodes import Episode, read_dir
+from .model import SCALE_NAMES, ModelConfig, UStarModel
+
+FORMAT = "ustar-checkpoint"
+FORMAT_VERSION = 1
+GOLDEN_WINDOWS = 64
+GOLDEN_ROLLOUT = 60
+
+
+class CheckpointError(ValueError):
+    """A checkpoint folder is missing a file, tensor or field, or holds a wrong value."""
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def code_commit() -> str | None:
+    """`git rev-parse HEAD` of the repository holding this file, or None."""
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode == 0:
+            return r.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
+
+
+def data_manifest(data_dir: str | os.PathLike, split: str = "id_train") -> dict:
+    """Hashes of the training data: the split's .json manifest when present, and its .csv."""
+    data_dir = Path(data_dir)
+    out: dict = {}
+    man = data_dir / f"{split}.json"
+    csv = data_dir / f"{split}.csv"
+    if man.exists():
+        out["data_manifest_sha256"] = sha256_file(man)
+        out["data_manifest_file"] = man.name
+    if csv.exists():
+        out["data_csv_sha256"] = sha256_file(csv)
+        out.setdefault("data_manifest_sha256", out["data_csv_sha256"])
+        out.setdefault("data_manifest_file", csv.name)
+    return out
+
+
+def _finite(obj, where: str) -> None:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise CheckpointError(f"model.json: non-finite value at {where}")
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _finite(v, f"{where}.{k}")
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _finite(v, f"{where}[{i}]")
+
+
+def _scalers_card(model: UStarModel) -> dict:
+    sd = model.scaler.state_dict()
+    return {n: {"mean": [float(v) for v in sd[f"{n}_mean"].double()],
+                "scale": [float(v) for v in sd[f"{n}_scale"].double()]} for n in ("x", "u", "w", "xdot")}
+
+
+def build_card(model: UStarModel, name: str, training: dict, metrics: dict,
+               physics_source: str = "") -> dict:
+    """The model.json dict for `model` (values read back from the F32 tensors)."""
+    cfg = model.cfg
+    card: dict = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "variant": cfg.variant,
+        "architecture": cfg.architecture(),
+        "scalers": _scalers_card(model),
+    }
+    if model.comp["tau"]:
+        card["tau"] = float(torch.sigmoid(model.tau_logit.detach().float().double()))
+    if model.comp["physics"]:
+        ls = model.physics.log_scales.detach().float().double()
+        card["physics"] = {"nominal": dict(model.physics.P), "scale_names": list(SCALE_NAMES),
+                           "log_scales": [float(v) for v in ls],
+                           "scales": [float(v) for v in torch.exp(ls)],
+                           "source": physics_source}
+    card["training"] = training
+    card["metrics"] = metrics
+    _finite(card, "card")
+    return card
+
+
+def _windows_from(episodes: list[Episode], H: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n one-step windows spread evenly over the episodes (deterministic)."""
+    cands = [(i, t) for i, ep in enumerate(episodes) for t in range(H - 1, len(ep) - 1)]
+    if len(cands) < n:
+        raise CheckpointError(f"golden: only {len(cands)} windows available, need {n}")
+    pick = np.linspace(0, len(cands) - 1, n).round().astype(int)
+    xs, us, ws = [], [], []
+    for j in pick:
+        i, t = cands[j]
+        ep = episodes[i]
+        xs.append(ep.x[t - H + 1:t + 1])
+        us.append(ep.u[t - H + 1:t + 1])
+        ws.append(ep.w[t - H + 1:t + 1])
+    return np.stack(xs), np.stack(us), np.stack(ws)
+
+
+def golden_tensors(model: UStarModel, episodes: list[Episode], n_windows: int = GOLDEN_WINDOWS,
+                   k_rollout: int = GOLDEN_ROLLOUT) -> dict[str, torch.Tensor]:
+    """Inputs and float64 PyTorch outputs for the parity test (checkpoint-format.md)."""
+    H = model.cfg.history
+    m = copy.deepcopy(model).double().eval().cpu()
+    xw, uw, ww = _windows_from(episodes, H, n_windows)
+    t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    g: dict[str, torch.Tensor] = {"windows.x": t(xw), "windows.u": t(uw), "windows.w": t(ww)}
+    with torch.no_grad():
+        out = m(g["windows.x"], g["windows.u"], g["windows.w"])
+        g["windows.mean"], g["windows.xdot"] = out["mean"], out["xdot"]
+        if "logvar" in out:
+            g["windows.logvar"] = out["logvar"]
+        if "gate" in out:
+            g["windows.gate"] = out["gate"]
+        if m.comp["physics"]:
+            g["windows.physics_mean"] = m.physics_step(g["windows.x"][:, -1], g["windows.u"][:, -1], g["windows.w"][:, -1])
+        ep = next((e for e in episodes if len(e) >= H + k_rollout), None)
+        if ep is None:
+            raise CheckpointError(f"golden: no episode with {H + k_rollout} samples for the rollout")
+        rx, ru, rw = t(ep.x[:H]), t(ep.u[:H + k_rollout]), t(ep.w[:H + k_rollout])
+        pred, _ = m.rollout(rx[None], ru[None], rw[None], k_rollout)
+        g["rollout.x"], g["rollout.u"], g["rollout.w"], g["rollout.mean"] = rx, ru, rw, pred[0]
+    return {k: v.contiguous() for k, v in g.items()}
+
+
+def state_dict_f32(model: UStarModel) -> dict[str, torch.Tensor]:
+    return {k: v.detach().to(torch.float32).cpu().contiguous() for k, v in model.state_dict().items()}
+
+
+def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
+                     golden_episodes: list[Episode]) -> Path:
+    """Write model.safetensors, model.json, golden.safetensors into `out_dir` atomically.
+
+    The model is first rounded to F32 (what the file holds), so the golden outputs are
+    exactly those of the stored weights.
+    """
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    sd = state_dict_f32(model)
+    m32 = copy.deepcopy(model).float()
+    m32.load_state_dict(sd)
+    golden = golden_tensors(m32, golden_episodes)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp", dir=out_dir.parent))
+    try:
+        save_file(sd, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
+        save_file(golden, str(tmp / "golden.safetensors"), metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
+        with open(tmp / "model.json", "w", encoding="utf-8") as f:
+            json.dump(card, f, indent=2)
+            f.write("\n")
+        for p in tmp.iterdir():
+            os.chmod(p, 0o644)
+        keep = [p for p in (out_dir.glob("*.md") if out_dir.exists() else []) if p.is_file()]
+        for p in keep:  # a hand-written MODEL_CARD.md survives a re-export
+            shutil.copy2(p, tmp / p.name)
+        os.chmod(tmp, 0o755)
+        old = None
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old{os.getpid()}")
+            os.replace(out_dir, old)
+        os.replace(tmp, out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
+    """Load a checkpoint folder; checks format, variant/components, tensors, scalers and tau."""
+    path = Path(path)
+    card_path, st_path = path / "model.json", path / "model.safetensors"
+    for p in (card_path, st_path):
+        if not p.exists():
+            raise CheckpointError(f"{p}: missing")
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{card_path}: not valid JSON ({e})") from None
+    if card.get("format") != FORMAT or card.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{card_path}: format {card.get('format')!r} version {card.get('format_version')!r}, expected {FORMAT!r} {FORMAT_VERSION}")
+    arch = card.get("architecture", {})
+    try:
+        cfg = ModelConfig(variant=card["variant"], history=int(arch["history"]), dt=float(arch["dt"]),
+                          hidden_size=int(arch["hidden_size"]), head_hidden=int(arch["head_hidden"]),
+                          gate_floor=float(arch["gate_floor"]), logvar_clip=tuple(arch["logvar_clip"]),
+                          integrator=arch["integrator"], tau_init=float(arch["tau_init"]),
+                          nominal=dict(card.get("physics", {}).get("nominal", {})))
+    except KeyError as e:
+        raise CheckpointError(f"{card_path}: missing field {e}") from None
+    if arch.get("components") != cfg.components():
+        raise CheckpointError(f"{card_path}: components {arch.get('components')} do not match variant {cfg.variant}")
+    model = UStarModel(cfg)
+    sd = load_file(str(st_path))
+    want = model.state_dict()
+    missing = sorted(set(want) - set(sd))
+    extra = sorted(set(sd) - set(want))
+    if missing or extra:
+        raise CheckpointError(f"{st_path}: missing tensors {missing}, unexpected tensors {extra}")
+    for k, v in sd.items():
+        if tuple(v.shape) != tuple(want[k].shape):
+            raise CheckpointError(f"{st_path}: tensor {k} has shape {list(v.shape)}, expected {list(want[k].shape)}")
+        if not torch.isfinite(v).all():
+            raise CheckpointError(f"{st_path}: tensor {k} holds non-finite values")
+    model.load_state_dict(sd)
+    for n in ("x", "u", "w", "xdot"):
+        for part in ("mean", "scale"):
+            a = np.asarray(card["scalers"][n][part])
+            b = sd[f"scaler.{n}_{part}"].double().numpy()
+            if a.shape != b.shape or np.any(np.abs(a - b) > 1e-6 * np.maximum(np.abs(b), 1e-30)):
+                raise CheckpointError(f"{card_path}: scalers.{n}.{part} differs from tensor scaler.{n}_{part}")
+    if cfg.components()["tau"] and abs(card["tau"] - float(torch.sigmoid(sd["tau_logit"].double()))) > 1e-9:
+        raise CheckpointError(f"{card_path}: tau differs from sigmoid(tau_logit)")
+    return model, card
+
+
+def golden_split(groups: dict[str, list[Episode]]) -> list[Episode]:
+    """Episodes for the golden file: id_test when present, else the first split there is."""
+    for s in ("id_test", "id_val", "id_train"):
+        if groups.get(s):
+            return groups[s]
+    return next(iter(groups.values()))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="existing checkpoint folder (model.json + model.safetensors)")
+    p.add_argument("--data", required=True, help="episode folder; the golden windows come from id_test (else id_val, id_train, any)")
+    p.add_argument("--out", required=True, help="parent folder of the exported checkpoint, e.g. models/")
+    p.add_argument("--name", default=None, help="checkpoint name (default: the card's name)")
+
+
+def run(args: argparse.Namespace) -> int:
+    model, card = load_checkpoint(args.model)
+    name = args.name or card["name"]
+    card["name"] = name
+    eps = golden_split(read_dir(args.data))
+    out = write_checkpoint(model, Path(args.out) / name, card, eps)
+    print(f"exported {out}")
+    return 0

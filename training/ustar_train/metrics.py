@@ -1,0 +1,241 @@
+"""The paper's metrics (§4, Tables 5, 7, 8, 9), exactly as written in docs/metrics.md.
+
+Everything here is float64 NumPy on predictions already computed by `evaluate.py`; the Rust
+replay implements the same page and must agree to 1e-6 relative. Pooled values are built
+from summed squared errors and counts, never from means of per-flight RMSEs.
+"""
+
+from __future__ import annotations
+
+import math
+from statistics import NormalDist
+
+import numpy as np
+
+from .episodes import GROUPS
+
+HORIZONS_S = (0.2, 1.0, 3.0, 5.0, 10.0, 20.0)
+CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+ANGLE_IDX = (6, 7, 8)
+
+
+def z_value(p: float) -> float:
+    """z_p = Phi^-1((1 + p) / 2)."""
+    return NormalDist().inv_cdf((1.0 + p) / 2.0)
+
+
+def state_error(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """pred - ref with the angle columns 6-8 wrapped (atan2(sin, cos))."""
+    e = np.asarray(pred, dtype=np.float64) - np.asarray(ref, dtype=np.float64)
+    e[..., 6:9] = np.arctan2(np.sin(e[..., 6:9]), np.cos(e[..., 6:9]))
+    return e
+
+
+class SSE:
+    """Summed squared errors and counts per state, for pooled and grouped RMSE."""
+
+    def __init__(self) -> None:
+        self.sse = np.zeros(12)
+        self.n = np.zeros(12)
+
+    def add(self, err: np.ndarray) -> "SSE":
+        err = np.asarray(err, dtype=np.float64).reshape(-1, 12)
+        self.sse += (err * err).sum(0)
+        self.n += err.shape[0]
+        return self
+
+    def merge(self, other: "SSE") -> "SSE":
+        self.sse += other.sse
+        self.n += other.n
+        return self
+
+    def per_state(self) -> list[float | None]:
+        return [float(math.sqrt(s / n)) if n > 0 else None for s, n in zip(self.sse, self.n)]
+
+    def groups(self) -> dict[str, float | None]:
+        out = {}
+        for g, idx in GROUPS.items():
+            n = self.n[idx].sum()
+            out[g] = float(math.sqrt(self.sse[idx].sum() / n)) if n > 0 else None
+        return out
+
+    def report(self) -> dict:
+        return {"per_state": self.per_state(), "groups": self.groups()}
+
+
+class Uncertainty:
+    """Accumulates (e, s) pairs for PICP, MPIW, NLL and the calibration curve."""
+
+    def __init__(self) -> None:
+        self.levels = sorted(set(CALIBRATION_LEVELS) | {0.9, 0.95})
+        self.inside = {p: np.zeros(12) for p in self.levels}
+        self.width = {p: np.zeros(12) for p in self.levels}
+        self.nll = np.zeros(12)
+        self.n = np.zeros(12)
+
+    def add(self, err: np.ndarray, logvar: np.ndarray) -> "Uncertainty":
+        e = np.abs(np.asarray(err, dtype=np.float64).reshape(-1, 12))
+        s = np.asarray(logvar, dtype=np.float64).reshape(-1, 12)
+        sigma = np.exp(s / 2.0)
+        for p in self.levels:
+            z = z_value(p)
+            self.inside[p] += (e <= z * sigma).sum(0)
+            self.width[p] += (2.0 * z * sigma).sum(0)
+        self.nll += (0.5 * (e * e / (sigma * sigma) + s)).sum(0)
+        self.n += e.shape[0]
+        return self
+
+    def merge(self, other: "Uncertainty") -> "Uncertainty":
+        for p in self.levels:
+            self.inside[p] += other.inside[p]
+            self.width[p] += other.width[p]
+        self.nll += other.nll
+        self.n += other.n
+        return self
+
+    def _picp(self, p: float, idx) -> float:
+        return float(self.inside[p][idx].sum() / self.n[idx].sum())
+
+    def _mpiw(self, p: float, idx) -> float:
+        return float(self.width[p][idx].sum() / self.n[idx].sum())
+
+    def report(self) -> dict | None:
+        if self.n.sum() == 0:
+            return None
+        al = list(range(12))
+        return {
+            "picp90": self._picp(0.9, al), "mpiw90": self._mpiw(0.9, al),
+            "picp95": self._picp(0.95, al), "mpiw95": self._mpiw(0.95, al),
+            "nll": float(self.nll.sum() / self.n.sum()),
+            "calibration_error95": abs(self._picp(0.95, al) - 0.95),
+            "calibration_curve": [{"p": p, "picp": self._picp(p, al)} for p in CALIBRATION_LEVELS],
+            "groups": {g: {"picp90": self._picp(0.9, idx), "picp95": self._picp(0.95, idx),
+                           "mpiw95": self._mpiw(0.95, idx)} for g, idx in GROUPS.items()},
+        }
+
+
+class Rollout:
+    """Recursive-rollout errors of one or more flights: horizons, whole flight, position."""
+
+    def __init__(self, dt: float, x_scale: np.ndarray) -> None:
+        self.dt = dt
+        self.x_scale = np.asarray(x_scale, dtype=np.float64)
+        self.whole = SSE()
+        self.h_sse: dict[float, float] = {h: 0.0 for h in HORIZONS_S}
+        self.h_n: dict[float, float] = {h: 0.0 for h in HORIZONS_S}
+        self.curve_sse: dict[int, float] = {}
+        self.curve_n: dict[int, float] = {}
+
+    def add(self, err: np.ndarray) -> "Rollout":
+        """err [K, 12] of one flight (rollout steps k = 0..K-1)."""
+        err = np.asarray(err, dtype=np.float64)
+        K = err.shape[0]
+        self.whole.add(err)
+        sq = err * err
+        cum = np.cumsum(sq.sum(1))
+        for h in HORIZONS_S:
+            nh = int(round(h / self.dt))
+            if K >= nh:
+                self.h_sse[h] += cum[nh - 1]
+                self.h_n[h] += nh * 12
+        en = err / self.x_scale
+        cumn = np.cumsum((en * en).sum(1))
+        step = int(round(0.2 / self.dt))
+        for nh in range(step, K + 1, step):
+            self.curve_sse[nh] = self.curve_sse.get(nh, 0.0) + cumn[nh - 1]
+            self.curve_n[nh] = self.curve_n.get(nh, 0.0) + nh * 12
+        return self
+
+    def merge(self, other: "Rollout") -> "Rollout":
+        self.whole.merge(other.whole)
+        for h in HORIZONS_S:
+            self.h_sse[h] += other.h_sse[h]
+            self.h_n[h] += other.h_n[h]
+        for k, v in other.curve_sse.items():
+            self.curve_sse[k] = self.curve_sse.get(k, 0.0) + v
+            self.curve_n[k] = self.curve_n.get(k, 0.0) + other.curve_n[k]
+        return self
+
+    def report(self) -> dict:
+        g = self.whole.groups()
+        return {
+            "horizon_rmse": {f"{h:g}": (float(math.sqrt(self.h_sse[h] / self.h_n[h])) if self.h_n[h] > 0 else None)
+                             for h in HORIZONS_S},
+            "whole_rmse": g["all"],
+            "groups": g,
+            "position_rmse": g["position"],
+            "normalised_curve": [{"t": round(k * self.dt, 10), "rmse": float(math.sqrt(self.curve_sse[k] / self.curve_n[k]))}
+                                 for k in sorted(self.curve_sse)],
+        }
+
+
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the regularised incomplete beta (modified Lentz)."""
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 10000):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        de = d * c
+        h *= de
+        if abs(de - 1.0) < 1e-16:
+            break
+    return h
+
+
+def _betainc(a: float, b: float, x: float) -> float:
+    if x <= 0:
+        return 0.0
+    if x >= 1:
+        return 1.0
+    lbt = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    if x < (a + 1) / (a + b + 2):
+        return math.exp(lbt) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(lbt) * _betacf(b, a, 1 - x) / b
+
+
+def t_cdf(t: float, df: float) -> float:
+    """Student t CDF."""
+    x = df / (df + t * t)
+    tail = 0.5 * _betainc(df / 2.0, 0.5, x)
+    return 1.0 - tail if t > 0 else tail
+
+
+def t_quantile(p: float, df: float) -> float:
+    """Student t quantile by bisection on t_cdf (to 1e-13)."""
+    lo, hi = -1e3, 1e3
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if t_cdf(mid, df) < p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-13:
+            break
+    return 0.5 * (lo + hi)
+
+
+def paired_comparison(persistence_rmse: list[float], model_rmse: list[float]) -> dict:
+    """Flight-level d_i = RMSE_all(Persistence) - RMSE_all(model): mean, sd, 95 % t interval."""
+    d = np.asarray(persistence_rmse, dtype=np.float64) - np.asarray(model_rmse, dtype=np.float64)
+    n = len(d)
+    out: dict = {"n": n, "mean_diff": float(d.mean()) if n else None, "sd": None, "half_width": None,
+                 "ci95": None}
+    if n >= 2:
+        sd = float(d.std(ddof=1))
+        hw = t_quantile(0.975, n - 1) * sd / math.sqrt(n)
+        out.update(sd=sd, half_width=hw, ci95=[float(d.mean()) - hw, float(d.mean()) + hw])
+    return out

@@ -1,0 +1,392 @@
+"""The U-STAR-PIML model and its baselines E1-E5 (paper §3, Appendix A.1), one file.
+
+The forward pass is exactly the one written in docs/checkpoint-format.md, which the Rust
+predictor implements too: normalised window features [z, dz], a one-layer GRU encoder,
+residual / gate / log-variance heads, the compact 6DoF prior `f6dof` with learnable global
+log-scales, a global physics coefficient tau = sigmoid(tau_logit), hard attitude and
+position kinematics `h_kin`, forward Euler (or RK4) and psi/phi wrapping.
+
+The variant (e1..e5) decides which components exist; only their tensors are in the
+state_dict. The module runs in float32 for training and in float64 (`model.double()`) for
+evaluation and export. Scalers are buffers fitted on id_train (`fit_scalers`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+STATE_DIM, CONTROL_DIM, WIND_DIM = 12, 4, 3
+FEAT_DIM = STATE_DIM + CONTROL_DIM + WIND_DIM  # 19
+ANGLES = (6, 7, 8)
+POSITIONS = (9, 10, 11)
+SCALE_NAMES = ["lift", "drag", "side", "thrust", "roll", "pitch", "yaw"]
+VARIANTS = ("e1", "e2", "e3", "e4", "e5")
+
+COMPONENTS = {
+    "e1": {"physics": True, "residual": False, "gate": False, "tau": False, "logvar": False},
+    "e2": {"physics": False, "residual": True, "gate": False, "tau": False, "logvar": False},
+    "e3": {"physics": True, "residual": True, "gate": False, "tau": True, "logvar": False},
+    "e4": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": False},
+    "e5": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": True},
+}
+
+
+@dataclass
+class ModelConfig:
+    """Architecture hyper-parameters (model.json `architecture`). Defaults are the contract's."""
+
+    variant: str = "e5"
+    history: int = 50
+    dt: float = 0.02
+    hidden_size: int = 64
+    head_hidden: int = 64
+    gate_floor: float = 0.02
+    logvar_clip: tuple[float, float] = (-12.0, 6.0)
+    integrator: str = "euler"
+    tau_init: float = 0.35
+    nominal: dict[str, float] = field(default_factory=dict)
+
+    def components(self) -> dict[str, bool]:
+        if self.variant not in COMPONENTS:
+            raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
+        return dict(COMPONENTS[self.variant])
+
+    def architecture(self) -> dict:
+        """The model.json `architecture` block."""
+        d = asdict(self)
+        d.pop("nominal")
+        d.pop("variant")
+        d["logvar_clip"] = list(self.logvar_clip)
+        return {"state_dim": STATE_DIM, "control_dim": CONTROL_DIM, "wind_dim": WIND_DIM, **d,
+                "components": self.components()}
+
+
+def wrap(a: torch.Tensor) -> torch.Tensor:
+    """Wrap angles to (-pi, pi] as atan2(sin a, cos a)."""
+    return torch.atan2(torch.sin(a), torch.cos(a))
+
+
+def wrap_np(a: np.ndarray) -> np.ndarray:
+    """NumPy twin of `wrap`."""
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def rotation_body_to_ned(phi: torch.Tensor, theta: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+    """R = Rz(psi) Ry(theta) Rx(phi), shape [..., 3, 3]."""
+    cph, sph = torch.cos(phi), torch.sin(phi)
+    cth, sth = torch.cos(theta), torch.sin(theta)
+    cps, sps = torch.cos(psi), torch.sin(psi)
+    r00 = cth * cps
+    r01 = sph * sth * cps - cph * sps
+    r02 = cph * sth * cps + sph * sps
+    r10 = cth * sps
+    r11 = sph * sth * sps + cph * cps
+    r12 = cph * sth * sps - sph * cps
+    r20 = -sth
+    r21 = sph * cth
+    r22 = cph * cth
+    return torch.stack([torch.stack([r00, r01, r02], -1), torch.stack([r10, r11, r12], -1),
+                        torch.stack([r20, r21, r22], -1)], -2)
+
+
+def h_kin(x: torch.Tensor) -> torch.Tensor:
+    """Hard kinematics: [phi_dot, theta_dot, psi_dot, pn_dot, pe_dot, pd_dot] of state x [..., 12]."""
+    u, v, w, p, q, r, phi, theta, psi = (x[..., i] for i in range(9))
+    cph, sph = torch.cos(phi), torch.sin(phi)
+    cth = torch.cos(theta)
+    cth = torch.where(cth >= 0, cth.clamp(min=1e-4), cth.clamp(max=-1e-4))
+    tth = torch.sin(theta) / cth
+    qs_rc = q * sph + r * cph
+    phid = p + tth * qs_rc
+    thd = q * cph - r * sph
+    psid = qs_rc / cth
+    R = rotation_body_to_ned(phi, theta, psi)
+    vel = torch.stack([u, v, w], -1).unsqueeze(-1)
+    pos = (R @ vel).squeeze(-1)
+    return torch.cat([torch.stack([phid, thd, psid], -1), pos], -1)
+
+
+class Physics(nn.Module):
+    """Compact 6DoF prior f6dof (Appendix A.1) with global learnable log-scales (7)."""
+
+    def __init__(self, nominal: dict[str, float]):
+        super().__init__()
+        from .physics_params import NOMINAL_KEYS
+
+        missing = [k for k in NOMINAL_KEYS if k not in nominal]
+        if missing:
+            raise ValueError(f"physics nominal parameters missing: {missing}")
+        self.P = {k: float(nominal[k]) for k in NOMINAL_KEYS}
+        self.log_scales = nn.Parameter(torch.zeros(len(SCALE_NAMES)))
+        P = self.P
+        J = np.array([[P["Ixx"], 0.0, -P["Ixz"]], [0.0, P["Iyy"], 0.0], [-P["Ixz"], 0.0, P["Izz"]]])
+        self._J = J
+        self._Jinv = np.linalg.inv(J)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Body acceleration and angular acceleration [..., 6] at state x, control u, wind w."""
+        P = self.P
+        lam = torch.exp(self.log_scales).to(x.dtype)
+        l_lift, l_drag, l_side, l_thr, l_roll, l_pitch, l_yaw = (lam[i] for i in range(7))
+        vb = x[..., 0:3]
+        om = x[..., 3:6]
+        phi, theta, psi = x[..., 6], x[..., 7], x[..., 8]
+        e, a, rr, thr = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
+        de = torch.where(e >= 0, e * P["de_max_pos"], e * P["de_max_neg"])
+        da = torch.where(a >= 0, a * P["da_max_pos"], a * P["da_max_neg"])
+        dr = torch.where(rr >= 0, rr * P["dr_max_pos"], rr * P["dr_max_neg"])
+        R = rotation_body_to_ned(phi, theta, psi)
+        w_body = (R.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
+        vr = vb - w_body
+        ur, vvr, wr = vr[..., 0], vr[..., 1], vr[..., 2]
+        Va = torch.sqrt((vr * vr).sum(-1)).clamp(min=1.0)
+        alpha = torch.atan2(wr, ur)
+        beta = torch.asin((vvr / Va).clamp(-1.0, 1.0))
+        qbar = 0.5 * P["rho"] * Va * Va
+        p, q, r = om[..., 0], om[..., 1], om[..., 2]
+        ph = p * P["b"] / (2 * Va)
+        qh = q * P["c"] / (2 * Va)
+        rh = r * P["b"] / (2 * Va)
+        CLn = P["CL0"] + P["CLa"] * alpha + P["CLq"] * qh + P["CLde"] * de
+        CL = l_lift * CLn
+        CD = l_drag * (P["CD0"] + P["CDk"] * CLn * CLn)
+        CY = l_side * (P["CYb"] * beta + P["CYdr"] * dr)
+        Cl = l_roll * (P["Clb"] * beta + P["Clp"] * ph + P["Clr"] * rh + P["Clda"] * da + P["Cldr"] * dr)
+        Cm = l_pitch * (P["Cm0"] + P["Cma"] * alpha + P["Cmq"] * qh + P["Cmde"] * de)
+        Cn = l_yaw * (P["Cnb"] * beta + P["Cnp"] * ph + P["Cnr"] * rh + P["Cnda"] * da + P["Cndr"] * dr)
+        T = l_thr * thr * (P["T0"] + P["T1"] * Va)
+        qS = qbar * P["S"]
+        sa, ca = torch.sin(alpha), torch.cos(alpha)
+        Fx = qS * (CL * sa - CD * ca) + T
+        Fy = qS * CY
+        Fz = qS * (-CL * ca - CD * sa)
+        F = torch.stack([Fx, Fy, Fz], -1)
+        M = torch.stack([qS * P["b"] * Cl, qS * P["c"] * Cm, qS * P["b"] * Cn], -1)
+        g = P["g"]
+        cth = torch.cos(theta)
+        grav = g * torch.stack([-torch.sin(theta), cth * torch.sin(phi), cth * torch.cos(phi)], -1)
+        vdot = F / P["mass"] - torch.cross(om, vb, dim=-1) + grav
+        J = torch.as_tensor(self._J, dtype=x.dtype, device=x.device)
+        Jinv = torch.as_tensor(self._Jinv, dtype=x.dtype, device=x.device)
+        Jom = om @ J.T
+        omdot = (M - torch.cross(om, Jom, dim=-1)) @ Jinv.T
+        return torch.cat([vdot, omdot], -1)
+
+
+class Scaler(nn.Module):
+    """Training-set scalers S_x, S_u, S_w, S_xdot as buffers (`scaler.*` in the state_dict)."""
+
+    def __init__(self):
+        super().__init__()
+        for name, n in (("x", STATE_DIM), ("u", CONTROL_DIM), ("w", WIND_DIM), ("xdot", STATE_DIM)):
+            self.register_buffer(f"{name}_mean", torch.zeros(n))
+            self.register_buffer(f"{name}_scale", torch.ones(n))
+
+    def set(self, name: str, mean: np.ndarray, scale: np.ndarray) -> None:
+        scale = np.asarray(scale, dtype=np.float64)
+        if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(f"scaler {name}: scale must be finite and positive, got {scale}")
+        getattr(self, f"{name}_mean").copy_(torch.as_tensor(np.asarray(mean, dtype=np.float64)))
+        getattr(self, f"{name}_scale").copy_(torch.as_tensor(scale))
+
+
+def _mlp(n_in: int, n_hidden: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, n_hidden), nn.Tanh(), nn.Linear(n_hidden, n_out))
+
+
+class UStarModel(nn.Module):
+    """E1-E5 (docs/checkpoint-format.md). `forward(xw, uw, ww)` takes windows [B, H, *]."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        comp = cfg.components()
+        self.comp = comp
+        if cfg.integrator not in ("euler", "rk4"):
+            raise ValueError(f"integrator must be 'euler' or 'rk4', got {cfg.integrator!r}")
+        self.scaler = Scaler()
+        if comp["residual"]:
+            self.encoder = nn.GRU(2 * FEAT_DIM, cfg.hidden_size, batch_first=True)
+            self.residual_head = _mlp(cfg.hidden_size, cfg.head_hidden, 6)
+        if comp["gate"]:
+            self.gate_head = _mlp(cfg.hidden_size + FEAT_DIM, cfg.head_hidden, 6)
+        if comp["logvar"]:
+            self.logvar_head = _mlp(cfg.hidden_size + FEAT_DIM, cfg.head_hidden, STATE_DIM)
+            self.logvar_offset = nn.Parameter(torch.zeros(STATE_DIM))
+        if comp["tau"]:
+            t = cfg.tau_init
+            self.tau_logit = nn.Parameter(torch.tensor(math.log(t / (1 - t))))
+        if comp["physics"]:
+            self.physics = Physics(cfg.nominal)
+
+    # ---- parameter groups -------------------------------------------------------------
+    def mean_parameters(self) -> list[nn.Parameter]:
+        """Every parameter of the mean predictor (all but the log-variance head)."""
+        return [p for n, p in self.named_parameters() if not n.startswith(("logvar_head.", "logvar_offset"))]
+
+    def uncertainty_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the log-variance head (trained alone in stages 5-6)."""
+        return [p for n, p in self.named_parameters() if n.startswith(("logvar_head.", "logvar_offset"))]
+
+    def tau(self) -> torch.Tensor:
+        return torch.sigmoid(self.tau_logit)
+
+    # ---- forward ---------------------------------------------------------------------------
+    def features(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor) -> torch.Tensor:
+        """g_k = [z_k, dz_k] for every window step, shape [B, H, 38]."""
+        s = self.scaler
+        xt = xw[:, -1:, :]
+        zx_a = (xw[..., :9] - s.x_mean[:9]) / s.x_scale[:9]
+        zx_p = (xw[..., 9:] - xt[..., 9:]) / s.x_scale[9:]
+        zu = (uw - s.u_mean) / s.u_scale
+        zwd = (ww - s.w_mean) / s.w_scale
+        z = torch.cat([zx_a, zx_p, zu, zwd], -1)
+        dz = torch.zeros_like(z)
+        d = z[:, 1:] - z[:, :-1]
+        ang = wrap(xw[:, 1:, 6:9] - xw[:, :-1, 6:9]) / s.x_scale[6:9]
+        d = torch.cat([d[..., :6], ang, d[..., 9:]], -1)
+        dz = torch.cat([dz[:, :1], d], 1)
+        return torch.cat([z, dz], -1)
+
+    def physics_derivative(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        return self.physics(x, u, w)
+
+    def _F(self, x, u, w, res, alpha):
+        """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages)."""
+        v = self.cfg.variant
+        if v == "e1":
+            dyn = self.physics(x, u, w)
+        elif v == "e2":
+            dyn = res
+        elif v == "e3":
+            dyn = self.tau() * self.physics(x, u, w) + res
+        else:
+            dyn = self.tau() * self.physics(x, u, w) + alpha * res
+        return torch.cat([dyn, h_kin(x)], -1)
+
+    def _integrate(self, F, xt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        dt = self.cfg.dt
+        if self.cfg.integrator == "euler":
+            xdot = F(xt)
+        else:
+            k1 = F(xt)
+            k2 = F(xt + 0.5 * dt * k1)
+            k3 = F(xt + 0.5 * dt * k2)
+            k4 = F(xt + dt * k3)
+            xdot = (k1 + 2 * k2 + 2 * k3 + k4) / 6.0
+        mu = xt + dt * xdot
+        mu = torch.cat([mu[:, :6], wrap(mu[:, 6:7]), mu[:, 7:8], wrap(mu[:, 8:9]), mu[:, 9:]], -1)
+        return mu, xdot
+
+    def forward(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One step. Returns mean, xdot, and when present res, gate, gate_raw, logvar, phys, tau."""
+        xt, ut, wt = xw[:, -1], uw[:, -1], ww[:, -1]
+        out: dict[str, torch.Tensor] = {}
+        res = alpha = None
+        if self.comp["residual"]:
+            g = self.features(xw, uw, ww)
+            _, h = self.encoder(g)
+            e = h[-1]
+            c = g[:, -1, :FEAT_DIM]
+            res = self.residual_head(e) * self.scaler.xdot_scale[:6]
+            out["res"] = res
+            ec = torch.cat([e, c], -1)
+            if self.comp["gate"]:
+                raw = torch.sigmoid(self.gate_head(ec))
+                alpha = raw.clamp(min=self.cfg.gate_floor)
+                out["gate"], out["gate_raw"] = alpha, raw
+            if self.comp["logvar"]:
+                lo, hi = self.cfg.logvar_clip
+                out["logvar"] = self.logvar_head(ec).clamp(lo, hi) + self.logvar_offset
+        if self.comp["physics"]:
+            out["phys"] = self.physics(xt, ut, wt)
+        if self.comp["tau"]:
+            out["tau"] = self.tau()
+        mu, xdot = self._integrate(lambda x: self._F(x, ut, wt, res, alpha), xt)
+        out["mean"], out["xdot"] = mu, xdot
+        return out
+
+    def physics_step(self, xt: torch.Tensor, ut: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
+        """Physics-only baseline step (checkpoint-format.md §9): dyn = f6dof, learned scales, no tau."""
+        F = lambda x: torch.cat([self.physics(x, ut, wt), h_kin(x)], -1)  # noqa: E731
+        mu, _ = self._integrate(F, xt)
+        return mu
+
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, w: torch.Tensor, steps: int,
+                keep: tuple[str, ...] = ()) -> tuple[torch.Tensor, dict[str, list[torch.Tensor]]]:
+        """Recursive rollout: x0 [B, H, 12] warm start, u [B, H+K, 4], w [B, H+K, 3].
+
+        Returns the predicted means [B, K, 12] (indices H..H+K-1) and, for each name in
+        `keep`, the list of per-step outputs.
+        """
+        H = self.cfg.history
+        buf = x0
+        preds = []
+        kept: dict[str, list[torch.Tensor]] = {k: [] for k in keep}
+        for k in range(steps):
+            out = self.forward(buf[:, -H:], u[:, k:k + H], w[:, k:k + H])
+            mu = out["mean"]
+            for name in keep:
+                kept[name].append(out[name])
+            preds.append(mu)
+            buf = torch.cat([buf[:, 1:], mu.unsqueeze(1)], 1)
+        return torch.stack(preds, 1), kept
+
+
+def build_model(variant: str, nominal: dict[str, float] | None = None, **kw) -> UStarModel:
+    """Build a variant with the c172x nominal physics (read from the jsbsim package when not given)."""
+    comp = COMPONENTS.get(variant)
+    if comp is None:
+        raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
+    if nominal is None and comp["physics"]:
+        from .physics_params import nominal_parameters
+
+        nominal, _ = nominal_parameters()
+    return UStarModel(ModelConfig(variant=variant, nominal=dict(nominal or {}), **kw))
+
+
+# ---- scalers and reference derivatives (numpy, float64) ------------------------------------
+
+def reference_derivative(x: np.ndarray, dt: float) -> np.ndarray:
+    """docs/metrics.md reference derivative of one flight x [N, 12] (angles wrapped)."""
+    n = len(x)
+    d = np.empty_like(x)
+    if n < 2:
+        raise ValueError("reference derivative needs at least 2 samples")
+    diff_c = x[2:] - x[:-2]
+    diff_c[:, 6:9] = wrap_np(diff_c[:, 6:9])
+    d[1:-1] = diff_c / (2 * dt)
+    a = x[1] - x[0]
+    a[6:9] = wrap_np(a[6:9])
+    b = x[-1] - x[-2]
+    b[6:9] = wrap_np(b[6:9])
+    d[0] = a / dt
+    d[-1] = b / dt
+    return d
+
+
+def fit_scalers(model: UStarModel, episodes: list, dt: float) -> dict[str, dict[str, list[float]]]:
+    """Fit S_x, S_u, S_w, S_xdot on the given (id_train) episodes: mean and population std.
+
+    A std below its floor (1e-6 for states and derivatives, 1e-3 for controls and wind,
+    which may be constant) is replaced by the floor so that no scale is zero.
+    """
+    if not episodes:
+        raise ValueError("fit_scalers: no training episodes")
+    X = np.concatenate([e.x for e in episodes])
+    U = np.concatenate([e.u for e in episodes])
+    W = np.concatenate([e.w for e in episodes])
+    XD = np.concatenate([reference_derivative(e.x, dt) for e in episodes])
+    out = {}
+    for name, arr, floor in (("x", X, 1e-6), ("u", U, 1e-3), ("w", W, 1e-3), ("xdot", XD, 1e-6)):
+        mean = arr.mean(0)
+        scale = np.maximum(arr.std(0), floor)
+        model.scaler.set(name, mean, scale)
+        out[name] = {"mean": [float(v) for v in model.scaler.state_dict()[f"{name}_mean"].double()],
+                     "scale": [float(v) for v in model.scaler.state_dict()[f"{name}_scale"].double()]}
+    return out

@@ -1,0 +1,353 @@
+"""`ustar-train train`: fit a variant E1-E5 with a profile, choose checkpoints on id_val, export.
+
+Configs are data: `PROFILES` (paper / cpu / ci schedules), `STAGE_WEIGHTS` (the paper's
+Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path:
+- scalers S_x, S_u, S_w, S_xdot are fitted on `id_train` only;
+- training windows come from `id_train`, checkpoint selection from `id_val` (the stage's
+  weighted loss on a fixed validation subset, best epoch of each stage kept);
+- `id_test` is read only after training, for the card's metrics and the golden windows;
+  shift presets are never read.
+E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
+has requires_grad False and is not in the optimiser). Every random draw is seeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .episodes import Episode, read_dir
+from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
+from .model import UStarModel, build_model, fit_scalers, reference_derivative, wrap_np
+
+# Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
+# single values (gate, reg) as S3-4 and nll as S5-6 (see PROTOCOL.md "Model and training").
+STAGE_WEIGHTS: dict[str, dict[str, float]] = {
+    "S1": {"state": 1.00, "der": 0.80, "fast": 1.00, "slope": 0.35, "res": 0.08, "kin": 0.10,
+           "roll": 0.08, "freq": 0.08, "nav": 0.12, "pos": 0.08},
+    "S2": {"state": 1.00, "der": 0.80, "fast": 1.00, "slope": 0.40, "res": 0.08, "kin": 0.10,
+           "roll": 0.10, "freq": 0.08, "nav": 0.15, "pos": 0.10},
+    "S3-4": {"state": 1.00, "der": 0.80, "fast": 1.00, "slope": 0.40, "roll": 0.10, "freq": 0.08,
+             "nav": 0.15, "pos": 0.10, "gate": 0.010, "reg": 0.002},
+    "S5-6": {"state": 0.20, "der": 0.10, "fast": 0.10, "nav": 0.05, "nll": 1.00},
+    # single-stage baselines (Table 4): the S2 column; E4 adds the gate regularisers
+    "single": {"state": 1.00, "der": 0.80, "fast": 1.00, "slope": 0.40, "res": 0.08, "kin": 0.10,
+               "roll": 0.10, "freq": 0.08, "nav": 0.15, "pos": 0.10, "gate": 0.010, "reg": 0.002},
+}
+# L_pos sub-weights (Table 2 note): turning point 0.10 and band 0.06 in S3-4 only.
+POS_SUBWEIGHTS = {"S3-4": (0.10, 0.06)}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One training stage: weight column, learning rate, and whether only the uncertainty head learns."""
+
+    name: str
+    weights: str
+    lr: float
+    uncertainty_only: bool = False
+
+
+SCHEDULES: dict[str, list[Stage]] = {
+    "e5": [Stage("S1", "S1", 1e-3), Stage("S2", "S2", 1e-3), Stage("S3", "S3-4", 5e-4),
+           Stage("S4", "S3-4", 2.5e-4), Stage("S5", "S5-6", 1e-3, True), Stage("S6", "S5-6", 3e-4, True)],
+    "e4": [Stage("S", "single", 1e-3)],
+    "e3": [Stage("S", "single", 1e-3)],
+    "e2": [Stage("S", "single", 1e-3)],
+    "e1": [Stage("S", "single", 1e-2)],
+}
+
+PROFILES: dict[str, dict] = {
+    # The paper's schedule (§4.1, Table 4): batch 256, every window, K = 8 rollout on the whole batch.
+    "paper": {"epochs": {"e5": [60, 80, 40, 40, 40, 20], "e4": [100], "e3": [100], "e2": [80], "e1": [60]},
+              "batch": 256, "window_stride": 1, "rollout_batch": 256, "rollout_K": 8,
+              "val_stride": 1, "max_batches": None},
+    # 2 CPU cores, under an hour for E5: a third of the paper's epochs per stage (stage
+    # proportions kept), every 4th window per epoch (a new random phase each epoch, so all
+    # windows are seen over the run), rollout loss on 64 of the 256 windows of a batch.
+    "cpu": {"epochs": {"e5": [20, 27, 13, 13, 13, 7], "e4": [33], "e3": [33], "e2": [27], "e1": [60]},
+            "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8,
+            "val_stride": 8, "max_batches": None},
+    # A few minutes, for tests.
+    "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1]},
+           "batch": 128, "window_stride": 16, "rollout_batch": 16, "rollout_K": 8,
+           "val_stride": 64, "max_batches": 12},
+}
+GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
+
+
+class TrainError(RuntimeError):
+    """Training data or options are unusable."""
+
+
+class WindowSet:
+    """All windows of some episodes, gathered per batch (positions re-centred on x_t).
+
+    A window ends at t with t - H + 1 >= 0 and t + K <= N - 1, so that both the one-step
+    target and the K-step rollout targets exist.
+    """
+
+    def __init__(self, episodes: list[Episode], H: int, K: int, dt: float):
+        xs, us, ws, dxs, xds, ends = [], [], [], [], [], []
+        off = 0
+        for ep in episodes:
+            n = len(ep)
+            if n < H + K + 1:
+                continue
+            xs.append(ep.x)
+            us.append(ep.u)
+            ws.append(ep.w)
+            dx = np.zeros_like(ep.x)
+            d = ep.x[1:] - ep.x[:-1]
+            d[:, 6:9] = wrap_np(d[:, 6:9])
+            dx[:-1] = d
+            dxs.append(dx)
+            xds.append(reference_derivative(ep.x, dt))
+            ends.append(off + np.arange(H - 1, n - 1 - K))
+            off += n
+        if not ends:
+            raise TrainError(f"no episode has the {H + K + 1} samples a training window needs")
+        self.x = np.concatenate(xs)
+        self.u = np.concatenate(us)
+        self.w = np.concatenate(ws)
+        self.dx = np.concatenate(dxs)
+        self.xdot = np.concatenate(xds)
+        self.ends = np.concatenate(ends)
+        self.H, self.K = H, K
+
+    def __len__(self) -> int:
+        return len(self.ends)
+
+    def batch(self, idx: np.ndarray, device: torch.device, rollout_n: int) -> dict[str, torch.Tensor]:
+        H, K = self.H, self.K
+        t = self.ends[idx]
+        win = t[:, None] + np.arange(-H + 1, 1)
+        xw = self.x[win].copy()
+        pos0 = xw[:, -1:, 9:12].copy()
+        xw[..., 9:12] -= pos0
+        f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+        b = {"xw": f(xw), "uw": f(self.u[win]), "ww": f(self.w[win]), "dx": f(self.dx[t]), "xdot_ref": f(self.xdot[t])}
+        if rollout_n > 0:
+            r = slice(0, min(rollout_n, len(idx)))
+            tr = t[r]
+            ru = tr[:, None] + np.arange(-H + 1, K + 1)
+            tg = self.x[tr[:, None] + np.arange(1, K + 1)].copy()
+            tg[..., 9:12] -= pos0[r]
+            b.update(rx0=b["xw"][r], ru=f(self.u[ru]), rw=f(self.w[ru]), rtgt=f(tg))
+        return b
+
+
+def _seed_all(seed: int) -> None:
+    import random
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    if torch.cuda.is_available():
+        torch.cuda.manual_seed_all(seed)
+
+
+def _losses(model: UStarModel, b: dict, weights: dict[str, float], stage_key: str, consts: dict,
+            K: int) -> tuple[torch.Tensor, dict[str, float]]:
+    out = model(b["xw"], b["uw"], b["ww"])
+    terms = one_step_terms(model, out, b, consts)
+    if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) and "rx0" in b:
+        turn, band = POS_SUBWEIGHTS.get(stage_key, (0.0, 0.0))
+        terms.update(rollout_terms(model, b, K, GAMMA, turn, band))
+    total = weighted_total(terms, weights)
+    return total, {k: float(v.detach()) for k, v in terms.items()}
+
+
+def _stage_weights(stage: Stage, model: UStarModel) -> dict[str, float]:
+    w = dict(STAGE_WEIGHTS[stage.weights])
+    if not (model.comp["physics"] and model.comp["residual"]):
+        w.pop("res", None)
+    if not model.comp["gate"]:
+        w.pop("gate", None)
+        w.pop("reg", None)
+    if not model.comp["logvar"]:
+        w.pop("nll", None)
+    return w
+
+
+@torch.no_grad()
+def _validate(model, vset, vidx, weights, stage_key, consts, K, device, batch, rollout_n) -> float:
+    model.eval()
+    tot, n = 0.0, 0
+    for s in range(0, len(vidx), batch):
+        idx = vidx[s:s + batch]
+        b = vset.batch(idx, device, rollout_n)
+        loss, _ = _losses(model, b, weights, stage_key, consts, K)
+        tot += float(loss) * len(idx)
+        n += len(idx)
+    model.train()
+    return tot / max(n, 1)
+
+
+def _init_uncertainty(model: UStarModel, tset: WindowSet, device, rng, n: int = 4096) -> list[float]:
+    """Stage-5 start: logvar_offset = log of the mean squared one-step error on id_train windows,
+    and a small last layer, so the head starts at the training residual level."""
+    idx = rng.choice(len(tset), size=min(n, len(tset)), replace=False)
+    sq = torch.zeros(12, dtype=torch.float64)
+    with torch.no_grad():
+        for s in range(0, len(idx), 512):
+            b = tset.batch(idx[s:s + 512], device, 0)
+            out = model(b["xw"], b["uw"], b["ww"])
+            xt = b["xw"][:, -1]
+            d = out["mean"] - xt
+            d = torch.cat([d[:, :6], torch.atan2(torch.sin(d[:, 6:9]), torch.cos(d[:, 6:9])), d[:, 9:]], -1)
+            sq += ((d - b["dx"]) ** 2).sum(0).double().cpu()
+        mse = (sq / len(idx)).clamp(min=1e-20)
+        model.logvar_offset.copy_(torch.log(mse).to(model.logvar_offset))
+        last = model.logvar_head[2]
+        last.weight.mul_(0.1)
+        last.bias.zero_()
+    return [float(v) for v in torch.log(mse)]
+
+
+def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
+                device: torch.device | None = None, hidden_size: int = 64, log=print,
+                on_stage_end=None) -> tuple[UStarModel, dict]:
+    """Run the variant's schedule; returns the selected model and the training record.
+
+    `on_stage_end(stage_name, model)`, when given, is called after each stage's best epoch
+    has been restored (the tests use it to check that stages 5-6 leave the mean predictor alone).
+    """
+    if profile not in PROFILES:
+        raise TrainError(f"unknown profile {profile!r}; expected one of {sorted(PROFILES)}")
+    prof = PROFILES[profile]
+    for split in ("id_train", "id_val"):
+        if not groups.get(split):
+            raise TrainError(f"no {split} episodes in the data folder (found {sorted(groups)})")
+    _seed_all(seed)
+    device = device or torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    rng = np.random.default_rng(seed)
+    model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size)
+    H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
+    fit_scalers(model, groups["id_train"], dt)
+    model.to(device)
+    tset = WindowSet(groups["id_train"], H, K, dt)
+    vset = WindowSet(groups["id_val"], H, K, dt)
+    vidx = np.arange(0, len(vset), prof["val_stride"])
+    d = tset.dx[:, [1, 3, 4, 5]]
+    consts = {"s_delta_H": torch.as_tensor(np.maximum(d.std(0), 1e-12), dtype=torch.float32, device=device)}
+    epochs = prof["epochs"][variant]
+    stages = SCHEDULES[variant]
+    record: dict = {"profile": profile, "seed": seed, "epochs": list(epochs), "device": str(device),
+                    "torch_version": torch.__version__, "batch": prof["batch"],
+                    "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
+                    "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
+                    "val_windows": len(vidx), "stages": []}
+    t0 = time.time()
+    for stage, n_ep in zip(stages, epochs):
+        weights = _stage_weights(stage, model)
+        if stage.uncertainty_only:
+            for p in model.parameters():
+                p.requires_grad_(False)
+            params = model.uncertainty_parameters()
+            if stage.name == "S5":
+                record["logvar_offset_init"] = _init_uncertainty(model, tset, device, rng)
+        else:
+            for p in model.parameters():
+                p.requires_grad_(True)
+            params = model.mean_parameters()
+        for p in params:
+            p.requires_grad_(True)
+        opt = torch.optim.Adam(params, lr=stage.lr)
+        rollout_n = prof["rollout_batch"] if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
+        best = (math.inf, -1, None)
+        ts = time.time()
+        hist = []
+        for ep in range(n_ep):
+            stride = prof["window_stride"]
+            phase = int(rng.integers(stride))
+            idx = np.arange(phase, len(tset), stride)
+            rng.shuffle(idx)
+            nb = math.ceil(len(idx) / prof["batch"])
+            if prof["max_batches"]:
+                nb = min(nb, prof["max_batches"])
+            sums: dict[str, float] = {}
+            for bi in range(nb):
+                b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
+                loss, terms = _losses(model, b, weights, stage.weights, consts, K)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, 1.0)
+                opt.step()
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                sums["total"] = sums.get("total", 0.0) + float(loss.detach())
+            val = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512, 128 if rollout_n else 0)
+            avg = {k: v / nb for k, v in sums.items()}
+            hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
+            if val < best[0]:
+                best = (val, ep + 1, copy.deepcopy(model.state_dict()))
+            log(f"[{variant} {profile}] {stage.name} epoch {ep + 1}/{n_ep}: train {avg['total']:.6g} val {val:.6g} "
+                f"({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
+        if best[2] is not None:
+            model.load_state_dict(best[2])
+        if on_stage_end is not None:
+            on_stage_end(stage.name, model)
+        record["stages"].append({"stage": stage.name, "weights_column": stage.weights, "weights": weights,
+                                 "pos_subweights": list(POS_SUBWEIGHTS.get(stage.weights, (0.0, 0.0))),
+                                 "lr": stage.lr, "epochs": n_ep, "best_epoch": best[1], "best_val": best[0],
+                                 "uncertainty_only": stage.uncertainty_only, "wall_time_s": time.time() - ts,
+                                 "history": hist})
+    for p in model.parameters():
+        p.requires_grad_(True)
+    record["wall_time_s"] = time.time() - t0
+    model.cpu()
+    return model, record
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--variant", required=True, choices=sorted(SCHEDULES), help="E1..E5")
+    p.add_argument("--profile", default="cpu", choices=sorted(PROFILES), help="schedule (default: cpu)")
+    p.add_argument("--data", required=True, help="episode folder with id_train and id_val episodes")
+    p.add_argument("--out", default="models", help="parent folder of the exported checkpoint (default: models)")
+    p.add_argument("--name", default=None, help="checkpoint name (default: <variant>-<profile>)")
+    p.add_argument("--seed", type=int, default=42, help="seed of every random draw (default: 42)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
+    p.add_argument("--hidden", type=int, default=64, help="GRU and head hidden size (default: 64)")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate_episodes, summary
+    from .export import build_card, code_commit, data_manifest, golden_split, write_checkpoint
+    from .physics_params import nominal_parameters
+
+    torch.set_num_threads(max(1, args.threads))
+    name = args.name or f"{args.variant}-{args.profile}"
+    groups = read_dir(args.data)
+    device = torch.device(args.device) if args.device else None
+    try:
+        model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
+                                    hidden_size=args.hidden, log=lambda s: print(s, flush=True))
+    except TrainError as e:
+        print(f"ustar-train train: {args.data}: {e}", file=sys.stderr)
+        return 2
+    record.update(data_manifest(args.data))
+    record["data_dir"] = str(args.data)
+    record["code_commit"] = code_commit()
+    metrics = {}
+    for split in ("id_val", "id_test"):
+        if groups.get(split):
+            t = time.time()
+            metrics[split] = summary(evaluate_episodes(model, groups[split]))
+            print(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)", flush=True)
+    src = nominal_parameters()[1] if model.comp["physics"] else ""
+    card = build_card(model, name, record, metrics, src)
+    out = write_checkpoint(model, Path(args.out) / name, card, golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")}))
+    print(f"exported {out} (training {record['wall_time_s']:.0f}s)")
+    return 0

@@ -1,0 +1,120 @@
+//! The file-format layer: a `.ulg` file or a `ulog2csv` folder becomes a [`Log`] of
+//! plain topic tables (microsecond timestamps plus the requested fields as `f64`),
+//! initial parameters, info strings and a completeness report. Nothing here knows what
+//! a topic means; that is [`crate::meaning`].
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::{Completeness, ImportError};
+
+pub mod csv_folder;
+pub mod ulog;
+
+/// One topic to read and the flattened field names wanted from it (`q[0]`, `x`, ...).
+/// Fields the log lacks are simply absent from the resulting [`TopicData`].
+#[derive(Debug, Clone, Copy)]
+pub struct TopicRequest {
+    /// Topic name as logged, e.g. `vehicle_attitude`.
+    pub topic: &'static str,
+    /// Flattened field names as pyulog names them.
+    pub fields: &'static [&'static str],
+}
+
+/// Which reader produced a [`Log`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogFormat {
+    /// A binary PX4 ULog file.
+    Ulog,
+    /// A folder of pyulog `ulog2csv` CSVs.
+    Ulog2Csv,
+}
+
+/// The samples of one topic instance, in file order (not sorted).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopicData {
+    /// Topic name.
+    pub topic: String,
+    /// Multi-instance id.
+    pub instance: u8,
+    /// `timestamp` field, microseconds.
+    pub timestamp: Vec<u64>,
+    /// Names of the decoded fields (the requested ones the log has), parallel to `columns`.
+    pub fields: Vec<String>,
+    /// One column per field, one value per message.
+    pub columns: Vec<Vec<f64>>,
+}
+
+impl TopicData {
+    /// The column of a field, if the log has it.
+    pub fn column(&self, field: &str) -> Option<&[f64]> {
+        self.fields.iter().position(|f| f == field).map(|k| &self.columns[k][..])
+    }
+    /// Number of messages.
+    pub fn len(&self) -> usize {
+        self.timestamp.len()
+    }
+    /// True when no message was read.
+    pub fn is_empty(&self) -> bool {
+        self.timestamp.is_empty()
+    }
+}
+
+/// Everything the format layer read from one input.
+#[derive(Debug, Clone)]
+pub struct Log {
+    /// The input path.
+    pub path: PathBuf,
+    /// Which reader.
+    pub format: LogFormat,
+    /// Size of the input in bytes (sum of the CSVs for a folder).
+    pub bytes: u64,
+    /// Initial parameter values (int32 parameters as exact integers).
+    pub params: BTreeMap<String, f64>,
+    /// Parameters changed during the log: (timestamp µs if known, name, value).
+    pub param_changes: Vec<(String, f64)>,
+    /// Info key/values (`sys_name`, `ver_sw`, `ver_sw_release` as decimal...).
+    pub info: BTreeMap<String, String>,
+    /// Requested topics found, one entry per (topic, instance), ordered by name then instance.
+    pub topics: Vec<TopicData>,
+    /// Every topic name the log subscribes (requested or not), sorted, deduplicated.
+    pub all_topics: Vec<String>,
+    /// Dropout records (ULog `O`).
+    pub dropouts: usize,
+    /// Total milliseconds of the dropouts.
+    pub dropout_ms: u64,
+    /// Complete or truncated at byte N.
+    pub completeness: Completeness,
+    /// Non-fatal findings of the format layer.
+    pub warnings: Vec<String>,
+}
+
+impl Log {
+    /// The data of `topic` instance `instance`, if read.
+    pub fn topic(&self, topic: &str, instance: u8) -> Option<&TopicData> {
+        self.topics.iter().find(|t| t.topic == topic && t.instance == instance)
+    }
+    /// All instances of `topic`, lowest instance first.
+    pub fn instances(&self, topic: &str) -> Vec<&TopicData> {
+        self.topics.iter().filter(|t| t.topic == topic).collect()
+    }
+    /// The first instance of `topic` that has messages.
+    pub fn first(&self, topic: &str) -> Option<&TopicData> {
+        self.topics.iter().find(|t| t.topic == topic && !t.is_empty())
+    }
+    /// A parameter's initial value.
+    pub fn param(&self, name: &str) -> Option<f64> {
+        self.params.get(name).copied()
+    }
+}
+
+/// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
+pub fn read_path(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
+    let meta = std::fs::metadata(path)
+        .map_err(|e| ImportError::Io { path: path.to_path_buf(), source: e })?;
+    if meta.is_dir() {
+        csv_folder::read_folder(path, requests)
+    } else {
+        ulog::read_file(path, requests)
+    }
+}
