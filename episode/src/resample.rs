@@ -42,7 +42,9 @@ pub fn linear(ts: &[f64], vs: &[f64], grid: &[f64], max_gap: f64) -> Vec<Option<
                 return None;
             }
             let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
-            Some(vs[k] + s * (vs[k + 1] - vs[k]))
+            // At the right end of an interval return the sample itself, so a grid point
+            // on a source sample gets that exact value wherever the data end.
+            Some(if s >= 1.0 { vs[k + 1] } else { vs[k] + s * (vs[k + 1] - vs[k]) })
         })
         .collect()
 }
@@ -80,7 +82,7 @@ pub fn slerp(ts: &[f64], qs: &[[f64; 4]], grid: &[f64], max_gap: f64) -> Vec<Opt
                 return None;
             }
             let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
-            Some(quat_slerp(qs[k], qs[k + 1], s))
+            Some(if s >= 1.0 { qs[k + 1] } else { quat_slerp(qs[k], qs[k + 1], s) })
         })
         .collect()
 }
@@ -107,6 +109,18 @@ mod tests {
         let r = linear(&ts, &vs, &g, 10.0);
         assert_eq!(r[3], Some(30.0));
         assert_eq!(r[4], Some(50.0));
+    }
+
+    #[test]
+    fn interpolation_at_the_last_source_sample_returns_it_exactly() {
+        // Regression: at t == ts[last] the value was v0 + 1.0 * (v1 - v0), off by an ulp
+        // from v1, so the same grid point differed between a log and its truncated copy.
+        let ts = [0.0, 0.3];
+        let vs = [0.1, 405.456_008_911_132_87];
+        assert_eq!(linear(&ts, &vs, &[0.3], 1.0), vec![Some(vs[1])]);
+        let q1 = crate::frames::euler_to_quat([0.3, -0.2, 1.0]);
+        let qs = [[1.0, 0.0, 0.0, 0.0], q1];
+        assert_eq!(slerp(&ts, &qs, &[0.3], 1.0), vec![Some(q1)]);
     }
 
     #[test]

@@ -1,12 +1,133 @@
-//! `ustar replay`: not yet implemented.
+//! `ustar replay`: validate the flags, load the checkpoint and the flights, replay them
+//! one-step and recursively against Persistence, write the four reports and print the
+//! summary table.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+
+use ustar::model::Model;
+use ustar::replay::{read_inputs, replay, ReplayOptions};
+use ustar::report::{console_summary, write_all, Report};
+
+/// Default checkpoint folder.
+const DEFAULT_MODEL: &str = "models/e5-default";
+/// Default input folder (the bundled sample flights).
+const DEFAULT_INPUT: &str = "data/samples";
+/// Default output folder.
+const DEFAULT_OUT: &str = "reports/latest";
 
 /// Flags of `ustar replay`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Checkpoint folder holding model.safetensors and model.json.
+    #[arg(long, value_name = "DIR", default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Output folder for flights.csv, report.json, report.md and report.html (created if
+    /// missing; existing reports there are replaced).
+    #[arg(long, value_name = "DIR", default_value = DEFAULT_OUT)]
+    pub out: PathBuf,
+    /// Skip the recursive rollout (one-step metrics only). Default: run it.
+    #[arg(long)]
+    pub no_rollout: bool,
+    /// Worker threads. Default: RAYON_NUM_THREADS, else one per core.
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Episode CSVs, folders of them (every *.csv and *.ulg inside, sorted), or PX4 .ulg
+    /// logs. Default: the bundled sample flights in data/samples/.
+    #[arg(value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+}
+
+/// A default path relative to the working directory, else to the source checkout this
+/// binary was built from (so `target/release/ustar replay` works from anywhere in it).
+fn resolve_default(p: &Path, given: bool) -> PathBuf {
+    if given || p.exists() {
+        return p.to_path_buf();
+    }
+    let alt = Path::new(env!("CARGO_MANIFEST_DIR")).join(p);
+    if alt.exists() {
+        alt
+    } else {
+        p.to_path_buf()
+    }
+}
 
 /// Runs `ustar replay`.
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`ustar replay` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let model_given = args.model != Path::new(DEFAULT_MODEL);
+    let model_dir = resolve_default(&args.model, model_given);
+    let inputs: Vec<PathBuf> = if args.inputs.is_empty() {
+        vec![resolve_default(Path::new(DEFAULT_INPUT), false)]
+    } else {
+        args.inputs.clone()
+    };
+
+    // Validate everything before any work.
+    if !model_dir.is_dir() {
+        bail!(
+            "--model {}: no such checkpoint folder (expected model.safetensors and model.json in it){}",
+            model_dir.display(),
+            if model_given { "" } else { "; train and export one (README) or pass --model DIR" }
+        );
+    }
+    for f in ["model.safetensors", "model.json"] {
+        if !model_dir.join(f).is_file() {
+            bail!("--model {}: {f} is missing", model_dir.display());
+        }
+    }
+    for p in &inputs {
+        if let Err(e) = std::fs::metadata(p) {
+            bail!("input {}: cannot read it ({e})", p.display());
+        }
+    }
+    if args.out.exists() && !args.out.is_dir() {
+        bail!("--out {}: exists and is not a folder", args.out.display());
+    }
+    if let Some(n) = args.threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads: cannot start the worker pool")?;
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}: cannot create the folder", args.out.display()))?;
+    let probe = args.out.join(".ustar-write-test.tmp");
+    std::fs::write(&probe, b"").with_context(|| format!("--out {}: folder is not writable", args.out.display()))?;
+    let _ = std::fs::remove_file(&probe);
+
+    let model = Model::load(&model_dir).context("loading the checkpoint")?;
+    let inputs_read = read_inputs(&inputs, model.history() + 1).context("reading the flights")?;
+    let opts = ReplayOptions { rollout: !args.no_rollout, keep_traces: true };
+
+    let n = inputs_read.flights.len();
+    let samples: usize = inputs_read.flights.iter().map(|f| f.episode.len()).sum();
+    eprintln!(
+        "ustar replay: {} ({}) on {n} flight(s), {samples} samples{}",
+        model.card().name,
+        model.card().variant.as_str(),
+        if opts.rollout { ", one-step and recursive rollout" } else { ", one-step only" }
+    );
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("  {bar:40} {pos}/{len} flights  {elapsed_precise}  {msg}")
+            .expect("valid progress template"),
+    );
+    let started = Instant::now();
+    let result = replay(&model, &inputs_read, &opts, &|f| {
+        bar.set_message(f.name.clone());
+        bar.inc(1);
+    });
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+
+    let report = Report::new(&model, &inputs, &result, opts.rollout);
+    let paths = write_all(&args.out, &report, &result, &model.x_scale()).context("writing the reports")?;
+    print!("{}", console_summary(&report));
+    println!("Replayed in {secs:.2} s. Reports:");
+    for p in &paths {
+        println!("  {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

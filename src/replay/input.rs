@@ -20,6 +20,8 @@ pub struct InputFlight {
 pub struct InputWarning {
     /// File concerned.
     pub source: PathBuf,
+    /// `episode_id` concerned, when known.
+    pub episode: Option<i64>,
     /// What happened (gap split, rows dropped, segment skipped, ...).
     pub message: String,
 }
@@ -100,13 +102,18 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
                     // A file whose every segment is too short is a skip, not a failure
                     // of the whole run.
                     Err(ustar_episode::EpisodeError::Empty { path, reason }) => {
-                        inputs.warnings.push(InputWarning { source: path, message: format!("no usable flight: {reason}") });
+                        inputs.warnings.push(InputWarning { source: path, episode: None, message: format!("no usable flight: {reason}") });
                         continue;
                     }
                     Err(e) => return Err(e.into()),
                 };
                 for w in &rep.warnings {
-                    inputs.warnings.push(InputWarning { source: f.clone(), message: w.to_string() });
+                    let episode = match w {
+                        ustar_episode::ReadWarning::TimeGap { episode, .. }
+                        | ustar_episode::ReadWarning::NonFinite { episode, .. }
+                        | ustar_episode::ReadWarning::ShortSegment { episode, .. } => Some(*episode),
+                    };
+                    inputs.warnings.push(InputWarning { source: f.clone(), episode, message: w.to_string() });
                 }
                 for e in rep.episodes {
                     inputs.flights.push(InputFlight { source: f.clone(), episode: e });
@@ -131,12 +138,13 @@ fn read_ulog(path: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(),
     let imported = ulog_import::import_path(path, &ulog_import::ImportOptions::default())
         .map_err(|e| InputError::Ulog { path: path.to_path_buf(), message: e.to_string() })?;
     for w in imported.summary.warnings.iter() {
-        inputs.warnings.push(InputWarning { source: path.to_path_buf(), message: w.to_string() });
+        inputs.warnings.push(InputWarning { source: path.to_path_buf(), episode: None, message: w.to_string() });
     }
     for e in imported.episodes {
         if e.len() < min_samples {
             inputs.warnings.push(InputWarning {
                 source: path.to_path_buf(),
+                episode: None,
                 message: format!("segment {} has only {} samples (< {min_samples}); skipped", e.name, e.len()),
             });
         } else {

@@ -189,7 +189,8 @@ fn group_cells(g: &Groups) -> [Option<f64>; 5] {
 
 const GROUP_COLS: [&str; 5] = ["all", "body_velocity", "angular_rate", "attitude", "position"];
 
-/// flights.csv: one row per flight.
+/// flights.csv: one row per flight; the last column lists the read warnings of the
+/// flight's file and episode (splits, dropped rows, skipped segments).
 pub fn flights_csv(r: &Report) -> String {
     let mut head: Vec<String> = ["name", "source", "split", "episode_id", "samples", "windows"].iter().map(|s| s.to_string()).collect();
     for p in ["model", "persistence", "physics"] {
@@ -209,6 +210,7 @@ pub fn flights_csv(r: &Report) -> String {
     for k in ["picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95"] {
         head.push(k.into());
     }
+    head.push("warnings".into());
     let mut out = head.join(",");
     out.push('\n');
     for f in &r.flights {
@@ -245,110 +247,146 @@ pub fn flights_csv(r: &Report) -> String {
             }
             None => row.extend(std::iter::repeat(String::new()).take(6)),
         }
+        let w: Vec<&str> = r
+            .warnings
+            .iter()
+            .filter(|w| w.source.display().to_string() == f.source && w.episode.map_or(true, |e| e == f.episode_id))
+            .map(|w| w.message.as_str())
+            .collect();
+        row.push(csv_cell(&w.join(" | ")));
         out.push_str(&row.join(","));
         out.push('\n');
     }
     out
 }
 
-/// report.md: headline table (like the paper's Table 11), rollout and uncertainty tables,
-/// a row per flight, and the warnings.
+/// One table of the summary: title, header, rows, and a note under it.
+pub struct Table {
+    /// Section title.
+    pub title: String,
+    /// Column names.
+    pub header: Vec<String>,
+    /// Cells.
+    pub rows: Vec<Vec<String>>,
+    /// Text under the table (may be empty).
+    pub note: String,
+}
+
+/// The summary tables shared by report.md and report.html: pooled one-step (like the
+/// paper's Table 11), pooled rollout, pooled uncertainty, and a row per flight.
+pub fn tables(r: &Report) -> Vec<Table> {
+    let p = &r.pooled;
+    let v = r.model.variant.to_uppercase();
+    let mut out = Vec::new();
+    let phys = p.one_step.physics.is_some();
+    let mut header = vec!["State group".to_string(), format!("{v} RMSE"), "Persistence RMSE".into()];
+    if phys {
+        header.push("Physics-only RMSE".into());
+    }
+    let mut rows = Vec::new();
+    for (label, idx) in [("Body velocity", 1usize), ("Angular rate", 2), ("Attitude", 3), ("Position", 4), ("All-state", 0)] {
+        let mut row = vec![label.to_string(), sig(group_cells(&p.one_step.model)[idx]), sig(group_cells(&p.one_step.persistence)[idx])];
+        if let Some(g) = &p.one_step.physics {
+            row.push(sig(group_cells(g)[idx]));
+        }
+        rows.push(row);
+    }
+    let pr = &r.paired;
+    out.push(Table {
+        title: format!("One-step RMSE, pooled over {} windows (grouped values mix units and are descriptive)", p.windows),
+        header,
+        rows,
+        note: format!(
+            "Flight-level paired difference (Persistence − model, one-step all-state RMSE; positive = model better): mean {}, 95 % t interval [{}, {}], n = {}; the model is better on {} of {} flights.",
+            sig(pr.mean_diff), sig(pr.ci95_low), sig(pr.ci95_high), pr.n, pr.model_wins, pr.n
+        ),
+    });
+    if let Some(ro) = &p.rollout {
+        let mut header = vec!["Predictor".to_string()];
+        header.extend(HORIZONS.iter().map(|(h, _)| format!("{h} s")));
+        header.push("Whole flight".into());
+        header.push("Position RMSE (m)".into());
+        let line = |name: &str, s: &crate::metrics::RolloutSummary| {
+            let mut row = vec![name.to_string()];
+            row.extend(s.horizons.0.iter().map(|x| sig(*x)));
+            row.push(sig(s.whole_flight.all));
+            row.push(sig(s.position_rmse));
+            row
+        };
+        let mut rows = vec![line(&v, &ro.model), line("Persistence", &ro.persistence)];
+        if let Some(ph) = &ro.physics {
+            rows.push(line("Physics-only", ph));
+        }
+        out.push(Table {
+            title: "Recursive rollout, pooled (RMSE over the first h seconds, all states, mixed units)".into(),
+            header,
+            rows,
+            note: "Warm start from the first H recorded states; predicted means fed back, recorded controls and wind; – where no flight is that long.".into(),
+        });
+    }
+    if let Some(u) = &p.uncertainty {
+        out.push(Table {
+            title: "One-step uncertainty, pooled".into(),
+            header: ["PICP90", "PICP95", "MPIW90", "MPIW95", "NLL", "Calibration error (95 %)"].iter().map(|s| s.to_string()).collect(),
+            rows: vec![[u.picp90, u.picp95, u.mpiw90, u.mpiw95, u.nll, u.calibration_error95].iter().map(|x| sig(*x)).collect()],
+            note: String::new(),
+        });
+    }
+    let header: Vec<String> = ["Flight", "Samples", &format!("{v} all"), "Persistence all", "Δ (P − M)", "Better", "Rollout pos. RMSE (m)", "Rollout 20 s", "PICP95"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let rows = r
+        .flights
+        .iter()
+        .map(|f| {
+            let s = &f.summary;
+            let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| (ro.model.position_rmse, ro.model.horizons.0[5]));
+            vec![
+                s.name.clone(),
+                s.samples.to_string(),
+                sig(s.one_step.model.all),
+                sig(s.one_step.persistence.all),
+                sig(s.diff_vs_persistence),
+                match f.beats_persistence {
+                    Some(true) => "model".into(),
+                    Some(false) => "Persistence".into(),
+                    None => "–".into(),
+                },
+                sig(pos),
+                sig(h20),
+                sig(s.uncertainty.as_ref().and_then(|u| u.picp95)),
+            ]
+        })
+        .collect();
+    out.push(Table { title: "Per flight (one-step all-state RMSE)".into(), header, rows, note: String::new() });
+    out
+}
+
+fn diverged_notes(r: &Report) -> Vec<String> {
+    r.flights
+        .iter()
+        .filter_map(|f| {
+            let k = f.summary.rollout.as_ref()?.model.diverged_at_step?;
+            Some(format!("{}: the model's rollout became non-finite at step {k}; values that include it are blank", f.summary.name))
+        })
+        .collect()
+}
+
+/// report.md: the summary tables, then the warnings.
 pub fn markdown(r: &Report) -> String {
     let mut o = String::new();
-    let p = &r.pooled;
     let _ = writeln!(o, "# ustar replay: {} ({}) on {} flight(s)\n", r.model.name, r.model.variant, r.flights.len());
     let _ = writeln!(
         o,
-        "Checkpoint `{}` (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}. {} one-step windows{}.\n",
+        "Checkpoint `{}` (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}{}.\n",
         r.model.dir,
-        &r.model.card_sha256[..12.min(r.model.card_sha256.len())],
+        r.model.card_sha256,
         r.model.history,
         r.model.dt,
         r.model.integrator,
-        p.windows,
-        if r.rollout { ", recursive rollout from a 50-step warm start" } else { "; rollout not run (--no-rollout)" }
+        if r.rollout { "" } else { "; rollout not run (--no-rollout)" }
     );
-    let _ = writeln!(o, "## One-step RMSE, pooled (grouped values mix units and are descriptive)\n");
-    let phys = p.one_step.physics.is_some();
-    let _ = writeln!(o, "| State group | {} RMSE | Persistence RMSE |{}", r.model.variant.to_uppercase(), if phys { " Physics-only RMSE |" } else { "" });
-    let _ = writeln!(o, "|---|---|---|{}", if phys { "---|" } else { "" });
-    let rows = [("Body velocity", 1usize), ("Angular rate", 2), ("Attitude", 3), ("Position", 4), ("All-state", 0)];
-    for (label, idx) in rows {
-        let mv = group_cells(&p.one_step.model)[idx];
-        let pv = group_cells(&p.one_step.persistence)[idx];
-        let ph = p.one_step.physics.as_ref().map(|g| group_cells(g)[idx]);
-        let _ = write!(o, "| {label} | {} | {} |", sig(mv), sig(pv));
-        if let Some(ph) = ph {
-            let _ = write!(o, " {} |", sig(ph));
-        }
-        o.push('\n');
-    }
-    let pr = &r.paired;
-    let _ = writeln!(
-        o,
-        "\nFlight-level paired difference (Persistence − model, one-step all-state RMSE; positive = model better): mean {} , 95 % t interval [{}, {}], n = {}, model better on {} of {} flights.\n",
-        sig(pr.mean_diff),
-        sig(pr.ci95_low),
-        sig(pr.ci95_high),
-        pr.n,
-        pr.model_wins,
-        pr.n
-    );
-    if let Some(ro) = &p.rollout {
-        let _ = writeln!(o, "## Recursive rollout, pooled (RMSE over the first h seconds, all states, mixed units)\n");
-        let mut head = String::from("| Predictor |");
-        let mut sep = String::from("|---|");
-        for (h, _) in HORIZONS {
-            let _ = write!(head, " {h} s |");
-            sep.push_str("---|");
-        }
-        head.push_str(" Whole flight | Position RMSE (m) |");
-        sep.push_str("---|---|");
-        let _ = writeln!(o, "{head}\n{sep}");
-        let mut line = |name: &str, s: &crate::metrics::RolloutSummary| {
-            let _ = write!(o, "| {name} |");
-            for v in s.horizons.0 {
-                let _ = write!(o, " {} |", sig(v));
-            }
-            let _ = writeln!(o, " {} | {} |", sig(s.whole_flight.all), sig(s.position_rmse));
-        };
-        line(&r.model.variant.to_uppercase(), &ro.model);
-        line("Persistence", &ro.persistence);
-        if let Some(ph) = &ro.physics {
-            line("Physics-only", ph);
-        }
-        o.push('\n');
-    }
-    if let Some(u) = &p.uncertainty {
-        let _ = writeln!(o, "## One-step uncertainty, pooled\n");
-        let _ = writeln!(o, "| PICP90 | PICP95 | MPIW90 | MPIW95 | NLL | Calibration error (95 %) |\n|---|---|---|---|---|---|");
-        let _ = writeln!(o, "| {} | {} | {} | {} | {} | {} |\n", sig(u.picp90), sig(u.picp95), sig(u.mpiw90), sig(u.mpiw95), sig(u.nll), sig(u.calibration_error95));
-    }
-    let _ = writeln!(o, "## Per flight\n");
-    let _ = writeln!(o, "| Flight | Samples | {} all | Persistence all | Δ (P − M) | Better | Rollout pos. RMSE (m) | Rollout 20 s | PICP95 |", r.model.variant.to_uppercase());
-    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|");
-    for f in &r.flights {
-        let s = &f.summary;
-        let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| (ro.model.position_rmse, ro.model.horizons.0[5]));
-        let _ = writeln!(
-            o,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            s.name.replace('|', "\\|"),
-            s.samples,
-            sig(s.one_step.model.all),
-            sig(s.one_step.persistence.all),
-            sig(s.diff_vs_persistence),
-            match f.beats_persistence {
-                Some(true) => "model",
-                Some(false) => "Persistence",
-                None => "–",
-            },
-            sig(pos),
-            sig(h20),
-            sig(s.uncertainty.as_ref().and_then(|u| u.picp95)),
-        );
-    }
-    o.push('\n');
     let _ = writeln!(o, "## Input warnings\n");
     if r.warnings.is_empty() {
         let _ = writeln!(o, "None: every input row was used.");
@@ -357,16 +395,85 @@ pub fn markdown(r: &Report) -> String {
             let _ = writeln!(o, "- `{}`: {}", w.source.display(), w.message);
         }
     }
-    let diverged: Vec<String> = r
-        .flights
-        .iter()
-        .filter_map(|f| {
-            let ro = f.summary.rollout.as_ref()?;
-            ro.model.diverged_at_step.map(|k| format!("- {}: the model's rollout became non-finite at step {k}; later horizons are blank", f.summary.name))
-        })
-        .collect();
-    for d in diverged {
-        let _ = writeln!(o, "{d}");
+    for d in diverged_notes(r) {
+        let _ = writeln!(o, "- {d}");
+    }
+    o.push('\n');
+    for t in tables(r) {
+        let _ = writeln!(o, "## {}\n", t.title);
+        let _ = writeln!(o, "| {} |", t.header.join(" | "));
+        let _ = writeln!(o, "|{}", "---|".repeat(t.header.len()));
+        for row in &t.rows {
+            let cells: Vec<String> = row.iter().map(|c| c.replace('|', "\\|")).collect();
+            let _ = writeln!(o, "| {} |", cells.join(" | "));
+        }
+        if !t.note.is_empty() {
+            let _ = writeln!(o, "\n{}", t.note);
+        }
+        o.push('\n');
+    }
+    o
+}
+
+/// The summary tables as HTML.
+pub(crate) fn markdown_tables_html(r: &Report) -> String {
+    use svg::esc;
+    let mut o = String::new();
+    for t in tables(r) {
+        let _ = write!(o, "<h2>{}</h2><table><tr>", esc(&t.title));
+        for h in &t.header {
+            let _ = write!(o, "<th>{}</th>", esc(h));
+        }
+        o.push_str("</tr>");
+        for row in &t.rows {
+            o.push_str("<tr>");
+            for c in row {
+                let _ = write!(o, "<td>{}</td>", esc(c));
+            }
+            o.push_str("</tr>");
+        }
+        o.push_str("</table>");
+        if !t.note.is_empty() {
+            let _ = write!(o, "<p class=\"note\">{}</p>", esc(&t.note));
+        }
+    }
+    o
+}
+
+/// The summary printed by `ustar replay`: the pooled one-step table, the paired line and
+/// the per-flight table, as plain text.
+pub fn console_summary(r: &Report) -> String {
+    let mut o = String::new();
+    let ts = tables(r);
+    for t in ts.iter().filter(|t| t.title.starts_with("One-step RMSE") || t.title.starts_with("Per flight") || t.title.starts_with("Recursive")) {
+        let _ = writeln!(o, "{}", t.title);
+        let mut w: Vec<usize> = t.header.iter().map(|h| h.chars().count()).collect();
+        for row in &t.rows {
+            for (k, c) in row.iter().enumerate() {
+                w[k] = w[k].max(c.chars().count());
+            }
+        }
+        let fmt_row = |cells: &Vec<String>| -> String {
+            cells.iter().enumerate().map(|(k, c)| format!("{:<width$}", c, width = w[k])).collect::<Vec<_>>().join("  ")
+        };
+        let _ = writeln!(o, "  {}", fmt_row(&t.header));
+        for row in &t.rows {
+            let _ = writeln!(o, "  {}", fmt_row(row));
+        }
+        if !t.note.is_empty() {
+            let _ = writeln!(o, "  {}", t.note);
+        }
+        o.push('\n');
+    }
+    let nd = diverged_notes(r);
+    if !r.warnings.is_empty() || !nd.is_empty() {
+        let _ = writeln!(o, "Input warnings ({}):", r.warnings.len() + nd.len());
+        for w in &r.warnings {
+            let _ = writeln!(o, "  {}: {}", w.source.display(), w.message);
+        }
+        for d in nd {
+            let _ = writeln!(o, "  {d}");
+        }
     }
     o
 }

@@ -336,9 +336,9 @@ impl Assembler {
     fn prune(&mut self) {
         let Some(k) = self.next_tick else { return };
         let t = k as f64 * self.cfg.dt;
-        // keep the last sample at or before t (needed to bracket or hold) and everything after
+        // keep the last sample before t (needed to bracket or hold) and everything after
         fn keep<T>(buf: &mut VecDeque<T>, time: impl Fn(&T) -> f64, t: f64) {
-            while buf.len() >= 2 && time(&buf[1]) <= t {
+            while buf.len() >= 2 && time(&buf[1]) < t {
                 buf.pop_front();
             }
         }
@@ -425,7 +425,7 @@ mod tests {
         assert!((x[2] - 15.0 * 0.05f64.sin()).abs() < 1e-9, "w {x:?}");
         assert!((x[9] - 15.0 * r[10].t).abs() < 1e-6);
         let gaps: Vec<&Event> = ev.iter().filter(|e| !matches!(e, Event::Row(_))).collect();
-        assert_eq!(a.stats.missing_rows, 0, "{gaps:?}");
+        assert_eq!(a.stats.missing_rows, 0, "{gaps:?} {:?} {:?}", a.gap, r.last().map(|r| r.t));
     }
 
     #[test]

@@ -320,3 +320,14 @@ pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, Import
     let log = source::read_path(path, &meaning::NEEDED_TOPICS)?;
     meaning::build(path, &log, airframe.as_ref(), opts)
 }
+
+/// Imports a ULog held in memory; `name` only labels errors and episodes. This is the
+/// fuzz target's entry point, and the same path [`import_path`] takes for a `.ulg` file.
+pub fn import_ulog_bytes(name: &Path, bytes: &[u8], opts: &ImportOptions) -> Result<Imported, ImportError> {
+    let airframe = match &opts.airframe {
+        Some(p) => Some(Airframe::from_toml_file(p)?),
+        None => None,
+    };
+    let log = source::ulog::read_bytes(name, bytes, &meaning::NEEDED_TOPICS)?;
+    meaning::build(name, &log, airframe.as_ref(), opts)
+}

@@ -633,19 +633,17 @@ pub fn build(
     let mut grid = Vec::new();
     let mut interval_of = Vec::new();
     for (k, &(a, b)) in cover.iter().enumerate() {
-        let k0 = (a / DT - 1e-9).ceil() as i64;
-        let k1 = (b / DT + 1e-9).floor() as i64;
+        let k0 = (a / DT).ceil() as i64 - 1;
+        let k1 = (b / DT).floor() as i64 + 1;
         for j in k0..=k1 {
             let t = j as f64 * DT;
-            if t >= a - 1e-9 && t <= b + 1e-9 {
-                grid.push(t.clamp(a, b));
+            if t >= a && t <= b {
+                grid.push(t);
                 interval_of.push(k);
             }
         }
     }
-    // Grid times are exact multiples of DT for the episode; the clamp above only keeps
-    // interpolation inside the source span at the ends.
-    let row_t: Vec<f64> = grid.iter().map(|t| (t / DT).round() * DT).collect();
+    let row_t = &grid;
     let qg = resample::slerp(&q_series.t, &quats, &grid, gap);
     let lin = |s: &Series, k: usize, g: f64| resample::linear(&s.t, &s.v[k], &grid, g);
     let hold = |s: &Series, k: usize, g: f64| resample::hold(&s.t, &s.v[k], &grid, g);
