@@ -148,8 +148,31 @@ pub struct Uncertainty {
     pub calibration_error95: Option<f64>,
     /// `[nominal, observed]` at each of [`CALIBRATION_LEVELS`].
     pub calibration_curve: Vec<[f64; 2]>,
-    /// PICP90, PICP95 and MPIW95 per state group.
+    /// PICP90, PICP95 and MPIW95 per state group (serialised as a map keyed by group).
+    #[serde(serialize_with = "groups_as_map")]
     pub groups: Vec<GroupUncertainty>,
+}
+
+fn groups_as_map<S: Serializer>(g: &[GroupUncertainty], s: S) -> Result<S::Ok, S::Error> {
+    let mut m = s.serialize_map(Some(g.len()))?;
+    for x in g {
+        m.serialize_entry(&x.group, &serde_json::json!({"picp90": x.picp90, "picp95": x.picp95, "mpiw95": x.mpiw95}))?;
+    }
+    m.end()
+}
+
+/// One value per state; serialises as a map keyed by state name, in state order.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StateValues(pub [Option<f64>; 12]);
+
+impl Serialize for StateValues {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(12))?;
+        for (j, n) in ustar_episode::STATE_NAMES.iter().enumerate() {
+            m.serialize_entry(n, &self.0[j])?;
+        }
+        m.end()
+    }
 }
 
 /// Uncertainty of one state group.

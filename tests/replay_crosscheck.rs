@@ -3,7 +3,9 @@
 //!
 //! Needs `.venv/bin/ustar-train`, `$USTAR_CI_MODEL` (a checkpoint folder) and
 //! `$USTAR_CI_DATA` (an episode folder); `$USTAR_CI_PRESET` picks the split (default
-//! `id_test`). Without them the test prints why it is skipped.
+//! `id_test`). Without them the test prints why it is skipped. `$USTAR_CI_EVAL_JSON`
+//! reuses the output of an earlier `ustar-train evaluate --out` for the same model, data
+//! and preset instead of running it again.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -16,6 +18,7 @@ const TOL: f64 = 1e-6;
 
 struct Checker {
     compared: usize,
+    worst: (f64, String),
     failures: Vec<String>,
 }
 
@@ -25,6 +28,10 @@ impl Checker {
             (None, None) => {}
             (Some(a), Some(b)) => {
                 self.compared += 1;
+                let rel = (a - b).abs() / a.abs().max(b.abs()).max(1e-300);
+                if rel > self.worst.0 {
+                    self.worst = (rel, what.to_string());
+                }
                 let ok = (a - b).abs() <= TOL * a.abs().max(b.abs()) + 1e-300;
                 if !ok {
                     self.failures.push(format!("{what}: rust {a} vs python {b} (rel {:.3e})", (a - b).abs() / b.abs().max(1e-300)));
@@ -42,9 +49,9 @@ impl Checker {
         self.num(&format!("{what}.position"), g.position, &py["position"]);
     }
 
-    fn per_state(&mut self, what: &str, m: &std::collections::BTreeMap<String, Option<f64>>, py: &Value) {
+    fn per_state(&mut self, what: &str, m: &ustar::metrics::StateValues, py: &Value) {
         for (j, name) in ustar_episode::STATE_NAMES.iter().enumerate() {
-            self.num(&format!("{what}.per_state[{name}]"), m[*name], &py[j]);
+            self.num(&format!("{what}.per_state[{name}]"), m.0[j], &py[j]);
         }
     }
 
@@ -116,13 +123,19 @@ fn replay_matches_ustar_train_evaluate() {
     };
     let preset = std::env::var("USTAR_CI_PRESET").unwrap_or_else(|_| "id_test".into());
     let td = tempfile::tempdir().unwrap();
-    let out = td.path().join("eval.json");
-    let st = Command::new(&exe)
-        .args(["evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset, "--out"])
-        .arg(&out)
-        .status()
-        .expect("run ustar-train evaluate");
-    assert!(st.success(), "ustar-train evaluate failed: {st}");
+    let out = match std::env::var("USTAR_CI_EVAL_JSON") {
+        Ok(p) => PathBuf::from(p),
+        Err(_) => {
+            let out = td.path().join("eval.json");
+            let st = Command::new(&exe)
+                .args(["evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset, "--out"])
+                .arg(&out)
+                .status()
+                .expect("run ustar-train evaluate");
+            assert!(st.success(), "ustar-train evaluate failed: {st}");
+            out
+        }
+    };
     let py: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
 
     let model = Model::load(Path::new(&model_dir)).unwrap();
@@ -132,7 +145,7 @@ fn replay_matches_ustar_train_evaluate() {
     let inputs = Inputs { flights, warnings: all.warnings };
     let res = replay(&model, &inputs, &ReplayOptions { rollout: true, keep_traces: false }, &|_| {});
 
-    let mut c = Checker { compared: 0, failures: Vec::new() };
+    let mut c = Checker { compared: 0, worst: (0.0, String::new()), failures: Vec::new() };
     let eps = py["episodes"].as_array().expect("episodes list");
     assert_eq!(eps.len(), res.flights.len(), "flight count: python {} vs rust {}", eps.len(), res.flights.len());
     for (f, s) in res.flights.iter().zip(res.flight_summaries()) {
@@ -150,7 +163,7 @@ fn replay_matches_ustar_train_evaluate() {
     c.num("paired.sd", pr.sd, &pp["sd"]);
     c.num("paired.ci95_low", pr.ci95_low, &pp["ci95"][0]);
     c.num("paired.ci95_high", pr.ci95_high, &pp["ci95"][1]);
-    println!("replay_crosscheck: {} values compared on {} {preset} flights", c.compared, res.flights.len());
+    println!("replay_crosscheck: {} values compared on {} {preset} flights; worst relative difference {:.3e} ({})", c.compared, res.flights.len(), c.worst.0, c.worst.1);
     assert!(c.compared > 100, "too few values compared ({})", c.compared);
     assert!(c.failures.is_empty(), "{} mismatches:\n{}", c.failures.len(), c.failures.iter().take(40).cloned().collect::<Vec<_>>().join("\n"));
 }

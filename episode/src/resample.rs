@@ -113,12 +113,12 @@ mod tests {
 
     #[test]
     fn interpolation_at_the_last_source_sample_returns_it_exactly() {
-        // Regression: at t == ts[last] the value was v0 + 1.0 * (v1 - v0), off by an ulp
-        // from v1, so the same grid point differed between a log and its truncated copy.
+        // Regression: at t == ts[last] the value was v0 + 1.0 * (v1 - v0), which is not
+        // always v1 (here -27.250999999999998 for -27.251).
         let ts = [0.0, 0.3];
-        let vs = [0.1, 405.456_008_911_132_87];
+        let vs = [7.311, -27.251];
         assert_eq!(linear(&ts, &vs, &[0.3], 1.0), vec![Some(vs[1])]);
-        let q1 = crate::frames::euler_to_quat([0.3, -0.2, 1.0]);
+        let q1 = crate::frames::quat_normalize([0.7, 0.1, -0.3, 0.2]).unwrap();
         let qs = [[1.0, 0.0, 0.0, 0.0], q1];
         assert_eq!(slerp(&ts, &qs, &[0.3], 1.0), vec![Some(q1)]);
     }

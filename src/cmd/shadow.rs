@@ -45,6 +45,9 @@ pub struct Args {
     /// Also write the final summary as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub summary: Option<PathBuf>,
+    /// End a live session once the link has been silent for S seconds after data.
+    #[arg(long, value_name = "S")]
+    pub exit_after_silence: Option<f64>,
     /// Plain output even on a terminal (no refreshing lines).
     #[arg(long)]
     pub plain: bool,
@@ -75,6 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         airframe: args.airframe,
         alert_steps: args.alert_steps,
         summary: args.summary,
+        exit_after_silence: args.exit_after_silence,
         tty: if args.plain { Some(false) } else { None },
         ..Config::default()
     };

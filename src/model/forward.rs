@@ -15,6 +15,7 @@ use rayon::prelude::*;
 use super::card::{Integrator, Variant};
 use super::load::{FEAT, GRU_IN};
 use super::physics::h_kin;
+use super::simd::{dispatch, sigmoid_fast, tanh_fast};
 use super::{Model, StepOutput};
 use ustar_episode::frames::wrap_angle;
 
@@ -50,7 +51,7 @@ fn sigmoid(x: f64) -> f64 {
 }
 
 /// `out += a * row` (vectorises).
-#[inline]
+#[inline(always)]
 fn axpy(out: &mut [f64], a: f64, row: &[f64]) {
     for (o, r) in out.iter_mut().zip(row) {
         *o += a * r;
@@ -69,7 +70,7 @@ impl Gru {
     }
 
     /// `out = b_ih + W_ih[:, cols] v` for the input columns `cols.start..` of `v`'s length.
-    #[inline]
+    #[inline(always)]
     fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
         let g3 = 3 * self.nh;
         if with_bias {
@@ -85,7 +86,7 @@ impl Gru {
     }
 
     /// `out = b_hh + W_hh h` at batch 1.
-    #[inline]
+    #[inline(always)]
     fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
         let g3 = 3 * self.nh;
         out.copy_from_slice(&self.b_hh);
@@ -96,13 +97,18 @@ impl Gru {
 
     /// The gate update for one sample: `gi` input projection (bias included), `gh`
     /// hidden projection (bias included), `h` updated in place.
-    #[inline]
+    #[inline(always)]
     fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
         let nh = self.nh;
+        let (gir, rest) = gi.split_at(nh);
+        let (giz, gin) = rest.split_at(nh);
+        let (ghr, rest) = gh.split_at(nh);
+        let (ghz, ghn) = rest.split_at(nh);
+        let (gin, ghn, h) = (&gin[..nh], &ghn[..nh], &mut h[..nh]);
         for j in 0..nh {
-            let r = sigmoid(gi[j] + gh[j]);
-            let z = sigmoid(gi[nh + j] + gh[nh + j]);
-            let n = (gi[2 * nh + j] + r * gh[2 * nh + j]).tanh();
+            let r = sigmoid_fast(gir[j] + ghr[j]);
+            let z = sigmoid_fast(giz[j] + ghz[j]);
+            let n = tanh_fast(gin[j] + r * ghn[j]);
             h[j] = (1.0 - z) * n + z * h[j];
         }
     }
@@ -358,17 +364,20 @@ pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64;
         s.h.resize(nh, 0.0);
         let pref = [x[t][9], x[t][10], x[t][11]];
         let mut g = [0.0; GRU_IN];
-        for k in 0..hlen {
-            m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
-            if k == 0 {
-                g[FEAT..].fill(0.0);
-            } else {
-                m.dz(&x[k - 1], &u[k - 1], &w[k - 1], &x[k], &u[k], &w[k], &mut g[FEAT..]);
+        let (gi, gh, hh) = (&mut s.gi, &mut s.gh, &mut s.h);
+        dispatch(|| {
+            for k in 0..hlen {
+                m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
+                if k == 0 {
+                    g[FEAT..].fill(0.0);
+                } else {
+                    m.dz(&x[k - 1], &u[k - 1], &w[k - 1], &x[k], &u[k], &w[k], &mut g[FEAT..]);
+                }
+                gru.project(0, &g, gi, true);
+                gru.hidden_proj(hh, gh);
+                gru.cell(gi, gh, hh);
             }
-            gru.project(0, &g, &mut s.gi, true);
-            gru.hidden_proj(&s.h, &mut s.gh);
-            gru.cell(&s.gi, &s.gh, &mut s.h);
-        }
+        });
         m.finish(Some(&s.h), &x[t], &u[t], &w[t], &mut s.heads)
     })
 }
@@ -508,26 +517,28 @@ impl Model {
                     0.0, gh.as_mut_ptr(), g3 as isize, 1,
                 );
             }
-            for bi in 0..b {
-                let i = w0 + bi + k;
-                let pi = &p[i * g3..(i + 1) * g3];
-                let ci = &c[bi * g3..(bi + 1) * g3];
-                if k == 0 {
-                    for g in 0..g3 {
-                        gi[g] = pi[g] - ci[g];
+            dispatch(|| {
+                for bi in 0..b {
+                    let i = w0 + bi + k;
+                    let pi = &p[i * g3..(i + 1) * g3];
+                    let ci = &c[bi * g3..(bi + 1) * g3];
+                    if k == 0 {
+                        for g in 0..g3 {
+                            gi[g] = pi[g] - ci[g];
+                        }
+                    } else {
+                        let qi = &q[i * g3..(i + 1) * g3];
+                        for g in 0..g3 {
+                            gi[g] = pi[g] - ci[g] + qi[g];
+                        }
                     }
-                } else {
-                    let qi = &q[i * g3..(i + 1) * g3];
-                    for g in 0..g3 {
-                        gi[g] = pi[g] - ci[g] + qi[g];
+                    let ghr = &mut gh[bi * g3..(bi + 1) * g3];
+                    for (v, bb) in ghr.iter_mut().zip(&gru.b_hh) {
+                        *v += bb;
                     }
+                    gru.cell(&gi, ghr, &mut hs[bi * nh..(bi + 1) * nh]);
                 }
-                let ghr = &mut gh[bi * g3..(bi + 1) * g3];
-                for (v, bb) in ghr.iter_mut().zip(&gru.b_hh) {
-                    *v += bb;
-                }
-                gru.cell(&gi, ghr, &mut hs[bi * nh..(bi + 1) * nh]);
-            }
+            });
         }
         let mut heads = HeadScratch::default();
         (0..b)
@@ -575,22 +586,24 @@ impl Model {
                     let t = hlen - 1 + k;
                     position_shift(self, gru, &buf[t], &pref, &mut c);
                     h.fill(0.0);
-                    for kk in 0..hlen {
-                        let slot = (k + kk) % hlen;
-                        let pi = &p[slot * g3..(slot + 1) * g3];
-                        if kk == 0 {
-                            for g in 0..g3 {
-                                gi[g] = pi[g] - c[g];
+                    dispatch(|| {
+                        for kk in 0..hlen {
+                            let slot = (k + kk) % hlen;
+                            let pi = &p[slot * g3..(slot + 1) * g3];
+                            if kk == 0 {
+                                for g in 0..g3 {
+                                    gi[g] = pi[g] - c[g];
+                                }
+                            } else {
+                                let qi = &q[slot * g3..(slot + 1) * g3];
+                                for g in 0..g3 {
+                                    gi[g] = pi[g] - c[g] + qi[g];
+                                }
                             }
-                        } else {
-                            let qi = &q[slot * g3..(slot + 1) * g3];
-                            for g in 0..g3 {
-                                gi[g] = pi[g] - c[g] + qi[g];
-                            }
+                            gru.hidden_proj(&h, &mut gh);
+                            gru.cell(&gi, &gh, &mut h);
                         }
-                        gru.hidden_proj(&h, &mut gh);
-                        gru.cell(&gi, &gh, &mut h);
-                    }
+                    });
                     let o = self.finish(Some(&h), &buf[t], &u[t], &w[t], &mut hs);
                     buf.push(o.mean);
                     // Project the new sample into the slot of the one leaving the window.

@@ -20,6 +20,7 @@ mod forward;
 pub mod golden;
 mod load;
 pub mod physics;
+mod simd;
 
 use std::path::PathBuf;
 

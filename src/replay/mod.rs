@@ -13,11 +13,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::metrics::{
-    paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, Uncertainty, GROUPS,
+    paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, StateValues, Uncertainty, GROUPS,
 };
 use crate::model::{FlightOneStep, Model, RolloutOutput};
 pub use input::{read_inputs, InputError, InputFlight, InputWarning, Inputs};
-use ustar_episode::STATE_NAMES;
 
 /// Options of [`replay`].
 #[derive(Debug, Clone)]
@@ -188,11 +187,11 @@ pub struct OneStepSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct PerState {
     /// The model.
-    pub model: std::collections::BTreeMap<String, Option<f64>>,
+    pub model: StateValues,
     /// Persistence.
-    pub persistence: std::collections::BTreeMap<String, Option<f64>>,
+    pub persistence: StateValues,
     /// The physics-only baseline.
-    pub physics: Option<std::collections::BTreeMap<String, Option<f64>>>,
+    pub physics: Option<StateValues>,
 }
 
 /// Derivative RMSE.
@@ -202,7 +201,7 @@ pub struct DerivativeSummary {
     #[serde(flatten)]
     pub groups: Groups,
     /// Per state.
-    pub per_state: std::collections::BTreeMap<String, Option<f64>>,
+    pub per_state: StateValues,
 }
 
 /// Rollout metrics: the model's at the top level (as the report schema requires), the
@@ -241,9 +240,8 @@ pub struct Summary {
     pub diff_vs_persistence: Option<f64>,
 }
 
-fn per_state(a: &SqAcc) -> std::collections::BTreeMap<String, Option<f64>> {
-    let ps = a.per_state();
-    STATE_NAMES.iter().enumerate().map(|(j, n)| (n.to_string(), ps[j])).collect()
+fn per_state(a: &SqAcc) -> StateValues {
+    StateValues(a.per_state())
 }
 
 /// Builds a [`Summary`] from sums.

@@ -12,6 +12,9 @@ use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs, UdpSocket};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Receiver;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use mavlink::common::MavMessage;
@@ -53,8 +56,9 @@ pub struct DecodeStats {
 pub struct Incoming {
     /// Sender system, component and sequence number.
     pub header: MavHeader,
-    /// The message.
-    pub msg: MavMessage,
+    /// The message; `None` for a frame with a valid checksum whose payload this dialect
+    /// cannot parse (kept so that sequence numbers still count it as received).
+    pub msg: Option<MavMessage>,
     /// Receive time, seconds: the tlog timestamp for `file:`, else the wall clock since connect.
     pub rx_time: f64,
 }
@@ -63,7 +67,7 @@ enum Frame {
     Ok { header: MavHeader, msg: Box<MavMessage>, len: usize },
     NeedMore,
     /// Not a usable frame: skip `skip` bytes; `unknown` when it was a well-formed frame of an unknown id.
-    Bad { skip: usize, unknown: bool, unparsable: bool },
+    Bad { skip: usize, unknown: bool, unparsable: Option<MavHeader> },
 }
 
 const V2_HEADER: usize = 10; // magic + 9
@@ -79,7 +83,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
         let plen = buf[1] as usize;
         let signed = buf[2] & 0x01 != 0;
         if buf[2] & !0x01 != 0 {
-            return Frame::Bad { skip: 1, unknown: false, unparsable: false };
+            return Frame::Bad { skip: 1, unknown: false, unparsable: None };
         }
         let len = V2_HEADER + plen + 2 + if signed { 13 } else { 0 };
         if buf.len() < len {
@@ -90,7 +94,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
         let id = raw.message_id();
         if !raw.has_valid_crc::<MavMessage>() {
             let unknown = MavMessage::default_message_from_id(id).is_none();
-            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: false };
+            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: None };
         }
         let header = MavHeader {
             system_id: raw.system_id(),
@@ -99,7 +103,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
         };
         match MavMessage::parse(MavlinkVersion::V2, id, raw.payload()) {
             Ok(msg) => Frame::Ok { header, msg: Box::new(msg), len },
-            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: true },
+            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: Some(header) },
         }
     } else {
         if buf.len() < V1_HEADER {
@@ -115,7 +119,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
         let id = raw.message_id() as u32;
         if !raw.has_valid_crc::<MavMessage>() {
             let unknown = MavMessage::default_message_from_id(id).is_none();
-            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: false };
+            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: None };
         }
         let header = MavHeader {
             system_id: raw.system_id(),
@@ -124,7 +128,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
         };
         match MavMessage::parse(MavlinkVersion::V1, id, raw.payload()) {
             Ok(msg) => Frame::Ok { header, msg: Box::new(msg), len },
-            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: true },
+            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: Some(header) },
         }
     }
 }
@@ -157,7 +161,7 @@ impl Decoder {
     }
 
     /// The next complete message, if one is buffered.
-    pub fn next_message(&mut self) -> Option<(MavHeader, MavMessage)> {
+    pub fn next_message(&mut self) -> Option<(MavHeader, Option<MavMessage>)> {
         loop {
             let rest = &self.buf[self.start..];
             let Some(off) = rest.iter().position(|&b| is_magic(b)) else {
@@ -171,14 +175,16 @@ impl Decoder {
                 Frame::Ok { header, msg, len } => {
                     self.start += len;
                     self.stats.frames += 1;
-                    return Some((header, *msg));
+                    return Some((header, Some(*msg)));
                 }
                 Frame::NeedMore => return None,
                 Frame::Bad { skip, unknown, unparsable } => {
                     if unknown {
                         self.stats.unknown_id += 1;
-                    } else if unparsable {
+                    } else if let Some(header) = unparsable {
                         self.stats.unparsable += 1;
+                        self.start += skip;
+                        return Some((header, None));
                     } else {
                         self.stats.malformed += 1;
                         // the skipped magic byte is not counted again as a skipped byte
@@ -272,8 +278,8 @@ impl Address {
 }
 
 enum Transport {
-    UdpIn { sock: UdpSocket, peer: Option<SocketAddr> },
-    UdpOut { sock: UdpSocket, peer: SocketAddr },
+    UdpIn { sock: UdpSocket, peer: Option<SocketAddr>, rx: Receiver<(Vec<u8>, SocketAddr)> },
+    UdpOut { sock: UdpSocket, peer: Option<SocketAddr>, rx: Receiver<(Vec<u8>, SocketAddr)> },
     TcpIn { listener: TcpListener, client: Option<TcpStream> },
     TcpOut { target: String, stream: Option<TcpStream>, next_try: Instant },
     Serial { port: Box<dyn serialport::SerialPort> },
@@ -282,6 +288,9 @@ enum Transport {
 
 /// An open link. Every read has a timeout; `send` never blocks for long.
 pub struct Link {
+    stop: Arc<AtomicBool>,
+    /// udpout: replies always go to the configured address.
+    fixed_peer: bool,
     address: String,
     transport: Transport,
     decoder: Decoder,
@@ -295,6 +304,8 @@ pub struct Link {
 
 /// Opens a link. `realtime` paces a `file:` recording at its recorded speed (ignored for live links).
 pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let fixed_peer = address.starts_with("udpout:") || address.starts_with("udp:");
     let open = |e: std::io::Error| LinkError::Open { address: address.into(), source: e };
     let resolve = |hp: &str| -> Result<SocketAddr, LinkError> {
         hp.to_socket_addrs()
@@ -305,13 +316,15 @@ pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
     let transport = match Address::parse(address)? {
         Address::UdpIn(hp) => {
             let sock = UdpSocket::bind(resolve(&hp)?).map_err(open)?;
-            Transport::UdpIn { sock, peer: None }
+            let rx = udp_reader(&sock, stop.clone()).map_err(open)?;
+            Transport::UdpIn { sock, peer: None, rx }
         }
         Address::UdpOut(hp) => {
             let peer = resolve(&hp)?;
             let local: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
             let sock = UdpSocket::bind(local).map_err(open)?;
-            Transport::UdpOut { sock, peer }
+            let rx = udp_reader(&sock, stop.clone()).map_err(open)?;
+            Transport::UdpOut { sock, peer: Some(peer), rx }
         }
         Address::TcpIn(hp) => {
             let listener = TcpListener::bind(resolve(&hp)?).map_err(open)?;
@@ -335,6 +348,8 @@ pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
         }
     };
     Ok(Link {
+        stop,
+        fixed_peer,
         address: address.to_string(),
         transport,
         decoder: Decoder::default(),
@@ -371,49 +386,29 @@ impl Link {
         let io = |e: std::io::Error| LinkError::Io { address: address.clone(), source: e };
         let timeout = timeout.max(Duration::from_millis(1));
         match &mut self.transport {
-            Transport::UdpIn { sock, peer } => {
-                sock.set_read_timeout(Some(timeout)).map_err(io)?;
-                for i in 0..MAX_BATCH {
-                    if i > 0 {
-                        sock.set_nonblocking(true).map_err(io)?;
+            Transport::UdpIn { rx, peer, .. } | Transport::UdpOut { rx, peer, .. } => {
+                // datagrams come from the reader thread, so a slow prediction never overflows the socket
+                let first = match rx.recv_timeout(timeout) {
+                    Ok(d) => Some(d),
+                    Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+                    Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                        return Err(io(std::io::Error::other("the UDP reader stopped")))
                     }
-                    match sock.recv_from(&mut buf) {
-                        Ok((n, from)) => {
-                            *peer = Some(from);
-                            self.decoder.push(&buf[..n]);
-                            while let Some((header, msg)) = self.decoder.next_message() {
-                                self.ready.push_back(Incoming { header, msg, rx_time: now_s });
-                            }
-                            self.decoder.end_datagram();
-                        }
-                        Err(e) if is_timeout(&e) => break,
-                        Err(e) if e.kind() == ErrorKind::ConnectionRefused => break,
-                        Err(e) => return Err(io(e)),
+                };
+                let mut next = first;
+                let mut n = 0;
+                while let Some((data, from)) = next {
+                    if !matches!(peer, Some(p) if *p == from) && !self.fixed_peer {
+                        *peer = Some(from);
                     }
+                    self.decoder.push(&data);
+                    while let Some((header, msg)) = self.decoder.next_message() {
+                        self.ready.push_back(Incoming { header, msg, rx_time: now_s });
+                    }
+                    self.decoder.end_datagram();
+                    n += 1;
+                    next = if n < MAX_BATCH { rx.try_recv().ok() } else { None };
                 }
-                sock.set_nonblocking(false).map_err(io)?;
-            }
-            Transport::UdpOut { sock, .. } => {
-                sock.set_read_timeout(Some(timeout)).map_err(io)?;
-                for i in 0..MAX_BATCH {
-                    if i > 0 {
-                        sock.set_nonblocking(true).map_err(io)?;
-                    }
-                    match sock.recv_from(&mut buf) {
-                        Ok((n, _)) => {
-                            self.decoder.push(&buf[..n]);
-                            while let Some((header, msg)) = self.decoder.next_message() {
-                                self.ready.push_back(Incoming { header, msg, rx_time: now_s });
-                            }
-                            self.decoder.end_datagram();
-                        }
-                        Err(e) if is_timeout(&e) => break,
-                        // an ICMP "port unreachable" from a peer that is not up yet
-                        Err(e) if e.kind() == ErrorKind::ConnectionRefused => break,
-                        Err(e) => return Err(io(e)),
-                    }
-                }
-                sock.set_nonblocking(false).map_err(io)?;
             }
             Transport::TcpIn { listener, client } => {
                 if client.is_none() {
@@ -511,11 +506,14 @@ impl Link {
     pub fn send(&mut self, header: MavHeader, msg: &MavMessage) -> bool {
         let bytes = encode(header, msg);
         let ok = match &mut self.transport {
-            Transport::UdpIn { sock, peer } => match peer {
+            Transport::UdpIn { sock, peer, .. } => match peer {
                 Some(p) => sock.send_to(&bytes, *p).is_ok(),
                 None => false,
             },
-            Transport::UdpOut { sock, peer } => sock.send_to(&bytes, *peer).is_ok(),
+            Transport::UdpOut { sock, peer, .. } => match peer {
+                Some(p) => sock.send_to(&bytes, *p).is_ok(),
+                None => false,
+            },
             Transport::TcpIn { client: Some(s), .. } | Transport::TcpOut { stream: Some(s), .. } => {
                 s.set_write_timeout(Some(Duration::from_millis(100))).ok();
                 s.write_all(&bytes).is_ok()
@@ -530,6 +528,37 @@ impl Link {
         }
         ok
     }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Starts a thread that reads datagrams from a clone of `sock` (100 ms timeout) until `stop`
+/// (set when the [`Link`] is dropped).
+fn udp_reader(sock: &UdpSocket, stop: Arc<AtomicBool>) -> std::io::Result<Receiver<(Vec<u8>, SocketAddr)>> {
+    let s = sock.try_clone()?;
+    s.set_read_timeout(Some(Duration::from_millis(100)))?;
+    // bounded: a shadow that falls far behind drops datagrams (seen as lost frames) instead of growing without limit
+    let (tx, rx) = std::sync::mpsc::sync_channel(1 << 16);
+    std::thread::Builder::new().name("ustar-udp-reader".into()).spawn(move || {
+        let mut buf = vec![0u8; 65536];
+        while !stop.load(Ordering::Relaxed) {
+            match s.recv_from(&mut buf) {
+                Ok((n, from)) => {
+                    match tx.try_send((buf[..n].to_vec(), from)) {
+                        Ok(()) | Err(std::sync::mpsc::TrySendError::Full(_)) => {}
+                        Err(std::sync::mpsc::TrySendError::Disconnected(_)) => break,
+                    }
+                }
+                Err(e) if is_timeout(&e) || e.kind() == ErrorKind::ConnectionRefused => {}
+                Err(_) => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    })?;
+    Ok(rx)
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {
@@ -591,7 +620,7 @@ fn read_tlog(
                 dec.stats.frames += 1;
                 *pos = p + 8 + len;
                 *last_ts = Some(ts);
-                ready.push_back(Incoming { header, msg: *msg, rx_time: ts as f64 * 1e-6 });
+                ready.push_back(Incoming { header, msg: Some(*msg), rx_time: ts as f64 * 1e-6 });
                 n += 1;
                 continue;
             }
@@ -603,10 +632,12 @@ fn read_tlog(
                 n += 1;
                 continue;
             }
-            if let Frame::Bad { skip, unparsable: true, .. } = decode_frame(frame) {
+            if let Frame::Bad { skip, unparsable: Some(header), .. } = decode_frame(frame) {
                 dec.stats.bytes += (8 + skip) as u64;
                 dec.stats.unparsable += 1;
                 *pos = p + 8 + skip;
+                *last_ts = Some(ts);
+                ready.push_back(Incoming { header, msg: None, rx_time: ts as f64 * 1e-6 });
                 n += 1;
                 continue;
             }

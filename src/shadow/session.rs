@@ -67,6 +67,8 @@ pub struct Config {
     pub rates: Vec<(u32, f64)>,
     /// Write nothing to stdout but the final summary. Default false.
     pub quiet: bool,
+    /// End a live session once the link has been silent this long after data, seconds. Default none.
+    pub exit_after_silence: Option<f64>,
 }
 
 impl Default for Config {
@@ -85,6 +87,7 @@ impl Default for Config {
             flush_rows: 500,
             rates: vec![(30, 50.0), (31, 50.0), (32, 50.0), (36, 50.0), (231, 10.0)],
             quiet: false,
+            exit_after_silence: None,
         }
     }
 }
@@ -393,6 +396,7 @@ struct Session<'a, P: Predictor + ?Sized> {
     own_seq: u8,
     started: Instant,
     last_scored_error: Option<[f64; 12]>,
+    last_statustext: Option<f64>,
 }
 
 /// Runs a session to its end (file end, `duration`, or `stop` set) and returns the summary.
@@ -459,6 +463,7 @@ pub fn run<P: Predictor + ?Sized>(cfg: &Config, predictor: &P, out: &mut dyn Wri
         own_seq: 0,
         started: Instant::now(),
         last_scored_error: None,
+        last_statustext: None,
     };
     if let Some(m) = &s.mixer {
         let line = format!("controls mapping (airframe file): {}", m.description);
@@ -500,6 +505,12 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     self.started.elapsed().as_secs_f64()
                 };
                 if elapsed >= d {
+                    break;
+                }
+            }
+            if let (Some(limit), Some(l), false) = (self.cfg.exit_after_silence, self.last_rx, self.link.is_file()) {
+                if self.rx_now() - l > limit {
+                    self.display.event(out, &format!("link silent for {limit} s: ending the session"));
                     break;
                 }
             }
@@ -548,7 +559,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
         self.silent_reported = false;
         self.last_rx = Some(if self.last_rx.is_some_and(|l| l > rx) { self.last_rx.unwrap() } else { rx });
         let h = m.header;
-        if let MavMessage::HEARTBEAT(hb) = &m.msg {
+        if let Some(MavMessage::HEARTBEAT(hb)) = &m.msg {
             let same = self.vehicle.is_none_or(|v| v == (h.system_id, h.component_id));
             if !self.announced && same && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
                 self.announced = true;
@@ -559,7 +570,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             }
         }
         // before a heartbeat, take the first sender of attitude as the vehicle
-        if self.vehicle.is_none() && matches!(m.msg, MavMessage::ATTITUDE(_) | MavMessage::ATTITUDE_QUATERNION(_) | MavMessage::LOCAL_POSITION_NED(_)) {
+        if self.vehicle.is_none() && matches!(m.msg, Some(MavMessage::ATTITUDE(_) | MavMessage::ATTITUDE_QUATERNION(_) | MavMessage::LOCAL_POSITION_NED(_))) {
             self.vehicle = Some((h.system_id, h.component_id));
         }
         if self.vehicle != Some((h.system_id, h.component_id)) {
@@ -568,7 +579,11 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
         if let Some(prev) = self.seq {
             let d = h.sequence.wrapping_sub(prev);
             if d == 0 || d > 128 {
+                // a duplicate, or a frame that arrives behind a newer one: it was not lost after all
                 self.link_sum.out_of_sequence += 1;
+                if d > 128 {
+                    self.link_sum.lost_frames = self.link_sum.lost_frames.saturating_sub(1);
+                }
             } else {
                 self.link_sum.lost_frames += (d - 1) as u64;
                 self.seq = Some(h.sequence);
@@ -576,7 +591,8 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
         } else {
             self.seq = Some(h.sequence);
         }
-        let id = mavlink::Message::message_id(&m.msg);
+        let Some(msg) = m.msg else { return };
+        let id = mavlink::Message::message_id(&msg);
         if TRACKED.iter().any(|(i, _)| *i == id) {
             let r = self.rates.entry(id).or_insert(RateMeter { count: 0, window_count: 0, first: None, last: rx, last_window_hz: None });
             r.count += 1;
@@ -585,7 +601,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             r.last = rx;
         }
         let t_ref = self.asm.vehicle_time().unwrap_or(0.0);
-        match &m.msg {
+        match &msg {
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 let t = a.time_boot_ms as f64 * 1e-3;
                 self.prefer_quat_until = rx + 1.0;
@@ -813,9 +829,8 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 r.window_count = 0;
             }
             self.window_start = Some(now);
-            let requests_done = self.req_next >= self.requests.len() || self.link.is_file();
-            if !self.rate_reported && requests_done && !self.rates.is_empty() {
-                self.rate_reported = true;
+            let requests_done = self.req_next >= self.requests.len();
+            if !self.link.is_file() && !self.rate_reported && requests_done && !self.rates.is_empty() {
                 self.report_rates(out);
             }
         }
@@ -847,6 +862,8 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
     fn report_rates(&mut self, out: &mut dyn Write) {
         let mut parts = Vec::new();
         let mut slow = Vec::new();
+        let label = if self.rate_reported || self.link.is_file() { "session mean" } else { "last 5 s" };
+        self.rate_reported = true;
         for (id, name) in TRACKED {
             let hz = self.rates.get(&id).and_then(|r| r.last_window_hz).unwrap_or(0.0);
             parts.push(format!("{name} {hz:.1}"));
@@ -855,10 +872,10 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 slow.push(format!("{name} {hz:.1} Hz (needs {} Hz)", needed_rate(id)));
             }
         }
-        self.display.event(out, &format!("rates received (Hz): {}", parts.join(", ")));
+        self.display.event(out, &format!("rates received ({label}, Hz): {}", parts.join(", ")));
         if !slow.is_empty() {
             let line = format!(
-                "streams too slow for a 50 Hz shadow: {}. PX4's defaults on a ground-station (NORMAL) link are ATTITUDE 15, LOCAL_POSITION_NED 1, SERVO_OUTPUT_RAW 1, WIND_COV 0.5 Hz; the rate requests were not honoured: use an ONBOARD link or raise the rates on the vehicle (`mavlink stream -r 50 -s LOCAL_POSITION_NED ...`)",
+                "streams too slow for a 50 Hz shadow: {}. PX4's defaults on a ground-station (NORMAL) link are ATTITUDE 15, LOCAL_POSITION_NED 1, SERVO_OUTPUT_RAW 1, WIND_COV 0.5 Hz; WIND_COV starts only once PX4's wind estimator runs (after arming). If the rate requests were not honoured, use an ONBOARD link or raise the rates on the vehicle (`mavlink stream -r 50 -s LOCAL_POSITION_NED ...`)",
                 slow.join(", ")
             );
             self.warnings.push(line.clone());
@@ -887,8 +904,17 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     r.push(&row, step.predicted.as_ref())?;
                 }
                 for a in &step.alerts {
-                    let line = a.to_string();
-                    self.display.event(out, &line);
+                    // print the first 20 alerts, then every 50th; STATUSTEXT at most once a second
+                    let n = self.scorer.alerts.len();
+                    if n <= 20 || n % 50 == 0 {
+                        let more = if n == 20 { " (further alerts: every 50th shown)" } else { "" };
+                        let line = format!("{a} [alert {n}]{more}");
+                        self.display.event(out, &line);
+                    }
+                    if self.last_statustext.is_some_and(|t| row.t - t < 1.0 && row.t >= t) {
+                        continue;
+                    }
+                    self.last_statustext = Some(row.t);
                     let text = format!("ustar: {} out of 95% for {} steps", a.state, a.steps);
                     let m = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity: MavSeverity::MAV_SEVERITY_WARNING, text: text.as_str().into(), id: 0, chunk_seq: 0 });
                     self.send_republish(&m);
@@ -921,9 +947,16 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 self.scorer.break_history();
             }
             Event::Reboot { t_from, t_to } => {
-                let line = format!("vehicle clock went back from {t_from:.2} s to {t_to:.2} s: reboot; warm-up restarts");
+                let line = format!("vehicle clock went back from {t_from:.2} s to {t_to:.2} s: reboot; warm-up restarts, stream rates requested again");
                 self.display.event(out, &line);
                 self.scorer.break_history();
+                // a rebooted PX4 is back at its default rates
+                for r in &mut self.requests {
+                    r.tries = 0;
+                    r.result = None;
+                }
+                self.req_next = 0;
+                self.req_sent_at = None;
             }
         }
         Ok(())
@@ -966,12 +999,10 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
 
     fn finish(mut self, out: &mut dyn Write) -> Result<Summary, ShadowError> {
         if !self.rate_reported && !self.rates.is_empty() {
-            // a short session: report the mean rates instead
+            // a recording or a short session: report the mean rates over the session
             for r in self.rates.values_mut() {
-                if r.last_window_hz.is_none() {
-                    let span = r.last - r.first.unwrap_or(r.last);
-                    r.last_window_hz = Some(if span > 0.0 { (r.count.saturating_sub(1)) as f64 / span } else { 0.0 });
-                }
+                let span = r.last - r.first.unwrap_or(r.last);
+                r.last_window_hz = Some(if span > 0.0 { (r.count.saturating_sub(1)) as f64 / span } else { 0.0 });
             }
             self.report_rates(out);
         }

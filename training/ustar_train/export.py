@@ -57,6 +57,18 @@ def code_commit() -> str | None:
     return None
 
 
+def code_dirty() -> bool | None:
+    """True when `git status --porcelain training` lists changes (the commit alone does not name the code)."""
+    try:
+        r = subprocess.run(["git", "status", "--porcelain", "training"], cwd=Path(__file__).resolve().parents[2],
+                           capture_output=True, text=True, timeout=10)
+        if r.returncode == 0:
+            return bool(r.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
+
+
 def data_manifest(data_dir: str | os.PathLike, split: str = "id_train") -> dict:
     """Hashes of the training data: the split's .json manifest when present, and its .csv."""
     data_dir = Path(data_dir)

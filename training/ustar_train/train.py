@@ -72,10 +72,12 @@ PROFILES: dict[str, dict] = {
     "paper": {"epochs": {"e5": [60, 80, 40, 40, 40, 20], "e4": [100], "e3": [100], "e2": [80], "e1": [60]},
               "batch": 256, "window_stride": 1, "rollout_batch": 256, "rollout_K": 8,
               "val_stride": 1, "max_batches": None},
-    # 2 CPU cores, under an hour for E5: a third of the paper's epochs per stage (stage
+    # 2 CPU cores shared with other work: an eighth of the paper's epochs per stage (stage
     # proportions kept), every 4th window per epoch (a new random phase each epoch, so all
     # windows are seen over the run), rollout loss on 64 of the 256 windows of a batch.
-    "cpu": {"epochs": {"e5": [20, 27, 13, 13, 13, 7], "e4": [33], "e3": [33], "e2": [27], "e1": [60]},
+    # Measured: one E5 batch 0.28 s on one idle core (about 10 min for E5); at the load
+    # average of 7-10 this machine had during the run, about 40 min.
+    "cpu": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60]},
             "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8,
             "val_stride": 8, "max_batches": None},
     # A few minutes, for tests.
@@ -324,11 +326,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_episodes, summary
-    from .export import build_card, code_commit, data_manifest, golden_split, write_checkpoint
+    from .export import build_card, code_commit, code_dirty, data_manifest, golden_split, write_checkpoint
     from .physics_params import nominal_parameters
 
     torch.set_num_threads(max(1, args.threads))
     name = args.name or f"{args.variant}-{args.profile}"
+    manifest = data_manifest(args.data)  # hashed before reading, so it names the data trained on
     groups = read_dir(args.data)
     device = torch.device(args.device) if args.device else None
     try:
@@ -337,9 +340,10 @@ def run(args: argparse.Namespace) -> int:
     except TrainError as e:
         print(f"ustar-train train: {args.data}: {e}", file=sys.stderr)
         return 2
-    record.update(data_manifest(args.data))
+    record.update(manifest)
     record["data_dir"] = str(args.data)
     record["code_commit"] = code_commit()
+    record["code_dirty"] = code_dirty()
     metrics = {}
     for split in ("id_val", "id_test"):
         if groups.get(split):

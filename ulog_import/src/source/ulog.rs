@@ -8,9 +8,13 @@
 //! parser sees it: px4-ulog 0.6.1 indexes short `A` and `P` records without a length
 //! check (a panic on crafted input) and flattens message formats without a size limit,
 //! so those records are validated first ([`guard_record`], [`FormatBudget`]).
-//! The file is memory-mapped; memory use is the decoded columns of the requested
-//! topics, not the file size.
+//! Data records of topics already seen are decoded directly at the field offsets
+//! px4-ulog computed from the formats (or skipped when not needed), which is where the
+//! speed comes from; px4-ulog parses everything else. The file is streamed through a
+//! fixed window, so memory use is the decoded columns of the requested topics, not the
+//! file size.
 
+use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
 use std::path::Path;
@@ -31,22 +35,81 @@ pub const HEADER_LEN: usize = 16;
 /// has some 10^4; px4-ulog builds a named entry for each, so this bounds its memory.
 pub const MAX_FLATTENED_FIELDS: u64 = 1 << 19;
 
-/// Reads a ULog file (memory-mapped).
+/// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
     let io = |e| ImportError::Io { path: path.to_path_buf(), source: e };
     let file = File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
-    if len < HEADER_LEN as u64 {
-        return Err(ImportError::NotALog {
-            path: path.into(),
-            reason: format!("{len} bytes, shorter than the 16-byte ULog header"),
-        });
+    let mut src = FileSource { file, len, start: 0, buf: Vec::new(), err: None };
+    let log = read_source(path, &mut src, requests);
+    if let Some(e) = src.err {
+        return Err(io(e));
     }
-    // SAFETY: the map is read-only and lives only inside this call. If another process
-    // truncates the file meanwhile the OS may raise SIGBUS; logs are not written to
-    // while being imported.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
-    read_bytes(path, &map, requests)
+    log
+}
+
+/// Parses a ULog held in memory (the fuzz target's and the tests' entry point).
+pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Result<Log, ImportError> {
+    read_source(path, &mut SliceSource(bytes), requests)
+}
+
+/// Size of the read window when streaming a file: memory stays at this plus the
+/// decoded columns, whatever the file size.
+pub const WINDOW: usize = 4 << 20;
+
+/// Random access to the log's bytes by absolute offset.
+trait Source {
+    /// Total length.
+    fn len(&self) -> u64;
+    /// `len` bytes at `off`, or `None` if the input ends first (or a read failed).
+    fn get(&mut self, off: u64, len: usize) -> Option<&[u8]>;
+}
+
+struct SliceSource<'a>(&'a [u8]);
+
+impl Source for SliceSource<'_> {
+    fn len(&self) -> u64 {
+        self.0.len() as u64
+    }
+    fn get(&mut self, off: u64, len: usize) -> Option<&[u8]> {
+        let off = usize::try_from(off).ok()?;
+        self.0.get(off..off.checked_add(len)?)
+    }
+}
+
+/// A file read in windows; reads are sequential in practice, so each byte is read once.
+struct FileSource {
+    file: File,
+    len: u64,
+    start: u64,
+    buf: Vec<u8>,
+    err: Option<std::io::Error>,
+}
+
+impl Source for FileSource {
+    fn len(&self) -> u64 {
+        self.len
+    }
+    fn get(&mut self, off: u64, len: usize) -> Option<&[u8]> {
+        use std::io::{Read, Seek, SeekFrom};
+        if off.checked_add(len as u64)? > self.len {
+            return None;
+        }
+        let have = off >= self.start && off + len as u64 <= self.start + self.buf.len() as u64;
+        if !have {
+            let want = (WINDOW.max(len) as u64).min(self.len - off) as usize;
+            self.buf.resize(want, 0);
+            let r = self.file.seek(SeekFrom::Start(off)).and_then(|_| self.file.read_exact(&mut self.buf));
+            if let Err(e) = r {
+                self.buf.clear();
+                self.err = Some(e);
+                return None;
+            }
+            self.start = off;
+        }
+        let i = (off - self.start) as usize;
+        Some(&self.buf[i..i + len])
+    }
 }
 
 /// Outcome of framing a byte buffer without decoding ([`frame_only`]).
@@ -144,7 +207,12 @@ impl Kind {
 enum Slot {
     Unseen,
     Skip,
-    Decode { topic: usize, ts_off: usize, fields: Vec<(usize, Kind)> },
+    /// Decode into `topics[topic]`; `size` is the record payload length the format implies.
+    Decode { topic: usize, size: usize, ts_off: usize, fields: Vec<(usize, Kind)> },
+}
+
+fn read_u64(d: &[u8], off: usize) -> u64 {
+    d.get(off..off + 8).and_then(|s| <[u8; 8]>::try_from(s).ok()).map_or(0, u64::from_le_bytes)
 }
 
 struct Decoder<'r> {
@@ -163,12 +231,17 @@ impl Decoder<'_> {
         if let Slot::Unseen = self.slots[id] {
             self.slots[id] = self.make_slot(m);
         }
-        if let Slot::Decode { topic, ts_off, fields } = &self.slots[id] {
+        self.decode(id, m.data);
+    }
+
+    /// Appends one data record (payload starting with the msg_id) if its slot decodes.
+    #[inline]
+    fn decode(&mut self, id: usize, data: &[u8]) {
+        if let Some(Slot::Decode { topic, ts_off, fields, .. }) = self.slots.get(id) {
             let t = &mut self.topics[*topic];
-            let ts = Kind::U64.read(m.data, *ts_off);
-            t.timestamp.push(if ts.is_finite() { ts as u64 } else { 0 });
+            t.timestamp.push(read_u64(data, *ts_off));
             for (k, (off, kind)) in fields.iter().enumerate() {
-                t.columns[k].push(kind.read(m.data, *off));
+                t.columns[k].push(kind.read(data, *off));
             }
         }
     }
@@ -211,7 +284,7 @@ impl Decoder<'_> {
                 None => return Slot::Skip,
             }
         }
-        Slot::Decode { topic, ts_off: ts.offset as usize, fields }
+        Slot::Decode { topic, size: fmt.size() as usize, ts_off: ts.offset as usize, fields }
     }
 }
 
@@ -311,23 +384,30 @@ fn record_name(typ: u8) -> String {
     }
 }
 
-/// Parses a ULog held in memory. Data before the first unreadable record are kept and
-/// the stop is reported in [`Log::completeness`]; only an unusable header or
+/// Parses a ULog from any [`Source`]. Data before the first unreadable record are kept
+/// and the stop is reported in [`Log::completeness`]; only an unusable header or
 /// definitions section is an error.
-pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    if bytes.len() < HEADER_LEN || bytes[..7] != MAGIC {
-        return Err(ImportError::NotALog {
-            path: path.into(),
-            reason: "the file does not start with the ULog magic bytes".into(),
-        });
-    }
-    let file_bytes = bytes.len() as u64;
-    let mut dec = Decoder {
+fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -> Result<Log, ImportError> {
+    let file_bytes = src.len();
+    let header: [u8; HEADER_LEN] = match src.get(0, HEADER_LEN) {
+        Some(h) if h[..7] == MAGIC => h.try_into().expect("16 bytes"),
+        _ => {
+            return Err(ImportError::NotALog {
+                path: path.into(),
+                reason: if file_bytes < HEADER_LEN as u64 {
+                    format!("{file_bytes} bytes, shorter than the 16-byte ULog header")
+                } else {
+                    "the file does not start with the ULog magic bytes".into()
+                },
+            })
+        }
+    };
+    let dec = RefCell::new(Decoder {
         requests: requests.iter().map(|r| (r.topic, r)).collect(),
         slots: Vec::new(),
         topics: Vec::new(),
         index: HashMap::new(),
-    };
+    });
     let mut params = BTreeMap::new();
     let mut param_changes = Vec::new();
     let mut info = BTreeMap::new();
@@ -339,7 +419,7 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
     let mut budget_checked = false;
     let mut saw_data_section = false;
     {
-        let mut on_data = |m: &DataMessage| dec.on_data(m);
+        let mut on_data = |m: &DataMessage| dec.borrow_mut().on_data(m);
         let mut on_param = |p: &ParameterMessage| {
             let (name, v, stage) = match p {
                 ParameterMessage::Float(n, v, s) => (*n, *v as f64, s),
@@ -366,17 +446,18 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
         parser.set_parameter_message_callback(&mut on_param);
         parser.set_info_message_callback(&mut on_info);
         parser.set_dropout_message_callback(&mut on_drop);
-        if let Err(e) = parser.consume_bytes(&bytes[..HEADER_LEN]) {
+        if let Err(e) = parser.consume_bytes(&header) {
             return Err(ImportError::Format { path: path.into(), offset: 0, reason: e.to_string() });
         }
 
-        let mut pos = HEADER_LEN;
-        // Section ends: the first appended offset (once known), then each next one, then EOF.
-        let mut sections: Vec<usize> = Vec::new();
-        let mut end = bytes.len();
-        'outer: loop {
-            if pos + 3 > end || pos + 3 + u16::from_le_bytes([bytes[pos], bytes[pos + 1]]) as usize > end {
-                if end < bytes.len() {
+        let mut pos = HEADER_LEN as u64;
+        // Section ends, popped from the back: appended offsets (once known), then EOF.
+        let mut sections: Vec<u64> = Vec::new();
+        let mut end = file_bytes;
+        loop {
+            let head = if pos + 3 <= end { src.get(pos, 3).map(|h| [h[0], h[1], h[2]]) } else { None };
+            let Some([s0, s1, typ]) = head.filter(|h| pos + 3 + u16::from_le_bytes([h[0], h[1]]) as u64 <= end) else {
+                if end < file_bytes {
                     if pos < end {
                         warnings.push(format!(
                             "{} byte(s) before the appended-data section at byte {end} were an incomplete record; skipped",
@@ -384,33 +465,65 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
                         ));
                     }
                     pos = end;
-                    end = sections.pop().unwrap_or(bytes.len());
+                    end = sections.pop().unwrap_or(file_bytes);
                     continue;
                 }
                 if pos < end {
-                    let what = if pos + 3 > end {
-                        format!("{} byte(s) of a record header", end - pos)
-                    } else {
-                        let size = u16::from_le_bytes([bytes[pos], bytes[pos + 1]]) as usize;
-                        format!("a {} record of {} bytes, of which only {} are present", record_name(bytes[pos + 2]), size + 3, end - pos)
+                    let what = match head {
+                        None => format!("{} byte(s) of a record header", end - pos),
+                        Some(h) => format!(
+                            "a {} record of {} bytes, of which only {} are present",
+                            record_name(h[2]),
+                            u16::from_le_bytes([h[0], h[1]]) as u64 + 3,
+                            end - pos
+                        ),
                     };
-                    completeness = Completeness::Truncated {
-                        at_byte: pos as u64,
-                        file_bytes,
-                        reason: format!("the file ends inside {what}"),
-                    };
+                    completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason: format!("the file ends inside {what}") };
                 }
                 break;
+            };
+            let size = u16::from_le_bytes([s0, s1]) as usize;
+            let rec_end = pos + 3 + size as u64;
+            let Some(rec) = src.get(pos, 3 + size) else {
+                // Only a failed read gets here (the length was checked above).
+                completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason: "read error".into() };
+                break;
+            };
+            let payload = &rec[3..];
+            // Fast path: data records of msg_ids already classified skip px4-ulog's
+            // per-record dispatch; the first record of each msg_id goes through it.
+            if typ == b'D' && saw_data_section && payload.len() >= 2 {
+                let mut d = dec.borrow_mut();
+                let id = u16::from_le_bytes([payload[0], payload[1]]) as usize;
+                let (skip, decode) = match d.slots.get(id) {
+                    Some(Slot::Skip) => (true, None),
+                    Some(Slot::Decode { size, topic, .. }) => (false, Some((*size, *topic))),
+                    _ => (false, None),
+                };
+                if skip {
+                    pos = rec_end;
+                    continue;
+                }
+                if let Some((want, topic)) = decode {
+                    if want != payload.len() {
+                        let reason = format!(
+                            "data record of `{}` has {} bytes where its format says {want}",
+                            d.topics[topic].topic,
+                            payload.len()
+                        );
+                        completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason };
+                        break;
+                    }
+                    d.decode(id, payload);
+                    pos = rec_end;
+                    continue;
+                }
             }
-            let size = u16::from_le_bytes([bytes[pos], bytes[pos + 1]]) as usize;
-            let typ = bytes[pos + 2];
-            let rec_end = pos + 3 + size;
-            let payload = &bytes[pos + 3..rec_end];
             let stop = |reason: String, saw_data: bool| -> Result<Completeness, ImportError> {
                 if saw_data {
-                    Ok(Completeness::Truncated { at_byte: pos as u64, file_bytes, reason })
+                    Ok(Completeness::Truncated { at_byte: pos, file_bytes, reason })
                 } else {
-                    Err(ImportError::Format { path: path.into(), offset: pos as u64, reason })
+                    Err(ImportError::Format { path: path.into(), offset: pos, reason })
                 }
             };
             if let Err(reason) = guard_record(typ, payload) {
@@ -426,7 +539,7 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
                         if total > MAX_FLATTENED_FIELDS {
                             return Err(ImportError::Format {
                                 path: path.into(),
-                                offset: pos as u64,
+                                offset: pos,
                                 reason: format!(
                                     "message formats expand to {total} fields (limit {MAX_FLATTENED_FIELDS}): not a PX4 log"
                                 ),
@@ -439,20 +552,15 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
                 }
                 _ => {}
             }
-            if let Err(e) = parser.consume_bytes(&bytes[pos..rec_end]) {
+            if let Err(e) = parser.consume_bytes(rec) {
                 let in_data = parser.in_data();
                 completeness = stop(format!("{} record rejected: {}", record_name(typ), e.description), in_data)?;
-                break 'outer;
+                break;
             }
             if typ == b'B' {
-                let mut offs: Vec<usize> = parser
-                    .appended_offsets()
-                    .iter()
-                    .filter(|&&o| o != 0)
-                    .map(|&o| o as usize)
-                    .collect();
+                let mut offs: Vec<u64> = parser.appended_offsets().iter().copied().filter(|&o| o != 0).collect();
                 offs.retain(|&o| {
-                    let ok = o > rec_end && o <= bytes.len();
+                    let ok = o > rec_end && o <= file_bytes;
                     if !ok {
                         warnings.push(format!("appended-data offset {o} is outside the file; ignored"));
                     }
@@ -462,16 +570,15 @@ pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Resul
                 offs.dedup();
                 if let Some(&first) = offs.first() {
                     end = first;
-                    // remaining section ends, popped from the back: next offsets then EOF
                     sections = offs[1..].iter().rev().copied().collect();
-                    sections.insert(0, bytes.len());
+                    sections.insert(0, file_bytes);
                 }
             }
             saw_data_section = parser.in_data();
             pos = rec_end;
         }
     }
-    let mut topics = dec.topics;
+    let mut topics = dec.into_inner().topics;
     topics.sort_by(|a, b| (a.topic.as_str(), a.instance).cmp(&(b.topic.as_str(), b.instance)));
     Ok(Log {
         path: path.to_path_buf(),

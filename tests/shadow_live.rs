@@ -1,0 +1,303 @@
+//! End-to-end tests of `ustar shadow` with real MAVLink peers on UDP loopback (127.0.0.1):
+//! a pymavlink program flying JSBSim the way PX4 streams (tests/python/px4_peer.py), real
+//! PX4 telemetry from a .tlog through `file:` and through a UDP replay, and a fault-injecting
+//! proxy. Every child process runs under a timeout; the whole file takes well under a
+//! minute of wall time on two cores.
+//!
+//! Model: `$USTAR_CI_MODEL`, else `models/e5-default`, else the early e5 checkpoint in
+//! `work-data/early-model/e5`; the tests print why and return when none exists (and when
+//! the project's Python environment `.venv` is missing).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn model_dir() -> Option<PathBuf> {
+    if let Ok(p) = std::env::var("USTAR_CI_MODEL") {
+        return Some(PathBuf::from(p));
+    }
+    [root().join("models/e5-default"), root().join("work-data/early-model/e5")]
+        .into_iter()
+        .find(|p| p.join("model.json").is_file())
+}
+
+fn python() -> Option<PathBuf> {
+    let p = root().join(".venv/bin/python");
+    p.is_file().then_some(p)
+}
+
+/// The model and Python, or a printed reason to skip.
+fn setup(test: &str) -> Option<(PathBuf, PathBuf)> {
+    match (model_dir(), python()) {
+        (Some(m), Some(p)) => Some((m, p)),
+        (None, _) => {
+            eprintln!("{test}: SKIPPED: no model ($USTAR_CI_MODEL, models/e5-default, work-data/early-model/e5)");
+            None
+        }
+        (_, None) => {
+            eprintln!("{test}: SKIPPED: no Python environment at .venv/bin/python");
+            None
+        }
+    }
+}
+
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Waits for a child at most `secs`, killing it on timeout.
+fn wait(mut c: Child, secs: u64, what: &str) -> Output {
+    let t0 = Instant::now();
+    loop {
+        match c.try_wait().unwrap() {
+            Some(_) => return c.wait_with_output().unwrap(),
+            None if t0.elapsed() > Duration::from_secs(secs) => {
+                let _ = c.kill();
+                let o = c.wait_with_output().unwrap();
+                panic!("{what} did not finish within {secs} s\nstdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+            }
+            None => std::thread::sleep(Duration::from_millis(50)),
+        }
+    }
+}
+
+fn ok(o: &Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what} failed ({})\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn shadow(args: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .arg("shadow")
+        .args(args)
+        .arg("--plain")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn py(python: &Path, script: &str, args: &[&str]) -> Child {
+    Command::new(python)
+        .arg(root().join("tests/python").join(script))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
+fn num(v: &Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for k in path {
+        x = &x[*k];
+    }
+    x.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
+}
+
+const GROUPS: [&str; 5] = ["body_velocity", "angular_rate", "attitude", "position", "all"];
+
+/// Live one-step RMSE and `ustar replay` of the recorded CSV must agree to this relative
+/// tolerance. Both run the same float64 forward pass on the same numbers (the CSV writes
+/// every double so that it reads back bit-exact), over the same windows (each contiguous
+/// recorded segment, windows ending at H-1 .. N-2); only the order of the sums differs, so
+/// the difference is rounding, far below 1e-9.
+const REPLAY_TOL: f64 = 1e-9;
+
+#[test]
+fn jsbsim_peer_live_rmse_matches_replay() {
+    let Some((model, python)) = setup("jsbsim_peer_live_rmse_matches_replay") else { return };
+    let d = tmpdir("shadow_jsbsim");
+    let port = free_udp_port();
+    let (csv, summary) = (d.join("live.csv"), d.join("summary.json"));
+    let sh = shadow(&[
+        "--connect", &format!("udpin:127.0.0.1:{port}"),
+        "--model", model.to_str().unwrap(),
+        "--record", csv.to_str().unwrap(),
+        "--summary", summary.to_str().unwrap(),
+        "--duration", "60",
+        "--exit-after-silence", "2",
+    ]);
+    std::thread::sleep(Duration::from_millis(300));
+    let peer = py(&python, "px4_peer.py", &["--target", &format!("127.0.0.1:{port}"), "--duration", "30", "--speed", "4", "--max-wall", "40"]);
+    ok(&wait(peer, 60, "px4_peer.py"), "px4_peer.py");
+    let out = wait(sh, 30, "ustar shadow");
+    ok(&out, "ustar shadow");
+    let s = json(&summary);
+    // the stream requests were acknowledged and raised the rates above PX4's NORMAL defaults
+    let reqs = s["rate_requests"].as_array().unwrap();
+    assert_eq!(reqs.len(), 5, "{reqs:?}");
+    assert!(reqs.iter().all(|r| r["result"] == "MAV_RESULT_ACCEPTED"), "{reqs:?}");
+    // receive-clock rate: 50 Hz x speed 4 once raised (NORMAL default would be 1 Hz x 4)
+    assert!(num(&s, &["rates", "LOCAL_POSITION_NED", "last_window_hz"]) > 100.0, "{}", s["rates"]);
+    assert!(s["controls_mapping"].as_str().unwrap().contains("ch2=CS1"));
+    let scored = num(&s, &["scored_steps"]);
+    assert!(scored > 1000.0, "only {scored} steps scored");
+    assert_eq!(num(&s, &["link_stats", "lost_frames"]), 0.0);
+    // the same flight through `ustar replay`
+    let rep = d.join("replay");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .args(["replay", "--no-rollout", "--model", model.to_str().unwrap(), "--out", rep.to_str().unwrap(), csv.to_str().unwrap()])
+        .output()
+        .unwrap();
+    ok(&o, "ustar replay");
+    let r = json(&rep.join("report.json"));
+    assert_eq!(num(&r, &["pooled", "windows"]), scored, "replay scored a different number of windows");
+    for g in GROUPS {
+        for (live, replay) in [("model_rmse", "model"), ("persistence_rmse", "persistence")] {
+            let a = num(&s, &[live, g]);
+            let b = num(&r, &["pooled", "one_step", replay, g]);
+            assert!((a - b).abs() <= REPLAY_TOL * b.abs().max(1e-12), "{live}.{g}: live {a} vs replay {b}");
+        }
+    }
+}
+
+#[test]
+fn px4_tlog_through_file_and_udp_replay() {
+    let Some((model, python)) = setup("px4_tlog_through_file_and_udp_replay") else { return };
+    let d = tmpdir("shadow_tlog");
+    let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
+    let airframe = root().join("tests/data/mavlink/sih_airplane.toml");
+    let m = model.to_str().unwrap();
+    let file_summary = d.join("file.json");
+    let o = wait(
+        shadow(&[
+            "--connect", &format!("file:{}", tlog.display()),
+            "--model", m,
+            "--airframe", airframe.to_str().unwrap(),
+            "--record", d.join("file.csv").to_str().unwrap(),
+            "--summary", file_summary.to_str().unwrap(),
+        ]),
+        60,
+        "ustar shadow file:",
+    );
+    ok(&o, "ustar shadow file:");
+    let f = json(&file_summary);
+    let rows = num(&f, &["rows"]);
+    // 60.1 s of flight at 50 Hz, less the wait for the first wind sample and the warm-up
+    assert!(rows > 2500.0, "only {rows} rows from the 60 s capture");
+    assert!(num(&f, &["scored_steps"]) > 2000.0);
+    assert_eq!(num(&f, &["link_stats", "decode", "malformed"]), 0.0);
+    assert!(num(&f, &["rates", "WIND_COV", "count"]) > 300.0);
+    assert!(f["warnings"].as_array().unwrap().iter().all(|w| !w.as_str().unwrap().contains("no controls mapping")));
+    // the same capture over UDP loopback at 10x its recorded pace
+    let port = free_udp_port();
+    let udp_summary = d.join("udp.json");
+    let sh = shadow(&[
+        "--connect", &format!("udpin:127.0.0.1:{port}"),
+        "--model", m,
+        "--airframe", airframe.to_str().unwrap(),
+        "--summary", udp_summary.to_str().unwrap(),
+        "--duration", "40",
+        "--exit-after-silence", "2",
+    ]);
+    std::thread::sleep(Duration::from_millis(300));
+    let rp = py(&python, "tlog_udp.py", &["--tlog", tlog.to_str().unwrap(), "--target", &format!("127.0.0.1:{port}"), "--speed", "10"]);
+    ok(&wait(rp, 40, "tlog_udp.py"), "tlog_udp.py");
+    ok(&wait(sh, 30, "ustar shadow udpin:"), "ustar shadow udpin:");
+    let u = json(&udp_summary);
+    let lost = num(&u, &["link_stats", "lost_frames"]);
+    if lost == 0.0 {
+        // nothing lost: the live path saw exactly what file: saw
+        assert_eq!(num(&u, &["rows"]), rows);
+        for g in GROUPS {
+            let (a, b) = (num(&u, &["model_rmse", g]), num(&f, &["model_rmse", g]));
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{g}: udp {a} vs file {b}");
+        }
+    } else {
+        // a loaded machine may drop datagrams: then the rows lost are counted, never invented
+        eprintln!("udp replay lost {lost} frames on this machine");
+        assert!(num(&u, &["rows"]) <= rows && num(&u, &["rows"]) > rows * 0.5);
+    }
+}
+
+#[test]
+fn fault_proxy_drops_reorders_corrupts_and_cuts_the_link() {
+    let Some((model, python)) = setup("fault_proxy_drops_reorders_corrupts_and_cuts_the_link") else { return };
+    let d = tmpdir("shadow_faults");
+    let (sp, pp) = (free_udp_port(), free_udp_port());
+    let summary = d.join("summary.json");
+    let csv = d.join("faults.csv");
+    let sh = shadow(&[
+        "--connect", &format!("udpin:127.0.0.1:{sp}"),
+        "--model", model.to_str().unwrap(),
+        "--record", csv.to_str().unwrap(),
+        "--summary", summary.to_str().unwrap(),
+        "--duration", "60",
+        "--exit-after-silence", "8",
+    ]);
+    let proxy = py(&python, "fault_proxy.py", &["--listen", &format!("127.0.0.1:{pp}"), "--forward", &format!("127.0.0.1:{sp}"), "--cut-at", "4", "--cut-for", "5", "--idle", "3", "--max-wall", "60"]);
+    std::thread::sleep(Duration::from_millis(400));
+    // 36 s of flight at 3x: 12 s of wall time; the clock restarts (reboot) at 30 s
+    let peer = py(&python, "px4_peer.py", &["--target", &format!("127.0.0.1:{pp}"), "--duration", "36", "--speed", "3", "--reboot-at", "30", "--max-wall", "40"]);
+    ok(&wait(peer, 60, "px4_peer.py"), "px4_peer.py");
+    let po = wait(proxy, 60, "fault_proxy.py");
+    ok(&po, "fault_proxy.py");
+    let out = wait(sh, 40, "ustar shadow");
+    ok(&out, "ustar shadow");
+    let s = json(&summary);
+    let l = &s["link_stats"];
+    let a = &s["assembly"];
+    let msg = format!("{s:#}\nproxy: {}", String::from_utf8_lossy(&po.stderr));
+    assert!(num(l, &["decode", "malformed"]) > 0.0, "corrupt frames not counted: {msg}");
+    assert!(num(l, &["lost_frames"]) > 0.0, "{msg}");
+    assert!(num(l, &["out_of_sequence"]) > 0.0, "reordered/duplicated frames not seen: {msg}");
+    assert!(num(l, &["outages"]) >= 1.0 && num(l, &["longest_outage_s"]) > 4.0, "the 5 s cut was not reported: {msg}");
+    assert!(num(a, &["gaps"]) >= 1.0 && num(a, &["missing_rows"]) > 200.0, "{msg}");
+    assert_eq!(num(a, &["reboots"]), 1.0, "{msg}");
+    // a rebooted PX4 is back at its default rates: the shadow asked for them again
+    assert!(String::from_utf8_lossy(&out.stdout).contains("stream rates requested again"), "{msg}");
+    assert!(num(&s, &["history_restarts"]) >= 2.0, "{msg}");
+    assert!(num(&s, &["scored_steps"]) > 500.0, "{msg}");
+    // the recording is a valid episode file, split at the gaps and the reboot
+    let rep = ustar_episode::format::read_episodes(&csv, &Default::default()).unwrap();
+    assert!(rep.episodes.len() >= 3, "{} episodes", rep.episodes.len());
+    assert!(rep.episodes.iter().all(|e| e.split == "shadow"));
+}
+
+#[test]
+fn mission_tlog_params_match_the_airframe_file() {
+    let Some((model, _)) = setup("mission_tlog_params_match_the_airframe_file") else { return };
+    let shared = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
+    if !shared.is_file() {
+        eprintln!("mission_tlog_params_match_the_airframe_file: SKIPPED: {} not present", shared.display());
+        return;
+    }
+    let d = tmpdir("shadow_params");
+    let run = |extra: &[&str], name: &str| {
+        let p = d.join(name);
+        let mut args = vec!["--connect".to_string(), format!("file:{}", shared.display()), "--model".into(), model.to_str().unwrap().into(), "--duration".into(), "20".into(), "--summary".into(), p.to_str().unwrap().into()];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        ok(&wait(shadow(&a), 60, "ustar shadow"), "ustar shadow");
+        json(&p)
+    };
+    let own = run(&[], "own.json");
+    let file = run(&["--airframe", root().join("tests/data/mavlink/sih_airplane.toml").to_str().unwrap()], "file.json");
+    let map = |v: &Value| v["controls_mapping"].as_str().unwrap_or("none").split(';').next().unwrap().to_string();
+    assert_eq!(map(&own), map(&file));
+    assert!(num(&own, &["params_known"]) > 900.0, "the tlog's parameter list was not read");
+    assert_eq!(num(&own, &["rows"]), num(&file, &["rows"]));
+}
