@@ -9,7 +9,8 @@
 //! `cargo bench --bench replay_vs_torch`. Environment (defaults in brackets):
 //! `USTAR_BENCH_MODEL` [models/e5-default], `USTAR_BENCH_DATA` (an episode CSV) [first
 //! CSV in data/samples/, else a synthetic 40 s flight], `USTAR_BENCH_THREADS` [2],
-//! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3].
+//! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3]; `USTAR_BENCH_NO_TORCH`
+//! skips the peer (for profiling the Rust side alone).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -118,6 +119,10 @@ fn main() {
     println!("  paper: 0.0266 ms per one-step forward (E5, RTX 4070, batch 256); rust per-window time here is {:.2}x that", (1e3 / rust_wps) / 0.0266);
 
     let py = root.join(".venv/bin/python");
+    if std::env::var_os("USTAR_BENCH_NO_TORCH").is_some() {
+        println!("  torch peer skipped (USTAR_BENCH_NO_TORCH set)");
+        return;
+    }
     if !py.is_file() {
         println!("  torch peer skipped: {} not found (scripts/setup.sh)", py.display());
         return;

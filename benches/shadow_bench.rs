@@ -125,8 +125,14 @@ fn main() {
             break;
         }
     }
+    let file_rate = file.vehicle_span_s / wall;
     match best {
-        Some(s) => println!("fastest sustained UDP replay with no drops: {s}x real time (target >= 100x: {})", if s >= 100.0 { "met" } else { "NOT met" }),
-        None => println!("fastest sustained UDP replay with no drops: below 25x real time (target >= 100x: NOT met)"),
+        Some(s) => println!("60 s capture over UDP with no lost frame: up to {s}x its pace (the reader thread buffers bursts)"),
+        None => println!("60 s capture over UDP with no lost frame: below 25x its pace"),
+    }
+    // what can be kept up indefinitely is bounded by the processing rate, i.e. the file: rate
+    match best.map(|s| s.min(file_rate)) {
+        Some(r) => println!("fastest sustained replay with no drops: {r:.0}x real time (target >= 100x: {})", if r >= 100.0 { "met" } else { "NOT met" }),
+        None => println!("fastest sustained replay with no drops: below 25x real time (target >= 100x: NOT met)"),
     }
 }

@@ -1,11 +1,11 @@
 """pyulog-based extraction of the importer's topics, the peer of `ulog_import` in the
 benchmark `benches/ulog_vs_pyulog.rs`.
 
-Usage: ulog_vs_pyulog.py LOG.ulg OUT_DIR
+Usage: ulog_vs_pyulog.py LOG.ulg OUT_DIR [memory|write]
 Reads the same topics and fields the Rust importer decodes (pyulog with a topic filter),
 resamples them to one 50 Hz grid with numpy (linear; quaternion components linearly then
-renormalised), converts attitude to Euler angles and velocity to body axes, and writes
-one CSV. Prints one JSON line: {"seconds": compute time, "max_rss_kb": peak RSS}.
+renormalised), converts attitude to Euler angles and velocity to body axes, and with
+`write` writes one CSV (fsync'd, as the Rust writer does). Prints one JSON line: {"seconds": compute time, "max_rss_kb": peak RSS}.
 """
 import json
 import os
@@ -32,7 +32,7 @@ TOPICS = {
 }
 
 
-def main(log_path: str, out_dir: str) -> None:
+def main(log_path: str, out_dir: str, write: bool) -> None:
     """Extract, resample and write; print timing and memory."""
     ulog = ULog(log_path, list(TOPICS.keys()))
     data = {d.name: d.data for d in ulog.data_list if d.multi_id == 0}
@@ -69,11 +69,15 @@ def main(log_path: str, out_dir: str) -> None:
               "vehicle_local_position.y", "vehicle_local_position.z"]
     names = [n for n in wanted if n in cols]
     table = np.column_stack([cols[n] for n in names])
-    out = os.path.join(out_dir, os.path.basename(log_path) + ".pyulog.csv")
-    np.savetxt(out, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    if write:
+        out = os.path.join(out_dir, os.path.basename(log_path) + ".pyulog.csv")
+        with open(out, "w") as fh:
+            np.savetxt(fh, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+            fh.flush()
+            os.fsync(fh.fileno())
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     print(json.dumps({"seconds": time.perf_counter() - T0, "max_rss_kb": rss, "rows": len(grid)}))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main(sys.argv[1], sys.argv[2], len(sys.argv) > 3 and sys.argv[3] == "write")

@@ -34,13 +34,16 @@ fn peak_rss_kb() -> u64 {
         .unwrap_or(0)
 }
 
-/// The child side: import one log, write its episodes, print time and memory as JSON.
-fn child(log: &Path, out: &Path) {
+/// The child side: import one log (and write its episodes when `write`), print time and
+/// memory as JSON.
+fn child(log: &Path, out: &Path, write: bool) {
     let t0 = Instant::now();
     let imp = import_path(log, &ImportOptions::default()).expect("import");
-    for (k, ep) in imp.episodes.iter().enumerate() {
-        let p = out.join(format!("{}.{k}.csv", log.file_stem().unwrap().to_string_lossy()));
-        ustar_episode::write_episodes(&p, std::slice::from_ref(ep)).expect("write");
+    if write {
+        for (k, ep) in imp.episodes.iter().enumerate() {
+            let p = out.join(format!("{}.{k}.csv", log.file_stem().unwrap().to_string_lossy()));
+            ustar_episode::write_episodes(&p, std::slice::from_ref(ep)).expect("write");
+        }
     }
     let rows: usize = imp.episodes.iter().map(|e| e.len()).sum();
     println!("{{\"seconds\": {}, \"max_rss_kb\": {}, \"rows\": {rows}}}", t0.elapsed().as_secs_f64(), peak_rss_kb());
@@ -119,45 +122,36 @@ fn min_by<F: Fn(&Run) -> f64>(v: &[Run], f: F) -> f64 {
     v.iter().map(f).fold(f64::INFINITY, f64::min)
 }
 
-fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path) {
+fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path, write: bool) {
     let me = std::env::current_exe().unwrap();
+    let mode = if write { "write" } else { "memory" };
+    let what = if write { "to episode CSV files (fsync'd on both sides)" } else { "to 50 Hz arrays in memory" };
     let mb = std::fs::metadata(log).unwrap().len() as f64 / 1e6;
     let (mut rust, mut peer) = (Vec::new(), Vec::new());
     for _ in 0..runs {
-        rust.push(run(Command::new(&me).arg("--child").arg(log).arg(out)));
+        rust.push(run(Command::new(&me).arg("--child").arg(log).arg(out).arg(mode)));
         if let Some(py) = py {
             let script = repo().join("benches/ulog_vs_pyulog.py");
-            peer.push(run(Command::new(py).arg(&script).arg(log).arg(out)));
+            peer.push(run(Command::new(py).arg(&script).arg(log).arg(out).arg(mode)));
         }
     }
     let name = log.file_name().unwrap().to_string_lossy();
+    println!("{name} ({mb:.1} MB), file {what}, process start to exit, minimum of {runs} runs:");
     let rw = min_by(&rust, |r| r.wall);
     let rm = rust.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-    println!(
-        "{name} ({mb:.1} MB): ulog_import {:.3} s end to end ({:.0} MB/s), peak RSS {:.1} MB, {} rows",
-        rw,
-        mb / rw,
-        rm as f64 / 1024.0,
-        rust[0].rows
-    );
+    println!("  ulog_import {:7.3} s ({:4.0} MB/s), peak RSS {:6.1} MB, {} rows", rw, mb / rw, rm as f64 / 1024.0, rust[0].rows);
     if !peer.is_empty() {
         let pw = min_by(&peer, |r| r.wall);
         let pm = peer.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-        println!(
-            "{name} ({mb:.1} MB): pyulog     {:.3} s end to end ({:.0} MB/s), peak RSS {:.1} MB, {} rows",
-            pw,
-            mb / pw,
-            pm as f64 / 1024.0,
-            peer[0].rows
-        );
-        println!("{name}: speed ratio pyulog/ulog_import = {:.1}x (minimum of {runs} runs each); memory ratio {:.1}x", pw / rw, pm as f64 / rm.max(1) as f64);
+        println!("  pyulog      {:7.3} s ({:4.0} MB/s), peak RSS {:6.1} MB, {} rows", pw, mb / pw, pm as f64 / 1024.0, peer[0].rows);
+        println!("  speed ratio pyulog / ulog_import = {:.1}x; peak memory ratio = {:.2}x", pw / rw, pm as f64 / rm.max(1) as f64);
     }
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() == 4 && args[1] == "--child" {
-        child(Path::new(&args[2]), Path::new(&args[3]));
+    if args.len() == 5 && args[1] == "--child" {
+        child(Path::new(&args[2]), Path::new(&args[3]), args[4] == "write");
         return;
     }
     if args.iter().any(|a| a == "--list") {
@@ -174,13 +168,15 @@ fn main() {
     std::fs::create_dir_all(&work).unwrap();
     let out = tempfile::tempdir_in(&work).unwrap();
     let sitl = repo().join("tests/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
-    compare(&sitl, runs, py.as_deref(), out.path());
+    compare(&sitl, runs, py.as_deref(), out.path(), false);
+    compare(&sitl, runs, py.as_deref(), out.path(), true);
 
     let large = work.join(format!("large_x{repeat}.ulg"));
     if !large.exists() {
         make_large_log(&sitl, &large, repeat);
     }
-    compare(&large, runs.min(3), py.as_deref(), out.path());
+    compare(&large, runs.min(3), py.as_deref(), out.path(), false);
+    compare(&large, runs.min(3), py.as_deref(), out.path(), true);
 
     // Throughput on the large log, in process (page cache warm), minimum of runs.
     let map = std::fs::read(&large).unwrap();

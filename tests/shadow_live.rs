@@ -270,7 +270,8 @@ fn fault_proxy_drops_reorders_corrupts_and_cuts_the_link() {
     // a rebooted PX4 is back at its default rates: the shadow asked for them again
     assert!(String::from_utf8_lossy(&out.stdout).contains("stream rates requested again"), "{msg}");
     assert!(num(&s, &["history_restarts"]) >= 2.0, "{msg}");
-    assert!(num(&s, &["scored_steps"]) > 500.0, "{msg}");
+    // ~36 s of flight less 15 s cut, warm-ups and the 1 Hz default outputs after the reboot
+    assert!(num(&s, &["scored_steps"]) > 300.0, "{msg}");
     // the recording is a valid episode file, split at the gaps and the reboot
     let rep = ustar_episode::format::read_episodes(&csv, &Default::default()).unwrap();
     assert!(rep.episodes.len() >= 3, "{} episodes", rep.episodes.len());

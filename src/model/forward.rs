@@ -50,6 +50,37 @@ fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
 
+/// `out = bias + Wᵀ x` for `w_t` holding `W` transposed (`x.len()` rows of `n`):
+/// register-blocked over 16 outputs, so each output block stays in registers while
+/// the rows stream past.
+#[inline(always)]
+fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: usize) {
+    const BLK: usize = 16;
+    let full = n / BLK * BLK;
+    let mut c0 = 0;
+    while c0 < full {
+        let mut acc = [0.0; BLK];
+        if let Some(b) = bias {
+            acc.copy_from_slice(&b[c0..c0 + BLK]);
+        }
+        for (k, &xk) in x.iter().enumerate() {
+            let row = &w_t[k * n + c0..k * n + c0 + BLK];
+            for l in 0..BLK {
+                acc[l] += xk * row[l];
+            }
+        }
+        out[c0..c0 + BLK].copy_from_slice(&acc);
+        c0 += BLK;
+    }
+    for c in full..n {
+        let mut a = bias.map_or(0.0, |b| b[c]);
+        for (k, &xk) in x.iter().enumerate() {
+            a += xk * w_t[k * n + c];
+        }
+        out[c] = a;
+    }
+}
+
 /// `out += a * row` (vectorises).
 #[inline(always)]
 fn axpy(out: &mut [f64], a: f64, row: &[f64]) {
@@ -73,26 +104,14 @@ impl Gru {
     #[inline(always)]
     fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
         let g3 = 3 * self.nh;
-        if with_bias {
-            out.copy_from_slice(&self.b_ih);
-        } else {
-            out.fill(0.0);
-        }
-        for (j, &vj) in v.iter().enumerate() {
-            if vj != 0.0 {
-                axpy(out, vj, &self.w_ih_t[(col0 + j) * g3..(col0 + j + 1) * g3]);
-            }
-        }
+        let w = &self.w_ih_t[col0 * g3..(col0 + v.len()) * g3];
+        matvec_t(out, if with_bias { Some(&self.b_ih) } else { None }, v, w, g3);
     }
 
     /// `out = b_hh + W_hh h` at batch 1.
     #[inline(always)]
     fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
-        let g3 = 3 * self.nh;
-        out.copy_from_slice(&self.b_hh);
-        for (k, &hk) in h.iter().enumerate() {
-            axpy(out, hk, &self.w_hh_t[k * g3..(k + 1) * g3]);
-        }
+        matvec_t(out, Some(&self.b_hh), h, &self.w_hh_t, 3 * self.nh);
     }
 
     /// The gate update for one sample: `gi` input projection (bias included), `gh`
@@ -135,17 +154,13 @@ impl Mlp {
     #[inline]
     fn forward(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
         debug_assert_eq!(x.len(), self.inp);
-        tmp.copy_from_slice(&self.b0);
-        for (j, &xj) in x.iter().enumerate() {
-            axpy(tmp, xj, &self.w0_t[j * self.hid..(j + 1) * self.hid]);
-        }
-        for t in tmp.iter_mut() {
-            *t = t.tanh();
-        }
-        out.copy_from_slice(&self.b2);
-        for (j, &tj) in tmp.iter().enumerate() {
-            axpy(out, tj, &self.w2_t[j * self.out..(j + 1) * self.out]);
-        }
+        dispatch(|| {
+            matvec_t(tmp, Some(&self.b0), x, &self.w0_t, self.hid);
+            for t in tmp.iter_mut() {
+                *t = tanh_fast(*t);
+            }
+            matvec_t(out, Some(&self.b2), tmp, &self.w2_t, self.out);
+        })
     }
 }
 

@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum AirframeError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {err}")]
+    Io { path: PathBuf, err: std::io::Error },
     /// The file is not valid TOML or a value is not a number.
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
@@ -49,7 +49,7 @@ impl Params {
     /// CA_SV_CS0_TRQ_R = 1.0
     /// ```
     pub fn from_toml(path: &Path) -> Result<Params, AirframeError> {
-        let text = std::fs::read_to_string(path).map_err(|e| AirframeError::Io { path: path.into(), source: e })?;
+        let text = std::fs::read_to_string(path).map_err(|e| AirframeError::Io { path: path.into(), err: e })?;
         let fmt = |m: String| AirframeError::Format { path: path.into(), message: m };
         let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| fmt(e.to_string()))?;
         let table = doc

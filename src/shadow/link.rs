@@ -27,11 +27,11 @@ pub enum LinkError {
     #[error("bad link address {address:?}: {reason} (forms: udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT, serial:DEVICE:BAUD, file:PATH.tlog)")]
     BadAddress { address: String, reason: String },
     /// The socket, device or file could not be opened.
-    #[error("{address}: cannot open: {source}")]
-    Open { address: String, source: std::io::Error },
+    #[error("{address}: cannot open: {err}")]
+    Open { address: String, err: std::io::Error },
     /// Reading or writing failed in a way that cannot be retried.
-    #[error("{address}: {source}")]
-    Io { address: String, source: std::io::Error },
+    #[error("{address}: {err}")]
+    Io { address: String, err: std::io::Error },
 }
 
 /// Counts kept by the decoder: what arrived and what could not be used.
@@ -306,7 +306,7 @@ pub struct Link {
 pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
     let stop = Arc::new(AtomicBool::new(false));
     let fixed_peer = address.starts_with("udpout:") || address.starts_with("udp:");
-    let open = |e: std::io::Error| LinkError::Open { address: address.into(), source: e };
+    let open = |e: std::io::Error| LinkError::Open { address: address.into(), err: e };
     let resolve = |hp: &str| -> Result<SocketAddr, LinkError> {
         hp.to_socket_addrs()
             .map_err(open)?
@@ -383,7 +383,7 @@ impl Link {
         let now_s = self.started.elapsed().as_secs_f64();
         let mut buf = [0u8; 65536];
         let address = self.address.clone();
-        let io = |e: std::io::Error| LinkError::Io { address: address.clone(), source: e };
+        let io = |e: std::io::Error| LinkError::Io { address: address.clone(), err: e };
         let timeout = timeout.max(Duration::from_millis(1));
         match &mut self.transport {
             Transport::UdpIn { rx, peer, .. } | Transport::UdpOut { rx, peer, .. } => {

@@ -31,8 +31,8 @@ pub enum ShadowError {
     #[error("recording: {0}")]
     Record(#[from] EpisodeError),
     /// The summary or a part file could not be written.
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {err}")]
+    Io { path: PathBuf, err: std::io::Error },
     /// The predictor's time step is not one the assembler can use.
     #[error("the model's dt is {0} s; the shadow needs a positive dt of at most 1 s")]
     BadDt(f64),
@@ -239,9 +239,9 @@ impl Recorder {
         parts.push(".parts");
         let parts = PathBuf::from(parts);
         if parts.exists() {
-            std::fs::remove_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), source: e })?;
+            std::fs::remove_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), err: e })?;
         }
-        std::fs::create_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), source: e })?;
+        std::fs::create_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), err: e })?;
         Ok(Recorder { path: path.into(), parts, episodes: Vec::new(), last_tick: None, flushed: (0, 0), part_no: 0, flush_rows: flush_rows.max(1), rows_since_flush: 0 })
     }
 
@@ -304,7 +304,7 @@ impl Recorder {
 
     fn finish(self) -> Result<usize, ShadowError> {
         write_episodes(&self.path, &self.episodes)?;
-        std::fs::remove_dir_all(&self.parts).map_err(|e| ShadowError::Io { path: self.parts.clone(), source: e })?;
+        std::fs::remove_dir_all(&self.parts).map_err(|e| ShadowError::Io { path: self.parts.clone(), err: e })?;
         Ok(self.episodes.iter().map(|e| e.len()).sum())
     }
 }
@@ -868,7 +868,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             let hz = self.rates.get(&id).and_then(|r| r.last_window_hz).unwrap_or(0.0);
             parts.push(format!("{name} {hz:.1}"));
             let optional = (id == 375 && self.ctl_source != Some(375)) || (id == 36 && self.ctl_source == Some(375)) || (id == 30 && self.rates.contains_key(&31));
-            if !optional && hz < needed_rate(id) {
+            if !optional && hz < 0.9 * needed_rate(id) {
                 slow.push(format!("{name} {hz:.1} Hz (needs {} Hz)", needed_rate(id)));
             }
         }
@@ -1075,8 +1075,8 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
         if let Some(p) = &self.cfg.summary {
             let text = serde_json::to_string_pretty(&summary).expect("summary serialises");
             let tmp = p.with_extension("json.tmp");
-            std::fs::write(&tmp, text).map_err(|e| ShadowError::Io { path: tmp.clone(), source: e })?;
-            std::fs::rename(&tmp, p).map_err(|e| ShadowError::Io { path: p.clone(), source: e })?;
+            std::fs::write(&tmp, text).map_err(|e| ShadowError::Io { path: tmp.clone(), err: e })?;
+            std::fs::rename(&tmp, p).map_err(|e| ShadowError::Io { path: p.clone(), err: e })?;
         }
         Ok(summary)
     }

@@ -34,6 +34,8 @@ pub const HEADER_LEN: usize = 16;
 /// Upper bound on the flattened fields of all message formats together. A real PX4 log
 /// has some 10^4; px4-ulog builds a named entry for each, so this bounds its memory.
 pub const MAX_FLATTENED_FIELDS: u64 = 1 << 19;
+/// Most values reserved per column before decoding (8 MB each).
+const MAX_RESERVE: usize = 1 << 20;
 
 /// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
@@ -217,6 +219,8 @@ fn read_u64(d: &[u8], off: usize) -> u64 {
 
 struct Decoder<'r> {
     requests: HashMap<&'static str, &'r TopicRequest>,
+    /// Input length, for sizing the columns up front.
+    file_bytes: u64,
     slots: Vec<Slot>,
     topics: Vec<TopicData>,
     index: HashMap<(String, u8), usize>,
@@ -261,12 +265,15 @@ impl Decoder<'_> {
                     }
                 }
                 let n = names.len();
+                // Reserve for the most records of this size the input can hold (capped):
+                // address space only until written, and no copying as the columns grow.
+                let cap = ((self.file_bytes / (fmt.size() as u64 + 3)) as usize).min(MAX_RESERVE);
                 self.topics.push(TopicData {
                     topic: key.0.clone(),
                     instance: key.1,
-                    timestamp: Vec::new(),
+                    timestamp: Vec::with_capacity(cap),
                     fields: names,
-                    columns: vec![Vec::new(); n],
+                    columns: (0..n).map(|_| Vec::with_capacity(cap)).collect(),
                 });
                 self.index.insert(key, self.topics.len() - 1);
                 self.topics.len() - 1
@@ -407,6 +414,7 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
         slots: Vec::new(),
         topics: Vec::new(),
         index: HashMap::new(),
+        file_bytes,
     });
     let mut params = BTreeMap::new();
     let mut param_changes = Vec::new();
@@ -579,6 +587,10 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
         }
     }
     let mut topics = dec.into_inner().topics;
+    for t in topics.iter_mut() {
+        t.timestamp.shrink_to_fit();
+        t.columns.iter_mut().for_each(|c| c.shrink_to_fit());
+    }
     topics.sort_by(|a, b| (a.topic.as_str(), a.instance).cmp(&(b.topic.as_str(), b.instance)));
     Ok(Log {
         path: path.to_path_buf(),
