@@ -1,7 +1,9 @@
 //! Benchmark: `ulog_import` against a pyulog-based extraction of the same topics from the
 //! same file (`benches/ulog_vs_pyulog.py`), end to end (process start, parse, resample to
-//! 50 Hz, write CSV), each in its own process so peak memory (VmHWM / ru_maxrss) is its
-//! own. Also the framing and decoding throughput on a large log.
+//! 50 Hz, and optionally write CSV), each in its own process under `/usr/bin/time`, so
+//! CPU time and peak RSS are the kernel's figures for that process. Wall time is
+//! reported too, but on a shared machine CPU time is the steadier comparison. Also the
+//! framing and decoding throughput on a large log.
 //!
 //! Run: `cargo bench --bench ulog_vs_pyulog` (needs `.venv` with pyulog for the peer).
 //! Env: `ULOG_BENCH_RUNS` (default 5) runs per side, minimum reported;
@@ -51,25 +53,37 @@ fn child(log: &Path, out: &Path, write: bool) {
 
 struct Run {
     wall: f64,
+    cpu: f64,
     rss_kb: u64,
     rows: u64,
 }
 
+/// Runs a child under `/usr/bin/time` (its CPU time and peak RSS as the kernel counts
+/// them); wall time is measured here, process start to exit.
 fn run(cmd: &mut Command) -> Run {
+    let mut timed = Command::new("/usr/bin/time");
+    timed.args(["-f", "TIME %U %S %M"]).arg(cmd.get_program()).args(cmd.get_args());
     let t0 = Instant::now();
-    let out = cmd.output().expect("spawn");
+    let out = timed.output().expect("spawn /usr/bin/time");
     let wall = t0.elapsed().as_secs_f64();
     assert!(out.status.success(), "{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
-    let line = String::from_utf8_lossy(&out.stdout);
-    let line = line.lines().last().unwrap_or("");
-    let field = |k: &str| -> f64 {
-        line.split(&format!("\"{k}\": "))
-            .nth(1)
-            .and_then(|r| r.split([',', '}']).next())
-            .and_then(|v| v.trim().parse().ok())
-            .unwrap_or(f64::NAN)
-    };
-    Run { wall, rss_kb: field("max_rss_kb") as u64, rows: field("rows") as u64 }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().last().unwrap_or("");
+    let rows = line
+        .split("\"rows\": ")
+        .nth(1)
+        .and_then(|r| r.split([',', '}']).next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(0);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let t: Vec<f64> = stderr
+        .lines()
+        .rev()
+        .find_map(|l| l.strip_prefix("TIME "))
+        .map(|l| l.split_whitespace().filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_default();
+    assert_eq!(t.len(), 3, "no /usr/bin/time output: {stderr}");
+    Run { wall, cpu: t[0] + t[1], rss_kb: t[2] as u64, rows }
 }
 
 /// Writes `n` copies of the log's data section, each shifted in time by the log span.
@@ -138,13 +152,34 @@ fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path, write: bool) 
     let name = log.file_name().unwrap().to_string_lossy();
     println!("{name} ({mb:.1} MB), file {what}, process start to exit, minimum of {runs} runs:");
     let rw = min_by(&rust, |r| r.wall);
+    let rc = min_by(&rust, |r| r.cpu);
     let rm = rust.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-    println!("  ulog_import {:7.3} s ({:4.0} MB/s), peak RSS {:6.1} MB, {} rows", rw, mb / rw, rm as f64 / 1024.0, rust[0].rows);
+    println!(
+        "  ulog_import wall {:7.3} s ({:4.0} MB/s), CPU {:7.3} s, peak RSS {:6.1} MB, {} rows",
+        rw,
+        mb / rw,
+        rc,
+        rm as f64 / 1024.0,
+        rust[0].rows
+    );
     if !peer.is_empty() {
         let pw = min_by(&peer, |r| r.wall);
+        let pc = min_by(&peer, |r| r.cpu);
         let pm = peer.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-        println!("  pyulog      {:7.3} s ({:4.0} MB/s), peak RSS {:6.1} MB, {} rows", pw, mb / pw, pm as f64 / 1024.0, peer[0].rows);
-        println!("  speed ratio pyulog / ulog_import = {:.1}x; peak memory ratio = {:.2}x", pw / rw, pm as f64 / rm.max(1) as f64);
+        println!(
+            "  pyulog      wall {:7.3} s ({:4.0} MB/s), CPU {:7.3} s, peak RSS {:6.1} MB, {} rows",
+            pw,
+            mb / pw,
+            pc,
+            pm as f64 / 1024.0,
+            peer[0].rows
+        );
+        println!(
+            "  speed ratio pyulog / ulog_import: wall {:.1}x, CPU {:.1}x; peak memory ratio {:.2}x",
+            pw / rw,
+            pc / rc.max(1e-3),
+            pm as f64 / rm.max(1) as f64
+        );
     }
 }
 

@@ -226,3 +226,22 @@ fn cli_bad_flags_exit_2_with_a_clear_message() {
     assert_eq!(code, Some(2));
     assert!(err.contains("--out"), "{err}");
 }
+
+#[test]
+fn a_bad_file_among_several_is_skipped_with_a_warning() {
+    let td = tempfile::tempdir().unwrap();
+    let good = write_csv(td.path(), "good.csv", &[episode(1, 200, 1)]);
+    let bad = write_csv(td.path(), "bad.csv", &[episode(2, 200, 2)]);
+    edit_csv(&bad, |i, mut r| {
+        if i == 0 {
+            r.retain(|c| c != "psi");
+        }
+        Some(r)
+    });
+    let inp = read_inputs(&[good, bad.clone()], 51).unwrap();
+    assert_eq!(inp.flights.len(), 1);
+    let w = inp.warnings.iter().find(|w| w.source == bad).expect("a warning for bad.csv");
+    assert!(w.message.contains("file skipped") && w.message.contains("psi"), "{}", w.message);
+    // Alone, the same file is an error.
+    assert!(read_inputs(&[bad], 51).is_err());
+}

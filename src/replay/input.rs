@@ -47,8 +47,8 @@ pub enum InputError {
     /// An episode CSV is invalid (missing columns, unparsable numbers, ...).
     #[error(transparent)]
     Episode(#[from] ustar_episode::EpisodeError),
-    /// The ULog importer failed.
-    #[error("{path}: ULog import failed: {message}")]
+    /// The ULog importer failed (its message names the file).
+    #[error("ULog import failed: {message}")]
     Ulog { path: PathBuf, message: String },
     /// The file is neither `.csv` nor `.ulg`.
     #[error("{path}: unknown input type (expected an episode .csv, a folder of them, or a PX4 .ulg)")]
@@ -90,37 +90,30 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
 }
 
 /// Reads every input. Segments shorter than `min_samples` (H + 1) are skipped with a
-/// warning; an invalid file is an error naming it.
+/// warning. A file that cannot be used (invalid CSV, missing columns, a log that is not a
+/// fixed-wing flight) is an error naming it when it is the only input, and a skip with a
+/// warning naming the reason when there are several (the others are still replayed).
 pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, InputError> {
     let files = expand(paths)?;
     let mut inputs = Inputs::default();
+    let several = files.len() > 1;
     for f in &files {
-        match kind(f) {
-            Some("csv") => {
-                let rep = match read_episodes(f, &ReadOptions { min_samples }) {
-                    Ok(r) => r,
-                    // A file whose every segment is too short is a skip, not a failure
-                    // of the whole run.
-                    Err(ustar_episode::EpisodeError::Empty { path, reason }) => {
-                        inputs.warnings.push(InputWarning { source: path, episode: None, message: format!("no usable flight: {reason}") });
-                        continue;
-                    }
-                    Err(e) => return Err(e.into()),
-                };
-                for w in &rep.warnings {
-                    let episode = match w {
-                        ustar_episode::ReadWarning::TimeGap { episode, .. }
-                        | ustar_episode::ReadWarning::NonFinite { episode, .. }
-                        | ustar_episode::ReadWarning::ShortSegment { episode, .. } => Some(*episode),
-                    };
-                    inputs.warnings.push(InputWarning { source: f.clone(), episode, message: w.to_string() });
-                }
-                for e in rep.episodes {
-                    inputs.flights.push(InputFlight { source: f.clone(), episode: e });
-                }
+        let mut one = Inputs::default();
+        let res = match kind(f) {
+            Some("csv") => read_csv(f, min_samples, &mut one),
+            Some("ulg") => read_ulog(f, min_samples, &mut one),
+            _ => Err(InputError::UnknownType { path: f.clone() }),
+        };
+        match res {
+            Ok(()) => {
+                inputs.flights.extend(one.flights);
+                inputs.warnings.extend(one.warnings);
             }
-            Some("ulg") => read_ulog(f, min_samples, &mut inputs)?,
-            _ => return Err(InputError::UnknownType { path: f.clone() }),
+            Err(e) if several => {
+                inputs.warnings.extend(one.warnings);
+                inputs.warnings.push(InputWarning { source: f.clone(), episode: None, message: format!("file skipped: {e}") });
+            }
+            Err(e) => return Err(e),
         }
     }
     if inputs.flights.is_empty() {
@@ -132,6 +125,30 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
         return Err(InputError::NoFlights { needed: min_samples, detail });
     }
     Ok(inputs)
+}
+
+fn read_csv(f: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), InputError> {
+    let rep = match read_episodes(f, &ReadOptions { min_samples }) {
+        Ok(r) => r,
+        // A file whose every segment is too short is a skip, not a failure of the run.
+        Err(ustar_episode::EpisodeError::Empty { path, reason }) => {
+            inputs.warnings.push(InputWarning { source: path, episode: None, message: format!("no usable flight: {reason}") });
+            return Ok(());
+        }
+        Err(e) => return Err(e.into()),
+    };
+    for w in &rep.warnings {
+        let episode = match w {
+            ustar_episode::ReadWarning::TimeGap { episode, .. }
+            | ustar_episode::ReadWarning::NonFinite { episode, .. }
+            | ustar_episode::ReadWarning::ShortSegment { episode, .. } => Some(*episode),
+        };
+        inputs.warnings.push(InputWarning { source: f.to_path_buf(), episode, message: w.to_string() });
+    }
+    for e in rep.episodes {
+        inputs.flights.push(InputFlight { source: f.to_path_buf(), episode: e });
+    }
+    Ok(())
 }
 
 fn read_ulog(path: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), InputError> {

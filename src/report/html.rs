@@ -95,7 +95,7 @@ fn bar_chart(r: &Report) -> String {
         .collect();
     let ymax = vals.iter().flat_map(|(a, b)| [*a, *b]).filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-12) * 1.1;
     let w = (160.0 + 48.0 * n as f64).clamp(480.0, 1300.0);
-    let ax = Axes { x: (0.0, n as f64), y: (0.0, ymax), log_y: false, size: (w, 300.0), margin: (60.0, 10.0, 24.0, 70.0) };
+    let ax = Axes { x: (0.0, n as f64), y: (0.0, ymax), log_y: false, size: (w, 300.0), margin: (60.0, 10.0, 24.0, 70.0), x_ticks: false };
     let mut s = ax.open("bar", "One-step all-state RMSE per flight (mixed units)", "", "RMSE");
     let slot = (ax.px(1.0) - ax.px(0.0)).max(1.0);
     let bw = (slot * 0.35).min(22.0);
@@ -154,7 +154,7 @@ fn horizon_chart(r: &Report) -> String {
     let hi = all.iter().cloned().fold(0.0f64, f64::max);
     let ylo = 10f64.powf(lo.log10().floor());
     let yhi = 10f64.powf(hi.log10().ceil()).max(ylo * 10.0);
-    let ax = Axes { x: (0.0, tmax), y: (ylo, yhi), log_y: true, size: (760.0, 360.0), margin: (60.0, 12.0, 24.0, 36.0) };
+    let ax = Axes { x: (0.0, tmax), y: (ylo, yhi), log_y: true, size: (760.0, 360.0), margin: (60.0, 12.0, 24.0, 36.0), x_ticks: true };
     let mut s = ax.open("hz", "Normalised rollout RMSE (log scale)", "horizon (s)", "normalised RMSE");
     let mut leg: Vec<(String, &str)> = Vec::new();
     for (label, color, pick) in &preds {
@@ -192,7 +192,7 @@ fn horizon_chart(r: &Report) -> String {
 }
 
 fn coverage_chart(r: &Report) -> String {
-    let ax = Axes { x: (0.0, 1.0), y: (0.0, 1.0), log_y: false, size: (420.0, 400.0), margin: (56.0, 12.0, 24.0, 40.0) };
+    let ax = Axes { x: (0.0, 1.0), y: (0.0, 1.0), log_y: false, size: (420.0, 400.0), margin: (56.0, 12.0, 24.0, 40.0), x_ticks: true };
     let mut s = ax.open("cov", "Nominal vs observed coverage (one-step)", "nominal coverage", "observed coverage (PICP)");
     s.push_str(&ax.line("cov", &[(0.0, 0.0), (1.0, 1.0)], "#444", 1.0, Some("5 4")));
     for f in &r.flights {
@@ -232,7 +232,7 @@ fn state_panel(id: &str, j: usize, tr: &crate::replay::Traces, h: usize) -> Stri
         hi = 1.0;
     }
     let pad = ((hi - lo) * 0.15).max(1e-6 * hi.abs().max(1.0));
-    let ax = Axes { x: (tr.t[0], tr.t[n - 1].max(tr.t[0] + 1e-9)), y: (lo - pad, hi + pad), log_y: false, size: (340.0, 190.0), margin: (58.0, 8.0, 20.0, 30.0) };
+    let ax = Axes { x: (tr.t[0], tr.t[n - 1].max(tr.t[0] + 1e-9)), y: (lo - pad, hi + pad), log_y: false, size: (340.0, 190.0), margin: (58.0, 8.0, 20.0, 30.0), x_ticks: true };
     let mut s = ax.open(id, &format!("{} ({})", STATE_NAMES[j], UNITS[j]), "t (s)", "");
     s.push_str(&ax.line(id, &rec, C_REC, 1.2, None));
     s.push_str(&ax.line(id, &one, C_MODEL, 1.0, Some("4 2")));

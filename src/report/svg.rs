@@ -21,6 +21,8 @@ pub struct Axes {
     pub size: (f64, f64),
     /// Margins left, right, top, bottom, px.
     pub margin: (f64, f64, f64, f64),
+    /// Draw numeric x ticks (off for category axes).
+    pub x_ticks: bool,
 }
 
 /// Round tick values covering `[lo, hi]`, about `n` of them.
@@ -86,7 +88,8 @@ impl Axes {
             h - t - b
         );
         let _ = write!(s, r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="#fcfcfc" stroke="#999"/>"##, w - l - r, h - t - b);
-        for xv in nice_ticks(self.x.0, self.x.1, 6) {
+        let xt = if self.x_ticks { nice_ticks(self.x.0, self.x.1, 6) } else { Vec::new() };
+        for xv in xt {
             let x = self.px(xv);
             let _ = write!(s, r##"<line x1="{x:.1}" y1="{t}" x2="{x:.1}" y2="{:.1}" stroke="#e4e4e4"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##, h - b, h - b + 13.0, tick_label(xv));
         }
