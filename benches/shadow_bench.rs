@@ -87,6 +87,29 @@ fn main() {
         file.vehicle_span_s / wall
     );
 
+    // 2b. the same pipeline with a free predictor (Persistence), to separate link, assembly
+    // and scoring from the model's forward pass
+    struct Hold(usize);
+    impl Predictor for Hold {
+        fn history(&self) -> usize {
+            self.0
+        }
+        fn dt(&self) -> f64 {
+            0.02
+        }
+        fn predict(&self, x: &[[f64; 12]], _u: &[[f64; 4]], _w: &[[f64; 3]]) -> shadow::Prediction {
+            shadow::Prediction { mean: *x.last().unwrap(), std: None }
+        }
+    }
+    let t0 = Instant::now();
+    let free = shadow::run(&cfg, &Hold(h), &mut std::io::sink(), Arc::new(AtomicBool::new(false))).expect("file: replay");
+    let wall_free = t0.elapsed().as_secs_f64();
+    println!(
+        "file: replay without the model (Persistence): {:.0}x real time; the model's forward pass takes {:.0} % of the model run",
+        free.vehicle_span_s / wall_free,
+        100.0 * (1.0 - wall_free / wall).max(0.0)
+    );
+
     // 3. sustained UDP replay: the fastest multiple of the recorded pace with no lost frame
     let frames = tlog_frames(&std::fs::read(&tlog).unwrap());
     let mut best = None;

@@ -43,12 +43,19 @@ fn child(log: &Path, out: &Path, write: bool) {
     let imp = import_path(log, &ImportOptions::default()).expect("import");
     if write {
         for (k, ep) in imp.episodes.iter().enumerate() {
-            let p = out.join(format!("{}.{k}.csv", log.file_stem().unwrap().to_string_lossy()));
+            let p = out.join(format!(
+                "{}.{k}.csv",
+                log.file_stem().unwrap().to_string_lossy()
+            ));
             ustar_episode::write_episodes(&p, std::slice::from_ref(ep)).expect("write");
         }
     }
     let rows: usize = imp.episodes.iter().map(|e| e.len()).sum();
-    println!("{{\"seconds\": {}, \"max_rss_kb\": {}, \"rows\": {rows}}}", t0.elapsed().as_secs_f64(), peak_rss_kb());
+    println!(
+        "{{\"seconds\": {}, \"max_rss_kb\": {}, \"rows\": {rows}}}",
+        t0.elapsed().as_secs_f64(),
+        peak_rss_kb()
+    );
 }
 
 struct Run {
@@ -62,11 +69,19 @@ struct Run {
 /// them); wall time is measured here, process start to exit.
 fn run(cmd: &mut Command) -> Run {
     let mut timed = Command::new("/usr/bin/time");
-    timed.args(["-f", "TIME %U %S %M"]).arg(cmd.get_program()).args(cmd.get_args());
+    timed
+        .args(["-f", "TIME %U %S %M"])
+        .arg(cmd.get_program())
+        .args(cmd.get_args());
     let t0 = Instant::now();
     let out = timed.output().expect("spawn /usr/bin/time");
     let wall = t0.elapsed().as_secs_f64();
-    assert!(out.status.success(), "{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}",
+        cmd,
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     let line = stdout.lines().last().unwrap_or("");
     let rows = line
@@ -80,10 +95,19 @@ fn run(cmd: &mut Command) -> Run {
         .lines()
         .rev()
         .find_map(|l| l.strip_prefix("TIME "))
-        .map(|l| l.split_whitespace().filter_map(|v| v.parse().ok()).collect())
+        .map(|l| {
+            l.split_whitespace()
+                .filter_map(|v| v.parse().ok())
+                .collect()
+        })
         .unwrap_or_default();
     assert_eq!(t.len(), 3, "no /usr/bin/time output: {stderr}");
-    Run { wall, cpu: t[0] + t[1], rss_kb: t[2] as u64, rows }
+    Run {
+        wall,
+        cpu: t[0] + t[1],
+        rss_kb: t[2] as u64,
+        rows,
+    }
 }
 
 /// Writes `n` copies of the log's data section, each shifted in time by the log span.
@@ -139,14 +163,26 @@ fn min_by<F: Fn(&Run) -> f64>(v: &[Run], f: F) -> f64 {
 fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path, write: bool) {
     let me = std::env::current_exe().unwrap();
     let mode = if write { "write" } else { "memory" };
-    let what = if write { "to episode CSV files (fsync'd on both sides)" } else { "to 50 Hz arrays in memory" };
+    let what = if write {
+        "to episode CSV files (fsync'd on both sides)"
+    } else {
+        "to 50 Hz arrays in memory"
+    };
     let mb = std::fs::metadata(log).unwrap().len() as f64 / 1e6;
     let (mut rust, mut peer) = (Vec::new(), Vec::new());
     for _ in 0..runs {
-        rust.push(run(Command::new(&me).arg("--child").arg(log).arg(out).arg(mode)));
+        rust.push(run(Command::new(&me)
+            .arg("--child")
+            .arg(log)
+            .arg(out)
+            .arg(mode)));
         if let Some(py) = py {
             let script = repo().join("benches/ulog_vs_pyulog.py");
-            peer.push(run(Command::new(py).arg(&script).arg(log).arg(out).arg(mode)));
+            peer.push(run(Command::new(py)
+                .arg(&script)
+                .arg(log)
+                .arg(out)
+                .arg(mode)));
         }
     }
     let name = log.file_name().unwrap().to_string_lossy();
@@ -192,10 +228,18 @@ fn main() {
     if args.iter().any(|a| a == "--list") {
         return;
     }
-    let runs: usize = std::env::var("ULOG_BENCH_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(5);
-    let repeat: usize = std::env::var("ULOG_BENCH_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(8);
+    let runs: usize = std::env::var("ULOG_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
+    let repeat: usize = std::env::var("ULOG_BENCH_REPEAT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(8);
     let py = repo().join(".venv/bin/python");
-    let py = if py.exists() { Some(py) } else {
+    let py = if py.exists() {
+        Some(py)
+    } else {
         println!("NOTE: {} missing: pyulog side not run", py.display());
         None
     };

@@ -11,3 +11,4 @@ echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"
 cargo test --workspace --release --locked
+scripts/fuzz-smoke.sh

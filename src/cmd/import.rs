@@ -30,13 +30,28 @@ pub struct Args {
     #[arg(long, default_value = "auto", value_parser = parse_wind)]
     pub wind_source: WindSource,
     /// A gap longer than this (seconds) in a needed topic splits a flight.
-    #[arg(long, default_value_t = 0.5, value_name = "SECONDS")]
+    #[arg(
+        long,
+        default_value_t = 0.5,
+        value_name = "SECONDS",
+        allow_negative_numbers = true
+    )]
     pub gap: f64,
     /// Segments shorter than this (seconds) are skipped.
-    #[arg(long, default_value_t = 2.0, value_name = "SECONDS")]
+    #[arg(
+        long,
+        default_value_t = 2.0,
+        value_name = "SECONDS",
+        allow_negative_numbers = true
+    )]
     pub min_segment: f64,
     /// Seconds trimmed from each end of every segment.
-    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        value_name = "SECONDS",
+        allow_negative_numbers = true
+    )]
     pub trim: f64,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -49,20 +64,29 @@ fn parse_wind(s: &str) -> Result<WindSource, String> {
 
 /// Input stem used for output names: file stem, or folder name.
 fn stem(p: &Path) -> String {
-    let s = if p.is_dir() { p.file_name() } else { p.file_stem() };
-    s.map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "log".into())
+    let s = if p.is_dir() {
+        p.file_name()
+    } else {
+        p.file_stem()
+    };
+    s.map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".into())
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let tmp = path.with_extension("json.tmp");
-    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).with_context(|| format!("writing {}", tmp.display()))?;
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    f.write_all(bytes)
+        .and_then(|_| f.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
     drop(f);
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
 enum Outcome {
-    Done(ImportSummary, Vec<PathBuf>),
+    Done(Box<ImportSummary>, Vec<PathBuf>),
     Failed(String),
 }
 
@@ -79,7 +103,7 @@ fn import_one(input: &Path, out: &Path, opts: &ImportOptions) -> anyhow::Result<
             }
             let json = serde_json::to_vec_pretty(&imp.summary)?;
             write_atomic(&summary_path, &json)?;
-            Ok(Outcome::Done(imp.summary, written))
+            Ok(Outcome::Done(Box::new(imp.summary), written))
         }
         Err(e) => {
             let msg = e.to_string();
@@ -96,10 +120,16 @@ fn import_one(input: &Path, out: &Path, opts: &ImportOptions) -> anyhow::Result<
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // Validate everything before reading any log.
     if !(args.gap.is_finite() && args.gap > 0.0) {
-        bail!("--gap must be a positive number of seconds, got {}", args.gap);
+        bail!(
+            "--gap must be a positive number of seconds, got {}",
+            args.gap
+        );
     }
     if !(args.min_segment.is_finite() && args.min_segment >= 0.0) {
-        bail!("--min-segment must be zero or more seconds, got {}", args.min_segment);
+        bail!(
+            "--min-segment must be zero or more seconds, got {}",
+            args.min_segment
+        );
     }
     if !(args.trim.is_finite() && args.trim >= 0.0) {
         bail!("--trim must be zero or more seconds, got {}", args.trim);
@@ -119,7 +149,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(a) = &args.airframe {
         Airframe::from_toml_file(a)?;
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let opts = ImportOptions {
         airframe: args.airframe.clone(),
         wind_source: args.wind_source,
@@ -157,10 +188,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         match r {
             Ok(Outcome::Done(s, files)) => {
                 ok += 1;
-                let secs: f64 = s.segments.iter().map(|g| g.samples as f64 * ustar_episode::DT).sum();
+                let secs: f64 = s
+                    .segments
+                    .iter()
+                    .map(|g| g.samples as f64 * ustar_episode::DT)
+                    .sum();
                 let trunc = match &s.completeness {
                     ulog_import::Completeness::Complete => String::new(),
-                    ulog_import::Completeness::Truncated { at_byte, .. } => format!(", truncated at byte {at_byte}"),
+                    ulog_import::Completeness::Truncated { at_byte, .. } => {
+                        format!(", truncated at byte {at_byte}")
+                    }
                 };
                 println!(
                     "ok       {}: {} segment(s), {:.1} s; controls {}; wind {}{}; {} warning(s)",
@@ -183,6 +220,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    println!("{ok} imported, {failed} refused; output in {}", args.out.display());
-    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    println!(
+        "{ok} imported, {failed} refused; output in {}",
+        args.out.display()
+    );
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

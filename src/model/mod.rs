@@ -98,6 +98,9 @@ pub(crate) struct Norm {
     pub u_scale: [f64; 4],
     pub w_mean: [f64; 3],
     pub w_scale: [f64; 3],
+    /// Checked against the card on load; the forward pass scales the residual by
+    /// `xdot_scale` only (checkpoint-format.md §5).
+    #[allow(dead_code)]
     pub xdot_mean: [f64; 12],
     pub xdot_scale: [f64; 12],
 }

@@ -154,7 +154,7 @@ pub fn sig(v: Option<f64>) -> String {
     match v {
         None => "–".into(),
         Some(v) if !v.is_finite() => format!("{v}"),
-        Some(v) if v == 0.0 => "0".into(),
+        Some(0.0) => "0".into(),
         Some(v) => {
             let a = v.abs();
             if (1e-4..1e5).contains(&a) {

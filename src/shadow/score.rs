@@ -78,8 +78,8 @@ pub struct Sums {
 
 impl Sums {
     fn add(&mut self, e: &[f64; 12]) {
-        for j in 0..12 {
-            self.sq[j] += e[j] * e[j];
+        for (s, e) in self.sq.iter_mut().zip(e) {
+            *s += e * e;
         }
         self.n += 1;
     }

@@ -104,7 +104,7 @@ const TRACKED: [(u32, &str); 6] = [
 /// Rates below which a stream is too slow for a 50 Hz shadow (Hz).
 fn needed_rate(id: u32) -> f64 {
     match id {
-        30 | 31 | 32 => 25.0,
+        30..=32 => 25.0,
         36 | 375 => 10.0,
         231 => 0.5,
         _ => 0.0,
@@ -616,26 +616,22 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 let t = p.time_boot_ms as f64 * 1e-3;
                 self.asm.add_position(t, [p.x as f64, p.y as f64, p.z as f64], [p.vx as f64, p.vy as f64, p.vz as f64]);
             }
-            MavMessage::SERVO_OUTPUT_RAW(s) if s.port == 0 => {
-                if self.use_controls(36, rx) {
-                    // time_usec is a u32 of µs since boot: unwrap it next to the state clock
-                    let wrap = 4294.967296;
-                    let mut t = s.time_usec as f64 * 1e-6;
-                    t += ((t_ref - t) / wrap).round() * wrap;
-                    let pwm = [
-                        s.servo1_raw, s.servo2_raw, s.servo3_raw, s.servo4_raw, s.servo5_raw, s.servo6_raw, s.servo7_raw, s.servo8_raw,
-                        s.servo9_raw, s.servo10_raw, s.servo11_raw, s.servo12_raw, s.servo13_raw, s.servo14_raw, s.servo15_raw, s.servo16_raw,
-                    ]
-                    .map(|v| v as f64);
-                    self.controls(t, &pwm);
-                }
+            MavMessage::SERVO_OUTPUT_RAW(s) if s.port == 0 && self.use_controls(36, rx) => {
+                // time_usec is a u32 of µs since boot: unwrap it next to the state clock
+                let wrap = 4294.967296;
+                let mut t = s.time_usec as f64 * 1e-6;
+                t += ((t_ref - t) / wrap).round() * wrap;
+                let pwm = [
+                    s.servo1_raw, s.servo2_raw, s.servo3_raw, s.servo4_raw, s.servo5_raw, s.servo6_raw, s.servo7_raw, s.servo8_raw,
+                    s.servo9_raw, s.servo10_raw, s.servo11_raw, s.servo12_raw, s.servo13_raw, s.servo14_raw, s.servo15_raw, s.servo16_raw,
+                ]
+                .map(|v| v as f64);
+                self.controls(t, &pwm);
             }
-            MavMessage::ACTUATOR_OUTPUT_STATUS(a) => {
-                if self.use_controls(375, rx) {
-                    let t = a.time_usec as f64 * 1e-6;
-                    let pwm: Vec<f64> = (0..32).map(|i| if a.active & (1 << i) != 0 || a.active == 0 { a.actuator[i] as f64 } else { 0.0 }).collect();
-                    self.controls(t, &pwm);
-                }
+            MavMessage::ACTUATOR_OUTPUT_STATUS(a) if self.use_controls(375, rx) => {
+                let t = a.time_usec as f64 * 1e-6;
+                let pwm: Vec<f64> = (0..32).map(|i| if a.active & (1 << i) != 0 || a.active == 0 { a.actuator[i] as f64 } else { 0.0 }).collect();
+                self.controls(t, &pwm);
             }
             MavMessage::WIND_COV(w) => {
                 let t = w.time_usec as f64 * 1e-6;
@@ -906,7 +902,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 for a in &step.alerts {
                     // print the first 20 alerts, then every 50th; STATUSTEXT at most once a second
                     let n = self.scorer.alerts.len();
-                    if n <= 20 || n % 50 == 0 {
+                    if n <= 20 || n.is_multiple_of(50) {
                         let more = if n == 20 { " (further alerts: every 50th shown)" } else { "" };
                         let line = format!("{a} [alert {n}]{more}");
                         self.display.event(out, &line);

@@ -160,12 +160,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", required=True, help="split label to evaluate, e.g. id_test, ood_wind")
     p.add_argument("--out", default=None, help="write the JSON here (default: stdout)")
     p.add_argument("--no-rollout", action="store_true", help="skip the recursive rollout (default: run it)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
 
 
 def run(args: argparse.Namespace) -> int:
     from .export import load_checkpoint
 
-    torch.set_num_threads(max(1, min(torch.get_num_threads(), 2)))
+    torch.set_num_threads(max(1, args.threads))
     model, card = load_checkpoint(args.model)
     groups = read_dir(args.data)
     eps = groups.get(args.preset)

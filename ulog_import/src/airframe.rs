@@ -94,7 +94,10 @@ const ROLES: [(SurfaceRole, &str); 19] = [
 impl SurfaceRole {
     /// From PX4's type number.
     pub fn from_px4(n: i64) -> Option<SurfaceRole> {
-        usize::try_from(n).ok().and_then(|i| ROLES.get(i)).map(|r| r.0)
+        usize::try_from(n)
+            .ok()
+            .and_then(|i| ROLES.get(i))
+            .map(|r| r.0)
     }
     /// From a role name (`left_aileron`) or a type number as text.
     pub fn from_name(s: &str) -> Option<SurfaceRole> {
@@ -106,7 +109,11 @@ impl SurfaceRole {
     }
     /// The role's name.
     pub fn name(self) -> &'static str {
-        ROLES.iter().find(|r| r.0 == self).map(|r| r.1).unwrap_or("none")
+        ROLES
+            .iter()
+            .find(|r| r.0 == self)
+            .map(|r| r.1)
+            .unwrap_or("none")
     }
     /// PX4's default torque shares (roll, pitch, yaw) for the role, used only when the
     /// log or airframe file gives none. Flaps, spoilers, airbrakes and wheels make no
@@ -185,19 +192,29 @@ struct TomlAirframe {
 impl Airframe {
     /// Reads and checks an airframe TOML file (layout in the module docs).
     pub fn from_toml_file(path: &Path) -> Result<Airframe, ImportError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ImportError::Io { path: path.into(), source: e })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ImportError::Io {
+            path: path.into(),
+            source: e,
+        })?;
         Self::from_toml_str(path, &text)
     }
 
     /// Parses airframe TOML text; `path` names it in errors.
     pub fn from_toml_str(path: &Path, text: &str) -> Result<Airframe, ImportError> {
-        let bad = |reason: String| ImportError::Mapping { path: path.into(), reason };
-        let raw: TomlAirframe = toml::from_str(text).map_err(|e| bad(format!("invalid airframe TOML: {e}")))?;
+        let bad = |reason: String| ImportError::Mapping {
+            path: path.into(),
+            reason,
+        };
+        let raw: TomlAirframe =
+            toml::from_str(text).map_err(|e| bad(format!("invalid airframe TOML: {e}")))?;
         let mut servos = Vec::new();
         for s in raw.servo {
             if s.slot >= MAX_SERVOS {
-                return Err(bad(format!("servo slot {} is out of range 0..{}", s.slot, MAX_SERVOS - 1)));
+                return Err(bad(format!(
+                    "servo slot {} is out of range 0..{}",
+                    s.slot,
+                    MAX_SERVOS - 1
+                )));
             }
             if servos.iter().any(|d: &ServoDef| d.slot == s.slot) {
                 return Err(bad(format!("servo slot {} is given twice", s.slot)));
@@ -216,20 +233,34 @@ impl Airframe {
             if !trim.is_finite() {
                 return Err(bad(format!("servo slot {}: trim must be finite", s.slot)));
             }
-            servos.push(ServoDef { slot: s.slot, role, torque, trim });
+            servos.push(ServoDef {
+                slot: s.slot,
+                role,
+                torque,
+                trim,
+            });
         }
         let throttle_motors = raw.throttle.map(|t| t.motors).unwrap_or_else(|| vec![0]);
         if throttle_motors.is_empty() || throttle_motors.iter().any(|&m| m >= MAX_MOTORS) {
-            return Err(bad(format!("throttle.motors must list slots in 0..{}", MAX_MOTORS - 1)));
+            return Err(bad(format!(
+                "throttle.motors must list slots in 0..{}",
+                MAX_MOTORS - 1
+            )));
         }
         servos.sort_by_key(|s| s.slot);
-        Ok(Airframe { servos, throttle_motors, source: format!("airframe file {}", path.display()) })
+        Ok(Airframe {
+            servos,
+            throttle_motors,
+            source: format!("airframe file {}", path.display()),
+        })
     }
 
     /// The layout from the log's own `CA_SV_CS*` and `CA_ROTOR*` parameters; `None` when
     /// the log has no `CA_SV_CS_COUNT` (PX4 before 1.13, or a CSV folder without params).
     pub fn from_params(log: &Log) -> Result<Option<Airframe>, ImportError> {
-        let Some(count) = log.param("CA_SV_CS_COUNT") else { return Ok(None) };
+        let Some(count) = log.param("CA_SV_CS_COUNT") else {
+            return Ok(None);
+        };
         let count = count.max(0.0) as usize;
         if count > MAX_SERVOS {
             return Err(ImportError::Mapping {
@@ -248,7 +279,12 @@ impl Airframe {
             } else {
                 given.map(|v| v.unwrap_or(0.0))
             };
-            servos.push(ServoDef { slot: n, role, torque, trim: p("TRIM").unwrap_or(0.0) });
+            servos.push(ServoDef {
+                slot: n,
+                role,
+                torque,
+                trim: p("TRIM").unwrap_or(0.0),
+            });
         }
         // Throttle: the rotors that push forward (CA_ROTORn_AX > 0.5); else motor 0.
         let rotors = log.param("CA_ROTOR_COUNT").unwrap_or(0.0).max(0.0) as usize;

@@ -323,7 +323,11 @@ pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, Import
 
 /// Imports a ULog held in memory; `name` only labels errors and episodes. This is the
 /// fuzz target's entry point, and the same path [`import_path`] takes for a `.ulg` file.
-pub fn import_ulog_bytes(name: &Path, bytes: &[u8], opts: &ImportOptions) -> Result<Imported, ImportError> {
+pub fn import_ulog_bytes(
+    name: &Path,
+    bytes: &[u8],
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
     let airframe = match &opts.airframe {
         Some(p) => Some(Airframe::from_toml_file(p)?),
         None => None,

@@ -32,35 +32,94 @@ use crate::{
     SegmentSummary, ServoSummary, TopicSummary, WindSource, WindSummary,
 };
 
-const SERVO_FIELDS: [&str; 8] =
-    ["control[0]", "control[1]", "control[2]", "control[3]", "control[4]", "control[5]", "control[6]", "control[7]"];
+const SERVO_FIELDS: [&str; 8] = [
+    "control[0]",
+    "control[1]",
+    "control[2]",
+    "control[3]",
+    "control[4]",
+    "control[5]",
+    "control[6]",
+    "control[7]",
+];
 const MOTOR_FIELDS: [&str; 12] = [
-    "control[0]", "control[1]", "control[2]", "control[3]", "control[4]", "control[5]", "control[6]",
-    "control[7]", "control[8]", "control[9]", "control[10]", "control[11]",
+    "control[0]",
+    "control[1]",
+    "control[2]",
+    "control[3]",
+    "control[4]",
+    "control[5]",
+    "control[6]",
+    "control[7]",
+    "control[8]",
+    "control[9]",
+    "control[10]",
+    "control[11]",
 ];
 const WIND_FIELDS: [&str; 3] = ["windspeed_north", "windspeed_east", "source"];
 
 /// Every topic and field the meaning layer reads.
 pub const NEEDED_TOPICS: [TopicRequest; 12] = [
-    TopicRequest { topic: "vehicle_attitude", fields: &["q[0]", "q[1]", "q[2]", "q[3]"] },
-    TopicRequest { topic: "vehicle_angular_velocity", fields: &["xyz[0]", "xyz[1]", "xyz[2]"] },
-    TopicRequest { topic: "vehicle_local_position", fields: &["x", "y", "z", "vx", "vy", "vz"] },
+    TopicRequest {
+        topic: "vehicle_attitude",
+        fields: &["q[0]", "q[1]", "q[2]", "q[3]"],
+    },
+    TopicRequest {
+        topic: "vehicle_angular_velocity",
+        fields: &["xyz[0]", "xyz[1]", "xyz[2]"],
+    },
+    TopicRequest {
+        topic: "vehicle_local_position",
+        fields: &["x", "y", "z", "vx", "vy", "vz"],
+    },
     TopicRequest {
         topic: "vehicle_status",
-        fields: &["vehicle_type", "is_vtol", "in_transition_mode", "is_rotary_wing", "arming_state", "nav_state"],
+        fields: &[
+            "vehicle_type",
+            "is_vtol",
+            "in_transition_mode",
+            "is_rotary_wing",
+            "arming_state",
+            "nav_state",
+        ],
     },
-    TopicRequest { topic: "vehicle_land_detected", fields: &["landed"] },
-    TopicRequest { topic: "actuator_servos", fields: &SERVO_FIELDS },
-    TopicRequest { topic: "actuator_motors", fields: &MOTOR_FIELDS },
-    TopicRequest { topic: "actuator_controls_0", fields: &["control[0]", "control[1]", "control[2]", "control[3]"] },
-    TopicRequest { topic: "actuator_controls_1", fields: &["control[0]", "control[1]", "control[2]", "control[3]"] },
-    TopicRequest { topic: "airspeed_wind", fields: &WIND_FIELDS },
-    TopicRequest { topic: "wind", fields: &WIND_FIELDS },
-    TopicRequest { topic: "wind_estimate", fields: &WIND_FIELDS },
+    TopicRequest {
+        topic: "vehicle_land_detected",
+        fields: &["landed"],
+    },
+    TopicRequest {
+        topic: "actuator_servos",
+        fields: &SERVO_FIELDS,
+    },
+    TopicRequest {
+        topic: "actuator_motors",
+        fields: &MOTOR_FIELDS,
+    },
+    TopicRequest {
+        topic: "actuator_controls_0",
+        fields: &["control[0]", "control[1]", "control[2]", "control[3]"],
+    },
+    TopicRequest {
+        topic: "actuator_controls_1",
+        fields: &["control[0]", "control[1]", "control[2]", "control[3]"],
+    },
+    TopicRequest {
+        topic: "airspeed_wind",
+        fields: &WIND_FIELDS,
+    },
+    TopicRequest {
+        topic: "wind",
+        fields: &WIND_FIELDS,
+    },
+    TopicRequest {
+        topic: "wind_estimate",
+        fields: &WIND_FIELDS,
+    },
 ];
 
 /// The sign conventions, as written into the summary.
-pub const CONVENTION: &str = "PX4 torque commands (FRD: +roll = right wing down, +pitch = nose up, +yaw = nose right) \
+pub const CONVENTION: &str =
+    "PX4 torque commands (FRD: +roll = right wing down, +pitch = nose up, +yaw = nose right) \
 to JSBSim c172x: ctrl_elevator = -pitch (+ = nose down), ctrl_aileron = +roll (+ = roll right), \
 ctrl_rudder = -yaw (+ = nose left), each clamped to [-1, 1]; ctrl_throttle in [0, 1]";
 
@@ -77,7 +136,10 @@ impl Series {
     fn from_topic(td: &TopicData, cols: &[&[f64]], keep: impl Fn(&[f64]) -> bool) -> Series {
         let mut idx: Vec<usize> = (0..td.len()).collect();
         idx.sort_by_key(|&i| td.timestamp[i]);
-        let mut s = Series { t: Vec::with_capacity(idx.len()), v: vec![Vec::with_capacity(idx.len()); cols.len()] };
+        let mut s = Series {
+            t: Vec::with_capacity(idx.len()),
+            v: (0..cols.len()).map(|_| Vec::with_capacity(idx.len())).collect(),
+        };
         let mut row = vec![0.0; cols.len()];
         for (j, &i) in idx.iter().enumerate() {
             if j + 1 < idx.len() && td.timestamp[idx[j + 1]] == td.timestamp[i] {
@@ -143,17 +205,32 @@ struct Need {
 }
 
 fn missing_field(log: &Log, topic: &str, field: &str) -> ImportError {
-    ImportError::MissingField { path: log.path.clone(), topic: topic.into(), field: field.into() }
+    ImportError::MissingField {
+        path: log.path.clone(),
+        topic: topic.into(),
+        field: field.into(),
+    }
 }
 
-fn columns<'a>(log: &Log, td: &'a TopicData, names: &[&str]) -> Result<Vec<&'a [f64]>, ImportError> {
-    names.iter().map(|n| td.column(n).ok_or_else(|| missing_field(log, &td.topic, n))).collect()
+fn columns<'a>(
+    log: &Log,
+    td: &'a TopicData,
+    names: &[&str],
+) -> Result<Vec<&'a [f64]>, ImportError> {
+    names
+        .iter()
+        .map(|n| td.column(n).ok_or_else(|| missing_field(log, &td.topic, n)))
+        .collect()
 }
 
 fn truncation_note(log: &Log) -> String {
     match &log.completeness {
         Completeness::Complete => String::new(),
-        Completeness::Truncated { at_byte, file_bytes, reason } => {
+        Completeness::Truncated {
+            at_byte,
+            file_bytes,
+            reason,
+        } => {
             format!(" (the file is truncated at byte {at_byte} of {file_bytes}: {reason})")
         }
     }
@@ -206,7 +283,10 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
         };
         evidence.push(format!("CA_AIRFRAME {} ({name})", a as i64));
     }
-    if let Some(v) = log.param("VT_TYPE").filter(|_| mav.is_some_and(is_vtol_mav)) {
+    if let Some(v) = log
+        .param("VT_TYPE")
+        .filter(|_| mav.is_some_and(is_vtol_mav))
+    {
         evidence.push(format!("VT_TYPE {}", v as i64));
     }
     let status = log.first("vehicle_status");
@@ -216,7 +296,7 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
         let rw = st.column("is_rotary_wing");
         let tr = st.column("in_transition_mode");
         if let Some(v) = st.column("is_vtol") {
-            is_vtol |= v.iter().any(|&x| x == 1.0);
+            is_vtol |= v.contains(&1.0);
         }
         if vt.is_some() || rw.is_some() {
             let fw: Vec<f64> = (0..st.len())
@@ -239,7 +319,11 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
             };
             let series = Series::from_topic(&td, &[td.column("fw").unwrap_or(&[])], |_| true);
             let n_fw = series.v[0].iter().filter(|&&x| x == 1.0).count();
-            let field = if vt.is_some() { "vehicle_type" } else { "is_rotary_wing" };
+            let field = if vt.is_some() {
+                "vehicle_type"
+            } else {
+                "is_rotary_wing"
+            };
             if n_fw == 0 {
                 let seen: std::collections::BTreeSet<i64> =
                     vt.or(rw).unwrap_or(&[]).iter().map(|&x| x as i64).collect();
@@ -248,9 +332,18 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
                 } else {
                     "a rotary-wing (multicopter) vehicle"
                 };
-                evidence.insert(0, format!("vehicle_status.{field} is {seen:?} in all {} samples (2 = fixed wing)", st.len()));
+                evidence.insert(
+                    0,
+                    format!(
+                        "vehicle_status.{field} is {seen:?} in all {} samples (2 = fixed wing)",
+                        st.len()
+                    ),
+                );
                 if vt.is_none() {
-                    evidence[0] = format!("vehicle_status.is_rotary_wing is {seen:?} in all {} samples", st.len());
+                    evidence[0] = format!(
+                        "vehicle_status.is_rotary_wing is {seen:?} in all {} samples",
+                        st.len()
+                    );
                 }
                 return Err(ImportError::NotFixedWing {
                     path: log.path.clone(),
@@ -260,9 +353,23 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
                     ),
                 });
             }
-            let kind = if is_vtol { "VTOL (fixed-wing mode rows only)" } else { "fixed-wing" };
-            evidence.insert(0, format!("vehicle_status.{field} fixed-wing in {n_fw} of {} samples", series.t.len()));
-            return Ok(VehicleMode { series: Some(series), description: format!("{kind}: {}", evidence.join(", ")), is_vtol });
+            let kind = if is_vtol {
+                "VTOL (fixed-wing mode rows only)"
+            } else {
+                "fixed-wing"
+            };
+            evidence.insert(
+                0,
+                format!(
+                    "vehicle_status.{field} fixed-wing in {n_fw} of {} samples",
+                    series.t.len()
+                ),
+            );
+            return Ok(VehicleMode {
+                series: Some(series),
+                description: format!("{kind}: {}", evidence.join(", ")),
+                is_vtol,
+            });
         }
     }
     match mav {
@@ -296,7 +403,10 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
             let mut ts: Vec<u64> = td.timestamp.clone();
             ts.sort_unstable();
             let t: Vec<f64> = ts.iter().map(|&x| x as f64 / 1e6).collect();
-            let (first, last) = (t.first().copied().unwrap_or(0.0), t.last().copied().unwrap_or(0.0));
+            let (first, last) = (
+                t.first().copied().unwrap_or(0.0),
+                t.last().copied().unwrap_or(0.0),
+            );
             let gaps = t.windows(2).filter(|w| w[1] - w[0] > gap).count();
             let max_gap = t.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
             let span = last - first;
@@ -306,7 +416,11 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
                 messages: td.len(),
                 t_first: first,
                 t_last: last,
-                rate_hz: if span > 0.0 { (t.len() - 1) as f64 / span } else { 0.0 },
+                rate_hz: if span > 0.0 {
+                    (t.len() - 1) as f64 / span
+                } else {
+                    0.0
+                },
                 gaps,
                 max_gap_s: max_gap,
                 non_monotonic,
@@ -321,51 +435,89 @@ fn mode(c: &[f64]) -> Option<i64> {
     for &x in c.iter().filter(|x| x.is_finite()) {
         *counts.entry(x as i64).or_default() += 1;
     }
-    counts.into_iter().max_by_key(|&(v, n)| (n, -v)).map(|(v, _)| v)
+    counts
+        .into_iter()
+        .max_by_key(|&(v, n)| (n, -v))
+        .map(|(v, _)| v)
 }
 
-fn choose_wind<'a>(log: &'a Log, want: WindSource, warnings: &mut Vec<String>) -> (Option<&'a TopicData>, WindSummary) {
+fn choose_wind<'a>(
+    log: &'a Log,
+    want: WindSource,
+    warnings: &mut Vec<String>,
+) -> (Option<&'a TopicData>, WindSummary) {
     let aw: Vec<(&TopicData, Option<i64>)> = log
         .instances("airspeed_wind")
         .into_iter()
-        .filter(|t| !t.is_empty() && t.column("windspeed_north").is_some() && t.column("windspeed_east").is_some())
+        .filter(|t| {
+            !t.is_empty()
+                && t.column("windspeed_north").is_some()
+                && t.column("windspeed_east").is_some()
+        })
         .map(|t| (t, t.column("source").and_then(mode)))
         .collect();
     let avail = |topic: &str| {
-        log.instances(topic)
-            .into_iter()
-            .find(|t| !t.is_empty() && t.column("windspeed_north").is_some() && t.column("windspeed_east").is_some())
+        log.instances(topic).into_iter().find(|t| {
+            !t.is_empty()
+                && t.column("windspeed_north").is_some()
+                && t.column("windspeed_east").is_some()
+        })
     };
     let listing = if aw.is_empty() {
         "no airspeed_wind".to_string()
     } else {
         aw.iter()
-            .map(|(t, s)| format!("airspeed_wind {} source {}", t.instance, s.map_or("?".into(), |v| v.to_string())))
+            .map(|(t, s)| {
+                format!(
+                    "airspeed_wind {} source {}",
+                    t.instance,
+                    s.map_or("?".into(), |v| v.to_string())
+                )
+            })
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let sensor = aw.iter().find(|(_, s)| s.is_some_and(|v| v >= 1)).map(|x| x.0);
+    let sensor = aw
+        .iter()
+        .find(|(_, s)| s.is_some_and(|v| v >= 1))
+        .map(|x| x.0);
     let sideslip = aw.iter().find(|(_, s)| *s == Some(0)).map(|x| x.0);
     let ekf = avail("wind").or_else(|| avail("wind_estimate"));
     let pick_auto = || -> Option<(&TopicData, &'static str)> {
         sensor
             .map(|t| (t, "airspeed_wind from the airspeed sensor (source >= 1)"))
             .or(sideslip.map(|t| (t, "airspeed_wind from sideslip fusion only (source 0)")))
-            .or(aw.first().map(|x| (x.0, "airspeed_wind (source field absent)")))
+            .or(aw
+                .first()
+                .map(|x| (x.0, "airspeed_wind (source field absent)")))
             .or(ekf.map(|t| (t, "EKF wind estimate")))
     };
     let (picked, why): (Option<(&TopicData, &str)>, String) = match want {
-        WindSource::Zero => return (None, WindSummary {
-            topic: "none".into(),
-            instance: None,
-            source_field: None,
-            reason: "zero wind requested".into(),
-        }),
-        WindSource::Auto => (pick_auto(), "auto: airspeed sensor, then sideslip-only, then EKF".into()),
+        WindSource::Zero => {
+            return (
+                None,
+                WindSummary {
+                    topic: "none".into(),
+                    instance: None,
+                    source_field: None,
+                    reason: "zero wind requested".into(),
+                },
+            )
+        }
+        WindSource::Auto => (
+            pick_auto(),
+            "auto: airspeed sensor, then sideslip-only, then EKF".into(),
+        ),
         WindSource::AirspeedSensor | WindSource::SideslipOnly | WindSource::Ekf => {
             let (got, label) = match want {
-                WindSource::AirspeedSensor => (sensor.map(|t| (t, "airspeed_wind from the airspeed sensor (source >= 1)")), "airspeed-sensor"),
-                WindSource::SideslipOnly => (sideslip.map(|t| (t, "airspeed_wind from sideslip fusion only (source 0)")), "sideslip"),
+                WindSource::AirspeedSensor => (
+                    sensor.map(|t| (t, "airspeed_wind from the airspeed sensor (source >= 1)")),
+                    "airspeed-sensor",
+                ),
+                WindSource::SideslipOnly => (
+                    sideslip.map(|t| (t, "airspeed_wind from sideslip fusion only (source 0)")),
+                    "sideslip",
+                ),
                 _ => (ekf.map(|t| (t, "EKF wind estimate")), "ekf"),
             };
             match got {
@@ -376,25 +528,49 @@ fn choose_wind<'a>(log: &'a Log, want: WindSource, warnings: &mut Vec<String>) -
                         "wind source {label} requested but not in the log ({listing}); using {}",
                         alt.map_or("zero wind".to_string(), |a| a.1.to_string())
                     ));
-                    (alt, format!("{label} requested but absent; fell back to auto"))
+                    (
+                        alt,
+                        format!("{label} requested but absent; fell back to auto"),
+                    )
                 }
             }
         }
     };
     match picked {
         Some((t, what)) => {
-            let src = if t.topic == "airspeed_wind" { t.column("source").and_then(mode) } else { None };
+            let src = if t.topic == "airspeed_wind" {
+                t.column("source").and_then(mode)
+            } else {
+                None
+            };
             let src = src.and_then(|v| u8::try_from(v).ok());
-            (Some(t), WindSummary {
-                topic: t.topic.clone(),
-                instance: Some(t.instance),
-                source_field: src,
-                reason: format!("{why}: used {what}, instance {} (available: {listing})", t.instance),
-            })
+            (
+                Some(t),
+                WindSummary {
+                    topic: t.topic.clone(),
+                    instance: Some(t.instance),
+                    source_field: src,
+                    reason: format!(
+                        "{why}: used {what}, instance {} (available: {listing})",
+                        t.instance
+                    ),
+                },
+            )
         }
         None => {
-            warnings.push("no wind topic (airspeed_wind, wind, wind_estimate) in the log: wind set to 0".into());
-            (None, WindSummary { topic: "none".into(), instance: None, source_field: None, reason: format!("{why}: no wind topic; zero wind") })
+            warnings.push(
+                "no wind topic (airspeed_wind, wind, wind_estimate) in the log: wind set to 0"
+                    .into(),
+            );
+            (
+                None,
+                WindSummary {
+                    topic: "none".into(),
+                    instance: None,
+                    source_field: None,
+                    reason: format!("{why}: no wind topic; zero wind"),
+                },
+            )
         }
     }
 }
@@ -427,26 +603,45 @@ fn controls(
                 },
             })?,
         };
-        let motors = log.first("actuator_motors").ok_or_else(|| ImportError::MissingTopics {
-            path: log.path.clone(),
-            topics: vec!["actuator_motors".into()],
-            why: format!("the throttle comes from actuator_motors when actuator_servos is used{}", truncation_note(log)),
-        })?;
+        let motors = log
+            .first("actuator_motors")
+            .ok_or_else(|| ImportError::MissingTopics {
+                path: log.path.clone(),
+                topics: vec!["actuator_motors".into()],
+                why: format!(
+                    "the throttle comes from actuator_motors when actuator_servos is used{}",
+                    truncation_note(log)
+                ),
+            })?;
         let w = af.torque_rows();
         let axes = ["roll", "pitch", "yaw"];
         for (a, row) in w.iter().enumerate() {
             if row.iter().all(|v| *v == 0.0) {
-                warnings.push(format!("{}: no servo makes {} torque; that command is 0", af.source, axes[a]));
+                warnings.push(format!(
+                    "{}: no servo makes {} torque; that command is 0",
+                    af.source, axes[a]
+                ));
             }
         }
-        let used: Vec<usize> = (0..MAX_SERVOS).filter(|&s| w.iter().any(|r| r[s] != 0.0)).collect();
+        let used: Vec<usize> = (0..MAX_SERVOS)
+            .filter(|&s| w.iter().any(|r| r[s] != 0.0))
+            .collect();
         let mut cols = Vec::new();
         for &s in &used {
-            cols.push(servos.column(SERVO_FIELDS[s]).ok_or_else(|| missing_field(log, "actuator_servos", SERVO_FIELDS[s]))?);
+            cols.push(
+                servos
+                    .column(SERVO_FIELDS[s])
+                    .ok_or_else(|| missing_field(log, "actuator_servos", SERVO_FIELDS[s]))?,
+            );
         }
         let trims: Vec<f64> = used
             .iter()
-            .map(|s| af.servos.iter().find(|d| d.slot == *s).map_or(0.0, |d| d.trim))
+            .map(|s| {
+                af.servos
+                    .iter()
+                    .find(|d| d.slot == *s)
+                    .map_or(0.0, |d| d.trim)
+            })
             .collect();
         let raw = Series::from_topic(servos, &cols, all_finite);
         // ctrl = S W (servo - trim), S = diag(-1 pitch->elevator, +1 roll->aileron, -1 yaw->rudder)
@@ -455,7 +650,10 @@ fn controls(
             .iter()
             .map(|&(axis, sg)| (0..MAX_SERVOS).map(|s| sg * w[axis][s] + 0.0).collect())
             .collect();
-        let mut surf = Series { t: raw.t.clone(), v: vec![Vec::with_capacity(raw.t.len()); 3] };
+        let mut surf = Series {
+            t: raw.t.clone(),
+            v: (0..3).map(|_| Vec::with_capacity(raw.t.len())).collect(),
+        };
         for i in 0..raw.t.len() {
             for (k, row) in unmix.iter().enumerate() {
                 let mut acc = 0.0;
@@ -469,19 +667,29 @@ fn controls(
             .throttle_motors
             .iter()
             .filter(|&&m| m < MAX_MOTORS)
-            .map(|&m| motors.column(MOTOR_FIELDS[m]).ok_or_else(|| missing_field(log, "actuator_motors", MOTOR_FIELDS[m])))
+            .map(|&m| {
+                motors
+                    .column(MOTOR_FIELDS[m])
+                    .ok_or_else(|| missing_field(log, "actuator_motors", MOTOR_FIELDS[m]))
+            })
             .collect::<Result<_, _>>()?;
         let mraw = Series::from_topic(motors, &mcols, all_finite);
         let thr = Series {
             t: mraw.t.clone(),
             v: vec![(0..mraw.t.len())
-                .map(|i| (mraw.v.iter().map(|c| c[i]).sum::<f64>() / mraw.v.len() as f64).clamp(0.0, 1.0))
+                .map(|i| {
+                    (mraw.v.iter().map(|c| c[i]).sum::<f64>() / mraw.v.len() as f64).clamp(0.0, 1.0)
+                })
                 .collect()],
         };
         let servo_sum = af
             .servos
             .iter()
-            .map(|d| ServoSummary { slot: d.slot, role: d.role.name().into(), torque: d.torque })
+            .map(|d| ServoSummary {
+                slot: d.slot,
+                role: d.role.name().into(),
+                torque: d.torque,
+            })
             .collect();
         return Ok(Controls {
             surf,
@@ -490,7 +698,10 @@ fn controls(
             thr_topic: format!("actuator_motors {}", motors.instance),
             summary: ControlMappingSummary {
                 schema: "actuator_servos+actuator_motors".into(),
-                source: format!("{}; throttle = mean of actuator_motors control{:?}", af.source, af.throttle_motors),
+                source: format!(
+                    "{}; throttle = mean of actuator_motors control{:?}",
+                    af.source, af.throttle_motors
+                ),
                 servos: servo_sum,
                 unmix,
                 convention: CONVENTION.into(),
@@ -505,14 +716,23 @@ fn controls(
     let Some(ac) = log.first(topic) else {
         return Err(ImportError::MissingTopics {
             path: log.path.clone(),
-            topics: vec!["actuator_servos + actuator_motors (PX4 >= 1.13) or actuator_controls_0".into()],
+            topics: vec![
+                "actuator_servos + actuator_motors (PX4 >= 1.13) or actuator_controls_0".into(),
+            ],
             why: format!("the control commands{}", truncation_note(log)),
         });
     };
     if let Some(a) = over {
-        warnings.push(format!("{} ignored: this log has no actuator_servos ({topic} is used)", a.source));
+        warnings.push(format!(
+            "{} ignored: this log has no actuator_servos ({topic} is used)",
+            a.source
+        ));
     }
-    let cols = columns(log, ac, &["control[0]", "control[1]", "control[2]", "control[3]"])?;
+    let cols = columns(
+        log,
+        ac,
+        &["control[0]", "control[1]", "control[2]", "control[3]"],
+    )?;
     let raw = Series::from_topic(ac, &cols, all_finite);
     let surf = Series {
         t: raw.t.clone(),
@@ -522,7 +742,10 @@ fn controls(
             raw.v[2].iter().map(|x| (-x).clamp(-1.0, 1.0)).collect(),
         ],
     };
-    let thr = Series { t: raw.t.clone(), v: vec![raw.v[3].iter().map(|x| x.clamp(0.0, 1.0)).collect()] };
+    let thr = Series {
+        t: raw.t.clone(),
+        v: vec![raw.v[3].iter().map(|x| x.clamp(0.0, 1.0)).collect()],
+    };
     let mut unmix = vec![vec![0.0; 4]; 3];
     unmix[0][1] = -1.0;
     unmix[1][0] = 1.0;
@@ -550,27 +773,48 @@ pub fn build(
     opts: &ImportOptions,
 ) -> Result<Imported, ImportError> {
     if !(opts.gap_threshold_s > 0.0 && opts.gap_threshold_s.is_finite()) {
-        return Err(ImportError::Mapping { path: path.into(), reason: format!("gap threshold {} s must be positive", opts.gap_threshold_s) });
+        return Err(ImportError::Mapping {
+            path: path.into(),
+            reason: format!("gap threshold {} s must be positive", opts.gap_threshold_s),
+        });
     }
     let mut warnings = log.warnings.clone();
-    if let Completeness::Truncated { at_byte, file_bytes, reason } = &log.completeness {
-        warnings.push(format!("file truncated at byte {at_byte} of {file_bytes} ({reason}); data before it are used"));
+    if let Completeness::Truncated {
+        at_byte,
+        file_bytes,
+        reason,
+    } = &log.completeness
+    {
+        warnings.push(format!(
+            "file truncated at byte {at_byte} of {file_bytes} ({reason}); data before it are used"
+        ));
     }
     let vehicle = classify(log, &mut warnings)?;
 
     // Required topics, all reported at once.
     let mut missing = Vec::new();
-    for t in ["vehicle_attitude", "vehicle_angular_velocity", "vehicle_local_position"] {
+    for t in [
+        "vehicle_attitude",
+        "vehicle_angular_velocity",
+        "vehicle_local_position",
+    ] {
         if log.first(t).is_none() {
             missing.push(t.to_string());
         }
     }
     let has_servo = log.first("actuator_servos").is_some();
-    if !has_servo && log.first("actuator_controls_0").is_none() && log.first("actuator_controls_1").is_none() {
-        missing.push("actuator_servos + actuator_motors (PX4 >= 1.13) or actuator_controls_0".into());
+    if !has_servo
+        && log.first("actuator_controls_0").is_none()
+        && log.first("actuator_controls_1").is_none()
+    {
+        missing
+            .push("actuator_servos + actuator_motors (PX4 >= 1.13) or actuator_controls_0".into());
     }
     if log.first("vehicle_land_detected").is_none()
-        && log.first("vehicle_status").and_then(|s| s.column("arming_state")).is_none()
+        && log
+            .first("vehicle_status")
+            .and_then(|s| s.column("arming_state"))
+            .is_none()
     {
         missing.push("vehicle_land_detected".into());
     }
@@ -587,43 +831,93 @@ pub fn build(
     let gap = opts.gap_threshold_s;
     let att = log.first("vehicle_attitude").expect("checked above");
     let qc = columns(log, att, &["q[0]", "q[1]", "q[2]", "q[3]"])?;
-    let q_series = Series::from_topic(att, &qc, |r| all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some());
+    let q_series = Series::from_topic(att, &qc, |r| {
+        all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some()
+    });
     let quats: Vec<[f64; 4]> = (0..q_series.t.len())
         .map(|i| {
-            let q = [q_series.v[0][i], q_series.v[1][i], q_series.v[2][i], q_series.v[3][i]];
+            let q = [
+                q_series.v[0][i],
+                q_series.v[1][i],
+                q_series.v[2][i],
+                q_series.v[3][i],
+            ];
             quat_normalize(q).unwrap_or(q)
         })
         .collect();
-    let av = log.first("vehicle_angular_velocity").expect("checked above");
-    let rates = Series::from_topic(av, &columns(log, av, &["xyz[0]", "xyz[1]", "xyz[2]"])?, all_finite);
+    let av = log
+        .first("vehicle_angular_velocity")
+        .expect("checked above");
+    let rates = Series::from_topic(
+        av,
+        &columns(log, av, &["xyz[0]", "xyz[1]", "xyz[2]"])?,
+        all_finite,
+    );
     let lp = log.first("vehicle_local_position").expect("checked above");
-    let lpos = Series::from_topic(lp, &columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?, all_finite);
+    let lpos = Series::from_topic(
+        lp,
+        &columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?,
+        all_finite,
+    );
     let ctl = controls(log, airframe, &vehicle, &mut warnings)?;
     let (wind_td, wind_summary) = choose_wind(log, opts.wind_source, &mut warnings);
     let wind = match wind_td {
-        Some(td) => Some(Series::from_topic(td, &columns(log, td, &["windspeed_north", "windspeed_east"])?, all_finite)),
+        Some(td) => Some(Series::from_topic(
+            td,
+            &columns(log, td, &["windspeed_north", "windspeed_east"])?,
+            all_finite,
+        )),
         None => None,
     };
     // Landed state and arming.
-    let land = log.first("vehicle_land_detected").and_then(|td| td.column("landed").map(|c| Series::from_topic(td, &[c], all_finite)));
-    let armed = log
-        .first("vehicle_status")
-        .and_then(|td| td.column("arming_state").map(|c| Series::from_topic(td, &[c], all_finite)));
+    let land = log.first("vehicle_land_detected").and_then(|td| {
+        td.column("landed")
+            .map(|c| Series::from_topic(td, &[c], all_finite))
+    });
+    let armed = log.first("vehicle_status").and_then(|td| {
+        td.column("arming_state")
+            .map(|c| Series::from_topic(td, &[c], all_finite))
+    });
     if land.is_none() {
         warnings.push("no vehicle_land_detected.landed: airborne taken as armed (vehicle_status.arming_state 2)".into());
     }
 
     // Coverage of every needed signal; rows exist only where all overlap.
-    let log_end = log.topics.iter().filter_map(|t| t.timestamp.iter().max()).max().copied().unwrap_or(0) as f64 / 1e6;
+    let log_end = log
+        .topics
+        .iter()
+        .filter_map(|t| t.timestamp.iter().max())
+        .max()
+        .copied()
+        .unwrap_or(0) as f64
+        / 1e6;
     let mut needs = vec![
-        Need { name: format!("vehicle_attitude {}", att.instance), cover: coverage(&q_series.t, gap) },
-        Need { name: format!("vehicle_angular_velocity {}", av.instance), cover: coverage(&rates.t, gap) },
-        Need { name: format!("vehicle_local_position {}", lp.instance), cover: coverage(&lpos.t, gap) },
-        Need { name: ctl.surf_topic.clone(), cover: coverage(&ctl.surf.t, gap) },
-        Need { name: ctl.thr_topic.clone(), cover: coverage(&ctl.thr.t, gap) },
+        Need {
+            name: format!("vehicle_attitude {}", att.instance),
+            cover: coverage(&q_series.t, gap),
+        },
+        Need {
+            name: format!("vehicle_angular_velocity {}", av.instance),
+            cover: coverage(&rates.t, gap),
+        },
+        Need {
+            name: format!("vehicle_local_position {}", lp.instance),
+            cover: coverage(&lpos.t, gap),
+        },
+        Need {
+            name: ctl.surf_topic.clone(),
+            cover: coverage(&ctl.surf.t, gap),
+        },
+        Need {
+            name: ctl.thr_topic.clone(),
+            cover: coverage(&ctl.thr.t, gap),
+        },
     ];
     if let (Some(w), Some(td)) = (&wind, wind_td) {
-        needs.push(Need { name: format!("{} {}", td.topic, td.instance), cover: coverage(&w.t, opts.wind_max_age_s.max(gap)) });
+        needs.push(Need {
+            name: format!("{} {}", td.topic, td.instance),
+            cover: coverage(&w.t, opts.wind_max_age_s.max(gap)),
+        });
     }
     let mut cover = needs[0].cover.clone();
     for n in &needs[1..] {
@@ -651,7 +945,11 @@ pub fn build(
     let pg: Vec<_> = (0..6).map(|k| lin(&lpos, k, gap)).collect();
     let cg: Vec<_> = (0..3).map(|k| hold(&ctl.surf, k, gap)).collect();
     let tg = hold(&ctl.thr, 0, gap);
-    let wg: Option<Vec<_>> = wind.as_ref().map(|w| (0..2).map(|k| lin(w, k, opts.wind_max_age_s.max(gap))).collect());
+    let wg: Option<Vec<_>> = wind.as_ref().map(|w| {
+        (0..2)
+            .map(|k| lin(w, k, opts.wind_max_age_s.max(gap)))
+            .collect()
+    });
     let landg = land.as_ref().map(|s| hold(s, 0, f64::INFINITY));
     let armg = armed.as_ref().map(|s| hold(s, 0, f64::INFINITY));
     let fwg = vehicle.series.as_ref().map(|s| hold(s, 0, f64::INFINITY));
@@ -677,7 +975,10 @@ pub fn build(
         }
         let parts: [(&str, bool); 5] = [
             ("vehicle_attitude", qg[i].is_some()),
-            ("vehicle_angular_velocity", rg.iter().all(|c| c[i].is_some())),
+            (
+                "vehicle_angular_velocity",
+                rg.iter().all(|c| c[i].is_some()),
+            ),
             ("vehicle_local_position", pg.iter().all(|c| c[i].is_some())),
             ("control surfaces", cg.iter().all(|c| c[i].is_some())),
             ("throttle", tg[i].is_some()),
@@ -705,11 +1006,21 @@ pub fn build(
             };
         }
         for n in &needs {
-            if let Some(&(_, b)) = n.cover.iter().find(|c| c.0 <= end + 1e-9 && c.1 >= end - 1e-9) {
+            if let Some(&(_, b)) = n
+                .cover
+                .iter()
+                .find(|c| c.0 <= end + 1e-9 && c.1 >= end - 1e-9)
+            {
                 if (b - end).abs() < 1e-6 {
                     let next = n.cover.iter().find(|c| c.0 > end).map(|c| c.0);
                     return match next {
-                        Some(nx) => format!("gap of {:.3} s in {} ({:.3} s to {:.3} s)", nx - end, n.name, end, nx),
+                        Some(nx) => format!(
+                            "gap of {:.3} s in {} ({:.3} s to {:.3} s)",
+                            nx - end,
+                            n.name,
+                            end,
+                            nx
+                        ),
                         None => format!("{} ends at {:.3} s", n.name, end),
                     };
                 }
@@ -726,7 +1037,8 @@ pub fn build(
             continue;
         }
         let start = i;
-        while i + 1 < grid.len() && interval_of[i + 1] == interval_of[i] && why_not(i + 1).is_none() {
+        while i + 1 < grid.len() && interval_of[i + 1] == interval_of[i] && why_not(i + 1).is_none()
+        {
             i += 1;
         }
         let reason = if i + 1 < grid.len() && interval_of[i + 1] == interval_of[i] {
@@ -738,7 +1050,10 @@ pub fn build(
         i += 1;
     }
 
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "log".into());
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "log".into());
     let trim_n = (opts.trim_s.max(0.0) / DT).round() as usize;
     let min_n = ((opts.min_segment_s.max(0.0) / DT).round() as usize).max(2);
     let mut episodes = Vec::new();
@@ -756,7 +1071,12 @@ pub fn build(
             ));
             continue;
         }
-        let mut ep = Episode { id, split: "real".into(), name: format!("{stem}#{id}"), ..Default::default() };
+        let mut ep = Episode {
+            id,
+            split: "real".into(),
+            name: format!("{stem}#{id}"),
+            ..Default::default()
+        };
         for r in a..=b {
             let q = qg[r].expect("usable row");
             let e = quat_to_euler(q);
@@ -770,7 +1090,11 @@ pub fn build(
                 tg[r].expect("usable row"),
             ]);
             ep.wind.push(match &wg {
-                Some(w) => [w[0][r].expect("usable row"), w[1][r].expect("usable row"), 0.0],
+                Some(w) => [
+                    w[0][r].expect("usable row"),
+                    w[1][r].expect("usable row"),
+                    0.0,
+                ],
                 None => [0.0; 3],
             });
             ep.obs_mask.push(0);
@@ -791,35 +1115,69 @@ pub fn build(
             ep.obs.push([f64::NAN; 12]);
             ep.extra.push(Vec::new());
         }
-        let ended_by = if trim_n > 0 { format!("{reason} ({} s trimmed from each end)", opts.trim_s) } else { reason.clone() };
+        let ended_by = if trim_n > 0 {
+            format!("{reason} ({} s trimmed from each end)", opts.trim_s)
+        } else {
+            reason.clone()
+        };
         if ended_by.starts_with("gap") {
             warnings.push(format!("flight split at {:.2} s: {ended_by}", row_t[b]));
         }
-        segments.push(SegmentSummary { episode_id: id, t_start: row_t[a], t_end: row_t[b], samples: ep.len(), ended_by });
+        segments.push(SegmentSummary {
+            episode_id: id,
+            t_start: row_t[a],
+            t_end: row_t[b],
+            samples: ep.len(),
+            ended_by,
+        });
         episodes.push(ep);
         id += 1;
     }
     if episodes.is_empty() {
         let why = if runs.is_empty() {
-            "the vehicle is never armed, airborne and in fixed-wing mode with every signal present".to_string()
+            "the vehicle is never armed, airborne and in fixed-wing mode with every signal present"
+                .to_string()
         } else {
-            format!("all {} airborne segment(s) are shorter than {} s", runs.len(), opts.min_segment_s)
+            format!(
+                "all {} airborne segment(s) are shorter than {} s",
+                runs.len(),
+                opts.min_segment_s
+            )
         };
-        return Err(ImportError::NoFlight { path: path.into(), reason: format!("{why}{}", truncation_note(log)) });
+        return Err(ImportError::NoFlight {
+            path: path.into(),
+            reason: format!("{why}{}", truncation_note(log)),
+        });
     }
-    if let Some((name, _)) = log.param_changes.iter().find(|(n, _)| n.starts_with("CA_SV_CS") || n == "CA_SV_CS_COUNT") {
-        warnings.push(format!("parameter {name} changed during the log; the mapping uses the initial values"));
+    if let Some((name, _)) = log
+        .param_changes
+        .iter()
+        .find(|(n, _)| n.starts_with("CA_SV_CS") || n == "CA_SV_CS_COUNT")
+    {
+        warnings.push(format!(
+            "parameter {name} changed during the log; the mapping uses the initial values"
+        ));
     }
-    let px4_version = log.info.get("ver_sw_release").and_then(|v| v.parse::<u32>().ok()).map(|v| {
-        let kind = match v & 0xff {
-            0xff => "".to_string(),
-            t if t >= 0xc0 => format!(" rc ({t:#x})"),
-            t if t >= 0x80 => format!(" beta ({t:#x})"),
-            t if t >= 0x40 => format!(" alpha ({t:#x})"),
-            t => format!(" dev ({t:#x})"),
-        };
-        format!("v{}.{}.{}{kind}", v >> 24, (v >> 16) & 0xff, (v >> 8) & 0xff)
-    }).or_else(|| log.info.get("ver_sw").cloned());
+    let px4_version = log
+        .info
+        .get("ver_sw_release")
+        .and_then(|v| v.parse::<u32>().ok())
+        .map(|v| {
+            let kind = match v & 0xff {
+                0xff => "".to_string(),
+                t if t >= 0xc0 => format!(" rc ({t:#x})"),
+                t if t >= 0x80 => format!(" beta ({t:#x})"),
+                t if t >= 0x40 => format!(" alpha ({t:#x})"),
+                t => format!(" dev ({t:#x})"),
+            };
+            format!(
+                "v{}.{}.{}{kind}",
+                v >> 24,
+                (v >> 16) & 0xff,
+                (v >> 8) & 0xff
+            )
+        })
+        .or_else(|| log.info.get("ver_sw").cloned());
     let summary = ImportSummary {
         input: path.to_path_buf(),
         format: match log.format {

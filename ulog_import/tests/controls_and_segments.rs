@@ -22,7 +22,10 @@ fn residual(y: &[f64], x: &[f64]) -> Vec<f64> {
     let sxx: f64 = x.iter().map(|v| (v - mx) * (v - mx)).sum();
     let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
     let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
-    y.iter().zip(x).map(|(yv, xv)| yv - my - b * (xv - mx)).collect()
+    y.iter()
+        .zip(x)
+        .map(|(yv, xv)| yv - my - b * (xv - mx))
+        .collect()
 }
 
 fn corr(a: &[f64], b: &[f64]) -> f64 {
@@ -47,8 +50,11 @@ fn sign_corr(eps: &[Episode], c: usize, s: usize) -> f64 {
     corr(&residual(&u, &w), &residual(&acc, &w))
 }
 
-const AXES: [(&str, usize, usize, f64); 3] =
-    [("elevator vs q-dot", 0, 4, -1.0), ("aileron vs p-dot", 1, 3, 1.0), ("rudder vs r-dot", 2, 5, -1.0)];
+const AXES: [(&str, usize, usize, f64); 3] = [
+    ("elevator vs q-dot", 0, 4, -1.0),
+    ("aileron vs p-dot", 1, 3, 1.0),
+    ("rudder vs r-dot", 2, 5, -1.0),
+];
 
 #[test]
 fn recovered_commands_have_jsbsim_signs_against_angular_acceleration() {
@@ -57,8 +63,15 @@ fn recovered_commands_have_jsbsim_signs_against_angular_acceleration() {
         let imp = import_path(&log, &ImportOptions::default()).unwrap();
         for (what, c, s, sign) in AXES {
             let r = sign_corr(&imp.episodes, c, s);
-            println!("{}: {what}: partial correlation {r:+.3} (JSBSim sign {sign:+})", log.file_name().unwrap().to_string_lossy());
-            assert!(r * sign > 0.1, "{}: {what} has partial correlation {r}", log.display());
+            println!(
+                "{}: {what}: partial correlation {r:+.3} (JSBSim sign {sign:+})",
+                log.file_name().unwrap().to_string_lossy()
+            );
+            assert!(
+                r * sign > 0.1,
+                "{}: {what} has partial correlation {r}",
+                log.display()
+            );
         }
     }
     // Real F-16 RC flight (actuator_controls_0 path). Only the elevator is exercised
@@ -87,18 +100,45 @@ fn airframe_file_overrides_the_log_mapping() {
         "[[servo]]\nslot = 0\ntype = 15\n[[servo]]\nslot = 1\ntype = \"elevator\"\ntorque = [0.0, -1.0, 0.0]\n[[servo]]\nslot = 2\ntype = \"rudder\"\n[throttle]\nmotors = [0]\n",
     )
     .unwrap();
-    let rev = import_path(&log, &ImportOptions { airframe: Some(af.clone()), ..Default::default() }).unwrap();
+    let rev = import_path(
+        &log,
+        &ImportOptions {
+            airframe: Some(af.clone()),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert!(rev.summary.control_mapping.source.contains("reversed.toml"));
-    for (a, b) in base.episodes[0].controls.iter().zip(&rev.episodes[0].controls) {
+    for (a, b) in base.episodes[0]
+        .controls
+        .iter()
+        .zip(&rev.episodes[0].controls)
+    {
         assert_eq!(a[0], -b[0]);
         assert_eq!(a[1..], b[1..]);
     }
     // A broken airframe file is an error naming the file and what is wrong.
     std::fs::write(&af, "[[servo]]\nslot = 9\ntype = \"elevator\"\n").unwrap();
-    let e = import_path(&log, &ImportOptions { airframe: Some(af.clone()), ..Default::default() }).unwrap_err().to_string();
+    let e = import_path(
+        &log,
+        &ImportOptions {
+            airframe: Some(af.clone()),
+            ..Default::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("reversed.toml") && e.contains("slot 9"), "{e}");
     std::fs::write(&af, "[[servo]]\nslot = 1\ntype = \"wing\"\n").unwrap();
-    let e = import_path(&log, &ImportOptions { airframe: Some(af), ..Default::default() }).unwrap_err().to_string();
+    let e = import_path(
+        &log,
+        &ImportOptions {
+            airframe: Some(af),
+            ..Default::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("unknown type"), "{e}");
 }
 
@@ -144,18 +184,43 @@ fn sitl_bytes() -> (PathBuf, Vec<u8>) {
 fn a_gap_longer_than_the_threshold_splits_the_flight_and_is_reported() {
     let (p, bytes) = sitl_bytes();
     // Drop 1.5 s of vehicle_local_position in mid-flight.
-    let cut = rewrite(&bytes, |t, ts, _| !(t == "vehicle_local_position" && (150_000_000..151_500_000).contains(&ts)));
+    let cut = rewrite(&bytes, |t, ts, _| {
+        !(t == "vehicle_local_position" && (150_000_000..151_500_000).contains(&ts))
+    });
     let imp = import_ulog_bytes(Path::new("gap.ulg"), &cut, &ImportOptions::default()).unwrap();
     assert_eq!(imp.episodes.len(), 2, "{:?}", imp.summary.segments);
     let first = &imp.summary.segments[0];
-    assert!(first.ended_by.contains("gap of") && first.ended_by.contains("vehicle_local_position"), "{first:?}");
+    assert!(
+        first.ended_by.contains("gap of") && first.ended_by.contains("vehicle_local_position"),
+        "{first:?}"
+    );
     assert!(first.t_end < 150.0 && imp.summary.segments[1].t_start > 151.4);
-    assert!(imp.summary.warnings.iter().any(|w| w.contains("flight split")), "{:?}", imp.summary.warnings);
-    let lpos = imp.summary.topics.iter().find(|t| t.topic == "vehicle_local_position").unwrap();
+    assert!(
+        imp.summary
+            .warnings
+            .iter()
+            .any(|w| w.contains("flight split")),
+        "{:?}",
+        imp.summary.warnings
+    );
+    let lpos = imp
+        .summary
+        .topics
+        .iter()
+        .find(|t| t.topic == "vehicle_local_position")
+        .unwrap();
     assert_eq!(lpos.gaps, 1);
     assert!((lpos.max_gap_s - 1.52).abs() < 0.03, "{lpos:?}");
     // A longer threshold bridges it (and interpolates across).
-    let bridged = import_ulog_bytes(Path::new("gap.ulg"), &cut, &ImportOptions { gap_threshold_s: 2.0, ..Default::default() }).unwrap();
+    let bridged = import_ulog_bytes(
+        Path::new("gap.ulg"),
+        &cut,
+        &ImportOptions {
+            gap_threshold_s: 2.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(bridged.episodes.len(), 1);
     let _ = p;
 }
@@ -173,7 +238,10 @@ fn two_flights_in_one_log_become_two_episodes() {
     });
     let imp = import_ulog_bytes(Path::new("two.ulg"), &edited, &ImportOptions::default()).unwrap();
     assert_eq!(imp.episodes.len(), 2, "{:?}", imp.summary.segments);
-    assert_eq!(imp.summary.segments[0].ended_by, "landed (vehicle_land_detected.landed)");
+    assert_eq!(
+        imp.summary.segments[0].ended_by,
+        "landed (vehicle_land_detected.landed)"
+    );
     assert_eq!(imp.episodes[0].id + 1, imp.episodes[1].id);
     assert!(imp.summary.segments[0].t_end < 121.0 && imp.summary.segments[1].t_start > 139.0);
     assert!(imp.episodes.iter().all(|e| e.name.starts_with("two#")));
@@ -192,14 +260,23 @@ fn unmix(af: &ulog_import::Airframe, s: &[f64]) -> [f64; 3] {
 #[test]
 fn elevons_of_the_real_flying_wing_unmix_into_roll_and_pitch() {
     // The v1.17 flying wing's own parameters: CS0 left elevon (R -0.5, P 0.5), CS1 right (R 0.5, P 0.5).
-    let log = ulog_import::source::read_path(&common::fixture("fw_real_v1.17rc_flyingwing_trimmed5topics.ulg"), &[]).unwrap();
-    let af = ulog_import::Airframe::from_params(&log).unwrap().expect("CA_SV_CS_COUNT present");
+    let log = ulog_import::source::read_path(
+        &common::fixture("fw_real_v1.17rc_flyingwing_trimmed5topics.ulg"),
+        &[],
+    )
+    .unwrap();
+    let af = ulog_import::Airframe::from_params(&log)
+        .unwrap()
+        .expect("CA_SV_CS_COUNT present");
     assert_eq!(af.servos.len(), 2);
     assert_eq!(af.servos[0].role, ulog_import::SurfaceRole::LeftElevon);
     // Allocation of roll 0.3, pitch 0.2: left = -roll + pitch, right = roll + pitch.
     let (roll, pitch) = (0.3, 0.2);
     let t = unmix(&af, &[-roll + pitch, roll + pitch]);
-    assert!((t[0] - roll).abs() < 1e-12 && (t[1] - pitch).abs() < 1e-12 && t[2] == 0.0, "{t:?}");
+    assert!(
+        (t[0] - roll).abs() < 1e-12 && (t[1] - pitch).abs() < 1e-12 && t[2] == 0.0,
+        "{t:?}"
+    );
 }
 
 #[test]
@@ -213,5 +290,8 @@ fn v_tail_unmixes_into_pitch_and_yaw() {
     // PX4 defaults: V-tail left (P 0.5, Y 0.5), right (P 0.5, Y -0.5); split ailerons -0.5/+0.5.
     let (roll, pitch, yaw) = (-0.4, 0.25, 0.1);
     let t = unmix(&af, &[-roll, roll, pitch + yaw, pitch - yaw]);
-    assert!((t[0] - roll).abs() < 1e-12 && (t[1] - pitch).abs() < 1e-12 && (t[2] - yaw).abs() < 1e-12, "{t:?}");
+    assert!(
+        (t[0] - roll).abs() < 1e-12 && (t[1] - pitch).abs() < 1e-12 && (t[2] - yaw).abs() < 1e-12,
+        "{t:?}"
+    );
 }

@@ -17,23 +17,35 @@ fn fixed_wing_logs() -> Vec<std::path::PathBuf> {
 #[test]
 fn every_fixed_wing_log_imports_into_valid_episodes() {
     for p in fixed_wing_logs() {
-        let imp = import_path(&p, &ImportOptions::default()).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let imp = import_path(&p, &ImportOptions::default())
+            .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         assert!(!imp.episodes.is_empty(), "{}", p.display());
         assert_eq!(imp.summary.completeness, Completeness::Complete);
         assert_eq!(imp.summary.segments.len(), imp.episodes.len());
         for ep in &imp.episodes {
             assert_eq!(ep.split, "real");
             for w in ep.t.windows(2) {
-                assert!((w[1] - w[0] - DT).abs() < 1e-6, "{}: step {} -> {}", p.display(), w[0], w[1]);
+                assert!(
+                    (w[1] - w[0] - DT).abs() < 1e-6,
+                    "{}: step {} -> {}",
+                    p.display(),
+                    w[0],
+                    w[1]
+                );
             }
             // t on the log clock, on multiples of DT
-            assert!(ep.t.iter().all(|t| ((t / DT).round() * DT - t).abs() < 1e-9));
+            assert!(ep
+                .t
+                .iter()
+                .all(|t| ((t / DT).round() * DT - t).abs() < 1e-9));
             for (i, s) in ep.state.iter().enumerate() {
                 assert!(s.iter().all(|x| x.is_finite()));
                 assert!(s[6] > -std::f64::consts::PI && s[6] <= std::f64::consts::PI);
                 assert!(s[8] > -std::f64::consts::PI && s[8] <= std::f64::consts::PI);
                 let c = ep.controls[i];
-                assert!(c[..3].iter().all(|x| (-1.0..=1.0).contains(x)) && (0.0..=1.0).contains(&c[3]));
+                assert!(
+                    c[..3].iter().all(|x| (-1.0..=1.0).contains(x)) && (0.0..=1.0).contains(&c[3])
+                );
                 assert_eq!(ep.wind[i][2], 0.0);
                 assert_eq!(ep.obs_mask[i], 0);
                 assert!(ep.obs[i].iter().all(|x| x.is_nan()));
@@ -83,12 +95,22 @@ fn sitl_flight_is_one_airborne_segment_between_takeoff_and_landing() {
     let mid = &ep.wind[ep.len() / 4..3 * ep.len() / 4];
     let wn = mid.iter().map(|w| w[0]).sum::<f64>() / mid.len() as f64;
     let we = mid.iter().map(|w| w[1]).sum::<f64>() / mid.len() as f64;
-    assert!((wn + 3.0).abs() < 1.2 && (we - 2.0).abs() < 1.2, "wind {wn} {we}");
+    assert!(
+        (wn + 3.0).abs() < 1.2 && (we - 2.0).abs() < 1.2,
+        "wind {wn} {we}"
+    );
     assert_eq!(s.wind.topic, "airspeed_wind");
     assert!(s.wind.reason.contains("source"), "{}", s.wind.reason);
     // Topic summary: the 100 Hz topics read as 100 Hz, with no gaps.
-    let servo = s.topics.iter().find(|t| t.topic == "actuator_servos").unwrap();
-    assert!((servo.rate_hz - 100.0).abs() < 1.0 && servo.gaps == 0, "{servo:?}");
+    let servo = s
+        .topics
+        .iter()
+        .find(|t| t.topic == "actuator_servos")
+        .unwrap();
+    assert!(
+        (servo.rate_hz - 100.0).abs() < 1.0 && servo.gaps == 0,
+        "{servo:?}"
+    );
     let json = serde_json::to_string(s).unwrap();
     assert!(json.contains("\"completeness\":{\"status\":\"complete\"}"));
 }
@@ -96,13 +118,42 @@ fn sitl_flight_is_one_airborne_segment_between_takeoff_and_landing() {
 #[test]
 fn wind_source_choice_is_applied_and_reported() {
     let p = common::fixture("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
-    let ekf = import_path(&p, &ImportOptions { wind_source: WindSource::Ekf, ..Default::default() }).unwrap();
+    let ekf = import_path(
+        &p,
+        &ImportOptions {
+            wind_source: WindSource::Ekf,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(ekf.summary.wind.topic, "wind");
-    let zero = import_path(&p, &ImportOptions { wind_source: WindSource::Zero, ..Default::default() }).unwrap();
+    let zero = import_path(
+        &p,
+        &ImportOptions {
+            wind_source: WindSource::Zero,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert!(zero.episodes[0].wind.iter().all(|w| *w == [0.0; 3]));
     // This log has only a sideslip-only airspeed_wind: asking for the sensor one falls back, with a warning.
-    let sensor = import_path(&p, &ImportOptions { wind_source: WindSource::AirspeedSensor, ..Default::default() }).unwrap();
-    assert!(sensor.summary.warnings.iter().any(|w| w.contains("airspeed-sensor requested")), "{:?}", sensor.summary.warnings);
+    let sensor = import_path(
+        &p,
+        &ImportOptions {
+            wind_source: WindSource::AirspeedSensor,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        sensor
+            .summary
+            .warnings
+            .iter()
+            .any(|w| w.contains("airspeed-sensor requested")),
+        "{:?}",
+        sensor.summary.warnings
+    );
     // EKF2 `wind` averages N -3.00, E +2.13 m/s in flight (PROVENANCE).
     let ep = &ekf.episodes[0];
     let mid = &ep.wind[ep.len() / 4..3 * ep.len() / 4];
@@ -120,7 +171,11 @@ fn old_schema_real_flight_uses_actuator_controls_0_and_wind_estimate() {
     assert_eq!(s.px4_version.as_deref(), Some("v1.11.3"));
     // Takeoff at 52.5 s after log start (PROVENANCE); still in the air when the log stops.
     let ep = &imp.episodes[0];
-    assert!(ep.len() as f64 * DT > 5.0 && ep.len() as f64 * DT < 9.0, "{} rows", ep.len());
+    assert!(
+        ep.len() as f64 * DT > 5.0 && ep.len() as f64 * DT < 9.0,
+        "{} rows",
+        ep.len()
+    );
     assert_eq!(s.segments[0].ended_by, "end of log");
     // Pitch command reaches +1 (nose up) in PX4 terms: -1 in ours.
     let min_el = ep.controls.iter().map(|c| c[0]).fold(f64::MAX, f64::min);
@@ -129,7 +184,11 @@ fn old_schema_real_flight_uses_actuator_controls_0_and_wind_estimate() {
 
 fn refusal(p: &Path) -> ImportError {
     match import_path(p, &ImportOptions::default()) {
-        Ok(imp) => panic!("{} imported {} episodes but must be refused", p.display(), imp.episodes.len()),
+        Ok(imp) => panic!(
+            "{} imported {} episodes but must be refused",
+            p.display(),
+            imp.episodes.len()
+        ),
         Err(e) => e,
     }
 }
@@ -148,7 +207,10 @@ fn multicopter_logs_are_refused_with_the_reason() {
         let msg = e.to_string();
         assert!(matches!(e, ImportError::NotFixedWing { .. }), "{msg}");
         assert!(msg.contains(name), "names the file: {msg}");
-        assert!(msg.contains("multicopter") && msg.contains("MAV_TYPE 2 (quadrotor)"), "{msg}");
+        assert!(
+            msg.contains("multicopter") && msg.contains("MAV_TYPE 2 (quadrotor)"),
+            "{msg}"
+        );
         assert!(msg.contains("vehicle_status."), "gives the evidence: {msg}");
         println!("{msg}");
     }
@@ -156,22 +218,40 @@ fn multicopter_logs_are_refused_with_the_reason() {
 
 #[test]
 fn vtol_that_never_flew_fixed_wing_is_refused() {
-    let e = refusal(&common::fixture("vtol_real_v1.11_cubeorange_ground_actctl01.ulg"));
+    let e = refusal(&common::fixture(
+        "vtol_real_v1.11_cubeorange_ground_actctl01.ulg",
+    ));
     let msg = e.to_string();
-    assert!(msg.contains("VTOL that never flew in fixed-wing mode") && msg.contains("MAV_TYPE 22"), "{msg}");
+    assert!(
+        msg.contains("VTOL that never flew in fixed-wing mode") && msg.contains("MAV_TYPE 22"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn trimmed_v117_log_names_its_missing_topics() {
-    let e = refusal(&common::fixture("fw_real_v1.17rc_flyingwing_trimmed5topics.ulg"));
+    let e = refusal(&common::fixture(
+        "fw_real_v1.17rc_flyingwing_trimmed5topics.ulg",
+    ));
     let msg = e.to_string();
     match &e {
         ImportError::MissingTopics { topics, .. } => {
             assert!(topics.iter().any(|t| t == "vehicle_attitude"), "{topics:?}");
-            assert!(topics.iter().any(|t| t == "vehicle_angular_velocity"), "{topics:?}");
-            assert!(topics.iter().any(|t| t.contains("actuator_servos") && t.contains("actuator_controls_0")), "{topics:?}");
+            assert!(
+                topics.iter().any(|t| t == "vehicle_angular_velocity"),
+                "{topics:?}"
+            );
+            assert!(
+                topics
+                    .iter()
+                    .any(|t| t.contains("actuator_servos") && t.contains("actuator_controls_0")),
+                "{topics:?}"
+            );
             // vehicle_local_position is in the trimmed log and must not be listed.
-            assert!(!topics.iter().any(|t| t == "vehicle_local_position"), "{topics:?}");
+            assert!(
+                !topics.iter().any(|t| t == "vehicle_local_position"),
+                "{topics:?}"
+            );
         }
         other => panic!("expected MissingTopics, got {other}"),
     }
@@ -183,10 +263,17 @@ fn not_a_log_is_an_error_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("notes.ulg");
     std::fs::write(&p, b"this is not a ULog file at all").unwrap();
-    let msg = import_path(&p, &ImportOptions::default()).unwrap_err().to_string();
+    let msg = import_path(&p, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("notes.ulg") && msg.contains("magic"), "{msg}");
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    let msg = import_path(&empty, &ImportOptions::default()).unwrap_err().to_string();
-    assert!(msg.contains("no `<log>_<topic>_<instance>.csv` files"), "{msg}");
+    let msg = import_path(&empty, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("no `<log>_<topic>_<instance>.csv` files"),
+        "{msg}"
+    );
 }

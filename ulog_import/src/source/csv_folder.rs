@@ -42,7 +42,10 @@ fn split_instance(stem: &str) -> Option<(&str, u8)> {
 /// Reads the folder. Files of topics not requested are skipped (their names are still
 /// listed in [`Log::all_topics`] when the log prefix can be recognised).
 pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    let io = |p: &Path, e| ImportError::Io { path: p.to_path_buf(), source: e };
+    let io = |p: &Path, e| ImportError::Io {
+        path: p.to_path_buf(),
+        source: e,
+    };
     let mut csvs: Vec<(PathBuf, String, u8)> = Vec::new();
     let mut param_file = None;
     for entry in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
@@ -53,7 +56,9 @@ pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportE
             param_file = Some(p);
             continue;
         }
-        let Some(stem) = name.strip_suffix(".csv") else { continue };
+        let Some(stem) = name.strip_suffix(".csv") else {
+            continue;
+        };
         if let Some((rest, inst)) = split_instance(stem) {
             csvs.push((p, rest.to_string(), inst));
         }
@@ -87,9 +92,13 @@ pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportE
     let mut bytes = 0u64;
     let by_name: HashMap<&str, &TopicRequest> = requests.iter().map(|r| (r.topic, r)).collect();
     for (p, rest, inst) in &csvs {
-        let Some(topic) = rest.strip_prefix(prefix.as_str()) else { continue };
+        let Some(topic) = rest.strip_prefix(prefix.as_str()) else {
+            continue;
+        };
         all_topics.insert(topic.to_string());
-        let Some(req) = by_name.get(topic) else { continue };
+        let Some(req) = by_name.get(topic) else {
+            continue;
+        };
         let len = std::fs::metadata(p).map_err(|e| io(p, e))?.len();
         if len > MAX_CSV_BYTES {
             return Err(ImportError::Csv {
@@ -164,10 +173,19 @@ pub fn read_topic_csv(
     text: &[u8],
     req: &TopicRequest,
 ) -> Result<(TopicData, Vec<String>), ImportError> {
-    let err = |reason: String| ImportError::Csv { path: path.into(), topic: topic.into(), reason };
+    let err = |reason: String| ImportError::Csv {
+        path: path.into(),
+        topic: topic.into(),
+        reason,
+    };
     let text = std::str::from_utf8(text).map_err(|e| err(format!("not UTF-8: {e}")))?;
     let mut lines = text.split('\n');
-    let header: Vec<&str> = lines.next().unwrap_or("").trim_end_matches('\r').split(',').collect();
+    let header: Vec<&str> = lines
+        .next()
+        .unwrap_or("")
+        .trim_end_matches('\r')
+        .split(',')
+        .collect();
     let ts_col = header
         .iter()
         .position(|h| *h == "timestamp")
@@ -175,7 +193,12 @@ pub fn read_topic_csv(
     let wanted: Vec<(usize, String)> = req
         .fields
         .iter()
-        .filter_map(|f| header.iter().position(|h| h == f).map(|c| (c, f.to_string())))
+        .filter_map(|f| {
+            header
+                .iter()
+                .position(|h| h == f)
+                .map(|c| (c, f.to_string()))
+        })
         .collect();
     let mut data = TopicData {
         topic: topic.into(),
@@ -205,16 +228,29 @@ pub fn read_topic_csv(
                 ));
                 break;
             }
-            return Err(err(format!("row {}: {} cells, header has {}", i + 2, cells.len(), header.len())));
+            return Err(err(format!(
+                "row {}: {} cells, header has {}",
+                i + 2,
+                cells.len(),
+                header.len()
+            )));
         }
-        let ts = cells[ts_col]
-            .trim()
-            .parse::<u64>()
-            .map_err(|_| err(format!("row {}, column `timestamp`: cannot parse {:?}", i + 2, cells[ts_col])))?;
+        let ts = cells[ts_col].trim().parse::<u64>().map_err(|_| {
+            err(format!(
+                "row {}, column `timestamp`: cannot parse {:?}",
+                i + 2,
+                cells[ts_col]
+            ))
+        })?;
         data.timestamp.push(ts);
         for (k, (c, name)) in wanted.iter().enumerate() {
-            let v = parse_value(cells[*c])
-                .ok_or_else(|| err(format!("row {}, column `{name}`: cannot parse {:?}", i + 2, cells[*c])))?;
+            let v = parse_value(cells[*c]).ok_or_else(|| {
+                err(format!(
+                    "row {}, column `{name}`: cannot parse {:?}",
+                    i + 2,
+                    cells[*c]
+                ))
+            })?;
             data.columns[k].push(v);
         }
     }

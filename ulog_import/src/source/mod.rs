@@ -48,7 +48,10 @@ pub struct TopicData {
 impl TopicData {
     /// The column of a field, if the log has it.
     pub fn column(&self, field: &str) -> Option<&[f64]> {
-        self.fields.iter().position(|f| f == field).map(|k| &self.columns[k][..])
+        self.fields
+            .iter()
+            .position(|f| f == field)
+            .map(|k| &self.columns[k][..])
     }
     /// Number of messages.
     pub fn len(&self) -> usize {
@@ -92,7 +95,9 @@ pub struct Log {
 impl Log {
     /// The data of `topic` instance `instance`, if read.
     pub fn topic(&self, topic: &str, instance: u8) -> Option<&TopicData> {
-        self.topics.iter().find(|t| t.topic == topic && t.instance == instance)
+        self.topics
+            .iter()
+            .find(|t| t.topic == topic && t.instance == instance)
     }
     /// All instances of `topic`, lowest instance first.
     pub fn instances(&self, topic: &str) -> Vec<&TopicData> {
@@ -100,7 +105,9 @@ impl Log {
     }
     /// The first instance of `topic` that has messages.
     pub fn first(&self, topic: &str) -> Option<&TopicData> {
-        self.topics.iter().find(|t| t.topic == topic && !t.is_empty())
+        self.topics
+            .iter()
+            .find(|t| t.topic == topic && !t.is_empty())
     }
     /// A parameter's initial value.
     pub fn param(&self, name: &str) -> Option<f64> {
@@ -110,8 +117,10 @@ impl Log {
 
 /// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
 pub fn read_path(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    let meta = std::fs::metadata(path)
-        .map_err(|e| ImportError::Io { path: path.to_path_buf(), source: e })?;
+    let meta = std::fs::metadata(path).map_err(|e| ImportError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
     if meta.is_dir() {
         csv_folder::read_folder(path, requests)
     } else {

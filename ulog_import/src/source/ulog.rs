@@ -39,10 +39,19 @@ const MAX_RESERVE: usize = 1 << 20;
 
 /// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    let io = |e| ImportError::Io { path: path.to_path_buf(), source: e };
+    let io = |e| ImportError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
     let file = File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
-    let mut src = FileSource { file, len, start: 0, buf: Vec::new(), err: None };
+    let mut src = FileSource {
+        file,
+        len,
+        start: 0,
+        buf: Vec::new(),
+        err: None,
+    };
     let log = read_source(path, &mut src, requests);
     if let Some(e) = src.err {
         return Err(io(e));
@@ -51,7 +60,11 @@ pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportEr
 }
 
 /// Parses a ULog held in memory (the fuzz target's and the tests' entry point).
-pub fn read_bytes(path: &Path, bytes: &[u8], requests: &[TopicRequest]) -> Result<Log, ImportError> {
+pub fn read_bytes(
+    path: &Path,
+    bytes: &[u8],
+    requests: &[TopicRequest],
+) -> Result<Log, ImportError> {
     read_source(path, &mut SliceSource(bytes), requests)
 }
 
@@ -101,7 +114,10 @@ impl Source for FileSource {
         if !have {
             let want = (WINDOW.max(len) as u64).min(self.len - off) as usize;
             self.buf.resize(want, 0);
-            let r = self.file.seek(SeekFrom::Start(off)).and_then(|_| self.file.read_exact(&mut self.buf));
+            let r = self
+                .file
+                .seek(SeekFrom::Start(off))
+                .and_then(|_| self.file.read_exact(&mut self.buf));
             if let Err(e) = r {
                 self.buf.clear();
                 self.err = Some(e);
@@ -128,7 +144,11 @@ pub struct FrameStats {
 /// Frames a ULog buffer (header + records) without decoding anything: the cost floor of
 /// any reader. Used by the benchmark.
 pub fn frame_only(bytes: &[u8]) -> FrameStats {
-    let mut st = FrameStats { records: 0, data_records: 0, end: 0 };
+    let mut st = FrameStats {
+        records: 0,
+        data_records: 0,
+        end: 0,
+    };
     if bytes.len() < HEADER_LEN || bytes[..7] != MAGIC {
         return st;
     }
@@ -210,11 +230,18 @@ enum Slot {
     Unseen,
     Skip,
     /// Decode into `topics[topic]`; `size` is the record payload length the format implies.
-    Decode { topic: usize, size: usize, ts_off: usize, fields: Vec<(usize, Kind)> },
+    Decode {
+        topic: usize,
+        size: usize,
+        ts_off: usize,
+        fields: Vec<(usize, Kind)>,
+    },
 }
 
 fn read_u64(d: &[u8], off: usize) -> u64 {
-    d.get(off..off + 8).and_then(|s| <[u8; 8]>::try_from(s).ok()).map_or(0, u64::from_le_bytes)
+    d.get(off..off + 8)
+        .and_then(|s| <[u8; 8]>::try_from(s).ok())
+        .map_or(0, u64::from_le_bytes)
 }
 
 struct Decoder<'r> {
@@ -241,7 +268,13 @@ impl Decoder<'_> {
     /// Appends one data record (payload starting with the msg_id) if its slot decodes.
     #[inline]
     fn decode(&mut self, id: usize, data: &[u8]) {
-        if let Some(Slot::Decode { topic, ts_off, fields, .. }) = self.slots.get(id) {
+        if let Some(Slot::Decode {
+            topic,
+            ts_off,
+            fields,
+            ..
+        }) = self.slots.get(id)
+        {
             let t = &mut self.topics[*topic];
             t.timestamp.push(read_u64(data, *ts_off));
             for (k, (off, kind)) in fields.iter().enumerate() {
@@ -252,15 +285,21 @@ impl Decoder<'_> {
 
     fn make_slot(&mut self, m: &DataMessage) -> Slot {
         let fmt = m.flattened_format;
-        let Some(req) = self.requests.get(fmt.message_name()) else { return Slot::Skip };
-        let Some(ts) = &fmt.timestamp_field else { return Slot::Skip };
+        let Some(req) = self.requests.get(fmt.message_name()) else {
+            return Slot::Skip;
+        };
+        let Some(ts) = &fmt.timestamp_field else {
+            return Slot::Skip;
+        };
         let key = (fmt.message_name().to_string(), m.multi_id.value());
         let topic = match self.index.get(&key) {
             Some(&i) => i,
             None => {
                 let mut names = Vec::new();
                 for want in req.fields {
-                    if fmt.field_iter().any(|f| f.flattened_field_name == *want && Kind::of(&f.field_type).is_some()) {
+                    if fmt.field_iter().any(|f| {
+                        f.flattened_field_name == *want && Kind::of(&f.field_type).is_some()
+                    }) {
                         names.push(want.to_string());
                     }
                 }
@@ -291,18 +330,29 @@ impl Decoder<'_> {
                 None => return Slot::Skip,
             }
         }
-        Slot::Decode { topic, size: fmt.size() as usize, ts_off: ts.offset as usize, fields }
+        Slot::Decode {
+            topic,
+            size: fmt.size() as usize,
+            ts_off: ts.offset as usize,
+            fields,
+        }
     }
 }
 
 /// Checks the records px4-ulog would index without a length check. `Err` is the reason.
 pub fn guard_record(typ: u8, payload: &[u8]) -> Result<(), String> {
     match typ {
-        b'A' if payload.len() < 3 => Err(format!("subscription record of {} bytes (need 3 or more)", payload.len())),
+        b'A' if payload.len() < 3 => Err(format!(
+            "subscription record of {} bytes (need 3 or more)",
+            payload.len()
+        )),
         b'P' => {
             let key_len = *payload.first().ok_or("empty parameter record")? as usize;
             if 1 + key_len > payload.len() {
-                return Err(format!("parameter key length {key_len} exceeds the record ({} bytes)", payload.len()));
+                return Err(format!(
+                    "parameter key length {key_len} exceeds the record ({} bytes)",
+                    payload.len()
+                ));
             }
             Ok(())
         }
@@ -320,13 +370,23 @@ pub struct FormatBudget {
 impl FormatBudget {
     /// Records one format definition (`name:type field;type field;...`).
     pub fn add(&mut self, payload: &[u8]) {
-        let Ok(s) = std::str::from_utf8(payload) else { return };
-        let Some((name, body)) = s.split_once(':') else { return };
+        let Ok(s) = std::str::from_utf8(payload) else {
+            return;
+        };
+        let Some((name, body)) = s.split_once(':') else {
+            return;
+        };
         let mut fields = Vec::new();
         for tf in body.split(';').filter(|x| !x.is_empty()) {
             let ty = tf.split(' ').next().unwrap_or("");
             let (base, n) = match ty.split_once('[') {
-                Some((b, rest)) => (b, rest.trim_end_matches(']').parse::<i64>().unwrap_or(0).max(0) as u64),
+                Some((b, rest)) => (
+                    b,
+                    rest.trim_end_matches(']')
+                        .parse::<i64>()
+                        .unwrap_or(0)
+                        .max(0) as u64,
+                ),
                 None => (ty, 1),
             };
             fields.push((base.to_string(), n));
@@ -351,10 +411,16 @@ impl FormatBudget {
         if depth > 32 {
             return u64::MAX;
         }
-        let Some(fields) = self.formats.get(name) else { return 1 };
+        let Some(fields) = self.formats.get(name) else {
+            return 1;
+        };
         let mut c = 0u64;
         for (ty, n) in fields {
-            let sub = if is_primitive(ty) { 1 } else { self.cost(ty, depth + 1, memo).saturating_add(1) };
+            let sub = if is_primitive(ty) {
+                1
+            } else {
+                self.cost(ty, depth + 1, memo).saturating_add(1)
+            };
             c = c.saturating_add(sub.saturating_mul(*n));
         }
         memo.insert(name, c);
@@ -365,8 +431,18 @@ impl FormatBudget {
 fn is_primitive(t: &str) -> bool {
     matches!(
         t,
-        "int8_t" | "uint8_t" | "int16_t" | "uint16_t" | "int32_t" | "uint32_t" | "int64_t"
-            | "uint64_t" | "float" | "double" | "bool" | "char"
+        "int8_t"
+            | "uint8_t"
+            | "int16_t"
+            | "uint16_t"
+            | "int32_t"
+            | "uint32_t"
+            | "int64_t"
+            | "uint64_t"
+            | "float"
+            | "double"
+            | "bool"
+            | "char"
     )
 }
 
@@ -394,7 +470,11 @@ fn record_name(typ: u8) -> String {
 /// Parses a ULog from any [`Source`]. Data before the first unreadable record are kept
 /// and the stop is reported in [`Log::completeness`]; only an unusable header or
 /// definitions section is an error.
-fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -> Result<Log, ImportError> {
+fn read_source<S: Source>(
+    path: &Path,
+    src: &mut S,
+    requests: &[TopicRequest],
+) -> Result<Log, ImportError> {
     let file_bytes = src.len();
     let header: [u8; HEADER_LEN] = match src.get(0, HEADER_LEN) {
         Some(h) if h[..7] == MAGIC => h.try_into().expect("16 bytes"),
@@ -455,7 +535,11 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
         parser.set_info_message_callback(&mut on_info);
         parser.set_dropout_message_callback(&mut on_drop);
         if let Err(e) = parser.consume_bytes(&header) {
-            return Err(ImportError::Format { path: path.into(), offset: 0, reason: e.to_string() });
+            return Err(ImportError::Format {
+                path: path.into(),
+                offset: 0,
+                reason: e.to_string(),
+            });
         }
 
         let mut pos = HEADER_LEN as u64;
@@ -463,8 +547,14 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
         let mut sections: Vec<u64> = Vec::new();
         let mut end = file_bytes;
         loop {
-            let head = if pos + 3 <= end { src.get(pos, 3).map(|h| [h[0], h[1], h[2]]) } else { None };
-            let Some([s0, s1, typ]) = head.filter(|h| pos + 3 + u16::from_le_bytes([h[0], h[1]]) as u64 <= end) else {
+            let head = if pos + 3 <= end {
+                src.get(pos, 3).map(|h| [h[0], h[1], h[2]])
+            } else {
+                None
+            };
+            let Some([s0, s1, typ]) =
+                head.filter(|h| pos + 3 + u16::from_le_bytes([h[0], h[1]]) as u64 <= end)
+            else {
                 if end < file_bytes {
                     if pos < end {
                         warnings.push(format!(
@@ -486,7 +576,11 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
                             end - pos
                         ),
                     };
-                    completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason: format!("the file ends inside {what}") };
+                    completeness = Completeness::Truncated {
+                        at_byte: pos,
+                        file_bytes,
+                        reason: format!("the file ends inside {what}"),
+                    };
                 }
                 break;
             };
@@ -494,7 +588,11 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
             let rec_end = pos + 3 + size as u64;
             let Some(rec) = src.get(pos, 3 + size) else {
                 // Only a failed read gets here (the length was checked above).
-                completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason: "read error".into() };
+                completeness = Completeness::Truncated {
+                    at_byte: pos,
+                    file_bytes,
+                    reason: "read error".into(),
+                };
                 break;
             };
             let payload = &rec[3..];
@@ -519,7 +617,11 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
                             d.topics[topic].topic,
                             payload.len()
                         );
-                        completeness = Completeness::Truncated { at_byte: pos, file_bytes, reason };
+                        completeness = Completeness::Truncated {
+                            at_byte: pos,
+                            file_bytes,
+                            reason,
+                        };
                         break;
                     }
                     d.decode(id, payload);
@@ -529,13 +631,24 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
             }
             let stop = |reason: String, saw_data: bool| -> Result<Completeness, ImportError> {
                 if saw_data {
-                    Ok(Completeness::Truncated { at_byte: pos, file_bytes, reason })
+                    Ok(Completeness::Truncated {
+                        at_byte: pos,
+                        file_bytes,
+                        reason,
+                    })
                 } else {
-                    Err(ImportError::Format { path: path.into(), offset: pos, reason })
+                    Err(ImportError::Format {
+                        path: path.into(),
+                        offset: pos,
+                        reason,
+                    })
                 }
             };
             if let Err(reason) = guard_record(typ, payload) {
-                completeness = stop(format!("malformed {} record: {reason}", record_name(typ)), saw_data_section)?;
+                completeness = stop(
+                    format!("malformed {} record: {reason}", record_name(typ)),
+                    saw_data_section,
+                )?;
                 break;
             }
             match typ {
@@ -562,15 +675,25 @@ fn read_source<S: Source>(path: &Path, src: &mut S, requests: &[TopicRequest]) -
             }
             if let Err(e) = parser.consume_bytes(rec) {
                 let in_data = parser.in_data();
-                completeness = stop(format!("{} record rejected: {}", record_name(typ), e.description), in_data)?;
+                completeness = stop(
+                    format!("{} record rejected: {}", record_name(typ), e.description),
+                    in_data,
+                )?;
                 break;
             }
             if typ == b'B' {
-                let mut offs: Vec<u64> = parser.appended_offsets().iter().copied().filter(|&o| o != 0).collect();
+                let mut offs: Vec<u64> = parser
+                    .appended_offsets()
+                    .iter()
+                    .copied()
+                    .filter(|&o| o != 0)
+                    .collect();
                 offs.retain(|&o| {
                     let ok = o > rec_end && o <= file_bytes;
                     if !ok {
-                        warnings.push(format!("appended-data offset {o} is outside the file; ignored"));
+                        warnings.push(format!(
+                            "appended-data offset {o} is outside the file; ignored"
+                        ));
                     }
                     ok
                 });

@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 
 /// Repository root (the workspace).
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
 }
 
 /// A fixture in `tests/data/ulog/`.
@@ -54,7 +57,10 @@ pub fn sitl_logs() -> Vec<PathBuf> {
 pub fn pyulog_python() -> Option<PathBuf> {
     let py = repo().join(".venv/bin/python");
     if !py.exists() {
-        println!("SKIP: {} missing (run scripts/setup.sh); pyulog comparison not run", py.display());
+        println!(
+            "SKIP: {} missing (run scripts/setup.sh); pyulog comparison not run",
+            py.display()
+        );
         return None;
     }
     let ok = std::process::Command::new(&py)
@@ -63,7 +69,10 @@ pub fn pyulog_python() -> Option<PathBuf> {
         .map(|s| s.success())
         .unwrap_or(false);
     if !ok {
-        println!("SKIP: pyulog not importable in {}; pyulog comparison not run", py.display());
+        println!(
+            "SKIP: pyulog not importable in {}; pyulog comparison not run",
+            py.display()
+        );
         return None;
     }
     Some(py)
