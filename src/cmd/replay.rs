@@ -123,7 +123,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let secs = started.elapsed().as_secs_f64();
 
     let report = Report::new(&model, &inputs, &result, opts.rollout);
-    let paths = write_all(&args.out, &report, &result, &model.x_scale()).context("writing the reports")?;
+    let paths = write_all(&args.out, &report, &result).context("writing the reports")?;
     print!("{}", console_summary(&report));
     println!("Replayed in {secs:.2} s. Reports:");
     for p in &paths {

@@ -10,7 +10,7 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
 use super::card::Components;
-use super::load::{expected_tensors, FEAT, GRU_IN};
+use super::load::expected_tensors;
 
 /// What to build. Defaults: `e5`, Euler, hidden 16, head 16, history 50, seed 1.
 #[derive(Debug, Clone)]
@@ -129,7 +129,6 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
         };
         tensors.push((name, shape, vals));
     }
-    let _ = (FEAT, GRU_IN);
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()
         .map(|(n, s, v)| (n.clone(), s.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))

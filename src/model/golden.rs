@@ -151,7 +151,6 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
     missing("gate", model.has_gate(), g.gate.is_some(), &mut worst);
     missing("physics_mean", model.has_physics(), g.physics_mean.is_some(), &mut worst);
 
-    let h = model.history();
     let k = g.rollout_mean.len();
     let mut x = g.rollout_x.clone();
     x.extend(std::iter::repeat([0.0; 12]).take(k));
@@ -169,7 +168,6 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
     if r.mean.len() != k {
         rw = Some(Worst { output: "rollout (length)".into(), index: r.mean.len(), component: 0, rust: f64::NAN, torch: f64::NAN, error: f64::INFINITY });
     }
-    let _ = h;
     worst.extend(rw);
     worst
 }

@@ -19,7 +19,7 @@ const C_ROLL: &str = "#ff7f0e";
 const UNITS: [&str; 12] = ["m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad", "rad", "rad", "m", "m", "m"];
 
 /// Renders the page.
-pub fn render(r: &Report, result: &ReplayResult, _x_scale: &[f64; 12]) -> String {
+pub fn render(r: &Report, result: &ReplayResult) -> String {
     let mut o = String::new();
     let _ = write!(
         o,
@@ -66,7 +66,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
     o.push_str("<h2>Flight-wise one-step all-state RMSE against Persistence</h2>");
     o.push_str(&bar_chart(r));
     if r.rollout {
-        o.push_str("<h2>Normalised recursive rollout RMSE versus horizon</h2><p class=\"note\">Errors divided by the training scaler S<sub>x</sub>; RMSE over the first h seconds and all 12 states. Thin lines: flights; thick: mean over flights, band: ± one standard deviation.</p>");
+        o.push_str("<h2>Normalised recursive rollout RMSE versus horizon</h2><p class=\"note\">Errors divided by the training scaler S<sub>x</sub>; RMSE over the first h seconds and all 12 states. Thin lines: flights; thick: mean over flights, band: ± one standard deviation (lower end clipped to the smallest flight where it would be ≤ 0).</p>");
         o.push_str(&horizon_chart(r));
     }
     if r.pooled.uncertainty.is_some() {
@@ -93,24 +93,31 @@ fn bar_chart(r: &Report) -> String {
         .iter()
         .map(|f| (f.summary.one_step.model.all.unwrap_or(f64::NAN), f.summary.one_step.persistence.all.unwrap_or(f64::NAN)))
         .collect();
-    let ymax = vals.iter().flat_map(|(a, b)| [*a, *b]).filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-12) * 1.1;
+    let fin: Vec<f64> = vals.iter().flat_map(|(a, b)| [*a, *b]).filter(|v| v.is_finite() && *v > 0.0).collect();
+    let ymax = fin.iter().cloned().fold(0.0f64, f64::max).max(1e-12);
+    let ymin = fin.iter().cloned().fold(f64::INFINITY, f64::min).min(ymax);
+    // Log scale when the bars differ by more than 20x (else the small ones vanish).
+    let log_y = ymax / ymin > 20.0;
+    let y = if log_y { (10f64.powf(ymin.log10().floor()), 10f64.powf(ymax.log10().ceil())) } else { (0.0, ymax * 1.1) };
     let w = (160.0 + 48.0 * n as f64).clamp(480.0, 1300.0);
-    let ax = Axes { x: (0.0, n as f64), y: (0.0, ymax), log_y: false, size: (w, 300.0), margin: (60.0, 10.0, 24.0, 70.0), x_ticks: false };
-    let mut s = ax.open("bar", "One-step all-state RMSE per flight (mixed units)", "", "RMSE");
+    let ax = Axes { x: (0.0, n as f64), y, log_y, size: (w, 300.0), margin: (60.0, 10.0, 24.0, 70.0), x_ticks: false };
+    let title = if log_y { "One-step all-state RMSE per flight (mixed units, log scale)" } else { "One-step all-state RMSE per flight (mixed units)" };
+    let mut s = ax.open("bar", title, "", "RMSE");
+    let base = ax.py(y.0);
     let slot = (ax.px(1.0) - ax.px(0.0)).max(1.0);
     let bw = (slot * 0.35).min(22.0);
     for (i, (m, p)) in vals.iter().enumerate() {
         let cx = ax.px(i as f64 + 0.5);
         for (k, (v, c)) in [(*m, C_MODEL), (*p, C_PERS)].iter().enumerate() {
-            if v.is_finite() {
+            if v.is_finite() && (!log_y || *v > 0.0) {
                 let x = cx - bw + k as f64 * bw;
                 let y = ax.py(*v);
-                let _ = write!(s, r#"<rect x="{x:.1}" y="{y:.1}" width="{bw:.1}" height="{:.1}" fill="{c}"><title>{}</title></rect>"#, ax.py(0.0) - y, sig(Some(*v)));
+                let _ = write!(s, r#"<rect x="{x:.1}" y="{y:.1}" width="{bw:.1}" height="{:.1}" fill="{c}"><title>{}</title></rect>"#, base - y, sig(Some(*v)));
             }
         }
         let name = &r.flights[i].summary.name;
         let short: String = if name.chars().count() > 18 { format!("…{}", name.chars().rev().take(17).collect::<Vec<_>>().into_iter().rev().collect::<String>()) } else { name.clone() };
-        let _ = write!(s, r#"<text transform="translate({cx:.1} {:.1}) rotate(-35)" text-anchor="end" font-size="10">{}</text>"#, ax.py(0.0) + 12.0, esc(&short));
+        let _ = write!(s, r#"<text transform="translate({cx:.1} {:.1}) rotate(-35)" text-anchor="end" font-size="10">{}</text>"#, base + 12.0, esc(&short));
     }
     s.push_str(&legend(70.0, 40.0, &[(&r.model.variant.to_uppercase(), C_MODEL), ("Persistence", C_PERS)]));
     s.push_str("</svg>");
@@ -175,9 +182,11 @@ fn horizon_chart(r: &Report) -> String {
             }
             let t = curves.iter().find_map(|c| c.get(i).map(|p| p[0])).unwrap_or(0.0);
             let (m, sd) = mean_sd(&v);
+            // On the log axis a lower end at or below zero is clipped to the smallest flight.
+            let vmin = v.iter().cloned().fold(f64::INFINITY, f64::min);
             xs.push(t);
             ms.push(m);
-            lo.push((m - sd).max(m * 1e-3));
+            lo.push(if m - sd > 0.0 { m - sd } else { vmin });
             hi.push(m + sd);
         }
         s.push_str(&ax.band("hz", &xs, &lo, &hi, color, 0.15));

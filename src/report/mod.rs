@@ -491,7 +491,7 @@ pub fn report_paths(out: &Path) -> [PathBuf; 4] {
 }
 
 /// Writes the four reports into `out` (created if missing). Returns their paths.
-pub fn write_all(out: &Path, report: &Report, result: &ReplayResult, x_scale: &[f64; 12]) -> Result<[PathBuf; 4], ReportError> {
+pub fn write_all(out: &Path, report: &Report, result: &ReplayResult) -> Result<[PathBuf; 4], ReportError> {
     std::fs::create_dir_all(out).map_err(|e| ReportError::Io { path: out.into(), source: e })?;
     let paths = report_paths(out);
     let json = serde_json::to_string_pretty(report)?;
@@ -499,7 +499,7 @@ pub fn write_all(out: &Path, report: &Report, result: &ReplayResult, x_scale: &[
         flights_csv(report).into_bytes(),
         (json + "\n").into_bytes(),
         markdown(report).into_bytes(),
-        html::render(report, result, x_scale).into_bytes(),
+        html::render(report, result).into_bytes(),
     ];
     let mut tmps = Vec::new();
     for (p, c) in paths.iter().zip(contents.iter()) {
