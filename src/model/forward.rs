@@ -51,11 +51,12 @@ fn sigmoid(x: f64) -> f64 {
 }
 
 /// `out = bias + Wᵀ x` for `w_t` holding `W` transposed (`x.len()` rows of `n`):
-/// register-blocked over 16 outputs, so each output block stays in registers while
-/// the rows stream past.
+/// register-blocked over 32 outputs (8 AVX2 accumulators), so each output block stays
+/// in registers while the rows stream past. Plain multiply and add (no `mul_add`: where
+/// the FMA feature is not enabled at compile time it would become a slow library call).
 #[inline(always)]
 fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: usize) {
-    const BLK: usize = 16;
+    const BLK: usize = 32;
     let full = n / BLK * BLK;
     let mut c0 = 0;
     while c0 < full {
@@ -627,8 +628,10 @@ impl Model {
                         let slot = i % hlen;
                         self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
                         self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], &mut d);
-                        gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
-                        gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
+                        dispatch(|| {
+                            gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
+                            gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
+                        });
                     }
                 }
             }
