@@ -16,3 +16,9 @@ for preset, ids in picks.items():
         if e.id in ids:
             write_episodes(f"data/samples/sim_{preset}_{e.id}.csv", [e])
 PY
+# Real PX4 flights through the importer (the logs and their provenance: tests/data/ulog/).
+cargo build --release --locked -q
+target/release/ustar import tests/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg \
+  tests/data/ulog/fw_real_v1.11_f16rc_manual_actctl0.ulg --out "$work/imported"
+cp "$work/imported/fw_sitl_sih_px4v1.16_mission_03_windpatch.0.csv" data/samples/px4_sitl_mission_03_windpatch.csv
+cp "$work/imported/fw_real_v1.11_f16rc_manual_actctl0.0.csv" data/samples/px4_real_f16rc_actctl0.csv
