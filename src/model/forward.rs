@@ -28,7 +28,7 @@ pub(crate) struct Gru {
     /// Hidden size.
     pub nh: usize,
     /// `weight_ih_l0` transposed: `[GRU_IN][3 nh]`.
-    w_ih_t: Vec<f64>,
+    pub(super) w_ih_t: Vec<f64>,
     /// `weight_hh_l0` transposed: `[nh][3 nh]`.
     w_hh_t: Vec<f64>,
     b_ih: Vec<f64>,
@@ -103,7 +103,7 @@ impl Gru {
 
     /// `out = b_ih + W_ih[:, cols] v` for the input columns `cols.start..` of `v`'s length.
     #[inline(always)]
-    fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
+    pub(super) fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
         let g3 = 3 * self.nh;
         let w = &self.w_ih_t[col0 * g3..(col0 + v.len()) * g3];
         matvec_t(out, if with_bias { Some(&self.b_ih) } else { None }, v, w, g3);
@@ -111,14 +111,14 @@ impl Gru {
 
     /// `out = b_hh + W_hh h` at batch 1.
     #[inline(always)]
-    fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
+    pub(super) fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
         matvec_t(out, Some(&self.b_hh), h, &self.w_hh_t, 3 * self.nh);
     }
 
     /// The gate update for one sample: `gi` input projection (bias included), `gh`
     /// hidden projection (bias included), `h` updated in place.
     #[inline(always)]
-    fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
+    pub(super) fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
         let nh = self.nh;
         let (gir, rest) = gi.split_at(nh);
         let (giz, gin) = rest.split_at(nh);
@@ -155,7 +155,7 @@ impl Mlp {
     #[inline]
     fn forward(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
         debug_assert_eq!(x.len(), self.inp);
-        dispatch(|| {
+        dispatch(#[inline(always)] || {
             matvec_t(tmp, Some(&self.b0), x, &self.w0_t, self.hid);
             for t in tmp.iter_mut() {
                 *t = tanh_fast(*t);
@@ -174,8 +174,8 @@ struct Scratch {
     heads: HeadScratch,
 }
 
-#[derive(Default)]
-struct HeadScratch {
+#[derive(Debug, Clone, Default)]
+pub(super) struct HeadScratch {
     ec: Vec<f64>,
     tmp: Vec<f64>,
 }
@@ -312,7 +312,7 @@ impl Model {
     }
 
     /// Heads, physics and integration from the embedding `e` (None without encoder).
-    fn finish(&self, e: Option<&[f64]>, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], hs: &mut HeadScratch) -> StepOutput {
+    pub(super) fn finish(&self, e: Option<&[f64]>, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], hs: &mut HeadScratch) -> StepOutput {
         let mut res = [0.0; 6];
         let mut gate = None;
         let mut logvar = None;
@@ -381,7 +381,7 @@ pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64;
         let pref = [x[t][9], x[t][10], x[t][11]];
         let mut g = [0.0; GRU_IN];
         let (gi, gh, hh) = (&mut s.gi, &mut s.gh, &mut s.h);
-        dispatch(|| {
+        dispatch(#[inline(always)] || {
             for k in 0..hlen {
                 m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
                 if k == 0 {
@@ -533,7 +533,7 @@ impl Model {
                     0.0, gh.as_mut_ptr(), g3 as isize, 1,
                 );
             }
-            dispatch(|| {
+            dispatch(#[inline(always)] || {
                 for bi in 0..b {
                     let i = w0 + bi + k;
                     let pi = &p[i * g3..(i + 1) * g3];
@@ -602,7 +602,7 @@ impl Model {
                     let t = hlen - 1 + k;
                     position_shift(self, gru, &buf[t], &pref, &mut c);
                     h.fill(0.0);
-                    dispatch(|| {
+                    dispatch(#[inline(always)] || {
                         for kk in 0..hlen {
                             let slot = (k + kk) % hlen;
                             let pi = &p[slot * g3..(slot + 1) * g3];
@@ -628,7 +628,7 @@ impl Model {
                         let slot = i % hlen;
                         self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
                         self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], &mut d);
-                        dispatch(|| {
+                        dispatch(#[inline(always)] || {
                             gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
                             gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
                         });

@@ -13,6 +13,9 @@
 //!   matrix-matrix products;
 //! - [`Model::rollout`]: the recursive rollout of a flight at batch 1, reusing the input
 //!   projection of the states already in the buffer.
+//! - [`Model::stream`]: a [`StreamPredictor`] fed one row at a time that keeps each
+//!   row's input projection, so a live one-step prediction (the shadow) costs only the
+//!   recurrence over the window.
 
 mod card;
 pub mod fixture;
@@ -21,6 +24,7 @@ pub mod golden;
 mod load;
 pub mod physics;
 mod simd;
+mod stream;
 
 use std::path::PathBuf;
 
@@ -29,6 +33,7 @@ pub use card::{
     FORMAT_VERSION, NOMINAL_KEYS, SCALE_NAMES,
 };
 pub use forward::{FlightOneStep, RolloutOutput};
+pub use stream::StreamPredictor;
 
 use forward::{Gru, Mlp};
 use physics::Physics;

@@ -13,5 +13,5 @@ pub mod link;
 pub mod score;
 pub mod session;
 
-pub use score::{Prediction, Predictor};
+pub use score::{Prediction, Predictor, PredictorStream};
 pub use session::{print_summary, run, Config, ShadowError, Summary};

@@ -42,6 +42,26 @@ pub trait Predictor {
     fn dt(&self) -> f64;
     /// Predicts the state one `dt` after the last row.
     fn predict(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> Prediction;
+    /// An incremental form fed one row at a time that predicts what [`Predictor::predict`]
+    /// predicts on the last `history()` rows, for predictors that can reuse work between
+    /// overlapping windows. Default: `None` (the scorer calls `predict` on every window).
+    fn stream(&self) -> Option<Box<dyn PredictorStream + '_>> {
+        None
+    }
+}
+
+/// The incremental form of a [`Predictor`] (see [`Predictor::stream`]).
+pub trait PredictorStream {
+    /// Forgets every row (the history broke: a gap or a reboot).
+    fn reset(&mut self);
+    /// Appends the next row.
+    fn push(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]);
+    /// Predicts the row after the last one pushed; `None` before `history()` rows are in.
+    fn predict(&mut self) -> Option<Prediction>;
+}
+
+fn prediction_of(out: crate::model::StepOutput) -> Prediction {
+    Prediction { mean: out.mean, std: out.logvar.map(|s| s.map(|v| (v / 2.0).exp())) }
 }
 
 impl Predictor for crate::model::Model {
@@ -52,8 +72,22 @@ impl Predictor for crate::model::Model {
         crate::model::Model::dt(self)
     }
     fn predict(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> Prediction {
-        let out = self.predict_one(x, u, w);
-        Prediction { mean: out.mean, std: out.logvar.map(|s| s.map(|v| (v / 2.0).exp())) }
+        prediction_of(self.predict_one(x, u, w))
+    }
+    fn stream(&self) -> Option<Box<dyn PredictorStream + '_>> {
+        Some(Box::new(crate::model::Model::stream(self)))
+    }
+}
+
+impl PredictorStream for crate::model::StreamPredictor<'_> {
+    fn reset(&mut self) {
+        crate::model::StreamPredictor::reset(self)
+    }
+    fn push(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) {
+        crate::model::StreamPredictor::push(self, x, u, w)
+    }
+    fn predict(&mut self) -> Option<Prediction> {
+        crate::model::StreamPredictor::predict(self).map(prediction_of)
     }
 }
 
@@ -136,10 +170,11 @@ pub struct Step {
     pub next: Option<Prediction>,
 }
 
-/// The live scorer.
+/// The live scorer; `'p` is the lifetime of the predictor's incremental form, if any.
 #[derive(Debug)]
-pub struct Scorer {
+pub struct Scorer<'p> {
     h: usize,
+    stream: Stream<'p>,
     x: VecDeque<[f64; 12]>,
     u: VecDeque<[f64; 4]>,
     w: VecDeque<[f64; 3]>,
@@ -163,11 +198,23 @@ pub struct Scorer {
     pub latencies_us: Vec<f64>,
 }
 
-impl Scorer {
+/// The predictor's incremental form, kept in step with the scorer's history.
+struct Stream<'p>(Option<Box<dyn PredictorStream + 'p>>);
+
+impl std::fmt::Debug for Stream<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() { "Stream(incremental)" } else { "Stream(per window)" })
+    }
+}
+
+impl<'p> Scorer<'p> {
     /// A scorer for a predictor with `history` rows; alerts after `alert_steps` (0: off).
-    pub fn new(history: usize, alert_steps: u32) -> Scorer {
+    /// It calls [`Predictor::predict`] on each window unless given a stream
+    /// ([`Scorer::with_stream`]).
+    pub fn new(history: usize, alert_steps: u32) -> Scorer<'p> {
         Scorer {
             h: history.max(1),
+            stream: Stream(None),
             x: VecDeque::new(),
             u: VecDeque::new(),
             w: VecDeque::new(),
@@ -185,6 +232,14 @@ impl Scorer {
         }
     }
 
+    /// Predicts through `stream` (the predictor's [`Predictor::stream`]; `None` keeps the
+    /// per-window calls). The stream must be empty and belong to the predictor passed to
+    /// [`Scorer::push`].
+    pub fn with_stream(mut self, stream: Option<Box<dyn PredictorStream + 'p>>) -> Scorer<'p> {
+        self.stream = Stream(stream);
+        self
+    }
+
     /// Rows held toward the warm-up history.
     pub fn warm(&self) -> usize {
         self.x.len()
@@ -198,6 +253,9 @@ impl Scorer {
         self.x.clear();
         self.u.clear();
         self.w.clear();
+        if let Some(s) = self.stream.0.as_mut() {
+            s.reset();
+        }
         self.pending = None;
         self.last_tick = None;
         self.run_out = [0; 12];
@@ -250,9 +308,23 @@ impl Scorer {
             self.w.pop_front();
         }
         self.last_tick = Some(row.tick);
+        let t0 = Instant::now();
+        let streamed = self.stream.0.as_mut().map(|s| {
+            s.push(&row.x, &row.u, &row.w);
+            if self.x.len() == self.h {
+                s.predict()
+            } else {
+                None
+            }
+        });
         if self.x.len() == self.h {
-            let t0 = Instant::now();
-            let pred = predictor.predict(self.x.make_contiguous(), self.u.make_contiguous(), self.w.make_contiguous());
+            // The stream is reset and fed with the history, so it is warm exactly when the
+            // history is full; the window call is the fallback for a stream that is not.
+            debug_assert!(streamed.is_none() || streamed.flatten().is_some(), "stream out of step with the history");
+            let pred = match streamed.flatten() {
+                Some(p) => p,
+                None => predictor.predict(self.x.make_contiguous(), self.u.make_contiguous(), self.w.make_contiguous()),
+            };
             self.latencies_us.push(t0.elapsed().as_secs_f64() * 1e6);
             if pred.mean.iter().all(|v| v.is_finite()) {
                 self.pending = Some((row.tick + 1, pred));

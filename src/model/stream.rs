@@ -1,0 +1,164 @@
+//! Streaming one-step prediction: rows arrive one at a time (the live shadow) and every
+//! row ends a window of the last H rows.
+//!
+//! Consecutive windows share H-1 samples, and the GRU input projection `W_ih g_k` is
+//! linear in `g_k`, so each sample's projection is computed once when it arrives and kept
+//! in a ring: `P_k = b_ih + W_ih z'_k` with `z'_k` the features of step 1 of
+//! `docs/checkpoint-format.md` with the three position entries set to 0, and
+//! `Q_k = W_ih[:, 19..38] dz_k` (angles wrapped, step 2). The only window-dependent input
+//! is the position relative to the current sample, `(p_k - p_t) / scale`: it is formed
+//! exactly as [`Model::predict_one`] forms it and added through the three position
+//! columns of `W_ih` (3 of 38 columns), and `dz` of the window's first sample is 0.
+//! The recurrence still runs over the whole window (h_0 = 0 in every window), so a
+//! prediction costs H hidden-state products instead of H hidden and H input products.
+//! Results equal `predict_one` up to the order of the floating-point sums (~1e-15
+//! relative).
+
+use super::forward::HeadScratch;
+use super::load::FEAT;
+use super::simd::dispatch;
+use super::{Model, StepOutput};
+
+/// An incremental one-step predictor over a stream of rows, from [`Model::stream`].
+///
+/// [`StreamPredictor::push`] each row in time order; once H rows are in since the last
+/// [`StreamPredictor::reset`], [`StreamPredictor::predict`] returns what
+/// [`Model::predict_one`] returns for the window of the last H rows. Call `reset` when
+/// the rows stop being consecutive (a gap, a reboot). No heap allocation after creation.
+#[derive(Debug, Clone)]
+pub struct StreamPredictor<'m> {
+    model: &'m Model,
+    /// Rows pushed since the last reset; row `i` lives in ring slot `i % H`.
+    n: usize,
+    x: Vec<[f64; 12]>,
+    u: Vec<[f64; 4]>,
+    w: Vec<[f64; 3]>,
+    /// `P_i` per slot (`3 nh` each); empty without an encoder.
+    p: Vec<f64>,
+    /// `Q_i` per slot (`3 nh` each; unused for the first row after a reset).
+    q: Vec<f64>,
+    gi: Vec<f64>,
+    gh: Vec<f64>,
+    h: Vec<f64>,
+    heads: HeadScratch,
+}
+
+impl Model {
+    /// A streaming predictor for this model, empty (see [`StreamPredictor`]).
+    pub fn stream(&self) -> StreamPredictor<'_> {
+        let hl = self.history;
+        let g3 = self.encoder.as_ref().map_or(0, |e| 3 * e.gru.nh);
+        let nh = g3 / 3;
+        StreamPredictor {
+            model: self,
+            n: 0,
+            x: vec![[0.0; 12]; hl],
+            u: vec![[0.0; 4]; hl],
+            w: vec![[0.0; 3]; hl],
+            p: vec![0.0; hl * g3],
+            q: vec![0.0; hl * g3],
+            gi: vec![0.0; g3],
+            gh: vec![0.0; g3],
+            h: vec![0.0; nh],
+            heads: HeadScratch::default(),
+        }
+    }
+}
+
+impl StreamPredictor<'_> {
+    /// Forgets every row; the next [`StreamPredictor::push`] starts a new window.
+    pub fn reset(&mut self) {
+        self.n = 0;
+    }
+
+    /// Rows available to the next window (at most H).
+    pub fn warm(&self) -> usize {
+        self.n.min(self.model.history)
+    }
+
+    /// True once H rows have been pushed since the last reset.
+    pub fn is_warm(&self) -> bool {
+        self.n >= self.model.history
+    }
+
+    /// Appends the next row (state, controls, wind) and projects it through `W_ih` once.
+    pub fn push(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) {
+        let m = self.model;
+        let hl = m.history;
+        let slot = self.n % hl;
+        self.x[slot] = *x;
+        self.u[slot] = *u;
+        self.w[slot] = *w;
+        if let Some(enc) = m.encoder.as_ref() {
+            let gru = &enc.gru;
+            let g3 = 3 * gru.nh;
+            // Positions relative to themselves: the position entries of z' are 0.
+            let mut z = [0.0; FEAT];
+            m.z_rel(x, u, w, &[x[9], x[10], x[11]], &mut z);
+            let mut d = [0.0; FEAT];
+            let has_prev = self.n > 0;
+            if has_prev {
+                let ps = (self.n - 1) % hl;
+                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, &mut d);
+            }
+            let (p, q) = (&mut self.p[slot * g3..(slot + 1) * g3], &mut self.q[slot * g3..(slot + 1) * g3]);
+            dispatch(#[inline(always)] || {
+                gru.project(0, &z, p, true);
+                if has_prev {
+                    gru.project(FEAT, &d, q, false);
+                }
+            });
+        }
+        self.n += 1;
+    }
+
+    /// The one-step prediction from the last H rows (`None` until H rows are in): the
+    /// same outputs as [`Model::predict_one`] on that window.
+    pub fn predict(&mut self) -> Option<StepOutput> {
+        let m = self.model;
+        let hl = m.history;
+        if self.n < hl {
+            return None;
+        }
+        let t = (self.n - 1) % hl;
+        let (xt, ut, wt) = (self.x[t], self.u[t], self.w[t]);
+        let Some(enc) = m.encoder.as_ref() else {
+            return Some(m.finish(None, &xt, &ut, &wt, &mut self.heads));
+        };
+        let gru = &enc.gru;
+        let g3 = 3 * gru.nh;
+        let first = self.n - hl;
+        let scale = [m.norm.x_scale[9], m.norm.x_scale[10], m.norm.x_scale[11]];
+        let wpos = &gru.w_ih_t[9 * g3..12 * g3];
+        let (p, q, xs) = (&self.p, &self.q, &self.x);
+        let (gi, gh, h) = (&mut self.gi, &mut self.gh, &mut self.h);
+        h.fill(0.0);
+        dispatch(#[inline(always)] || {
+            for k in 0..hl {
+                let slot = (first + k) % hl;
+                let pi = &p[slot * g3..(slot + 1) * g3];
+                if k == 0 {
+                    gi.copy_from_slice(pi);
+                } else {
+                    let qi = &q[slot * g3..(slot + 1) * g3];
+                    for g in 0..g3 {
+                        gi[g] = pi[g] + qi[g];
+                    }
+                }
+                if slot != t {
+                    // (p_k - p_t) / scale, as step 1 forms it; zero for the current row.
+                    let xk = &xs[slot];
+                    let v: [f64; 3] = std::array::from_fn(|j| (xk[9 + j] - xt[9 + j]) / scale[j]);
+                    let (w0, rest) = wpos.split_at(g3);
+                    let (w1, w2) = rest.split_at(g3);
+                    for g in 0..g3 {
+                        gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
+                    }
+                }
+                gru.hidden_proj(h, gh);
+                gru.cell(gi, gh, h);
+            }
+        });
+        Some(m.finish(Some(&self.h), &xt, &ut, &wt, &mut self.heads))
+    }
+}
