@@ -1,6 +1,7 @@
 //! `ustar shadow` speed: prediction latency (p50, p99) of `predict_one` and of the
-//! streaming predictor the shadow uses, against the 1 ms target and the 20 ms real-time budget, the replay rate through `file:`, and the fastest sustained UDP
-//! replay rate with no lost frames (the PX4 capture in tests/data/mavlink sent over
+//! streaming predictor the shadow uses, against the 1 ms target and the 20 ms real-time
+//! budget, the replay rate through `file:`, and the fastest sustained UDP replay rate
+//! with no lost frames (the PX4 capture in tests/data/mavlink sent over
 //! loopback by a sender thread at increasing multiples of its recorded pace).
 //!
 //! Run: `cargo bench --bench shadow_bench` (model: `$USTAR_CI_MODEL`, else

@@ -5,14 +5,13 @@
 //! the page lists is done on load, and every failure names the file and the tensor or
 //! field ([`ModelError`]).
 //!
-//! Three entry points run the network:
-//! - [`Model::predict_one`]: one window, batch 1, no heap allocation per call (the live
-//!   shadow predictor calls it every 20 ms);
+//! Four entry points run the network:
+//! - [`Model::predict_one`]: one window, batch 1, no heap allocation per call;
 //! - [`Model::one_step_flight`]: every one-step window of a flight, batched, with the GRU
 //!   input projection shared between overlapping windows and the recurrence done as
 //!   matrix-matrix products;
 //! - [`Model::rollout`]: the recursive rollout of a flight at batch 1, reusing the input
-//!   projection of the states already in the buffer.
+//!   projection of the states already in the buffer;
 //! - [`Model::stream`]: a [`StreamPredictor`] fed one row at a time that keeps each
 //!   row's input projection, so a live one-step prediction (the shadow) costs only the
 //!   recurrence over the window.

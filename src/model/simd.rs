@@ -1,11 +1,10 @@
-//! Fast elementwise math for the GRU gates and a runtime switch to AVX2 / AVX-512 code paths.
+//! Fast elementwise math for the GRU gates and a runtime switch to AVX2 code paths.
 //!
 //! `exp_fast` is branch-free (so loops over it vectorise) and accurate to a few ulp on
 //! the whole double range it is used on: range reduction `x = k ln2 + r` with a two-part
 //! ln2, a degree-13 Taylor polynomial for `e^r` (truncation below 1e-17 for |r| ≤ ln2/2),
 //! and `2^k` built from the exponent bits. Inputs are clamped to ±708 (so sigmoid and
-//! tanh saturate exactly as they should). [`dispatch`] runs a closure compiled for the
-//! widest vector extension the CPU has.
+//! tanh saturate exactly as they should).
 
 /// `e^x`, branch-free, relative error a few ulp; `x` clamped to [-708, 708].
 #[inline(always)]
@@ -50,59 +49,47 @@ pub fn tanh_fast(x: f64) -> f64 {
     1.0 - 2.0 / (exp_fast(2.0 * x) + 1.0)
 }
 
-/// The widest vector tier the CPU has (checked once): 0 plain, 1 AVX2 + FMA, 2 AVX-512F.
+/// True when the CPU has AVX2 and FMA (checked once).
 #[inline]
-fn tier() -> u8 {
+pub fn avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         use std::sync::atomic::{AtomicU8, Ordering};
-        // 0: not checked yet; else tier + 1.
         static S: AtomicU8 = AtomicU8::new(0);
         match S.load(Ordering::Relaxed) {
-            0 => {
-                let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
-                let t = if avx2 && std::is_x86_feature_detected!("avx512f") {
-                    2
-                } else {
-                    u8::from(avx2)
-                };
-                S.store(t + 1, Ordering::Relaxed);
-                t
+            1 => false,
+            2 => true,
+            _ => {
+                let yes = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+                S.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+                yes
             }
-            s => s - 1,
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        0
+        false
     }
 }
 
-/// Runs `f` compiled for AVX-512F or AVX2 when the CPU has it, else as plain code. The
-/// results are the same bits on every tier: the code does the same IEEE operations in the
-/// same order (Rust never contracts `a * b + c` into an FMA), only more lanes at a time.
+/// Runs `f` compiled for AVX2 when the CPU has it, else as plain code (the same IEEE
+/// operations in the same order either way: Rust never contracts `a * b + c` into an FMA).
 ///
-/// Only code inlined into the `target_feature` wrapper is generated with the feature, so
-/// pass a closure marked `#[inline(always)]` (`dispatch(#[inline(always)] || ...)`): an
-/// unmarked closure with a large body stays an out-of-line SSE2 function, which is what
-/// made `predict_one` run without AVX2 until the closures were marked.
+/// Only code inlined into the `target_feature` wrapper is generated with AVX2, so pass a
+/// closure marked `#[inline(always)]` (`dispatch(#[inline(always)] || ...)`): an unmarked
+/// closure with a large body stays an out-of-line SSE2 function, which is what made
+/// `predict_one` run without AVX2 until the closures were marked.
 #[inline(always)]
 pub fn dispatch<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx512f,avx2,fma")]
-        unsafe fn run512<R>(f: impl FnOnce() -> R) -> R {
-            f()
-        }
         #[target_feature(enable = "avx2,fma")]
         unsafe fn run<R>(f: impl FnOnce() -> R) -> R {
             f()
         }
-        match tier() {
-            // SAFETY: the CPU supports the features enabled on `run512` / `run`.
-            2 => return unsafe { run512(f) },
-            1 => return unsafe { run(f) },
-            _ => {}
+        if avx2() {
+            // SAFETY: the CPU supports the features enabled on `run`.
+            return unsafe { run(f) };
         }
     }
     f()

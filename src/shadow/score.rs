@@ -407,6 +407,37 @@ mod tests {
     }
 
     #[test]
+    fn streaming_scorer_predicts_what_per_window_calls_predict_across_a_gap() {
+        use crate::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
+        let td = tempfile::tempdir().unwrap();
+        write_fixture(td.path(), &FixtureSpec::default()).unwrap();
+        let m = crate::model::Model::load(td.path()).unwrap();
+        let h = m.history();
+        let (x, u, w) = synthetic_flight(200, 5);
+        let mut streamed = Scorer::new(h, 0).with_stream(Predictor::stream(&m));
+        let mut windowed = Scorer::new(h, 0);
+        let mut predictions = 0;
+        for i in 0..x.len() {
+            // rows 120.. arrive after a 7-tick gap: both scorers restart the warm-up
+            let tick = if i < 120 { i as i64 } else { i as i64 + 7 };
+            let r = Row { tick, t: tick as f64 * 0.02, x: x[i], u: u[i], w: w[i] };
+            let (a, b) = (streamed.push(&r, &m), windowed.push(&r, &m));
+            assert_eq!(a.next.is_some(), b.next.is_some(), "row {i}");
+            if let (Some(a), Some(b)) = (a.next, b.next) {
+                predictions += 1;
+                for j in 0..12 {
+                    assert!((a.mean[j] - b.mean[j]).abs() <= 1e-12 * b.mean[j].abs().max(1e-3), "row {i} mean[{j}]");
+                    let (sa, sb) = (a.std.unwrap()[j], b.std.unwrap()[j]);
+                    assert!((sa - sb).abs() <= 1e-12 * sb, "row {i} std[{j}]");
+                }
+            }
+        }
+        assert_eq!(predictions, (120 - (h - 1)) + (80 - (h - 1)));
+        assert_eq!(streamed.history_restarts, 1);
+        assert_eq!(streamed.model.n, windowed.model.n);
+    }
+
+    #[test]
     fn angle_errors_wrap() {
         assert!((state_error(8, 3.1, -3.1) - (6.2 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);
         assert_eq!(state_error(0, 3.1, -3.1), 6.2);
