@@ -7,7 +7,7 @@
 //!     (torch eager).
 //!
 //! `cargo bench --bench replay_vs_torch`. Environment (defaults in brackets):
-//! `USTAR_BENCH_MODEL` [models/e5-default], `USTAR_BENCH_DATA` (an episode CSV) [first
+//! `USTAR_BENCH_MODEL` [models/e5-default], `USTAR_BENCH_DATA` (an episode CSV) [data/samples/sim_id_test_48.csv, else the first
 //! CSV in data/samples/, else a synthetic 40 s flight], `USTAR_BENCH_THREADS` [2],
 //! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3]; `USTAR_BENCH_NO_TORCH`
 //! skips the peer (for profiling the Rust side alone).
@@ -27,6 +27,11 @@ fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
 fn pick_data(root: &Path, tmp: &Path) -> PathBuf {
     if let Ok(p) = std::env::var("USTAR_BENCH_DATA") {
         return PathBuf::from(p);
+    }
+    // The paper's representative id_test episode (1951 windows): a fixed, full-length input.
+    let preferred = root.join("data/samples/sim_id_test_48.csv");
+    if preferred.is_file() {
+        return preferred;
     }
     if let Ok(rd) = std::fs::read_dir(root.join("data/samples")) {
         let mut v: Vec<PathBuf> = rd.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "csv")).collect();

@@ -112,44 +112,26 @@ pub struct Assembler {
     pub stats: AssembleStats,
 }
 
-/// Inserts `s` in time order; returns false for a duplicate or a sample that is too old.
-fn insert<T>(buf: &mut VecDeque<(f64, T)>, t: f64, v: T, floor: f64, stats: &mut AssembleStats) -> bool {
+/// Inserts `item` (time `time(&item)`) in time order; returns false for a duplicate or a
+/// sample older than `floor`.
+fn insert<T>(buf: &mut VecDeque<T>, item: T, time: fn(&T) -> f64, floor: f64, stats: &mut AssembleStats) -> bool {
+    let t = time(&item);
     if t < floor {
         stats.late += 1;
         return false;
     }
     let mut i = buf.len();
-    while i > 0 && buf[i - 1].0 > t {
+    while i > 0 && time(&buf[i - 1]) > t {
         i -= 1;
     }
-    if i > 0 && buf[i - 1].0 == t {
+    if i > 0 && time(&buf[i - 1]) == t {
         stats.duplicates += 1;
         return false;
     }
     if i < buf.len() {
         stats.reordered += 1;
     }
-    buf.insert(i, (t, v));
-    true
-}
-
-fn insert3<A, B>(buf: &mut VecDeque<(f64, A, B)>, t: f64, a: A, b: B, floor: f64, stats: &mut AssembleStats) -> bool {
-    if t < floor {
-        stats.late += 1;
-        return false;
-    }
-    let mut i = buf.len();
-    while i > 0 && buf[i - 1].0 > t {
-        i -= 1;
-    }
-    if i > 0 && buf[i - 1].0 == t {
-        stats.duplicates += 1;
-        return false;
-    }
-    if i < buf.len() {
-        stats.reordered += 1;
-    }
-    buf.insert(i, (t, a, b));
+    buf.insert(i, item);
     true
 }
 
@@ -228,7 +210,7 @@ impl Assembler {
             return;
         }
         let floor = self.state_floor();
-        insert3(&mut self.att, t, q, rates, floor, &mut self.stats);
+        insert(&mut self.att, (t, q, rates), |a| a.0, floor, &mut self.stats);
     }
 
     /// NED position and velocity at vehicle time `t`.
@@ -237,7 +219,7 @@ impl Assembler {
             return;
         }
         let floor = self.state_floor();
-        insert3(&mut self.pos, t, p, v, floor, &mut self.stats);
+        insert(&mut self.pos, (t, p, v), |p| p.0, floor, &mut self.stats);
     }
 
     /// Controls at vehicle time `t` (`None`: outputs disarmed).
@@ -247,7 +229,7 @@ impl Assembler {
             return;
         }
         let floor = self.floor();
-        insert(&mut self.ctl, t, u, floor, &mut self.stats);
+        insert(&mut self.ctl, (t, u), |c| c.0, floor, &mut self.stats);
     }
 
     /// Wind NED at vehicle time `t`.
@@ -257,7 +239,7 @@ impl Assembler {
             return;
         }
         let floor = self.floor();
-        insert(&mut self.wind, t, w, floor, &mut self.stats);
+        insert(&mut self.wind, (t, w), |w| w.0, floor, &mut self.stats);
     }
 
     fn flush_gap(&mut self) {
