@@ -317,7 +317,8 @@ pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, Import
         Some(p) => Some(Airframe::from_toml_file(p)?),
         None => None,
     };
-    let log = source::read_path(path, &meaning::NEEDED_TOPICS)?;
+    let narrow = |params: &_| meaning::used_fields(path, params, airframe.as_ref());
+    let log = source::read_path_narrowed(path, &meaning::NEEDED_TOPICS, Some(&narrow))?;
     meaning::build(path, &log, airframe.as_ref(), opts)
 }
 
@@ -332,6 +333,61 @@ pub fn import_ulog_bytes(
         Some(p) => Some(Airframe::from_toml_file(p)?),
         None => None,
     };
-    let log = source::ulog::read_bytes(name, bytes, &meaning::NEEDED_TOPICS)?;
+    let narrow = |params: &_| meaning::used_fields(name, params, airframe.as_ref());
+    let log =
+        source::ulog::read_bytes_narrowed(name, bytes, &meaning::NEEDED_TOPICS, Some(&narrow))?;
     meaning::build(name, &log, airframe.as_ref(), opts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Decoding only the servo and motor fields the mapping uses must give the same
+    /// episodes and summary as decoding every requested field.
+    #[test]
+    fn narrowed_decoding_gives_the_same_import_as_full_decoding() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/ulog");
+        let opts = ImportOptions::default();
+        for name in [
+            "fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg",
+            "fw_real_v1.11_f16rc_manual_actctl0.ulg",
+        ] {
+            let path = dir.join(name);
+            let full = source::read_path(&path, &meaning::NEEDED_TOPICS).unwrap();
+            let want = meaning::build(&path, &full, None, &opts).unwrap();
+            let got = import_path(&path, &opts).unwrap();
+            let bytes = std::fs::read(&path).unwrap();
+            let mem = import_ulog_bytes(&path, &bytes, &opts).unwrap();
+            for imp in [&got, &mem] {
+                assert_eq!(
+                    serde_json::to_string(&imp.summary).unwrap(),
+                    serde_json::to_string(&want.summary).unwrap(),
+                    "{name}"
+                );
+                assert_eq!(
+                    format!("{:?}", imp.episodes),
+                    format!("{:?}", want.episodes),
+                    "{name}"
+                );
+            }
+        }
+    }
+
+    /// The narrowing keeps only the mapped servo slots and throttle motors.
+    #[test]
+    fn used_fields_follow_the_log_parameters() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+        let full = source::read_path(&path, &meaning::NEEDED_TOPICS).unwrap();
+        let used = meaning::used_fields(&path, &full.params, None);
+        let servos = &used.iter().find(|u| u.0 == "actuator_servos").unwrap().1;
+        let motors = &used.iter().find(|u| u.0 == "actuator_motors").unwrap().1;
+        assert_eq!(servos, &["control[0]", "control[1]", "control[2]"]);
+        assert_eq!(motors, &["control[0]"]);
+        let narrowed = import_path(&path, &ImportOptions::default()).unwrap();
+        assert!(!narrowed.episodes.is_empty());
+        // Without CA_SV_CS_COUNT nothing is narrowed (build reports the missing mapping).
+        assert!(meaning::used_fields(&path, &std::collections::BTreeMap::new(), None).is_empty());
+    }
 }

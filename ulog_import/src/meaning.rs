@@ -117,6 +117,56 @@ pub const NEEDED_TOPICS: [TopicRequest; 12] = [
     },
 ];
 
+/// The `actuator_servos` and `actuator_motors` fields the control mapping will read,
+/// given the log's initial parameters and the airframe override: the servo slots with a
+/// torque share and the throttle motors. Empty (decode everything) when the mapping
+/// cannot be made from these, so that [`build`] reports the same error as without it.
+pub(crate) fn used_fields(
+    path: &Path,
+    params: &BTreeMap<String, f64>,
+    over: Option<&Airframe>,
+) -> Vec<(&'static str, Vec<&'static str>)> {
+    let from_log;
+    let af = match over {
+        Some(a) => a,
+        None => {
+            let log = Log {
+                path: path.to_path_buf(),
+                format: LogFormat::Ulog,
+                bytes: 0,
+                params: params.clone(),
+                param_changes: Vec::new(),
+                info: BTreeMap::new(),
+                topics: Vec::new(),
+                all_topics: Vec::new(),
+                dropouts: 0,
+                dropout_ms: 0,
+                completeness: Completeness::Complete,
+                warnings: Vec::new(),
+            };
+            match Airframe::from_params(&log) {
+                Ok(Some(a)) => {
+                    from_log = a;
+                    &from_log
+                }
+                _ => return Vec::new(),
+            }
+        }
+    };
+    let w = af.torque_rows();
+    let servos = (0..MAX_SERVOS)
+        .filter(|&s| w.iter().any(|r| r[s] != 0.0))
+        .map(|s| SERVO_FIELDS[s])
+        .collect();
+    let motors = af
+        .throttle_motors
+        .iter()
+        .filter(|&&m| m < MAX_MOTORS)
+        .map(|&m| MOTOR_FIELDS[m])
+        .collect();
+    vec![("actuator_servos", servos), ("actuator_motors", motors)]
+}
+
 /// The sign conventions, as written into the summary.
 pub const CONVENTION: &str =
     "PX4 torque commands (FRD: +roll = right wing down, +pitch = nose up, +yaw = nose right) \
@@ -134,15 +184,26 @@ impl Series {
     /// Sorts `td` by timestamp (stable; a repeated timestamp keeps the last sample) and
     /// keeps the rows where `keep` holds for the selected columns.
     fn from_topic(td: &TopicData, cols: &[&[f64]], keep: impl Fn(&[f64]) -> bool) -> Series {
-        let mut idx: Vec<usize> = (0..td.len()).collect();
-        idx.sort_by_key(|&i| td.timestamp[i]);
+        let n = td.len();
+        let ts = &td.timestamp;
+        // Strictly increasing (the usual case): no sort and no duplicates to drop.
+        let sorted = ts.windows(2).all(|w| w[0] < w[1]);
+        let idx: Vec<usize> = if sorted {
+            Vec::new()
+        } else {
+            let mut idx: Vec<usize> = (0..n).collect();
+            idx.sort_by_key(|&i| ts[i]);
+            idx
+        };
+        let at = |j: usize| if sorted { j } else { idx[j] };
         let mut s = Series {
-            t: Vec::with_capacity(idx.len()),
-            v: (0..cols.len()).map(|_| Vec::with_capacity(idx.len())).collect(),
+            t: Vec::with_capacity(n),
+            v: (0..cols.len()).map(|_| Vec::with_capacity(n)).collect(),
         };
         let mut row = vec![0.0; cols.len()];
-        for (j, &i) in idx.iter().enumerate() {
-            if j + 1 < idx.len() && td.timestamp[idx[j + 1]] == td.timestamp[i] {
+        for j in 0..n {
+            let i = at(j);
+            if !sorted && j + 1 < n && ts[idx[j + 1]] == ts[i] {
                 continue;
             }
             for (k, c) in cols.iter().enumerate() {
@@ -400,15 +461,27 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
         .iter()
         .map(|td| {
             let non_monotonic = td.timestamp.windows(2).filter(|w| w[1] <= w[0]).count();
-            let mut ts: Vec<u64> = td.timestamp.clone();
-            ts.sort_unstable();
-            let t: Vec<f64> = ts.iter().map(|&x| x as f64 / 1e6).collect();
+            // Sorted timestamps: borrowed when already in order (the usual case).
+            let sorted_copy;
+            let ts: &[u64] = if non_monotonic == 0 {
+                &td.timestamp
+            } else {
+                let mut v = td.timestamp.clone();
+                v.sort_unstable();
+                sorted_copy = v;
+                &sorted_copy
+            };
+            let sec = |x: u64| x as f64 / 1e6;
             let (first, last) = (
-                t.first().copied().unwrap_or(0.0),
-                t.last().copied().unwrap_or(0.0),
+                ts.first().map_or(0.0, |&x| sec(x)),
+                ts.last().map_or(0.0, |&x| sec(x)),
             );
-            let gaps = t.windows(2).filter(|w| w[1] - w[0] > gap).count();
-            let max_gap = t.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+            let (mut gaps, mut max_gap) = (0usize, 0.0f64);
+            for w in ts.windows(2) {
+                let d = sec(w[1]) - sec(w[0]);
+                gaps += (d > gap) as usize;
+                max_gap = max_gap.max(d);
+            }
             let span = last - first;
             TopicSummary {
                 topic: td.topic.clone(),
@@ -417,7 +490,7 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
                 t_first: first,
                 t_last: last,
                 rate_hz: if span > 0.0 {
-                    (t.len() - 1) as f64 / span
+                    (ts.len() - 1) as f64 / span
                 } else {
                     0.0
                 },

@@ -117,6 +117,16 @@ impl Log {
 
 /// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
 pub fn read_path(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
+    read_path_narrowed(path, requests, None)
+}
+
+/// [`read_path`]; a ULog file decodes only the fields `narrow` keeps (a folder's CSVs
+/// are read in full).
+pub(crate) fn read_path_narrowed(
+    path: &Path,
+    requests: &[TopicRequest],
+    narrow: Option<ulog::Narrow>,
+) -> Result<Log, ImportError> {
     let meta = std::fs::metadata(path).map_err(|e| ImportError::Io {
         path: path.to_path_buf(),
         source: e,
@@ -124,6 +134,6 @@ pub fn read_path(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportEr
     if meta.is_dir() {
         csv_folder::read_folder(path, requests)
     } else {
-        ulog::read_file(path, requests)
+        ulog::read_file_narrowed(path, requests, narrow)
     }
 }

@@ -39,6 +39,21 @@ const MAX_RESERVE: usize = 1 << 20;
 
 /// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
+    read_file_narrowed(path, requests, None)
+}
+
+/// Narrows the requested fields once the initial parameters are known (before the first
+/// data record): returns, per topic, the subset of its requested fields to decode.
+/// Topics it leaves out keep their full request.
+pub(crate) type Narrow<'a> =
+    &'a dyn Fn(&BTreeMap<String, f64>) -> Vec<(&'static str, Vec<&'static str>)>;
+
+/// [`read_file`], decoding only the fields `narrow` keeps.
+pub(crate) fn read_file_narrowed(
+    path: &Path,
+    requests: &[TopicRequest],
+    narrow: Option<Narrow>,
+) -> Result<Log, ImportError> {
     let io = |e| ImportError::Io {
         path: path.to_path_buf(),
         source: e,
@@ -52,7 +67,7 @@ pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportEr
         buf: Vec::new(),
         err: None,
     };
-    let log = read_source(path, &mut src, requests);
+    let log = read_source(path, &mut src, requests, narrow);
     if let Some(e) = src.err {
         return Err(io(e));
     }
@@ -65,12 +80,22 @@ pub fn read_bytes(
     bytes: &[u8],
     requests: &[TopicRequest],
 ) -> Result<Log, ImportError> {
-    read_source(path, &mut SliceSource(bytes), requests)
+    read_source(path, &mut SliceSource(bytes), requests, None)
+}
+
+/// [`read_bytes`], decoding only the fields `narrow` keeps.
+pub(crate) fn read_bytes_narrowed(
+    path: &Path,
+    bytes: &[u8],
+    requests: &[TopicRequest],
+    narrow: Option<Narrow>,
+) -> Result<Log, ImportError> {
+    read_source(path, &mut SliceSource(bytes), requests, narrow)
 }
 
 /// Size of the read window when streaming a file: memory stays at this plus the
 /// decoded columns, whatever the file size.
-pub const WINDOW: usize = 4 << 20;
+pub const WINDOW: usize = 256 << 10;
 
 /// Random access to the log's bytes by absolute offset.
 trait Source {
@@ -244,8 +269,9 @@ fn read_u64(d: &[u8], off: usize) -> u64 {
         .map_or(0, u64::from_le_bytes)
 }
 
-struct Decoder<'r> {
-    requests: HashMap<&'static str, &'r TopicRequest>,
+struct Decoder {
+    /// Fields wanted per topic name.
+    requests: HashMap<&'static str, Vec<&'static str>>,
     /// Input length, for sizing the columns up front.
     file_bytes: u64,
     slots: Vec<Slot>,
@@ -253,7 +279,7 @@ struct Decoder<'r> {
     index: HashMap<(String, u8), usize>,
 }
 
-impl Decoder<'_> {
+impl Decoder {
     fn on_data(&mut self, m: &DataMessage) {
         let id = m.msg_id as usize;
         if id >= self.slots.len() {
@@ -296,7 +322,7 @@ impl Decoder<'_> {
             Some(&i) => i,
             None => {
                 let mut names = Vec::new();
-                for want in req.fields {
+                for want in req {
                     if fmt.field_iter().any(|f| {
                         f.flattened_field_name == *want && Kind::of(&f.field_type).is_some()
                     }) {
@@ -474,6 +500,7 @@ fn read_source<S: Source>(
     path: &Path,
     src: &mut S,
     requests: &[TopicRequest],
+    narrow: Option<Narrow>,
 ) -> Result<Log, ImportError> {
     let file_bytes = src.len();
     let header: [u8; HEADER_LEN] = match src.get(0, HEADER_LEN) {
@@ -490,13 +517,17 @@ fn read_source<S: Source>(
         }
     };
     let dec = RefCell::new(Decoder {
-        requests: requests.iter().map(|r| (r.topic, r)).collect(),
+        requests: requests
+            .iter()
+            .map(|r| (r.topic, r.fields.to_vec()))
+            .collect(),
         slots: Vec::new(),
         topics: Vec::new(),
         index: HashMap::new(),
         file_bytes,
     });
-    let mut params = BTreeMap::new();
+    // Shared by the parameter callback and the narrowing step below.
+    let params = RefCell::new(BTreeMap::new());
     let mut param_changes = Vec::new();
     let mut info = BTreeMap::new();
     let (mut dropouts, mut dropout_ms) = (0usize, 0u64);
@@ -515,7 +546,7 @@ fn read_source<S: Source>(
             };
             match stage {
                 LogStage::Definitions => {
-                    params.insert(name.to_string(), v);
+                    params.borrow_mut().insert(name.to_string(), v);
                 }
                 LogStage::Data => param_changes.push((name.to_string(), v)),
             }
@@ -656,6 +687,16 @@ fn read_source<S: Source>(
                 b'A' | b'L' | b'C' | b'O' | b'S' | b'R' | b'D' => {
                     if !budget_checked {
                         budget_checked = true;
+                        // The definitions section is over: initial parameters are final.
+                        if let Some(narrow) = narrow {
+                            let keep = narrow(&params.borrow());
+                            let mut d = dec.borrow_mut();
+                            for (topic, fields) in keep {
+                                if let Some(r) = d.requests.get_mut(topic) {
+                                    r.retain(|f| fields.contains(f));
+                                }
+                            }
+                        }
                         let total = budget.total();
                         if total > MAX_FLATTENED_FIELDS {
                             return Err(ImportError::Format {
@@ -719,7 +760,7 @@ fn read_source<S: Source>(
         path: path.to_path_buf(),
         format: LogFormat::Ulog,
         bytes: file_bytes,
-        params,
+        params: params.into_inner(),
         param_changes,
         info,
         topics,
