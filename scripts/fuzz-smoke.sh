@@ -8,9 +8,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs="${FUZZ_SECONDS:-45}"
-if ! command -v cargo-fuzz >/dev/null 2>&1; then
-    echo "== installing cargo-fuzz (crates.io)"
-    cargo install cargo-fuzz --locked
+if ! cargo fuzz --version 2>/dev/null | grep -q "^cargo-fuzz 0.13.2$"; then
+    echo "== installing cargo-fuzz 0.13.2 (crates.io)"
+    cargo install cargo-fuzz --version 0.13.2 --locked
 fi
 corpus=fuzz/corpus/import_bytes
 mkdir -p "$corpus"
