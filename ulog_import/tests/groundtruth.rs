@@ -16,25 +16,11 @@
 
 mod common;
 
-use ulog_import::source::{read_path, TopicRequest};
+use ulog_import::source::read_path;
 use ulog_import::{import_path, ImportOptions};
 use ustar_episode::frames::{ned_to_body, quat_normalize, quat_to_euler};
 use ustar_episode::resample;
 
-const GT: [TopicRequest; 3] = [
-    TopicRequest {
-        topic: "vehicle_attitude_groundtruth",
-        fields: &["q[0]", "q[1]", "q[2]", "q[3]"],
-    },
-    TopicRequest {
-        topic: "vehicle_angular_velocity_groundtruth",
-        fields: &["xyz[0]", "xyz[1]", "xyz[2]"],
-    },
-    TopicRequest {
-        topic: "vehicle_local_position_groundtruth",
-        fields: &["x", "y", "z", "vx", "vy", "vz"],
-    },
-];
 
 fn sorted(ts: &[u64], cols: Vec<&[f64]>) -> (Vec<f64>, Vec<Vec<f64>>) {
     let mut idx: Vec<usize> = (0..ts.len()).collect();
@@ -56,7 +42,7 @@ fn rms(v: &[f64]) -> f64 {
 fn sitl_states_match_ground_truth_within_estimator_bounds() {
     for log in common::sitl_logs() {
         let imp = import_path(&log, &ImportOptions::default()).unwrap();
-        let gt = read_path(&log, &GT).unwrap();
+        let gt = read_path(&log, &common::GROUND_TRUTH).unwrap();
         let name = log.file_name().unwrap().to_string_lossy().into_owned();
         let att = gt
             .first("vehicle_attitude_groundtruth")

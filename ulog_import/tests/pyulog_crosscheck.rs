@@ -12,25 +12,11 @@ use ulog_import::meaning::NEEDED_TOPICS;
 use ulog_import::source::{read_path, TopicRequest};
 use ulog_import::{import_path, ImportOptions};
 
-const GROUND_TRUTH: [TopicRequest; 3] = [
-    TopicRequest {
-        topic: "vehicle_attitude_groundtruth",
-        fields: &["q[0]", "q[1]", "q[2]", "q[3]"],
-    },
-    TopicRequest {
-        topic: "vehicle_angular_velocity_groundtruth",
-        fields: &["xyz[0]", "xyz[1]", "xyz[2]"],
-    },
-    TopicRequest {
-        topic: "vehicle_local_position_groundtruth",
-        fields: &["x", "y", "z", "vx", "vy", "vz"],
-    },
-];
 
 fn requests() -> Vec<TopicRequest> {
     NEEDED_TOPICS
         .iter()
-        .chain(GROUND_TRUTH.iter())
+        .chain(common::GROUND_TRUTH.iter())
         .copied()
         .collect()
 }

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use ulog_import::source::TopicRequest;
+
 /// Repository root (the workspace).
 pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -77,3 +79,19 @@ pub fn pyulog_python() -> Option<PathBuf> {
     }
     Some(py)
 }
+
+/// The PX4 SITL ground-truth topics and the fields the tests compare.
+pub const GROUND_TRUTH: [TopicRequest; 3] = [
+    TopicRequest {
+        topic: "vehicle_attitude_groundtruth",
+        fields: &["q[0]", "q[1]", "q[2]", "q[3]"],
+    },
+    TopicRequest {
+        topic: "vehicle_angular_velocity_groundtruth",
+        fields: &["xyz[0]", "xyz[1]", "xyz[2]"],
+    },
+    TopicRequest {
+        topic: "vehicle_local_position_groundtruth",
+        fields: &["x", "y", "z", "vx", "vy", "vz"],
+    },
+];
