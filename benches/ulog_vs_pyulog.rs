@@ -7,7 +7,8 @@
 //!
 //! Run: `cargo bench --bench ulog_vs_pyulog` (needs `.venv` with pyulog for the peer).
 //! Env: `ULOG_BENCH_RUNS` (default 5) runs per side, minimum reported;
-//! `ULOG_BENCH_REPEAT` (default 8) copies of the SITL flight in the large log.
+//! `ULOG_BENCH_REPEAT` (default 8) copies of the SITL flight in the large log;
+//! `ULOG_BENCH_THREADS` sets `ImportOptions::threads` of the Rust side (default 2).
 //! The large log is written under `work-data/bench/` (git-ignored): the SITL log's data
 //! section repeated with timestamps shifted by the log span each time, so it imports as
 //! that many flights.
@@ -40,7 +41,14 @@ fn peak_rss_kb() -> u64 {
 /// memory as JSON.
 fn child(log: &Path, out: &Path, write: bool) {
     let t0 = Instant::now();
-    let imp = import_path(log, &ImportOptions::default()).expect("import");
+    let mut opts = ImportOptions::default();
+    if let Some(t) = std::env::var("ULOG_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        opts.threads = t;
+    }
+    let imp = import_path(log, &opts).expect("import");
     if write {
         for (k, ep) in imp.episodes.iter().enumerate() {
             let p = out.join(format!(

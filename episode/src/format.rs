@@ -422,9 +422,43 @@ fn push_display(s: &str, out: &mut String) {
     }
 }
 
+/// Rows per block when writing; with more than one block, two are formatted at a time
+/// on two threads (formatting numbers is most of a write).
+const WRITE_BLOCK_ROWS: usize = 8192;
+
+/// Appends row `i` of `e` as one CSV line.
+fn push_row(e: &Episode, i: usize, line: &mut String) {
+    line.push_str(&e.id.to_string());
+    line.push(',');
+    fmt_f64(e.t[i], line);
+    line.push(',');
+    line.push_str(&e.split);
+    for v in e.controls[i].iter().chain(e.wind[i].iter()) {
+        line.push(',');
+        fmt_f64(*v, line);
+    }
+    line.push(',');
+    line.push_str(if e.obs_mask[i] != 0 { "1" } else { "0" });
+    for v in e.state[i].iter().chain(e.obs[i].iter()).chain(e.extra[i].iter()) {
+        line.push(',');
+        fmt_f64(*v, line);
+    }
+    line.push('\n');
+}
+
 /// Writes episodes to `path` atomically (`path.tmp`, then rename). All episodes must share
 /// the same further columns.
 pub fn write_episodes(path: &Path, episodes: &[Episode]) -> Result<(), EpisodeError> {
+    write_episodes_threads(path, episodes, 2)
+}
+
+/// [`write_episodes`] formatting on at most `threads` threads (1 or 2); the bytes written
+/// do not depend on it.
+pub fn write_episodes_threads(
+    path: &Path,
+    episodes: &[Episode],
+    threads: usize,
+) -> Result<(), EpisodeError> {
     let extra_names: &[String] = episodes.first().map(|e| &e.extra_names[..]).unwrap_or(&[]);
     for e in episodes {
         let n = e.t.len();
@@ -460,26 +494,34 @@ pub fn write_episodes(path: &Path, episodes: &[Episode]) -> Result<(), EpisodeEr
     }
     line.push('\n');
     w.write_all(line.as_bytes()).map_err(io)?;
-    for e in episodes {
-        for i in 0..e.t.len() {
-            line.clear();
-            line.push_str(&e.id.to_string());
-            line.push(',');
-            fmt_f64(e.t[i], &mut line);
-            line.push(',');
-            line.push_str(&e.split);
-            for v in e.controls[i].iter().chain(e.wind[i].iter()) {
-                line.push(',');
-                fmt_f64(*v, &mut line);
-            }
-            line.push(',');
-            line.push_str(if e.obs_mask[i] != 0 { "1" } else { "0" });
-            for v in e.state[i].iter().chain(e.obs[i].iter()).chain(e.extra[i].iter()) {
-                line.push(',');
-                fmt_f64(*v, &mut line);
-            }
-            line.push('\n');
-            w.write_all(line.as_bytes()).map_err(io)?;
+    // Blocks of rows, formatted two at a time on two threads when there are several.
+    let blocks: Vec<(&Episode, usize, usize)> = episodes
+        .iter()
+        .flat_map(|e| {
+            (0..e.t.len())
+                .step_by(WRITE_BLOCK_ROWS)
+                .map(move |lo| (e, lo, (lo + WRITE_BLOCK_ROWS).min(e.t.len())))
+        })
+        .collect();
+    let format = |(e, lo, hi): (&Episode, usize, usize), out: &mut String| {
+        out.clear();
+        for i in lo..hi {
+            push_row(e, i, out);
+        }
+    };
+    let (mut a, mut b) = (String::new(), String::new());
+    for pair in blocks.chunks(if threads > 1 { 2 } else { 1 }) {
+        if let [first, second] = pair {
+            std::thread::scope(|sc| {
+                let h = sc.spawn(|| format(*second, &mut b));
+                format(*first, &mut a);
+                h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+            });
+            w.write_all(a.as_bytes()).map_err(io)?;
+            w.write_all(b.as_bytes()).map_err(io)?;
+        } else {
+            format(pair[0], &mut a);
+            w.write_all(a.as_bytes()).map_err(io)?;
         }
     }
     let file = w.into_inner().map_err(|e| io(e.into_error()))?;
@@ -513,6 +555,28 @@ mod tests {
             extra_names: vec!["pn_direct".into()],
             extra: (0..n).map(|k| vec![k as f64]).collect(),
         }
+    }
+
+    /// Formatting blocks on two threads writes the same bytes as one thread, with
+    /// episodes shorter than, equal to and longer than a block.
+    #[test]
+    fn two_thread_write_gives_the_same_bytes_as_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = WRITE_BLOCK_ROWS;
+        let eps = vec![
+            episode(1, 5, 0.0),
+            episode(2, n, 10.0),
+            episode(3, 2 * n + 17, 1000.0),
+            episode(4, n - 1, 5000.0),
+        ];
+        let (p1, p2) = (dir.path().join("one.csv"), dir.path().join("two.csv"));
+        write_episodes_threads(&p1, &eps, 1).unwrap();
+        write_episodes_threads(&p2, &eps, 2).unwrap();
+        let (a, b) = (fs::read(&p1).unwrap(), fs::read(&p2).unwrap());
+        assert_eq!(a.len(), b.len());
+        assert!(a == b);
+        let rows = a.iter().filter(|&&c| c == b'\n').count();
+        assert_eq!(rows, 1 + eps.iter().map(|e| e.len()).sum::<usize>());
     }
 
     #[test]

@@ -157,6 +157,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         gap_threshold_s: args.gap,
         min_segment_s: args.min_segment,
         trim_s: args.trim,
+        // Several logs already keep every core busy, one per worker.
+        threads: if args.inputs.len() > 1 { 1 } else { 2 },
         ..ImportOptions::default()
     };
     let pool = {

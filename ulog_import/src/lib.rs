@@ -76,6 +76,11 @@ pub struct ImportOptions {
     pub trim_s: f64,
     /// `episode_id` of the first episode of this file; later ones count up. Default 0.
     pub first_episode_id: i64,
+    /// Threads one import may use: with 2 or more, the file is read ahead on a second
+    /// thread and the 50 Hz assembly of a long log is split across threads. The output
+    /// does not depend on it. Default 2 (1 keeps everything on the calling thread, as
+    /// when many logs are imported in parallel).
+    pub threads: usize,
 }
 
 impl Default for ImportOptions {
@@ -88,6 +93,7 @@ impl Default for ImportOptions {
             wind_max_age_s: 5.0,
             trim_s: 0.0,
             first_episode_id: 0,
+            threads: 2,
         }
     }
 }
@@ -318,7 +324,12 @@ pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, Import
         None => None,
     };
     let narrow = |params: &_| meaning::used_fields(path, params, airframe.as_ref());
-    let log = source::read_path_narrowed(path, &meaning::NEEDED_TOPICS, Some(&narrow))?;
+    let log = source::read_path_narrowed(
+        path,
+        &meaning::NEEDED_TOPICS,
+        Some(&narrow),
+        opts.threads > 1,
+    )?;
     meaning::build(path, &log, airframe.as_ref(), opts)
 }
 
@@ -389,5 +400,107 @@ mod tests {
         assert!(!narrowed.episodes.is_empty());
         // Without CA_SV_CS_COUNT nothing is narrowed (build reports the missing mapping).
         assert!(meaning::used_fields(&path, &std::collections::BTreeMap::new(), None).is_empty());
+    }
+
+    fn test_log(name: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../tests/data/ulog")
+            .join(name)
+    }
+
+    /// Regression guard for the parallel 50 Hz assembly: cutting the grid into any
+    /// number of parts (runs crossing a cut are joined) gives the same episodes,
+    /// segment reasons and warnings as one part, with gaps and trims placing runs and
+    /// cuts at every kind of boundary.
+    #[test]
+    fn assembly_cut_into_parts_gives_the_same_import_as_one_part() {
+        let mut most_episodes = 0;
+        for name in [
+            "fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg",
+            "fw_real_v1.11_f16rc_manual_actctl0.ulg",
+        ] {
+            let path = test_log(name);
+            let log = source::read_path(&path, &meaning::NEEDED_TOPICS).unwrap();
+            let variants = [
+                ImportOptions::default(),
+                // Hundreds of short runs (SITL) and ten (F16), most skipped as short.
+                ImportOptions {
+                    gap_threshold_s: 0.024,
+                    min_segment_s: 0.0,
+                    ..ImportOptions::default()
+                },
+                ImportOptions {
+                    gap_threshold_s: 0.105,
+                    min_segment_s: 0.2,
+                    trim_s: 0.06,
+                    ..ImportOptions::default()
+                },
+            ];
+            for opts in &variants {
+                let one = meaning::build_parts(&path, &log, None, opts, Some(1));
+                for parts in [2, 3, 5, 7, 16, 61] {
+                    let many = meaning::build_parts(&path, &log, None, opts, Some(parts));
+                    match (&one, &many) {
+                        (Ok(a), Ok(b)) => {
+                            most_episodes = most_episodes.max(a.episodes.len());
+                            assert_eq!(
+                                serde_json::to_string(&a.summary).unwrap(),
+                                serde_json::to_string(&b.summary).unwrap(),
+                                "{name} {parts} parts {opts:?}"
+                            );
+                            assert_eq!(
+                                format!("{:?}", a.episodes),
+                                format!("{:?}", b.episodes),
+                                "{name} {parts} parts {opts:?}"
+                            );
+                        }
+                        (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+                        _ => panic!("{name} {parts} parts: one part and many disagree"),
+                    }
+                }
+            }
+        }
+        assert!(most_episodes >= 100, "the variants must split flights ({most_episodes})");
+    }
+
+    /// The read-ahead reader gives the same log as the windowed reader for chunk sizes
+    /// that put chunk ends inside records, on whole and truncated files.
+    #[test]
+    fn read_ahead_gives_the_same_log_as_the_windowed_reader() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut paths = Vec::new();
+        for name in [
+            "fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg",
+            "fw_real_v1.11_f16rc_manual_actctl0.ulg",
+            "mc_bench_v1.6dev_fmuv4pro_appended_multiple.ulg",
+        ] {
+            let path = test_log(name);
+            let bytes = std::fs::read(&path).unwrap();
+            let cut = dir.path().join(format!("cut_{name}"));
+            std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5 + 7]).unwrap();
+            paths.push(path);
+            paths.push(cut);
+        }
+        let show = |l: &source::Log| {
+            format!(
+                "{:?} {:?} {:?} {:?} {:?} {:?} {} {}",
+                l.topics,
+                l.completeness,
+                l.params,
+                l.warnings,
+                l.all_topics,
+                l.info,
+                l.dropouts,
+                l.dropout_ms
+            )
+        };
+        for path in &paths {
+            let want = show(&source::ulog::read_file(path, &meaning::NEEDED_TOPICS).unwrap());
+            for chunk in [65_536, 100_003, 1 << 20] {
+                let got = source::ulog::read_file_ahead_chunked(path, &meaning::NEEDED_TOPICS, chunk)
+                    .unwrap();
+                assert!(want == show(&got), "{} chunk {chunk}", path.display());
+            }
+        }
     }
 }

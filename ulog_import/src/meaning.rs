@@ -18,11 +18,12 @@
 //!
 //! `t` is the log clock (`timestamp` µs / 1e6) on multiples of 0.02 s.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use ustar_episode::frames::{ned_to_body, quat_normalize, quat_to_euler};
-use ustar_episode::resample;
+use ustar_episode::resample::{HoldCursor, LinearCursor};
 use ustar_episode::{Episode, DT};
 
 use crate::airframe::{Airframe, MAX_MOTORS, MAX_SERVOS};
@@ -174,20 +175,38 @@ to JSBSim c172x: ctrl_elevator = -pitch (+ = nose down), ctrl_aileron = +roll (+
 ctrl_rudder = -yaw (+ = nose left), each clamped to [-1, 1]; ctrl_throttle in [0, 1]";
 
 /// A signal sorted by time with duplicates removed: times in seconds, values per column.
+/// Columns are borrowed from the decoded topic when no row had to be dropped or moved.
 #[derive(Debug, Clone, Default)]
-struct Series {
+struct Series<'a> {
     t: Vec<f64>,
-    v: Vec<Vec<f64>>,
+    v: Vec<Cow<'a, [f64]>>,
 }
 
-impl Series {
+impl<'a> Series<'a> {
     /// Sorts `td` by timestamp (stable; a repeated timestamp keeps the last sample) and
     /// keeps the rows where `keep` holds for the selected columns.
-    fn from_topic(td: &TopicData, cols: &[&[f64]], keep: impl Fn(&[f64]) -> bool) -> Series {
+    fn from_topic(
+        td: &TopicData,
+        cols: &[&'a [f64]],
+        keep: impl Fn(&[f64]) -> bool,
+    ) -> Series<'a> {
         let n = td.len();
         let ts = &td.timestamp;
+        let mut row = vec![0.0; cols.len()];
+        let mut keep_row = |i: usize| {
+            for (k, c) in cols.iter().enumerate() {
+                row[k] = c[i];
+            }
+            keep(&row)
+        };
         // Strictly increasing (the usual case): no sort and no duplicates to drop.
         let sorted = ts.windows(2).all(|w| w[0] < w[1]);
+        if sorted && cols.iter().all(|c| c.len() == n) && (0..n).all(&mut keep_row) {
+            return Series {
+                t: ts.iter().map(|&x| x as f64 / 1e6).collect(),
+                v: cols.iter().map(|c| Cow::Borrowed(*c)).collect(),
+            };
+        }
         let idx: Vec<usize> = if sorted {
             Vec::new()
         } else {
@@ -196,28 +215,33 @@ impl Series {
             idx
         };
         let at = |j: usize| if sorted { j } else { idx[j] };
-        let mut s = Series {
-            t: Vec::with_capacity(n),
-            v: (0..cols.len()).map(|_| Vec::with_capacity(n)).collect(),
-        };
-        let mut row = vec![0.0; cols.len()];
+        let mut t = Vec::with_capacity(n);
+        let mut v: Vec<Vec<f64>> = (0..cols.len()).map(|_| Vec::with_capacity(n)).collect();
         for j in 0..n {
             let i = at(j);
             if !sorted && j + 1 < n && ts[idx[j + 1]] == ts[i] {
                 continue;
             }
-            for (k, c) in cols.iter().enumerate() {
-                row[k] = c[i];
-            }
-            if !keep(&row) {
+            if !keep_row(i) {
                 continue;
             }
-            s.t.push(td.timestamp[i] as f64 / 1e6);
-            for (k, x) in row.iter().enumerate() {
-                s.v[k].push(*x);
+            t.push(ts[i] as f64 / 1e6);
+            for (k, c) in cols.iter().enumerate() {
+                v[k].push(c[i]);
             }
         }
-        s
+        Series {
+            t,
+            v: v.into_iter().map(Cow::Owned).collect(),
+        }
+    }
+
+    /// A series of computed columns.
+    fn owned(t: Vec<f64>, v: Vec<Vec<f64>>) -> Series<'static> {
+        Series {
+            t,
+            v: v.into_iter().map(Cow::Owned).collect(),
+        }
     }
 }
 
@@ -257,6 +281,215 @@ fn intersect(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
         }
     }
     out
+}
+
+/// One usable 50 Hz row.
+struct Row {
+    t: f64,
+    state: [f64; 12],
+    controls: [f64; 4],
+    wind: [f64; 3],
+}
+
+/// Why a grid row is not usable.
+#[derive(Debug, Clone, Copy)]
+enum NotUsable {
+    Disarmed,
+    Landed,
+    NoLandedState,
+    NotFixedWing,
+    /// A gap in the named signal.
+    Gap(&'static str),
+}
+
+impl std::fmt::Display for NotUsable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NotUsable::Disarmed => f.write_str("disarmed"),
+            NotUsable::Landed => f.write_str("landed (vehicle_land_detected.landed)"),
+            NotUsable::NoLandedState => f.write_str("no landed state yet"),
+            NotUsable::NotFixedWing => f.write_str("not in fixed-wing mode (vehicle_status)"),
+            NotUsable::Gap(what) => write!(f, "gap in {what}"),
+        }
+    }
+}
+
+/// Every signal a row needs, each with a cursor that samples it at increasing grid
+/// times: nothing is resampled into whole-grid columns.
+struct Signals<'s, 'a> {
+    att: LinearCursor<'s>,
+    rates: LinearCursor<'s>,
+    lpos: LinearCursor<'s>,
+    surf: HoldCursor<'s>,
+    thr: HoldCursor<'s>,
+    wind: Option<(LinearCursor<'s>, &'s Series<'a>)>,
+    land: Option<(HoldCursor<'s>, &'s Series<'a>)>,
+    armed: Option<(HoldCursor<'s>, &'s Series<'a>)>,
+    fw: Option<(HoldCursor<'s>, &'s Series<'static>)>,
+    q_series: &'s Series<'a>,
+    rates_series: &'s Series<'a>,
+    lpos_series: &'s Series<'a>,
+    ctl: &'s Controls<'a>,
+}
+
+impl Signals<'_, '_> {
+    /// The row at grid time `t` (non-decreasing from call to call), or why there is none.
+    fn row(&mut self, t: f64) -> Result<Row, NotUsable> {
+        let held = |c: &mut Option<(HoldCursor, &Series)>| {
+            c.as_mut().map(|(cur, s)| cur.at(t).map(|i| s.v[0][i]))
+        };
+        if let Some(a) = held(&mut self.armed) {
+            if a != Some(2.0) {
+                return Err(NotUsable::Disarmed);
+            }
+        }
+        if let Some(l) = held(&mut self.land) {
+            match l {
+                Some(0.0) => {}
+                Some(_) => return Err(NotUsable::Landed),
+                None => return Err(NotUsable::NoLandedState),
+            }
+        }
+        if let Some(f) = held(&mut self.fw) {
+            if f != Some(1.0) {
+                return Err(NotUsable::NotFixedWing);
+            }
+        }
+        let att = self.att.at(t).ok_or(NotUsable::Gap("vehicle_attitude"))?;
+        let rate = self
+            .rates
+            .at(t)
+            .ok_or(NotUsable::Gap("vehicle_angular_velocity"))?;
+        let pos = self
+            .lpos
+            .at(t)
+            .ok_or(NotUsable::Gap("vehicle_local_position"))?;
+        let surf = self.surf.at(t).ok_or(NotUsable::Gap("control surfaces"))?;
+        let thr = self.thr.at(t).ok_or(NotUsable::Gap("throttle"))?;
+        let wind = match &mut self.wind {
+            Some((cur, w)) => {
+                let p = cur.at(t).ok_or(NotUsable::Gap("wind"))?;
+                [p.lerp(&w.v[0]), p.lerp(&w.v[1]), 0.0]
+            }
+            None => [0.0; 3],
+        };
+        let qv = &self.q_series.v;
+        let q = att.slerp(|k| {
+            let q = [qv[0][k], qv[1][k], qv[2][k], qv[3][k]];
+            quat_normalize(q).unwrap_or(q)
+        });
+        let e = quat_to_euler(q);
+        let p = |k: usize| pos.lerp(&self.lpos_series.v[k]);
+        let r = |k: usize| rate.lerp(&self.rates_series.v[k]);
+        let vb = ned_to_body([p(3), p(4), p(5)], e);
+        let [de, da, dr] = self.ctl.surfaces(surf);
+        Ok(Row {
+            t,
+            state: [
+                vb[0],
+                vb[1],
+                vb[2],
+                r(0),
+                r(1),
+                r(2),
+                e[0],
+                e[1],
+                e[2],
+                p(0),
+                p(1),
+                p(2),
+            ],
+            controls: [de, da, dr, self.ctl.throttle(thr)],
+            wind,
+        })
+    }
+}
+
+/// Fewest grid rows per part before the 50 Hz assembly is split across threads.
+const MIN_ROWS_PER_PART: usize = 32768;
+
+/// A run of usable consecutive rows found by one part's scan.
+struct Piece {
+    /// Grid index of the first and last row.
+    start: usize,
+    end: usize,
+    /// The rows (id and name are set when the run is finished).
+    ep: Episode,
+    /// What ended the run; `None` while it reaches the end of its part.
+    reason: Option<String>,
+}
+
+impl Piece {
+    /// An empty piece at grid row `start` with room for `cap` rows (address space only
+    /// until written, so a run never copies itself as it grows).
+    fn new(start: usize, cap: usize) -> Piece {
+        Piece {
+            start,
+            end: start,
+            ep: Episode {
+                split: "real".into(),
+                t: Vec::with_capacity(cap),
+                state: Vec::with_capacity(cap),
+                controls: Vec::with_capacity(cap),
+                wind: Vec::with_capacity(cap),
+                obs: Vec::with_capacity(cap),
+                obs_mask: Vec::with_capacity(cap),
+                extra: Vec::with_capacity(cap),
+                ..Default::default()
+            },
+            reason: None,
+        }
+    }
+
+    fn push(&mut self, r: Row) {
+        if !self.ep.is_empty() {
+            self.end += 1;
+        }
+        let ep = &mut self.ep;
+        ep.t.push(r.t);
+        ep.state.push(r.state);
+        ep.controls.push(r.controls);
+        ep.wind.push(r.wind);
+        ep.obs.push([f64::NAN; 12]);
+        ep.obs_mask.push(0);
+        ep.extra.push(Vec::new());
+    }
+
+    /// Joins the piece that continues this one in the next part.
+    fn append(&mut self, next: Piece) {
+        let (a, b) = (&mut self.ep, next.ep);
+        a.t.extend(b.t);
+        a.state.extend(b.state);
+        a.controls.extend(b.controls);
+        a.wind.extend(b.wind);
+        a.obs.extend(b.obs);
+        a.obs_mask.extend(b.obs_mask);
+        a.extra.extend(b.extra);
+        self.end = next.end;
+        self.reason = next.reason;
+    }
+}
+
+/// Keeps rows `a..=b` of an episode.
+fn keep_rows(ep: &mut Episode, a: usize, b: usize) {
+    fn keep<T>(v: &mut Vec<T>, a: usize, b: usize) {
+        v.truncate(b + 1);
+        v.drain(..a);
+    }
+    keep(&mut ep.t, a, b);
+    keep(&mut ep.state, a, b);
+    keep(&mut ep.controls, a, b);
+    keep(&mut ep.wind, a, b);
+    keep(&mut ep.obs, a, b);
+    keep(&mut ep.obs_mask, a, b);
+    keep(&mut ep.extra, a, b);
+}
+
+/// One part's scan: its runs in order, and why its first row is not usable (if not).
+struct Part {
+    lo: usize,
+    first: Option<NotUsable>,
+    pieces: Vec<Piece>,
 }
 
 /// A signal the rows need, with its coverage, for naming what ended a segment.
@@ -322,7 +555,7 @@ fn is_vtol_mav(v: i64) -> bool {
 
 /// Fixed-wing mode per `vehicle_status` sample (1 = fixed-wing flight mode).
 struct VehicleMode {
-    series: Option<Series>,
+    series: Option<Series<'static>>,
     description: String,
     is_vtol: bool,
 }
@@ -379,6 +612,10 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
                 columns: vec![fw],
             };
             let series = Series::from_topic(&td, &[td.column("fw").unwrap_or(&[])], |_| true);
+            let series = Series::owned(
+                series.t,
+                series.v.into_iter().map(Cow::into_owned).collect(),
+            );
             let n_fw = series.v[0].iter().filter(|&&x| x == 1.0).count();
             let field = if vt.is_some() {
                 "vehicle_type"
@@ -648,23 +885,75 @@ fn choose_wind<'a>(
     }
 }
 
-/// The controls at their own sample times, already in the episode convention.
-struct Controls {
-    /// Elevator, aileron, rudder samples.
-    surf: Series,
-    /// Throttle samples (may be the same topic as `surf`).
-    thr: Series,
+/// The control topics at their own sample times, with the map from one raw sample to
+/// the episode convention (applied only at the samples the grid holds).
+struct Controls<'a> {
+    /// Raw samples of the surface commands (servo slots or actuator_controls).
+    surf: Series<'a>,
+    /// Raw samples of the throttle (motor slots, or the same topic as `surf`).
+    thr: Series<'a>,
+    mix: Mix,
     surf_topic: String,
     thr_topic: String,
     summary: ControlMappingSummary,
 }
 
-fn controls(
-    log: &Log,
+/// How raw control samples become `[elevator, aileron, rudder]` and throttle.
+enum Mix {
+    /// `ctrl_k = clamp(sum_j unmix[k][used[j]] (servo_j - trim_j), -1, 1)` over the used
+    /// servo columns; throttle = clamp(mean of the motor columns, 0, 1).
+    Servo {
+        used: Vec<usize>,
+        trims: Vec<f64>,
+        unmix: Vec<Vec<f64>>,
+    },
+    /// actuator_controls: elevator = -control[1], aileron = control[0],
+    /// rudder = -control[2], throttle = control[3].
+    Legacy,
+}
+
+impl Controls<'_> {
+    /// Elevator, aileron, rudder from surface sample `i`.
+    fn surfaces(&self, i: usize) -> [f64; 3] {
+        let v = &self.surf.v;
+        match &self.mix {
+            Mix::Servo { used, trims, unmix } => {
+                let mut out = [0.0; 3];
+                for (k, row) in unmix.iter().enumerate() {
+                    let mut acc = 0.0;
+                    for (j, &s) in used.iter().enumerate() {
+                        acc += row[s] * (v[j][i] - trims[j]);
+                    }
+                    out[k] = acc.clamp(-1.0, 1.0);
+                }
+                out
+            }
+            Mix::Legacy => [
+                (-v[1][i]).clamp(-1.0, 1.0),
+                v[0][i].clamp(-1.0, 1.0),
+                (-v[2][i]).clamp(-1.0, 1.0),
+            ],
+        }
+    }
+
+    /// Throttle from throttle sample `i`.
+    fn throttle(&self, i: usize) -> f64 {
+        let v = &self.thr.v;
+        match &self.mix {
+            Mix::Servo { .. } => {
+                (v.iter().map(|c| c[i]).sum::<f64>() / v.len() as f64).clamp(0.0, 1.0)
+            }
+            Mix::Legacy => v[3][i].clamp(0.0, 1.0),
+        }
+    }
+}
+
+fn controls<'a>(
+    log: &'a Log,
     over: Option<&Airframe>,
     vehicle: &VehicleMode,
     warnings: &mut Vec<String>,
-) -> Result<Controls, ImportError> {
+) -> Result<Controls<'a>, ImportError> {
     if let Some(servos) = log.first("actuator_servos") {
         let af = match over {
             Some(a) => a.clone(),
@@ -716,26 +1005,13 @@ fn controls(
                     .map_or(0.0, |d| d.trim)
             })
             .collect();
-        let raw = Series::from_topic(servos, &cols, all_finite);
+        let surf = Series::from_topic(servos, &cols, all_finite);
         // ctrl = S W (servo - trim), S = diag(-1 pitch->elevator, +1 roll->aileron, -1 yaw->rudder)
         let sign_rows: [(usize, f64); 3] = [(1, -1.0), (0, 1.0), (2, -1.0)];
         let unmix: Vec<Vec<f64>> = sign_rows
             .iter()
             .map(|&(axis, sg)| (0..MAX_SERVOS).map(|s| sg * w[axis][s] + 0.0).collect())
             .collect();
-        let mut surf = Series {
-            t: raw.t.clone(),
-            v: (0..3).map(|_| Vec::with_capacity(raw.t.len())).collect(),
-        };
-        for i in 0..raw.t.len() {
-            for (k, row) in unmix.iter().enumerate() {
-                let mut acc = 0.0;
-                for (j, &s) in used.iter().enumerate() {
-                    acc += row[s] * (raw.v[j][i] - trims[j]);
-                }
-                surf.v[k].push(acc.clamp(-1.0, 1.0));
-            }
-        }
         let mcols: Vec<&[f64]> = af
             .throttle_motors
             .iter()
@@ -746,15 +1022,7 @@ fn controls(
                     .ok_or_else(|| missing_field(log, "actuator_motors", MOTOR_FIELDS[m]))
             })
             .collect::<Result<_, _>>()?;
-        let mraw = Series::from_topic(motors, &mcols, all_finite);
-        let thr = Series {
-            t: mraw.t.clone(),
-            v: vec![(0..mraw.t.len())
-                .map(|i| {
-                    (mraw.v.iter().map(|c| c[i]).sum::<f64>() / mraw.v.len() as f64).clamp(0.0, 1.0)
-                })
-                .collect()],
-        };
+        let thr = Series::from_topic(motors, &mcols, all_finite);
         let servo_sum = af
             .servos
             .iter()
@@ -767,6 +1035,11 @@ fn controls(
         return Ok(Controls {
             surf,
             thr,
+            mix: Mix::Servo {
+                used,
+                trims,
+                unmix: unmix.clone(),
+            },
             surf_topic: format!("actuator_servos {}", servos.instance),
             thr_topic: format!("actuator_motors {}", motors.instance),
             summary: ControlMappingSummary {
@@ -806,19 +1079,8 @@ fn controls(
         ac,
         &["control[0]", "control[1]", "control[2]", "control[3]"],
     )?;
-    let raw = Series::from_topic(ac, &cols, all_finite);
-    let surf = Series {
-        t: raw.t.clone(),
-        v: vec![
-            raw.v[1].iter().map(|x| (-x).clamp(-1.0, 1.0)).collect(),
-            raw.v[0].iter().map(|x| x.clamp(-1.0, 1.0)).collect(),
-            raw.v[2].iter().map(|x| (-x).clamp(-1.0, 1.0)).collect(),
-        ],
-    };
-    let thr = Series {
-        t: raw.t.clone(),
-        v: vec![raw.v[3].iter().map(|x| x.clamp(0.0, 1.0)).collect()],
-    };
+    let surf = Series::from_topic(ac, &cols, all_finite);
+    let thr = surf.clone();
     let mut unmix = vec![vec![0.0; 4]; 3];
     unmix[0][1] = -1.0;
     unmix[1][0] = 1.0;
@@ -826,6 +1088,7 @@ fn controls(
     Ok(Controls {
         surf,
         thr,
+        mix: Mix::Legacy,
         surf_topic: format!("{topic} {}", ac.instance),
         thr_topic: format!("{topic} {}", ac.instance),
         summary: ControlMappingSummary {
@@ -844,6 +1107,18 @@ pub fn build(
     log: &Log,
     airframe: Option<&Airframe>,
     opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
+    build_parts(path, log, airframe, opts, None)
+}
+
+/// [`build`] with the grid cut into exactly `parts` parts when given (tests of the
+/// join), else as many as [`ImportOptions::threads`] and the grid size allow.
+pub(crate) fn build_parts(
+    path: &Path,
+    log: &Log,
+    airframe: Option<&Airframe>,
+    opts: &ImportOptions,
+    parts: Option<usize>,
 ) -> Result<Imported, ImportError> {
     if !(opts.gap_threshold_s > 0.0 && opts.gap_threshold_s.is_finite()) {
         return Err(ImportError::Mapping {
@@ -907,17 +1182,6 @@ pub fn build(
     let q_series = Series::from_topic(att, &qc, |r| {
         all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some()
     });
-    let quats: Vec<[f64; 4]> = (0..q_series.t.len())
-        .map(|i| {
-            let q = [
-                q_series.v[0][i],
-                q_series.v[1][i],
-                q_series.v[2][i],
-                q_series.v[3][i],
-            ];
-            quat_normalize(q).unwrap_or(q)
-        })
-        .collect();
     let av = log
         .first("vehicle_angular_velocity")
         .expect("checked above");
@@ -1010,63 +1274,29 @@ pub fn build(
             }
         }
     }
-    let row_t = &grid;
-    let qg = resample::slerp(&q_series.t, &quats, &grid, gap);
-    let lin = |s: &Series, k: usize, g: f64| resample::linear(&s.t, &s.v[k], &grid, g);
-    let hold = |s: &Series, k: usize, g: f64| resample::hold(&s.t, &s.v[k], &grid, g);
-    let rg: Vec<_> = (0..3).map(|k| lin(&rates, k, gap)).collect();
-    let pg: Vec<_> = (0..6).map(|k| lin(&lpos, k, gap)).collect();
-    let cg: Vec<_> = (0..3).map(|k| hold(&ctl.surf, k, gap)).collect();
-    let tg = hold(&ctl.thr, 0, gap);
-    let wg: Option<Vec<_>> = wind.as_ref().map(|w| {
-        (0..2)
-            .map(|k| lin(w, k, opts.wind_max_age_s.max(gap)))
-            .collect()
-    });
-    let landg = land.as_ref().map(|s| hold(s, 0, f64::INFINITY));
-    let armg = armed.as_ref().map(|s| hold(s, 0, f64::INFINITY));
-    let fwg = vehicle.series.as_ref().map(|s| hold(s, 0, f64::INFINITY));
-
-    // Why a row is not usable (None = usable).
-    let why_not = |i: usize| -> Option<String> {
-        if let Some(a) = &armg {
-            if a[i] != Some(2.0) {
-                return Some("disarmed".into());
-            }
-        }
-        if let Some(l) = &landg {
-            match l[i] {
-                Some(0.0) => {}
-                Some(_) => return Some("landed (vehicle_land_detected.landed)".into()),
-                None => return Some("no landed state yet".into()),
-            }
-        }
-        if let Some(f) = &fwg {
-            if f[i] != Some(1.0) {
-                return Some("not in fixed-wing mode (vehicle_status)".into());
-            }
-        }
-        let parts: [(&str, bool); 5] = [
-            ("vehicle_attitude", qg[i].is_some()),
-            (
-                "vehicle_angular_velocity",
-                rg.iter().all(|c| c[i].is_some()),
-            ),
-            ("vehicle_local_position", pg.iter().all(|c| c[i].is_some())),
-            ("control surfaces", cg.iter().all(|c| c[i].is_some())),
-            ("throttle", tg[i].is_some()),
-        ];
-        for (name, ok) in parts {
-            if !ok {
-                return Some(format!("gap in {name}"));
-            }
-        }
-        if let Some(w) = &wg {
-            if !w.iter().all(|c| c[i].is_some()) {
-                return Some("gap in wind".into());
-            }
-        }
-        None
+    let make_signals = || Signals {
+        att: LinearCursor::new(&q_series.t, gap),
+        rates: LinearCursor::new(&rates.t, gap),
+        lpos: LinearCursor::new(&lpos.t, gap),
+        surf: HoldCursor::new(&ctl.surf.t, gap),
+        thr: HoldCursor::new(&ctl.thr.t, gap),
+        wind: wind
+            .as_ref()
+            .map(|w| (LinearCursor::new(&w.t, opts.wind_max_age_s.max(gap)), w)),
+        land: land
+            .as_ref()
+            .map(|s| (HoldCursor::new(&s.t, f64::INFINITY), s)),
+        armed: armed
+            .as_ref()
+            .map(|s| (HoldCursor::new(&s.t, f64::INFINITY), s)),
+        fw: vehicle
+            .series
+            .as_ref()
+            .map(|s| (HoldCursor::new(&s.t, f64::INFINITY), s)),
+        q_series: &q_series,
+        rates_series: &rates,
+        lpos_series: &lpos,
+        ctl: &ctl,
     };
     // Name what ends an interval: the signal whose coverage stops there.
     let interval_end_reason = |k: usize| -> String {
@@ -1102,26 +1332,79 @@ pub fn build(
         "gap in data".into()
     };
 
-    let mut runs: Vec<(usize, usize, String)> = Vec::new();
-    let mut i = 0;
-    while i < grid.len() {
-        if why_not(i).is_some() {
-            i += 1;
-            continue;
-        }
-        let start = i;
-        while i + 1 < grid.len() && interval_of[i + 1] == interval_of[i] && why_not(i + 1).is_none()
-        {
-            i += 1;
-        }
-        let reason = if i + 1 < grid.len() && interval_of[i + 1] == interval_of[i] {
-            why_not(i + 1).unwrap_or_default()
-        } else {
-            interval_end_reason(interval_of[i])
+
+    // The grid is cut into parts scanned in parallel; runs that cross a cut are joined.
+    let n = grid.len();
+    let parts = match parts {
+        Some(p) => p.clamp(1, n.max(1)),
+        None if opts.threads > 1 => opts.threads.min(n / MIN_ROWS_PER_PART).max(1),
+        None => 1,
+    };
+    let scan = |lo: usize, hi: usize| -> Part {
+        let mut sig = make_signals();
+        let mut part = Part {
+            lo,
+            first: None,
+            pieces: Vec::new(),
         };
-        runs.push((start, i, reason));
-        i += 1;
-    }
+        let mut cur: Option<Piece> = None;
+        for i in lo..hi {
+            if i > 0 && interval_of[i] != interval_of[i - 1] {
+                if let Some(mut p) = cur.take() {
+                    p.reason = Some(interval_end_reason(interval_of[i - 1]));
+                    part.pieces.push(p);
+                }
+            }
+            match sig.row(grid[i]) {
+                Ok(row) => cur.get_or_insert_with(|| Piece::new(i, hi - i)).push(row),
+                Err(why) => {
+                    if i == lo {
+                        part.first = Some(why);
+                    }
+                    if let Some(mut p) = cur.take() {
+                        p.reason = Some(why.to_string());
+                        part.pieces.push(p);
+                    }
+                }
+            }
+        }
+        // Still open: it reaches the end of the part (the merge decides how it ends).
+        part.pieces.extend(cur);
+        part
+    };
+    let cuts: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
+    let outs: Vec<Part> = if parts == 1 {
+        vec![scan(0, n)]
+    } else {
+        std::thread::scope(|sc| {
+            let handles: Vec<_> = (1..parts)
+                .map(|p| {
+                    let (lo, hi) = (cuts[p], cuts[p + 1]);
+                    sc.spawn(move || scan(lo, hi))
+                })
+                .collect();
+            let mut outs = vec![scan(cuts[0], cuts[1])];
+            for h in handles {
+                outs.push(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+            }
+            outs
+        })
+    };
+    // What ends a run whose last row `e` is the last row of a part.
+    let first_status: BTreeMap<usize, Option<NotUsable>> =
+        outs.iter().map(|p| (p.lo, p.first)).collect();
+    let end_at_cut = |e: usize| -> String {
+        if e + 1 >= n || interval_of[e + 1] != interval_of[e] {
+            interval_end_reason(interval_of[e])
+        } else {
+            first_status
+                .get(&(e + 1))
+                .copied()
+                .flatten()
+                .map(|w| w.to_string())
+                .unwrap_or_default()
+        }
+    };
 
     let stem = path
         .file_stem()
@@ -1131,89 +1414,80 @@ pub fn build(
     let min_n = ((opts.min_segment_s.max(0.0) / DT).round() as usize).max(2);
     let mut episodes = Vec::new();
     let mut segments = Vec::new();
+    let mut runs = 0usize;
     let mut id = opts.first_episode_id;
-    for (a, b, reason) in &runs {
-        let (a, b) = (a + trim_n, b.saturating_sub(trim_n));
+    let mut finish = |p: Piece, warnings: &mut Vec<String>| {
+        let reason = p.reason.unwrap_or_default();
+        let mut ep = p.ep;
+        runs += 1;
+        let n_run = ep.len();
+        let (a, b) = (trim_n, (n_run - 1).saturating_sub(trim_n));
         if b < a || b - a + 1 < min_n {
             let n = if b >= a { b - a + 1 } else { 0 };
             warnings.push(format!(
                 "airborne segment at {:.2} s with {n} samples ({:.2} s) is shorter than {} s; skipped (ended by {reason})",
-                row_t.get(a.min(row_t.len().saturating_sub(1))).copied().unwrap_or(0.0),
+                ep.t[a.min(n_run - 1)],
                 n as f64 * DT,
                 opts.min_segment_s
             ));
-            continue;
+            return;
         }
-        let mut ep = Episode {
-            id,
-            split: "real".into(),
-            name: format!("{stem}#{id}"),
-            ..Default::default()
-        };
-        for r in a..=b {
-            let q = qg[r].expect("usable row");
-            let e = quat_to_euler(q);
-            let p = |k: usize| pg[k][r].expect("usable row");
-            let vb = ned_to_body([p(3), p(4), p(5)], e);
-            ep.t.push(row_t[r]);
-            ep.controls.push([
-                cg[0][r].expect("usable row"),
-                cg[1][r].expect("usable row"),
-                cg[2][r].expect("usable row"),
-                tg[r].expect("usable row"),
-            ]);
-            ep.wind.push(match &wg {
-                Some(w) => [
-                    w[0][r].expect("usable row"),
-                    w[1][r].expect("usable row"),
-                    0.0,
-                ],
-                None => [0.0; 3],
-            });
-            ep.obs_mask.push(0);
-            ep.state.push([
-                vb[0],
-                vb[1],
-                vb[2],
-                rg[0][r].expect("usable row"),
-                rg[1][r].expect("usable row"),
-                rg[2][r].expect("usable row"),
-                e[0],
-                e[1],
-                e[2],
-                p(0),
-                p(1),
-                p(2),
-            ]);
-            ep.obs.push([f64::NAN; 12]);
-            ep.extra.push(Vec::new());
+        if trim_n > 0 {
+            keep_rows(&mut ep, a, b);
         }
+        let n = ep.len();
+        ep.id = id;
+        ep.name = format!("{stem}#{id}");
         let ended_by = if trim_n > 0 {
             format!("{reason} ({} s trimmed from each end)", opts.trim_s)
         } else {
-            reason.clone()
+            reason
         };
         if ended_by.starts_with("gap") {
-            warnings.push(format!("flight split at {:.2} s: {ended_by}", row_t[b]));
+            warnings.push(format!("flight split at {:.2} s: {ended_by}", ep.t[n - 1]));
         }
         segments.push(SegmentSummary {
             episode_id: id,
-            t_start: row_t[a],
-            t_end: row_t[b],
-            samples: ep.len(),
+            t_start: ep.t[0],
+            t_end: ep.t[n - 1],
+            samples: n,
             ended_by,
         });
         episodes.push(ep);
         id += 1;
+    };
+    let mut open: Option<Piece> = None;
+    for piece in outs.into_iter().flat_map(|p| p.pieces) {
+        if let Some(mut o) = open.take() {
+            if piece.start == o.end + 1 && interval_of[piece.start] == interval_of[o.end] {
+                o.append(piece);
+                if o.reason.is_some() {
+                    finish(o, &mut warnings);
+                } else {
+                    open = Some(o);
+                }
+                continue;
+            }
+            o.reason = Some(end_at_cut(o.end));
+            finish(o, &mut warnings);
+        }
+        if piece.reason.is_some() {
+            finish(piece, &mut warnings);
+        } else {
+            open = Some(piece);
+        }
+    }
+    if let Some(mut o) = open {
+        o.reason = Some(end_at_cut(o.end));
+        finish(o, &mut warnings);
     }
     if episodes.is_empty() {
-        let why = if runs.is_empty() {
+        let why = if runs == 0 {
             "the vehicle is never armed, airborne and in fixed-wing mode with every signal present"
                 .to_string()
         } else {
             format!(
-                "all {} airborne segment(s) are shorter than {} s",
-                runs.len(),
+                "all {runs} airborne segment(s) are shorter than {} s",
                 opts.min_segment_s
             )
         };

@@ -117,15 +117,16 @@ impl Log {
 
 /// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
 pub fn read_path(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    read_path_narrowed(path, requests, None)
+    read_path_narrowed(path, requests, None, false)
 }
 
 /// [`read_path`]; a ULog file decodes only the fields `narrow` keeps (a folder's CSVs
-/// are read in full).
+/// are read in full); `read_ahead` lets a large ULog be read on a second thread.
 pub(crate) fn read_path_narrowed(
     path: &Path,
     requests: &[TopicRequest],
     narrow: Option<ulog::Narrow>,
+    read_ahead: bool,
 ) -> Result<Log, ImportError> {
     let meta = std::fs::metadata(path).map_err(|e| ImportError::Io {
         path: path.to_path_buf(),
@@ -134,6 +135,6 @@ pub(crate) fn read_path_narrowed(
     if meta.is_dir() {
         csv_folder::read_folder(path, requests)
     } else {
-        ulog::read_file_narrowed(path, requests, narrow)
+        ulog::read_file_narrowed(path, requests, narrow, read_ahead)
     }
 }

@@ -39,7 +39,7 @@ const MAX_RESERVE: usize = 1 << 20;
 
 /// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
-    read_file_narrowed(path, requests, None)
+    read_file_narrowed(path, requests, None, false)
 }
 
 /// Narrows the requested fields once the initial parameters are known (before the first
@@ -48,11 +48,13 @@ pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportEr
 pub(crate) type Narrow<'a> =
     &'a dyn Fn(&BTreeMap<String, f64>) -> Vec<(&'static str, Vec<&'static str>)>;
 
-/// [`read_file`], decoding only the fields `narrow` keeps.
+/// [`read_file`], decoding only the fields `narrow` keeps; with `read_ahead`, a file of
+/// more than [`READ_AHEAD_MIN_BYTES`] is read by a second thread while this one parses.
 pub(crate) fn read_file_narrowed(
     path: &Path,
     requests: &[TopicRequest],
     narrow: Option<Narrow>,
+    read_ahead: bool,
 ) -> Result<Log, ImportError> {
     let io = |e| ImportError::Io {
         path: path.to_path_buf(),
@@ -60,6 +62,9 @@ pub(crate) fn read_file_narrowed(
     };
     let file = File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
+    if read_ahead && len > READ_AHEAD_MIN_BYTES {
+        return read_file_ahead(path, file, len, requests, narrow, AHEAD_CHUNK);
+    }
     let mut src = FileSource {
         file,
         len,
@@ -72,6 +77,183 @@ pub(crate) fn read_file_narrowed(
         return Err(io(e));
     }
     log
+}
+
+/// Files larger than this are read ahead on a second thread when allowed: below it
+/// the thread and its chunk copies cost more than they save (measured on the 18.8 MB
+/// SITL log, 2 cores).
+pub const READ_AHEAD_MIN_BYTES: u64 = 4 << 20;
+/// Bytes of the file each read-ahead chunk starts with.
+pub const AHEAD_CHUNK: usize = 512 << 10;
+
+/// Parses `file` while a second thread reads it in chunks of `chunk` bytes (plus the
+/// overlap) and hands them over in order.
+fn read_file_ahead(
+    path: &Path,
+    file: File,
+    len: u64,
+    requests: &[TopicRequest],
+    narrow: Option<Narrow>,
+    chunk: usize,
+) -> Result<Log, ImportError> {
+    std::thread::scope(|sc| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(2);
+        let (back, spare) = std::sync::mpsc::channel();
+        sc.spawn(move || read_chunks(file, len, chunk, &tx, &spare));
+        let mut src = AheadSource {
+            path,
+            len,
+            chunk,
+            rx,
+            back,
+            cur: None,
+            side: None,
+            err: None,
+        };
+        let log = read_source(path, &mut src, requests, narrow);
+        match src.err.take() {
+            Some(e) => Err(ImportError::Io {
+                path: path.to_path_buf(),
+                source: e,
+            }),
+            None => log,
+        }
+    })
+}
+
+/// [`read_file_ahead`] with a given chunk size, for the tests of chunk boundaries.
+#[cfg(test)]
+pub(crate) fn read_file_ahead_chunked(
+    path: &Path,
+    requests: &[TopicRequest],
+    chunk: usize,
+) -> Result<Log, ImportError> {
+    let file = File::open(path).unwrap();
+    let len = file.metadata().unwrap().len();
+    read_file_ahead(path, file, len, requests, None, chunk)
+}
+/// Each chunk also holds this many bytes of the next one, so that a record starting in
+/// a chunk lies wholly inside it (a record is at most 3 + 65535 bytes).
+const AHEAD_OVERLAP: usize = 3 + u16::MAX as usize;
+
+/// The read-ahead thread: chunk `k` holds bytes `[k C, (k + 1) C + overlap)`, `C` =
+/// `chunk`. Stops at the end of the file, at the first error (sent on), or when the
+/// parser hangs up.
+fn read_chunks(
+    mut file: File,
+    len: u64,
+    chunk: usize,
+    tx: &std::sync::mpsc::SyncSender<std::io::Result<(u64, Vec<u8>)>>,
+    spare: &std::sync::mpsc::Receiver<Vec<u8>>,
+) {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut off = 0u64;
+    while off < len {
+        let want = ((chunk + AHEAD_OVERLAP) as u64).min(len - off) as usize;
+        let mut buf = spare.try_recv().unwrap_or_default();
+        buf.clear();
+        buf.reserve_exact(want);
+        // `read_to_end` fills the spare capacity without zeroing it first.
+        let r = file.seek(SeekFrom::Start(off)).and_then(|_| {
+            match (&mut file).take(want as u64).read_to_end(&mut buf)? {
+                n if n == want => Ok(()),
+                n => Err(std::io::Error::new(
+                    std::io::ErrorKind::UnexpectedEof,
+                    format!("the file ended {n} bytes into a {want}-byte read at byte {off}"),
+                )),
+            }
+        });
+        let failed = r.is_err();
+        if tx.send(r.map(|_| (off, buf))).is_err() || failed {
+            return;
+        }
+        off += chunk as u64;
+    }
+}
+
+/// Reads a file through the chunks [`read_chunks`] delivers, in order. A request the
+/// current chunk cannot serve (one going backwards, which the parser does not make)
+/// is read directly from the file.
+struct AheadSource<'p> {
+    path: &'p Path,
+    len: u64,
+    chunk: usize,
+    rx: std::sync::mpsc::Receiver<std::io::Result<(u64, Vec<u8>)>>,
+    /// Used chunks go back to the reader for reuse.
+    back: std::sync::mpsc::Sender<Vec<u8>>,
+    cur: Option<(u64, Vec<u8>)>,
+    side: Option<FileSource>,
+    err: Option<std::io::Error>,
+}
+
+impl Source for AheadSource<'_> {
+    fn len(&self) -> u64 {
+        self.len
+    }
+    fn get(&mut self, off: u64, len: usize) -> Option<&[u8]> {
+        if off.checked_add(len as u64)? > self.len || self.err.is_some() {
+            return None;
+        }
+        let covers = |c: &Option<(u64, Vec<u8>)>| {
+            c.as_ref()
+                .is_some_and(|(o, b)| off >= *o && off + len as u64 <= o + b.len() as u64)
+        };
+        // Move on while `off` is past the current chunk's own part.
+        while !covers(&self.cur)
+            && self
+                .cur
+                .as_ref()
+                .is_none_or(|(o, _)| off >= o + self.chunk as u64)
+        {
+            if let Some((_, b)) = self.cur.take() {
+                let _ = self.back.send(b);
+            }
+            match self.rx.recv() {
+                Ok(Ok(c)) => self.cur = Some(c),
+                Ok(Err(e)) => {
+                    self.err = Some(e);
+                    return None;
+                }
+                // The reader stopped at the end of the file.
+                Err(_) => break,
+            }
+        }
+        if covers(&self.cur) {
+            let (o, b) = self.cur.as_ref()?;
+            let i = (off - o) as usize;
+            return Some(&b[i..i + len]);
+        }
+        if self.side.is_none() {
+            match File::open(self.path) {
+                Ok(file) => {
+                    self.side = Some(FileSource {
+                        file,
+                        len: self.len,
+                        start: 0,
+                        buf: Vec::new(),
+                        err: None,
+                    })
+                }
+                Err(e) => {
+                    self.err = Some(e);
+                    return None;
+                }
+            }
+        }
+        let side = self.side.as_mut()?;
+        if side.get(off, len).is_none() {
+            self.err = side.err.take();
+            return None;
+        }
+        side.get(off, len)
+    }
+    fn window(&mut self, off: u64) -> &[u8] {
+        // Only the current chunk: `get` moves on to the next one.
+        match &self.cur {
+            Some((o, b)) if off >= *o && off < o + b.len() as u64 => &b[(off - o) as usize..],
+            _ => &[],
+        }
+    }
 }
 
 /// Parses a ULog held in memory (the fuzz target's and the tests' entry point).
@@ -103,6 +285,9 @@ trait Source {
     fn len(&self) -> u64;
     /// `len` bytes at `off`, or `None` if the input ends first (or a read failed).
     fn get(&mut self, off: u64, len: usize) -> Option<&[u8]>;
+    /// The bytes from `off` that are at hand without copying (possibly none), for the
+    /// data-record loop ([`fast_data`]).
+    fn window(&mut self, off: u64) -> &[u8];
 }
 
 struct SliceSource<'a>(&'a [u8]);
@@ -114,6 +299,12 @@ impl Source for SliceSource<'_> {
     fn get(&mut self, off: u64, len: usize) -> Option<&[u8]> {
         let off = usize::try_from(off).ok()?;
         self.0.get(off..off.checked_add(len)?)
+    }
+    fn window(&mut self, off: u64) -> &[u8] {
+        usize::try_from(off)
+            .ok()
+            .and_then(|o| self.0.get(o..))
+            .unwrap_or(&[])
     }
 }
 
@@ -152,6 +343,19 @@ impl Source for FileSource {
         }
         let i = (off - self.start) as usize;
         Some(&self.buf[i..i + len])
+    }
+    fn window(&mut self, off: u64) -> &[u8] {
+        let inside = off >= self.start && off < self.start + self.buf.len() as u64;
+        if !inside && off < self.len {
+            let n = (WINDOW as u64).min(self.len - off) as usize;
+            if self.get(off, n).is_none() {
+                return &[];
+            }
+        }
+        match off.checked_sub(self.start) {
+            Some(i) if i < self.buf.len() as u64 => &self.buf[i as usize..],
+            _ => &[],
+        }
     }
 }
 
@@ -263,6 +467,50 @@ enum Slot {
     },
 }
 
+/// Appends the fields of one data record to its topic, if `slot` decodes.
+#[inline]
+fn push_record(topics: &mut [TopicData], slot: &Slot, data: &[u8]) {
+    if let Slot::Decode {
+        topic,
+        ts_off,
+        fields,
+        ..
+    } = slot
+    {
+        let t = &mut topics[*topic];
+        t.timestamp.push(read_u64(data, *ts_off));
+        for ((off, kind), col) in fields.iter().zip(t.columns.iter_mut()) {
+            col.push(kind.read(data, *off));
+        }
+    }
+}
+
+/// Runs through consecutive data records of msg_ids already classified, in bytes at
+/// hand: skips or decodes each and returns the bytes consumed. Stops at the first
+/// record the general path must see: another record type, a msg_id not yet classified,
+/// a size other than its format's, or a record not wholly in `w`.
+fn fast_data(d: &mut Decoder, w: &[u8]) -> usize {
+    let (slots, topics) = (&d.slots, &mut d.topics);
+    let mut p = 0;
+    while p + 5 <= w.len() {
+        let size = u16::from_le_bytes([w[p], w[p + 1]]) as usize;
+        let end = p + 3 + size;
+        if w[p + 2] != b'D' || size < 2 || end > w.len() {
+            break;
+        }
+        let id = u16::from_le_bytes([w[p + 3], w[p + 4]]) as usize;
+        match slots.get(id) {
+            Some(Slot::Skip) => {}
+            Some(slot @ Slot::Decode { size: want, .. }) if *want == size => {
+                push_record(topics, slot, &w[p + 3..end]);
+            }
+            _ => break,
+        }
+        p = end;
+    }
+    p
+}
+
 fn read_u64(d: &[u8], off: usize) -> u64 {
     d.get(off..off + 8)
         .and_then(|s| <[u8; 8]>::try_from(s).ok())
@@ -294,18 +542,8 @@ impl Decoder {
     /// Appends one data record (payload starting with the msg_id) if its slot decodes.
     #[inline]
     fn decode(&mut self, id: usize, data: &[u8]) {
-        if let Some(Slot::Decode {
-            topic,
-            ts_off,
-            fields,
-            ..
-        }) = self.slots.get(id)
-        {
-            let t = &mut self.topics[*topic];
-            t.timestamp.push(read_u64(data, *ts_off));
-            for (k, (off, kind)) in fields.iter().enumerate() {
-                t.columns[k].push(kind.read(data, *off));
-            }
+        if let Some(slot) = self.slots.get(id) {
+            push_record(&mut self.topics, slot, data);
         }
     }
 
@@ -578,6 +816,11 @@ fn read_source<S: Source>(
         let mut sections: Vec<u64> = Vec::new();
         let mut end = file_bytes;
         loop {
+            if saw_data_section {
+                let w = src.window(pos);
+                let lim = w.len().min((end - pos) as usize);
+                pos += fast_data(&mut dec.borrow_mut(), &w[..lim]) as u64;
+            }
             let head = if pos + 3 <= end {
                 src.get(pos, 3).map(|h| [h[0], h[1], h[2]])
             } else {
