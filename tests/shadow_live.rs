@@ -1,7 +1,7 @@
-//! End-to-end tests of `ustar shadow` with real MAVLink peers on UDP loopback (127.0.0.1):
+//! End-to-end tests of `ustar shadow` with real MAVLink peers on loopback (127.0.0.1):
 //! a pymavlink program flying JSBSim the way PX4 streams (tests/python/px4_peer.py), real
-//! PX4 telemetry from a .tlog through `file:` and through a UDP replay, and a fault-injecting
-//! proxy. Every child process runs under a timeout; the whole file takes well under a
+//! PX4 telemetry from a .tlog through `file:` and replayed over UDP, TCP (both directions)
+//! and a pseudo-terminal as the serial port, and a fault-injecting proxy. Every child process runs under a timeout; the whole file takes well under a
 //! minute of wall time on two cores.
 //!
 //! Model: `$USTAR_CI_MODEL`, else `models/e5-default`, else the early e5 checkpoint in
@@ -214,8 +214,8 @@ fn px4_tlog_through_file_and_udp_replay() {
         "--exit-after-silence", "2",
     ]);
     std::thread::sleep(Duration::from_millis(300));
-    let rp = py(&python, "tlog_udp.py", &["--tlog", tlog.to_str().unwrap(), "--target", &format!("127.0.0.1:{port}"), "--speed", "10"]);
-    ok(&wait(rp, 40, "tlog_udp.py"), "tlog_udp.py");
+    let rp = py(&python, "tlog_send.py", &["--tlog", tlog.to_str().unwrap(), "--target", &format!("udp:127.0.0.1:{port}"), "--speed", "10"]);
+    ok(&wait(rp, 40, "tlog_send.py"), "tlog_send.py");
     ok(&wait(sh, 30, "ustar shadow udpin:"), "ustar shadow udpin:");
     let u = json(&udp_summary);
     let lost = num(&u, &["link_stats", "lost_frames"]);
@@ -231,6 +231,87 @@ fn px4_tlog_through_file_and_udp_replay() {
         eprintln!("udp replay lost {lost} frames on this machine");
         assert!(num(&u, &["rows"]) <= rows && num(&u, &["rows"]) > rows * 0.5);
     }
+}
+
+fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The byte-stream transports lose nothing, so the same capture sent over TCP (the shadow
+/// listening, then connecting) and through a pseudo-terminal opened as `serial:` must
+/// give exactly the rows and errors of reading the file.
+#[test]
+fn px4_tlog_over_tcp_both_ways_and_serial_equals_file() {
+    let Some((model, python)) = setup("px4_tlog_over_tcp_both_ways_and_serial_equals_file") else { return };
+    if !cfg!(unix) {
+        eprintln!("px4_tlog_over_tcp_both_ways_and_serial_equals_file: SKIPPED: needs a Unix pseudo-terminal");
+        return;
+    }
+    let d = tmpdir("shadow_streams");
+    let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
+    let airframe = root().join("tests/data/mavlink/sih_airplane.toml");
+    let (m, af, tl) = (model.to_str().unwrap(), airframe.to_str().unwrap(), tlog.to_str().unwrap());
+    let run_shadow = |connect: &str, summary: &Path| {
+        shadow(&[
+            "--connect", connect,
+            "--model", m,
+            "--airframe", af,
+            "--summary", summary.to_str().unwrap(),
+            "--duration", "40",
+            "--exit-after-silence", "2",
+        ])
+    };
+    let file_summary = d.join("file.json");
+    let o = wait(
+        shadow(&["--connect", &format!("file:{tl}"), "--model", m, "--airframe", af, "--summary", file_summary.to_str().unwrap()]),
+        60,
+        "ustar shadow file:",
+    );
+    ok(&o, "ustar shadow file:");
+    let f = json(&file_summary);
+    let same_as_file = |what: &str, summary: &Path| {
+        let u = json(summary);
+        assert_eq!(num(&u, &["link_stats", "decode", "malformed"]), 0.0, "{what}");
+        assert_eq!(num(&u, &["rows"]), num(&f, &["rows"]), "{what}: rows");
+        assert_eq!(num(&u, &["scored_steps"]), num(&f, &["scored_steps"]), "{what}: scored steps");
+        for g in GROUPS {
+            let (a, b) = (num(&u, &["model_rmse", g]), num(&f, &["model_rmse", g]));
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{what} {g}: {a} vs file {b}");
+        }
+        assert!(num(&u, &["link_stats", "reconnects"]) >= 1.0 || what == "serial", "{what}");
+    };
+
+    // tcpin: the shadow listens, the sender connects
+    let port = free_tcp_port();
+    let s_in = d.join("tcpin.json");
+    let sh = run_shadow(&format!("tcpin:127.0.0.1:{port}"), &s_in);
+    let tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", &format!("tcp-connect:127.0.0.1:{port}"), "--speed", "20"]);
+    ok(&wait(tx, 40, "tlog_send.py tcp-connect"), "tlog_send.py tcp-connect");
+    ok(&wait(sh, 30, "ustar shadow tcpin:"), "ustar shadow tcpin:");
+    same_as_file("tcpin", &s_in);
+
+    // tcpout: the sender listens, the shadow connects (and retries until it can)
+    let port = free_tcp_port();
+    let s_out = d.join("tcpout.json");
+    let tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", &format!("tcp-listen:127.0.0.1:{port}"), "--speed", "20"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let sh = run_shadow(&format!("tcpout:127.0.0.1:{port}"), &s_out);
+    ok(&wait(tx, 40, "tlog_send.py tcp-listen"), "tlog_send.py tcp-listen");
+    ok(&wait(sh, 30, "ustar shadow tcpout:"), "ustar shadow tcpout:");
+    same_as_file("tcpout", &s_out);
+
+    // serial: a pseudo-terminal; the sender prints its device path, then streams
+    use std::io::BufRead;
+    let mut tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", "pty", "--speed", "20", "--pty-wait", "1.5"]);
+    let mut line = String::new();
+    std::io::BufReader::new(tx.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let dev = line.trim().to_string();
+    assert!(dev.starts_with("/dev/"), "no pseudo-terminal path from tlog_send.py: {line:?}");
+    let s_ser = d.join("serial.json");
+    let sh = run_shadow(&format!("serial:{dev}:57600"), &s_ser);
+    ok(&wait(tx, 40, "tlog_send.py pty"), "tlog_send.py pty");
+    ok(&wait(sh, 30, "ustar shadow serial:"), "ustar shadow serial:");
+    same_as_file("serial", &s_ser);
 }
 
 #[test]

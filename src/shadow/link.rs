@@ -237,7 +237,8 @@ pub enum Address {
     TcpIn(String),
     /// `tcpout:HOST:PORT`: connect, and reconnect when the connection drops.
     TcpOut(String),
-    /// `serial:DEVICE:BAUD`.
+    /// `serial:DEVICE:BAUD`: reopened after a read error (a USB adapter unplugged and
+    /// plugged back in), as a TCP link reconnects.
     Serial(String, u32),
     /// `file:PATH`: a recorded `.tlog`, read once.
     File(PathBuf),
@@ -282,7 +283,7 @@ enum Transport {
     UdpOut { sock: UdpSocket, peer: Option<SocketAddr>, rx: Receiver<(Vec<u8>, SocketAddr)> },
     TcpIn { listener: TcpListener, client: Option<TcpStream> },
     TcpOut { target: String, stream: Option<TcpStream>, next_try: Instant },
-    Serial { port: Box<dyn serialport::SerialPort> },
+    Serial { dev: String, baud: u32, port: Option<Box<dyn serialport::SerialPort>>, next_try: Instant },
     File { data: Vec<u8>, pos: usize, last_ts: Option<u64>, realtime: Option<(Instant, u64)> },
 }
 
@@ -296,7 +297,8 @@ pub struct Link {
     decoder: Decoder,
     ready: VecDeque<Incoming>,
     started: Instant,
-    /// Times the connection was (re)established after a drop (TCP only).
+    /// Times the connection was established: every TCP connect (the first included) and
+    /// every reopen of a serial device after a drop.
     pub reconnects: u64,
     /// Frames that could not be sent (no peer yet, or a send error).
     pub send_failures: u64,
@@ -336,11 +338,9 @@ pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
             Transport::TcpOut { target: hp, stream: None, next_try: Instant::now() }
         }
         Address::Serial(dev, baud) => {
-            let port = serialport::new(&dev, baud)
-                .timeout(Duration::from_millis(20))
-                .open()
-                .map_err(|e| open(std::io::Error::other(e.to_string())))?;
-            Transport::Serial { port }
+            // The first open must succeed: a wrong device name is an error, not a wait.
+            let port = open_serial(&dev, baud).map_err(open)?;
+            Transport::Serial { dev, baud, port: Some(port), next_try: Instant::now() }
         }
         Address::File(path) => {
             let data = std::fs::read(&path).map_err(open)?;
@@ -450,17 +450,34 @@ impl Link {
                     None => std::thread::sleep(timeout.min(Duration::from_millis(50))),
                 }
             }
-            Transport::Serial { port } => {
-                port.set_timeout(timeout).ok();
-                match port.read(&mut buf) {
-                    Ok(n) => {
-                        self.decoder.push(&buf[..n]);
-                        while let Some((header, msg)) = self.decoder.next_message() {
-                            self.ready.push_back(Incoming { header, msg, rx_time: now_s });
+            Transport::Serial { dev, baud, port, next_try } => {
+                if port.is_none() && Instant::now() >= *next_try {
+                    *next_try = Instant::now() + Duration::from_secs(1);
+                    if let Ok(p) = open_serial(dev, *baud) {
+                        *port = Some(p);
+                        self.reconnects += 1;
+                    }
+                }
+                match port {
+                    Some(p) => {
+                        p.set_timeout(timeout).ok();
+                        match p.read(&mut buf) {
+                            Ok(n) => {
+                                self.decoder.push(&buf[..n]);
+                                while let Some((header, msg)) = self.decoder.next_message() {
+                                    self.ready.push_back(Incoming { header, msg, rx_time: now_s });
+                                }
+                                if n == 0 {
+                                    // end of file: the other side hung up
+                                    *port = None;
+                                }
+                            }
+                            Err(e) if is_timeout(&e) => {}
+                            // unplugged or hung up: reopen later, as TCP reconnects
+                            Err(_) => *port = None,
                         }
                     }
-                    Err(e) if is_timeout(&e) => {}
-                    Err(e) => return Err(io(e)),
+                    None => std::thread::sleep(timeout.min(Duration::from_millis(50))),
                 }
             }
             Transport::File { data, pos, last_ts, realtime } => {
@@ -519,7 +536,8 @@ impl Link {
                 s.write_all(&bytes).is_ok()
             }
             Transport::TcpIn { .. } | Transport::TcpOut { .. } => false,
-            Transport::Serial { port } => port.write_all(&bytes).is_ok(),
+            Transport::Serial { port: Some(p), .. } => p.write_all(&bytes).is_ok(),
+            Transport::Serial { port: None, .. } => false,
             // a recording is read-only: requests are not sent, and that is not a failure
             Transport::File { .. } => return true,
         };
@@ -559,6 +577,14 @@ fn udp_reader(sock: &UdpSocket, stop: Arc<AtomicBool>) -> std::io::Result<Receiv
         }
     })?;
     Ok(rx)
+}
+
+/// Opens a serial device with the short read timeout every link read starts from.
+fn open_serial(dev: &str, baud: u32) -> std::io::Result<Box<dyn serialport::SerialPort>> {
+    serialport::new(dev, baud)
+        .timeout(Duration::from_millis(20))
+        .open()
+        .map_err(|e| std::io::Error::other(e.to_string()))
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {

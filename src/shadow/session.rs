@@ -152,7 +152,7 @@ pub struct LinkSummary {
     pub outages: u64,
     /// Longest silence, seconds.
     pub longest_outage_s: f64,
-    /// TCP reconnects.
+    /// TCP connects and serial reopens ([`crate::shadow::link::Link::reconnects`]).
     pub reconnects: u64,
     /// Frames that could not be sent.
     pub send_failures: u64,
