@@ -19,9 +19,11 @@ import numpy as np  # noqa: E402
 from pyulog import ULog  # noqa: E402
 
 TOPICS = {
-    "vehicle_attitude": ["q[0]", "q[1]", "q[2]", "q[3]"],
+    "vehicle_attitude": ["q[0]", "q[1]", "q[2]", "q[3]", "quat_reset_counter"],
     "vehicle_angular_velocity": ["xyz[0]", "xyz[1]", "xyz[2]"],
-    "vehicle_local_position": ["x", "y", "z", "vx", "vy", "vz"],
+    "vehicle_local_position": ["x", "y", "z", "vx", "vy", "vz", "xy_valid", "z_valid", "v_xy_valid",
+                               "v_z_valid", "xy_reset_counter", "z_reset_counter", "vxy_reset_counter",
+                               "vz_reset_counter", "heading_reset_counter"],
     "vehicle_status": ["vehicle_type", "arming_state", "nav_state"],
     "vehicle_land_detected": ["landed"],
     "actuator_servos": [f"control[{i}]" for i in range(8)],

@@ -503,4 +503,76 @@ mod tests {
             }
         }
     }
+
+    /// Local-position samples flagged invalid leave a gap, and an estimator reset splits
+    /// the flight: no row interpolates across either (checked on the SITL log, as
+    /// recorded and with a reset and an invalid stretch written into it).
+    #[test]
+    fn invalid_local_position_and_estimator_resets_split_flights() {
+        let path = test_log("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+        let log = source::read_path(&path, &meaning::NEEDED_TOPICS).unwrap();
+        let opts = ImportOptions::default();
+        // As recorded: the attitude reset at 13.43 s (heading realigned in the air) ends
+        // the first 1.5 s of flight, which is too short to keep.
+        let imp = meaning::build(&path, &log, None, &opts).unwrap();
+        let s = &imp.summary;
+        assert_eq!(s.segments.len(), 1);
+        assert!(s.segments[0].t_start >= 13.43, "{}", s.segments[0].t_start);
+        assert!(s.warnings.iter().any(|w| w.contains("shorter than")
+            && w.contains("estimator reset at 13.43 s (vehicle_attitude quat_reset_counter 1 -> 2)")));
+
+        let mut edited = log.clone();
+        let lp = edited
+            .topics
+            .iter_mut()
+            .find(|t| t.topic == "vehicle_local_position")
+            .unwrap();
+        let col = |td: &source::TopicData, n: &str| td.fields.iter().position(|f| f == n).unwrap();
+        let (valid, counter) = (col(lp, "xy_valid"), col(lp, "xy_reset_counter"));
+        for i in 0..lp.len() {
+            let t = lp.timestamp[i] as f64 / 1e6;
+            if (100.0..101.5).contains(&t) {
+                lp.columns[valid][i] = 0.0;
+            }
+            if t >= 200.0 {
+                lp.columns[counter][i] += 1.0;
+            }
+        }
+        let imp = meaning::build(&path, &edited, None, &opts).unwrap();
+        let s = &imp.summary;
+        assert_eq!(s.segments.len(), 3, "{:?}", s.segments);
+        let (a, b) = (&s.segments[0], &s.segments[1]);
+        assert!(a.t_end < 100.0 && a.ended_by.starts_with("gap of 1.5"), "{a:?}");
+        assert!(a.ended_by.contains("vehicle_local_position"), "{a:?}");
+        assert!(b.t_start > 101.4 && b.t_end < 200.0, "{b:?}");
+        assert!(
+            b.ended_by.starts_with("estimator reset at 200.0")
+                && b.ended_by.contains("xy_reset_counter 4 -> 5"),
+            "{b:?}"
+        );
+        assert!(s.segments[2].t_start >= 200.0);
+        assert!(s.warnings.iter().any(|w| w.contains("flagged invalid")));
+        // No row of any episode lies in the invalid stretch or spans the reset.
+        for ep in &imp.episodes {
+            assert!(ep.t.iter().all(|&t| !(100.0..101.5).contains(&t)));
+            assert!(ep.t.first().unwrap() >= &200.0 || ep.t.last().unwrap() < &200.0);
+        }
+
+        // A log without the flags and counters (older PX4) is read as before.
+        let mut old = log.clone();
+        for t in old.topics.iter_mut() {
+            let keep: Vec<bool> = t
+                .fields
+                .iter()
+                .map(|f| !f.ends_with("_valid") && !f.ends_with("reset_counter"))
+                .collect();
+            let mut k = keep.iter();
+            t.fields.retain(|_| *k.next().unwrap());
+            let mut k = keep.iter();
+            t.columns.retain(|_| *k.next().unwrap());
+        }
+        let imp = meaning::build(&path, &old, None, &opts).unwrap();
+        assert!(imp.summary.segments[0].t_start < 12.0);
+        assert!(!imp.summary.warnings.iter().any(|w| w.contains("reset") || w.contains("invalid")));
+    }
 }

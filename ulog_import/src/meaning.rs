@@ -14,7 +14,10 @@
 //!   `wind_estimate`; `wind_d` = 0.
 //! - Segments: rows where the vehicle is armed, not landed (`vehicle_land_detected`) and
 //!   in fixed-wing mode (`vehicle_status`), and every signal is present without a gap
-//!   longer than the threshold. Each run becomes one episode.
+//!   longer than the threshold. Each run becomes one episode. Local-position samples
+//!   flagged invalid (`xy_valid`, `z_valid`, `v_xy_valid`, `v_z_valid`) are dropped, and no
+//!   row interpolates across an estimator reset (`vehicle_attitude.quat_reset_counter`,
+//!   the `vehicle_local_position` reset counters), so a flight splits at each reset.
 //!
 //! `t` is the log clock (`timestamp` µs / 1e6) on multiples of 0.02 s.
 
@@ -23,7 +26,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use ustar_episode::frames::{ned_to_body, quat_normalize, quat_to_euler};
-use ustar_episode::resample::{HoldCursor, LinearCursor};
+use ustar_episode::resample::{self, HoldCursor, LinearCursor};
 use ustar_episode::{Episode, DT};
 
 use crate::airframe::{Airframe, MAX_MOTORS, MAX_SERVOS};
@@ -63,7 +66,7 @@ const WIND_FIELDS: [&str; 3] = ["windspeed_north", "windspeed_east", "source"];
 pub const NEEDED_TOPICS: [TopicRequest; 12] = [
     TopicRequest {
         topic: "vehicle_attitude",
-        fields: &["q[0]", "q[1]", "q[2]", "q[3]"],
+        fields: &["q[0]", "q[1]", "q[2]", "q[3]", "quat_reset_counter"],
     },
     TopicRequest {
         topic: "vehicle_angular_velocity",
@@ -71,7 +74,23 @@ pub const NEEDED_TOPICS: [TopicRequest; 12] = [
     },
     TopicRequest {
         topic: "vehicle_local_position",
-        fields: &["x", "y", "z", "vx", "vy", "vz"],
+        fields: &[
+            "x",
+            "y",
+            "z",
+            "vx",
+            "vy",
+            "vz",
+            "xy_valid",
+            "z_valid",
+            "v_xy_valid",
+            "v_z_valid",
+            "xy_reset_counter",
+            "z_reset_counter",
+            "vxy_reset_counter",
+            "vz_reset_counter",
+            "heading_reset_counter",
+        ],
     },
     TopicRequest {
         topic: "vehicle_status",
@@ -300,6 +319,9 @@ enum NotUsable {
     NotFixedWing,
     /// A gap in the named signal.
     Gap(&'static str),
+    /// The row would interpolate across estimator reset number `k` (its description is
+    /// `resets[k]` in [`build`]).
+    Reset(usize),
 }
 
 impl std::fmt::Display for NotUsable {
@@ -310,6 +332,7 @@ impl std::fmt::Display for NotUsable {
             NotUsable::NoLandedState => f.write_str("no landed state yet"),
             NotUsable::NotFixedWing => f.write_str("not in fixed-wing mode (vehicle_status)"),
             NotUsable::Gap(what) => write!(f, "gap in {what}"),
+            NotUsable::Reset(k) => write!(f, "estimator reset {k}"),
         }
     }
 }
@@ -329,6 +352,8 @@ struct Signals<'s, 'a> {
     q_series: &'s Series<'a>,
     rates_series: &'s Series<'a>,
     lpos_series: &'s Series<'a>,
+    att_epoch: &'s Epochs,
+    lpos_epoch: &'s Epochs,
     ctl: &'s Controls<'a>,
 }
 
@@ -356,6 +381,7 @@ impl Signals<'_, '_> {
             }
         }
         let att = self.att.at(t).ok_or(NotUsable::Gap("vehicle_attitude"))?;
+        self.att_epoch.check(&att)?;
         let rate = self
             .rates
             .at(t)
@@ -364,6 +390,7 @@ impl Signals<'_, '_> {
             .lpos
             .at(t)
             .ok_or(NotUsable::Gap("vehicle_local_position"))?;
+        self.lpos_epoch.check(&pos)?;
         let surf = self.surf.at(t).ok_or(NotUsable::Gap("control surfaces"))?;
         let thr = self.thr.at(t).ok_or(NotUsable::Gap("throttle"))?;
         let wind = match &mut self.wind {
@@ -403,6 +430,91 @@ impl Signals<'_, '_> {
             wind,
         })
     }
+}
+
+/// `vehicle_attitude` reset counter: the attitude jumps when it changes.
+const ATT_RESET_COUNTERS: [&str; 1] = ["quat_reset_counter"];
+/// `vehicle_local_position` validity flags: a sample with any of them 0 is dropped.
+const LPOS_VALID_FLAGS: [&str; 4] = ["xy_valid", "z_valid", "v_xy_valid", "v_z_valid"];
+/// `vehicle_local_position` reset counters: position, velocity or heading jump when one
+/// changes.
+const LPOS_RESET_COUNTERS: [&str; 5] = [
+    "xy_reset_counter",
+    "z_reset_counter",
+    "vxy_reset_counter",
+    "vz_reset_counter",
+    "heading_reset_counter",
+];
+
+/// The columns of `names` that `td` has (old logs lack some), with their names.
+fn present<'a>(td: &'a TopicData, names: &[&'static str]) -> Vec<(&'static str, &'a [f64])> {
+    names
+        .iter()
+        .filter_map(|&n| td.column(n).map(|c| (n, c)))
+        .collect()
+}
+
+/// Per sample of a series, how many estimator resets came before it; reset `e` of the
+/// series is `resets[base + e - 1]`.
+struct Epochs {
+    epoch: Vec<u32>,
+    base: usize,
+}
+
+impl Epochs {
+    /// `Err` when an interpolation would span a reset.
+    #[inline]
+    fn check(&self, p: &resample::Interp) -> Result<(), NotUsable> {
+        match (self.epoch.get(p.k0), self.epoch.get(p.k1)) {
+            (Some(a), Some(b)) if a != b => Err(NotUsable::Reset(self.base + *b as usize - 1)),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The time in a reset description written by [`reset_epochs`].
+fn reset_time(desc: &str) -> f64 {
+    desc.strip_prefix("estimator reset at ")
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::INFINITY)
+}
+
+/// Numbers the resets of `s`, whose reset counters are its columns from `first` on
+/// (named by `counters`), and appends a description of each to `resets`.
+fn reset_epochs(
+    s: &Series,
+    first: usize,
+    counters: &[(&'static str, &[f64])],
+    topic: &str,
+    resets: &mut Vec<String>,
+) -> Epochs {
+    let base = resets.len();
+    let cols = &s.v[first..first + counters.len()];
+    let mut epoch = Vec::with_capacity(if cols.is_empty() { 0 } else { s.t.len() });
+    if !cols.is_empty() {
+        let mut e = 0u32;
+        for i in 0..s.t.len() {
+            if i > 0 {
+                let changed: Vec<String> = counters
+                    .iter()
+                    .zip(cols)
+                    .filter(|(_, c)| c[i] != c[i - 1])
+                    .map(|((n, _), c)| format!("{n} {} -> {}", c[i - 1], c[i]))
+                    .collect();
+                if !changed.is_empty() {
+                    e += 1;
+                    resets.push(format!(
+                        "estimator reset at {:.2} s ({topic} {})",
+                        s.t[i],
+                        changed.join(", ")
+                    ));
+                }
+            }
+            epoch.push(e);
+        }
+    }
+    Epochs { epoch, base }
 }
 
 /// Fewest grid rows per part before the 50 Hz assembly is split across threads.
@@ -1178,7 +1290,9 @@ pub(crate) fn build_parts(
     }
     let gap = opts.gap_threshold_s;
     let att = log.first("vehicle_attitude").expect("checked above");
-    let qc = columns(log, att, &["q[0]", "q[1]", "q[2]", "q[3]"])?;
+    let mut qc = columns(log, att, &["q[0]", "q[1]", "q[2]", "q[3]"])?;
+    let att_counters = present(att, &ATT_RESET_COUNTERS);
+    qc.extend(att_counters.iter().map(|&(_, c)| c));
     let q_series = Series::from_topic(att, &qc, |r| {
         all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some()
     });
@@ -1191,11 +1305,51 @@ pub(crate) fn build_parts(
         all_finite,
     );
     let lp = log.first("vehicle_local_position").expect("checked above");
-    let lpos = Series::from_topic(
-        lp,
-        &columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?,
-        all_finite,
+    // x..vz, then the validity flags and the reset counters the log has.
+    let mut lc = columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?;
+    let lp_valid = present(lp, &LPOS_VALID_FLAGS);
+    let lp_counters = present(lp, &LPOS_RESET_COUNTERS);
+    lc.extend(lp_valid.iter().chain(&lp_counters).map(|&(_, c)| c));
+    let nv = lp_valid.len();
+    let lpos = Series::from_topic(lp, &lc, |r| {
+        all_finite(&r[..6]) && r[6..6 + nv].iter().all(|&f| f == 1.0)
+    });
+    let invalid = lp.len() - lpos.t.len();
+    if invalid > 0 && nv > 0 {
+        warnings.push(format!(
+            "vehicle_local_position: {invalid} of {} samples dropped as not finite or flagged invalid ({} = 0); a gap they leave longer than {gap} s splits the flight",
+            lp.len(),
+            lp_valid.iter().map(|v| v.0).collect::<Vec<_>>().join(", ")
+        ));
+    }
+    // Estimator resets: a row never interpolates across one, so the flight splits there.
+    let mut resets = Vec::new();
+    let att_epoch = reset_epochs(
+        &q_series,
+        4,
+        &att_counters,
+        "vehicle_attitude",
+        &mut resets,
     );
+    let lpos_epoch = reset_epochs(
+        &lpos,
+        6 + nv,
+        &lp_counters,
+        "vehicle_local_position",
+        &mut resets,
+    );
+    if !resets.is_empty() {
+        // in time order (each topic's resets were numbered on their own)
+        let mut by_time: Vec<&String> = resets.iter().collect();
+        by_time.sort_by(|a, b| reset_time(a).total_cmp(&reset_time(b)));
+        let shown: Vec<&str> = by_time.iter().take(5).map(|s| s.as_str()).collect();
+        warnings.push(format!(
+            "{} estimator reset(s) in the log; no row interpolates across one, so an airborne segment splits at each: {}{}",
+            resets.len(),
+            shown.join("; "),
+            if resets.len() > 5 { "; ..." } else { "" }
+        ));
+    }
     let ctl = controls(log, airframe, &vehicle, &mut warnings)?;
     let (wind_td, wind_summary) = choose_wind(log, opts.wind_source, &mut warnings);
     let wind = match wind_td {
@@ -1296,6 +1450,8 @@ pub(crate) fn build_parts(
         q_series: &q_series,
         rates_series: &rates,
         lpos_series: &lpos,
+        att_epoch: &att_epoch,
+        lpos_epoch: &lpos_epoch,
         ctl: &ctl,
     };
     // Name what ends an interval: the signal whose coverage stops there.
@@ -1333,6 +1489,10 @@ pub(crate) fn build_parts(
     };
 
 
+    let describe = |why: NotUsable| match why {
+        NotUsable::Reset(k) => resets[k].clone(),
+        w => w.to_string(),
+    };
     // The grid is cut into parts scanned in parallel; runs that cross a cut are joined.
     let n = grid.len();
     let parts = match parts {
@@ -1362,7 +1522,7 @@ pub(crate) fn build_parts(
                         part.first = Some(why);
                     }
                     if let Some(mut p) = cur.take() {
-                        p.reason = Some(why.to_string());
+                        p.reason = Some(describe(why));
                         part.pieces.push(p);
                     }
                 }
@@ -1401,7 +1561,7 @@ pub(crate) fn build_parts(
                 .get(&(e + 1))
                 .copied()
                 .flatten()
-                .map(|w| w.to_string())
+                .map(describe)
                 .unwrap_or_default()
         }
     };
