@@ -6,7 +6,7 @@
 //! framing and decoding throughput on a large log.
 //!
 //! Run: `cargo bench --bench ulog_vs_pyulog` (needs `.venv` with pyulog for the peer).
-//! Env: `ULOG_BENCH_RUNS` (default 5) runs per side, minimum reported;
+//! Env: `ULOG_BENCH_RUNS` (default 5) runs per side (at most 5 on the large log), minimum reported;
 //! `ULOG_BENCH_REPEAT` (default 8) copies of the SITL flight in the large log;
 //! `ULOG_BENCH_THREADS` sets `ImportOptions::threads` of the Rust side (default 2).
 //! The large log is written under `work-data/bench/` (git-ignored): the SITL log's data
@@ -262,8 +262,8 @@ fn main() {
     if !large.exists() {
         make_large_log(&sitl, &large, repeat);
     }
-    compare(&large, runs.min(3), py.as_deref(), out.path(), false);
-    compare(&large, runs.min(3), py.as_deref(), out.path(), true);
+    compare(&large, runs.min(5), py.as_deref(), out.path(), false);
+    compare(&large, runs.min(5), py.as_deref(), out.path(), true);
 
     // Throughput on the large log, in process (page cache warm), minimum of runs.
     let map = std::fs::read(&large).unwrap();

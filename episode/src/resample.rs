@@ -8,6 +8,7 @@
 use crate::frames::quat_slerp;
 
 /// Grid `t0, t0 + dt, ...` up to and including `t1` (within 1e-9 s). Empty if `t1 < t0`.
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // negated so that NaN gives an empty grid
 pub fn uniform_grid(t0: f64, t1: f64, dt: f64) -> Vec<f64> {
     if !(t1 >= t0) || !(dt > 0.0) {
         return Vec::new();

@@ -218,13 +218,19 @@ impl<'a> Series<'a> {
             }
             keep(&row)
         };
-        // Strictly increasing (the usual case): no sort and no duplicates to drop.
+        // Strictly increasing (the usual case): no sort and no duplicates to drop. When
+        // the kept rows are one contiguous run (often: all, or all after the estimator
+        // has converged), the columns are borrowed.
         let sorted = ts.windows(2).all(|w| w[0] < w[1]);
-        if sorted && cols.iter().all(|c| c.len() == n) && (0..n).all(&mut keep_row) {
-            return Series {
-                t: ts.iter().map(|&x| x as f64 / 1e6).collect(),
-                v: cols.iter().map(|c| Cow::Borrowed(*c)).collect(),
-            };
+        if sorted && cols.iter().all(|c| c.len() == n) {
+            let a = (0..n).find(|&i| keep_row(i)).unwrap_or(n);
+            let b = (a..n).find(|&i| !keep_row(i)).unwrap_or(n);
+            if (b..n).all(|i| !keep_row(i)) {
+                return Series {
+                    t: ts[a..b].iter().map(|&x| x as f64 / 1e6).collect(),
+                    v: cols.iter().map(|c| Cow::Borrowed(&c[a..b])).collect(),
+                };
+            }
         }
         let idx: Vec<usize> = if sorted {
             Vec::new()
@@ -472,6 +478,37 @@ impl Epochs {
     }
 }
 
+/// One column per sample standing for a topic's validity flags and reset counters:
+/// NaN where a flag is not 1, else counter `k` in bits `8k..8k+8` (uint8 counters; five
+/// fit exactly in an f64). `None` when the topic has none of them.
+fn counter_signature(
+    n: usize,
+    flags: &[(&'static str, &[f64])],
+    counters: &[(&'static str, &[f64])],
+) -> Option<Vec<f64>> {
+    if flags.is_empty() && counters.is_empty() {
+        return None;
+    }
+    Some(
+        (0..n)
+            .map(|i| {
+                if flags.iter().any(|(_, c)| c[i] != 1.0) {
+                    return f64::NAN;
+                }
+                counters.iter().enumerate().fold(0.0, |acc, (k, (_, c))| {
+                    acc + (c[i].rem_euclid(256.0)).floor() * 256f64.powi(k as i32)
+                })
+            })
+            .collect(),
+    )
+}
+
+/// Counter `k` of a value packed by [`counter_signature`] (a lone counter column is its
+/// own packing with `k` = 0).
+fn unpack(v: f64, k: usize) -> f64 {
+    (v / 256f64.powi(k as i32)).floor().rem_euclid(256.0)
+}
+
 /// The time in a reset description written by [`reset_epochs`].
 fn reset_time(desc: &str) -> f64 {
     desc.strip_prefix("estimator reset at ")
@@ -480,8 +517,9 @@ fn reset_time(desc: &str) -> f64 {
         .unwrap_or(f64::INFINITY)
 }
 
-/// Numbers the resets of `s`, whose reset counters are its columns from `first` on
-/// (named by `counters`), and appends a description of each to `resets`.
+/// Numbers the resets of `s`, whose column `first` holds its reset counters (packed by
+/// [`counter_signature`], or one counter as is; named by `counters`), and appends a
+/// description of each to `resets`.
 fn reset_epochs(
     s: &Series,
     first: usize,
@@ -490,26 +528,23 @@ fn reset_epochs(
     resets: &mut Vec<String>,
 ) -> Epochs {
     let base = resets.len();
-    let cols = &s.v[first..first + counters.len()];
-    let mut epoch = Vec::with_capacity(if cols.is_empty() { 0 } else { s.t.len() });
-    if !cols.is_empty() {
+    let mut epoch = Vec::new();
+    if let (Some(col), false) = (s.v.get(first), counters.is_empty()) {
+        epoch.reserve_exact(s.t.len());
         let mut e = 0u32;
         for i in 0..s.t.len() {
-            if i > 0 {
-                let changed: Vec<String> = counters
-                    .iter()
-                    .zip(cols)
-                    .filter(|(_, c)| c[i] != c[i - 1])
-                    .map(|((n, _), c)| format!("{n} {} -> {}", c[i - 1], c[i]))
+            if i > 0 && col[i] != col[i - 1] {
+                let changed: Vec<String> = (0..counters.len())
+                    .map(|k| (counters[k].0, unpack(col[i - 1], k), unpack(col[i], k)))
+                    .filter(|(_, a, b)| a != b)
+                    .map(|(n, a, b)| format!("{n} {a} -> {b}"))
                     .collect();
-                if !changed.is_empty() {
-                    e += 1;
-                    resets.push(format!(
-                        "estimator reset at {:.2} s ({topic} {})",
-                        s.t[i],
-                        changed.join(", ")
-                    ));
-                }
+                e += 1;
+                resets.push(format!(
+                    "estimator reset at {:.2} s ({topic} {})",
+                    s.t[i],
+                    changed.join(", ")
+                ));
             }
             epoch.push(e);
         }
@@ -1305,15 +1340,15 @@ pub(crate) fn build_parts(
         all_finite,
     );
     let lp = log.first("vehicle_local_position").expect("checked above");
-    // x..vz, then the validity flags and the reset counters the log has.
+    // x..vz, then one column standing for the validity flags and reset counters the log
+    // has: NaN where a flag is 0, else the counters packed into one exact number.
     let mut lc = columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?;
     let lp_valid = present(lp, &LPOS_VALID_FLAGS);
     let lp_counters = present(lp, &LPOS_RESET_COUNTERS);
-    lc.extend(lp_valid.iter().chain(&lp_counters).map(|&(_, c)| c));
     let nv = lp_valid.len();
-    let lpos = Series::from_topic(lp, &lc, |r| {
-        all_finite(&r[..6]) && r[6..6 + nv].iter().all(|&f| f == 1.0)
-    });
+    let lp_sig = counter_signature(lp.len(), &lp_valid, &lp_counters);
+    lc.extend(lp_sig.as_deref());
+    let lpos = Series::from_topic(lp, &lc, all_finite);
     let invalid = lp.len() - lpos.t.len();
     if invalid > 0 && nv > 0 {
         warnings.push(format!(
@@ -1333,7 +1368,7 @@ pub(crate) fn build_parts(
     );
     let lpos_epoch = reset_epochs(
         &lpos,
-        6 + nv,
+        6,
         &lp_counters,
         "vehicle_local_position",
         &mut resets,
