@@ -65,13 +65,7 @@ pub(crate) fn read_file_narrowed(
     if read_ahead && len > READ_AHEAD_MIN_BYTES {
         return read_file_ahead(path, file, len, requests, narrow, AHEAD_CHUNK);
     }
-    let mut src = FileSource {
-        file,
-        len,
-        start: 0,
-        buf: Vec::new(),
-        err: None,
-    };
+    let mut src = FileSource::new(file, len);
     let log = read_source(path, &mut src, requests, narrow);
     if let Some(e) = src.err {
         return Err(io(e));
@@ -111,7 +105,8 @@ fn read_file_ahead(
             err: None,
         };
         let log = read_source(path, &mut src, requests, narrow);
-        match src.err.take() {
+        let side_err = src.side.as_mut().and_then(|s| s.err.take());
+        match src.err.take().or(side_err) {
             Some(e) => Err(ImportError::Io {
                 path: path.to_path_buf(),
                 source: e,
@@ -132,6 +127,7 @@ pub(crate) fn read_file_ahead_chunked(
     let len = file.metadata().unwrap().len();
     read_file_ahead(path, file, len, requests, None, chunk)
 }
+
 /// Each chunk also holds this many bytes of the next one, so that a record starting in
 /// a chunk lies wholly inside it (a record is at most 3 + 65535 bytes).
 const AHEAD_OVERLAP: usize = 3 + u16::MAX as usize;
@@ -173,7 +169,7 @@ fn read_chunks(
 
 /// Reads a file through the chunks [`read_chunks`] delivers, in order. A request the
 /// current chunk cannot serve (one going backwards, which the parser does not make)
-/// is read directly from the file.
+/// is read directly from the file (`side`, whose read error is its own `err`).
 struct AheadSource<'p> {
     path: &'p Path,
     len: u64,
@@ -225,27 +221,14 @@ impl Source for AheadSource<'_> {
         }
         if self.side.is_none() {
             match File::open(self.path) {
-                Ok(file) => {
-                    self.side = Some(FileSource {
-                        file,
-                        len: self.len,
-                        start: 0,
-                        buf: Vec::new(),
-                        err: None,
-                    })
-                }
+                Ok(file) => self.side = Some(FileSource::new(file, self.len)),
                 Err(e) => {
                     self.err = Some(e);
                     return None;
                 }
             }
         }
-        let side = self.side.as_mut()?;
-        if side.get(off, len).is_none() {
-            self.err = side.err.take();
-            return None;
-        }
-        side.get(off, len)
+        self.side.as_mut()?.get(off, len)
     }
     fn window(&mut self, off: u64) -> &[u8] {
         // Only the current chunk: `get` moves on to the next one.
@@ -315,6 +298,18 @@ struct FileSource {
     start: u64,
     buf: Vec<u8>,
     err: Option<std::io::Error>,
+}
+
+impl FileSource {
+    fn new(file: File, len: u64) -> FileSource {
+        FileSource {
+            file,
+            len,
+            start: 0,
+            buf: Vec::new(),
+            err: None,
+        }
+    }
 }
 
 impl Source for FileSource {
@@ -485,6 +480,34 @@ fn push_record(topics: &mut [TopicData], slot: &Slot, data: &[u8]) {
     }
 }
 
+/// What a data record of msg_id `id` with a `size`-byte payload gets: the one rule the
+/// record loop of [`read_source`] and [`fast_data`] both apply.
+enum DataStep {
+    /// Its topic is not wanted.
+    Skip,
+    /// Decode it (its size is its format's).
+    Decode,
+    /// Its size is not its format's: the data stop being trustworthy here.
+    Mismatch { want: usize, topic: usize },
+    /// A msg_id not yet classified: px4-ulog's parser must see it.
+    General,
+}
+
+#[inline]
+fn data_step(slots: &[Slot], id: usize, size: usize) -> DataStep {
+    match slots.get(id) {
+        Some(Slot::Skip) => DataStep::Skip,
+        Some(Slot::Decode { size: want, .. }) if *want == size => DataStep::Decode,
+        Some(Slot::Decode {
+            size: want, topic, ..
+        }) => DataStep::Mismatch {
+            want: *want,
+            topic: *topic,
+        },
+        _ => DataStep::General,
+    }
+}
+
 /// Runs through consecutive data records of msg_ids already classified, in bytes at
 /// hand: skips or decodes each and returns the bytes consumed. Stops at the first
 /// record the general path must see: another record type, a msg_id not yet classified,
@@ -499,12 +522,10 @@ fn fast_data(d: &mut Decoder, w: &[u8]) -> usize {
             break;
         }
         let id = u16::from_le_bytes([w[p + 3], w[p + 4]]) as usize;
-        match slots.get(id) {
-            Some(Slot::Skip) => {}
-            Some(slot @ Slot::Decode { size: want, .. }) if *want == size => {
-                push_record(topics, slot, &w[p + 3..end]);
-            }
-            _ => break,
+        match data_step(slots, id, size) {
+            DataStep::Skip => {}
+            DataStep::Decode => push_record(topics, &slots[id], &w[p + 3..end]),
+            DataStep::Mismatch { .. } | DataStep::General => break,
         }
         p = end;
     }
@@ -875,17 +896,17 @@ fn read_source<S: Source>(
             if typ == b'D' && saw_data_section && payload.len() >= 2 {
                 let mut d = dec.borrow_mut();
                 let id = u16::from_le_bytes([payload[0], payload[1]]) as usize;
-                let (skip, decode) = match d.slots.get(id) {
-                    Some(Slot::Skip) => (true, None),
-                    Some(Slot::Decode { size, topic, .. }) => (false, Some((*size, *topic))),
-                    _ => (false, None),
-                };
-                if skip {
-                    pos = rec_end;
-                    continue;
-                }
-                if let Some((want, topic)) = decode {
-                    if want != payload.len() {
+                match data_step(&d.slots, id, payload.len()) {
+                    DataStep::Skip => {
+                        pos = rec_end;
+                        continue;
+                    }
+                    DataStep::Decode => {
+                        d.decode(id, payload);
+                        pos = rec_end;
+                        continue;
+                    }
+                    DataStep::Mismatch { want, topic } => {
                         let reason = format!(
                             "data record of `{}` has {} bytes where its format says {want}",
                             d.topics[topic].topic,
@@ -898,9 +919,7 @@ fn read_source<S: Source>(
                         };
                         break;
                     }
-                    d.decode(id, payload);
-                    pos = rec_end;
-                    continue;
+                    DataStep::General => {}
                 }
             }
             let stop = |reason: String, saw_data: bool| -> Result<Completeness, ImportError> {
