@@ -36,17 +36,9 @@ use crate::{
     SegmentSummary, ServoSummary, TopicSummary, WindSource, WindSummary,
 };
 
-const SERVO_FIELDS: [&str; 8] = [
-    "control[0]",
-    "control[1]",
-    "control[2]",
-    "control[3]",
-    "control[4]",
-    "control[5]",
-    "control[6]",
-    "control[7]",
-];
-const MOTOR_FIELDS: [&str; 12] = [
+/// `actuator_motors.control[i]`, i < [`MAX_MOTORS`]; the first [`MAX_SERVOS`] name the
+/// `actuator_servos` slots too.
+const MOTOR_FIELDS: [&str; MAX_MOTORS] = [
     "control[0]",
     "control[1]",
     "control[2]",
@@ -60,6 +52,8 @@ const MOTOR_FIELDS: [&str; 12] = [
     "control[10]",
     "control[11]",
 ];
+/// `actuator_servos.control[i]`, i < [`MAX_SERVOS`].
+const SERVO_FIELDS: &[&str] = MOTOR_FIELDS.split_at(MAX_SERVOS).0;
 const WIND_FIELDS: [&str; 3] = ["windspeed_north", "windspeed_east", "source"];
 
 /// Every topic and field the meaning layer reads.
@@ -109,7 +103,7 @@ pub const NEEDED_TOPICS: [TopicRequest; 12] = [
     },
     TopicRequest {
         topic: "actuator_servos",
-        fields: &SERVO_FIELDS,
+        fields: SERVO_FIELDS,
     },
     TopicRequest {
         topic: "actuator_motors",
@@ -261,11 +255,11 @@ impl<'a> Series<'a> {
         }
     }
 
-    /// A series of computed columns.
-    fn owned(t: Vec<f64>, v: Vec<Vec<f64>>) -> Series<'static> {
+    /// The same series owning its columns.
+    fn into_owned(self) -> Series<'static> {
         Series {
-            t,
-            v: v.into_iter().map(Cow::Owned).collect(),
+            t: self.t,
+            v: self.v.into_iter().map(|c| Cow::Owned(c.into_owned())).collect(),
         }
     }
 }
@@ -325,8 +319,8 @@ enum NotUsable {
     NotFixedWing,
     /// A gap in the named signal.
     Gap(&'static str),
-    /// The row would interpolate across estimator reset number `k` (its description is
-    /// `resets[k]` in [`build`]).
+    /// The row would interpolate across estimator reset number `k` (its time and
+    /// description are `resets[k]` in [`build`]).
     Reset(usize),
 }
 
@@ -509,23 +503,15 @@ fn unpack(v: f64, k: usize) -> f64 {
     (v / 256f64.powi(k as i32)).floor().rem_euclid(256.0)
 }
 
-/// The time in a reset description written by [`reset_epochs`].
-fn reset_time(desc: &str) -> f64 {
-    desc.strip_prefix("estimator reset at ")
-        .and_then(|r| r.split(' ').next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(f64::INFINITY)
-}
-
 /// Numbers the resets of `s`, whose column `first` holds its reset counters (packed by
-/// [`counter_signature`], or one counter as is; named by `counters`), and appends a
-/// description of each to `resets`.
+/// [`counter_signature`], or one counter as is; named by `counters`), and appends the
+/// time and a description of each to `resets`.
 fn reset_epochs(
     s: &Series,
     first: usize,
     counters: &[(&'static str, &[f64])],
     topic: &str,
-    resets: &mut Vec<String>,
+    resets: &mut Vec<(f64, String)>,
 ) -> Epochs {
     let base = resets.len();
     let mut epoch = Vec::new();
@@ -540,10 +526,13 @@ fn reset_epochs(
                     .map(|(n, a, b)| format!("{n} {a} -> {b}"))
                     .collect();
                 e += 1;
-                resets.push(format!(
-                    "estimator reset at {:.2} s ({topic} {})",
+                resets.push((
                     s.t[i],
-                    changed.join(", ")
+                    format!(
+                        "estimator reset at {:.2} s ({topic} {})",
+                        s.t[i],
+                        changed.join(", ")
+                    ),
                 ));
             }
             epoch.push(e);
@@ -557,9 +546,8 @@ const MIN_ROWS_PER_PART: usize = 32768;
 
 /// A run of usable consecutive rows found by one part's scan.
 struct Piece {
-    /// Grid index of the first and last row.
+    /// Grid index of the first row (the rows are consecutive).
     start: usize,
-    end: usize,
     /// The rows (id and name are set when the run is finished).
     ep: Episode,
     /// What ended the run; `None` while it reaches the end of its part.
@@ -572,7 +560,6 @@ impl Piece {
     fn new(start: usize, cap: usize) -> Piece {
         Piece {
             start,
-            end: start,
             ep: Episode {
                 split: "real".into(),
                 t: Vec::with_capacity(cap),
@@ -588,10 +575,12 @@ impl Piece {
         }
     }
 
+    /// Grid index of the last row (`start` while empty).
+    fn end(&self) -> usize {
+        self.start + self.ep.len().saturating_sub(1)
+    }
+
     fn push(&mut self, r: Row) {
-        if !self.ep.is_empty() {
-            self.end += 1;
-        }
         let ep = &mut self.ep;
         ep.t.push(r.t);
         ep.state.push(r.state);
@@ -612,7 +601,6 @@ impl Piece {
         a.obs.extend(b.obs);
         a.obs_mask.extend(b.obs_mask);
         a.extra.extend(b.extra);
-        self.end = next.end;
         self.reason = next.reason;
     }
 }
@@ -758,11 +746,8 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
                 fields: vec!["fw".into()],
                 columns: vec![fw],
             };
-            let series = Series::from_topic(&td, &[td.column("fw").unwrap_or(&[])], |_| true);
-            let series = Series::owned(
-                series.t,
-                series.v.into_iter().map(Cow::into_owned).collect(),
-            );
+            let series =
+                Series::from_topic(&td, &[td.column("fw").unwrap_or(&[])], |_| true).into_owned();
             let n_fw = series.v[0].iter().filter(|&&x| x == 1.0).count();
             let field = if vt.is_some() {
                 "vehicle_type"
@@ -1345,12 +1330,11 @@ pub(crate) fn build_parts(
     let mut lc = columns(log, lp, &["x", "y", "z", "vx", "vy", "vz"])?;
     let lp_valid = present(lp, &LPOS_VALID_FLAGS);
     let lp_counters = present(lp, &LPOS_RESET_COUNTERS);
-    let nv = lp_valid.len();
     let lp_sig = counter_signature(lp.len(), &lp_valid, &lp_counters);
     lc.extend(lp_sig.as_deref());
     let lpos = Series::from_topic(lp, &lc, all_finite);
     let invalid = lp.len() - lpos.t.len();
-    if invalid > 0 && nv > 0 {
+    if invalid > 0 && !lp_valid.is_empty() {
         warnings.push(format!(
             "vehicle_local_position: {invalid} of {} samples dropped as not finite or flagged invalid ({} = 0); a gap they leave longer than {gap} s splits the flight",
             lp.len(),
@@ -1374,10 +1358,11 @@ pub(crate) fn build_parts(
         &mut resets,
     );
     if !resets.is_empty() {
-        // in time order (each topic's resets were numbered on their own)
-        let mut by_time: Vec<&String> = resets.iter().collect();
-        by_time.sort_by(|a, b| reset_time(a).total_cmp(&reset_time(b)));
-        let shown: Vec<&str> = by_time.iter().take(5).map(|s| s.as_str()).collect();
+        // in time order to the 0.01 s shown, ties in topic order (each topic's resets
+        // were numbered on their own)
+        let mut by_time: Vec<&(f64, String)> = resets.iter().collect();
+        by_time.sort_by(|a, b| (a.0 * 100.0).round().total_cmp(&(b.0 * 100.0).round()));
+        let shown: Vec<&str> = by_time.iter().take(5).map(|r| r.1.as_str()).collect();
         warnings.push(format!(
             "{} estimator reset(s) in the log; no row interpolates across one, so an airborne segment splits at each: {}{}",
             resets.len(),
@@ -1525,7 +1510,7 @@ pub(crate) fn build_parts(
 
 
     let describe = |why: NotUsable| match why {
-        NotUsable::Reset(k) => resets[k].clone(),
+        NotUsable::Reset(k) => resets[k].1.clone(),
         w => w.to_string(),
     };
     // The grid is cut into parts scanned in parallel; runs that cross a cut are joined.
@@ -1654,7 +1639,7 @@ pub(crate) fn build_parts(
     let mut open: Option<Piece> = None;
     for piece in outs.into_iter().flat_map(|p| p.pieces) {
         if let Some(mut o) = open.take() {
-            if piece.start == o.end + 1 && interval_of[piece.start] == interval_of[o.end] {
+            if piece.start == o.end() + 1 && interval_of[piece.start] == interval_of[o.end()] {
                 o.append(piece);
                 if o.reason.is_some() {
                     finish(o, &mut warnings);
@@ -1663,7 +1648,7 @@ pub(crate) fn build_parts(
                 }
                 continue;
             }
-            o.reason = Some(end_at_cut(o.end));
+            o.reason = Some(end_at_cut(o.end()));
             finish(o, &mut warnings);
         }
         if piece.reason.is_some() {
@@ -1673,7 +1658,7 @@ pub(crate) fn build_parts(
         }
     }
     if let Some(mut o) = open {
-        o.reason = Some(end_at_cut(o.end));
+        o.reason = Some(end_at_cut(o.end()));
         finish(o, &mut warnings);
     }
     if episodes.is_empty() {
