@@ -195,29 +195,9 @@ fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path, write: bool) 
     }
     let name = log.file_name().unwrap().to_string_lossy();
     println!("{name} ({mb:.1} MB), file {what}, process start to exit, minimum of {runs} runs:");
-    let rw = min_by(&rust, |r| r.wall);
-    let rc = min_by(&rust, |r| r.cpu);
-    let rm = rust.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-    println!(
-        "  ulog_import wall {:7.3} s ({:4.0} MB/s), CPU {:7.3} s, peak RSS {:6.1} MB, {} rows",
-        rw,
-        mb / rw,
-        rc,
-        rm as f64 / 1024.0,
-        rust[0].rows
-    );
+    let (rw, rc, rm) = summarize("ulog_import", &rust, mb);
     if !peer.is_empty() {
-        let pw = min_by(&peer, |r| r.wall);
-        let pc = min_by(&peer, |r| r.cpu);
-        let pm = peer.iter().map(|r| r.rss_kb).max().unwrap_or(0);
-        println!(
-            "  pyulog      wall {:7.3} s ({:4.0} MB/s), CPU {:7.3} s, peak RSS {:6.1} MB, {} rows",
-            pw,
-            mb / pw,
-            pc,
-            pm as f64 / 1024.0,
-            peer[0].rows
-        );
+        let (pw, pc, pm) = summarize("pyulog", &peer, mb);
         println!(
             "  speed ratio pyulog / ulog_import: wall {:.1}x, CPU {:.1}x; peak memory ratio {:.2}x",
             pw / rw,
@@ -225,6 +205,23 @@ fn compare(log: &Path, runs: usize, py: Option<&Path>, out: &Path, write: bool) 
             pm as f64 / rm.max(1) as f64
         );
     }
+}
+
+/// Prints one side's line (minimum wall and CPU, maximum peak RSS over its runs) and
+/// returns those three.
+fn summarize(label: &str, runs: &[Run], mb: f64) -> (f64, f64, u64) {
+    let wall = min_by(runs, |r| r.wall);
+    let cpu = min_by(runs, |r| r.cpu);
+    let rss = runs.iter().map(|r| r.rss_kb).max().unwrap_or(0);
+    println!(
+        "  {label:<11} wall {:7.3} s ({:4.0} MB/s), CPU {:7.3} s, peak RSS {:6.1} MB, {} rows",
+        wall,
+        mb / wall,
+        cpu,
+        rss as f64 / 1024.0,
+        runs[0].rows
+    );
+    (wall, cpu, rss)
 }
 
 fn main() {
