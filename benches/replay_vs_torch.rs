@@ -16,9 +16,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use ustar::model::fixture::synthetic_flight;
+use ustar::model::fixture::synthetic_episode;
 use ustar::model::Model;
-use ustar_episode::{read_episodes, write_episodes, Episode, ReadOptions};
+use ustar_episode::{read_episodes, write_episodes, ReadOptions};
 
 fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
     std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
@@ -40,21 +40,7 @@ fn pick_data(root: &Path, tmp: &Path) -> PathBuf {
             return p;
         }
     }
-    let n = 2001;
-    let (x, u, w) = synthetic_flight(n, 11);
-    let ep = Episode {
-        id: 0,
-        split: "bench".into(),
-        name: String::new(),
-        t: (0..n).map(|i| i as f64 * 0.02).collect(),
-        controls: u,
-        wind: w,
-        obs_mask: vec![1; n],
-        obs: x.clone(),
-        state: x,
-        extra_names: vec![],
-        extra: vec![vec![]; n],
-    };
+    let ep = synthetic_episode(0, "bench", 2001, 11);
     let p = tmp.join("bench_synthetic.csv");
     write_episodes(&p, &[ep]).expect("write synthetic flight");
     p

@@ -5,26 +5,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use ustar::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
+use ustar::model::fixture::{synthetic_episode, write_fixture, FixtureSpec};
 use ustar::model::Model;
 use ustar::replay::{read_inputs, replay, InputError, ReplayOptions};
 use ustar_episode::{write_episodes, Episode};
 
 fn episode(id: i64, n: usize, seed: u64) -> Episode {
-    let (x, u, w) = synthetic_flight(n, seed);
-    Episode {
-        id,
-        split: "id_test".into(),
-        name: String::new(),
-        t: (0..n).map(|i| i as f64 * 0.02).collect(),
-        controls: u,
-        wind: w,
-        obs_mask: vec![1; n],
-        obs: x.clone(),
-        state: x,
-        extra_names: vec![],
-        extra: vec![vec![]; n],
-    }
+    synthetic_episode(id, "id_test", n, seed)
 }
 
 fn write_csv(dir: &Path, name: &str, eps: &[Episode]) -> PathBuf {

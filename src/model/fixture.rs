@@ -176,6 +176,25 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     std::fs::write(dir.join("model.json"), text)
 }
 
+/// [`synthetic_flight`] as an episode (`t` from 0 at 50 Hz, observations equal to the
+/// states), for tests and benchmarks that read episodes.
+pub fn synthetic_episode(id: i64, split: &str, n: usize, seed: u64) -> ustar_episode::Episode {
+    let (x, u, w) = synthetic_flight(n, seed);
+    ustar_episode::Episode {
+        id,
+        split: split.into(),
+        name: String::new(),
+        t: (0..n).map(|i| i as f64 * 0.02).collect(),
+        controls: u,
+        wind: w,
+        obs_mask: vec![1; n],
+        obs: x.clone(),
+        state: x,
+        extra_names: vec![],
+        extra: vec![vec![]; n],
+    }
+}
+
 /// A smooth synthetic flight of `n` samples (a gentle climbing turn with noise-free
 /// kinematics), for tests and benchmarks that need windows.
 pub fn synthetic_flight(n: usize, seed: u64) -> (Vec<[f64; 12]>, Vec<[f64; 4]>, Vec<[f64; 3]>) {
