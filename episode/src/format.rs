@@ -57,12 +57,15 @@ pub struct Episode {
     pub obs_mask: Vec<u8>,
     /// Clean (or estimated) state per sample, order [`STATE_NAMES`].
     pub state: Vec<[f64; 12]>,
-    /// Stored noisy observation per sample (may hold NaN where `obs_mask` is 0).
+    /// Stored noisy observation per sample (may hold NaN where `obs_mask` is 0), or empty
+    /// when the episode has no observations at all (every `obs_mask` 0, every `y_*` NaN
+    /// in the file), which is what imported flights hold.
     pub obs: Vec<[f64; 12]>,
     /// Names of further columns, in file order.
     pub extra_names: Vec<String>,
-    /// Values of the further columns, `extra[row][k]` for `extra_names[k]`.
-    pub extra: Vec<Vec<f64>>,
+    /// Values of the further columns, row by row: `extra[row * extra_names.len() + k]`
+    /// for `extra_names[k]` (see [`Episode::extra_row`]).
+    pub extra: Vec<f64>,
 }
 
 impl Episode {
@@ -77,7 +80,34 @@ impl Episode {
     /// Values of a further column by name, if present.
     pub fn extra_column(&self, name: &str) -> Option<Vec<f64>> {
         let k = self.extra_names.iter().position(|n| n == name)?;
-        Some(self.extra.iter().map(|r| r[k]).collect())
+        let w = self.extra_names.len();
+        Some((0..self.len()).map(|i| self.extra[i * w + k]).collect())
+    }
+    /// The further-column values of sample `i`, in [`Episode::extra_names`] order.
+    pub fn extra_row(&self, i: usize) -> &[f64] {
+        let w = self.extra_names.len();
+        &self.extra[i * w..(i + 1) * w]
+    }
+    /// The observation of sample `i` (NaN throughout when the episode has none).
+    pub fn obs_row(&self, i: usize) -> [f64; 12] {
+        self.obs.get(i).copied().unwrap_or([f64::NAN; 12])
+    }
+    /// Rows `from..` as an episode of their own (same id, split, name and columns).
+    pub fn tail(&self, from: usize) -> Episode {
+        let w = self.extra_names.len();
+        Episode {
+            id: self.id,
+            split: self.split.clone(),
+            name: self.name.clone(),
+            t: self.t[from..].to_vec(),
+            controls: self.controls[from..].to_vec(),
+            wind: self.wind[from..].to_vec(),
+            obs_mask: self.obs_mask[from..].to_vec(),
+            state: self.state[from..].to_vec(),
+            obs: self.obs.get(from..).map(<[_]>::to_vec).unwrap_or_default(),
+            extra_names: self.extra_names.clone(),
+            extra: self.extra[from * w..].to_vec(),
+        }
     }
 }
 
@@ -228,9 +258,14 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
     let mut bad_run: Option<(usize, usize, String)> = None;
     let mut rec = csv::StringRecord::new();
     let mut row = 0usize;
+    let mut extra = Vec::with_capacity(cols.extra.len());
 
     let close = |ep: Option<Episode>, first_row: usize, report: &mut ReadReport| {
-        if let Some(ep) = ep {
+        if let Some(mut ep) = ep {
+            // No observations at all: stored as none (see `Episode::obs`).
+            if ep.obs_mask.iter().all(|&m| m == 0) && ep.obs.iter().flatten().all(|v| v.is_nan()) {
+                ep.obs = Vec::new();
+            }
             if ep.len() < opts.min_samples {
                 report.warnings.push(ReadWarning::ShortSegment { episode: ep.id, first_row, samples: ep.len() });
             } else {
@@ -276,7 +311,7 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         for (k, &c) in cols.obs.iter().enumerate() {
             obs[k] = parse_num(path, row, OBS_NAMES[k], &rec[c])?;
         }
-        let mut extra = Vec::with_capacity(cols.extra.len());
+        extra.clear();
         for (c, name) in &cols.extra {
             extra.push(parse_num(path, row, name, &rec[*c])?);
         }
@@ -350,7 +385,7 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         ep.obs_mask.push(if mask != 0.0 { 1 } else { 0 });
         ep.state.push(state);
         ep.obs.push(obs);
-        ep.extra.push(extra);
+        ep.extra.extend_from_slice(&extra);
     }
     if let Some(id) = cur_id {
         flush_bad(&mut bad_run, id, &mut report);
@@ -439,7 +474,20 @@ fn push_row(e: &Episode, i: usize, line: &mut String) {
     }
     line.push(',');
     line.push_str(if e.obs_mask[i] != 0 { "1" } else { "0" });
-    for v in e.state[i].iter().chain(e.obs[i].iter()).chain(e.extra[i].iter()) {
+    for v in &e.state[i] {
+        line.push(',');
+        fmt_f64(*v, line);
+    }
+    match e.obs.get(i) {
+        Some(obs) => {
+            for v in obs {
+                line.push(',');
+                fmt_f64(*v, line);
+            }
+        }
+        None => line.push_str(",nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan"),
+    }
+    for v in e.extra_row(i) {
         line.push(',');
         fmt_f64(*v, line);
     }
@@ -466,9 +514,8 @@ pub fn write_episodes_threads(
             && e.wind.len() == n
             && e.obs_mask.len() == n
             && e.state.len() == n
-            && e.obs.len() == n
-            && e.extra.len() == n
-            && e.extra.iter().all(|r| r.len() == e.extra_names.len());
+            && (e.obs.len() == n || (e.obs.is_empty() && e.obs_mask.iter().all(|&m| m == 0)))
+            && e.extra.len() == n * e.extra_names.len();
         if !ok || e.extra_names != extra_names {
             return Err(EpisodeError::Inconsistent {
                 path: path.into(),
@@ -553,7 +600,7 @@ mod tests {
             }).collect(),
             obs: vec![[f64::NAN; 12]; n],
             extra_names: vec!["pn_direct".into()],
-            extra: (0..n).map(|k| vec![k as f64]).collect(),
+            extra: (0..n).map(|k| k as f64).collect(),
         }
     }
 
@@ -628,6 +675,29 @@ mod tests {
         }
         assert_eq!(rep.episodes[0].name, "eps#3");
         assert!(!dir.path().join("eps.csv.tmp").exists());
+    }
+
+    /// An episode without observations (what the importer makes) is written with NaN
+    /// observations and read back as one without; one claiming a masked observation it
+    /// does not hold is refused.
+    #[test]
+    fn episode_without_observations_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("noobs.csv");
+        let mut e = episode(7, 12, 0.0);
+        e.obs = Vec::new();
+        e.obs_mask = vec![0; 12];
+        write_episodes(&path, std::slice::from_ref(&e)).unwrap();
+        let text = fs::read_to_string(&path).unwrap();
+        assert!(text.lines().nth(1).unwrap().contains(",nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,0"));
+        let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
+        let mut back = rep.episodes[0].clone();
+        back.name.clear();
+        assert_eq!(back, e);
+        assert!(back.obs_row(3).iter().all(|v| v.is_nan()));
+        assert_eq!(back.extra_row(3), &[3.0]);
+        e.obs_mask[5] = 1;
+        assert!(matches!(write_episodes(&path, &[e]), Err(EpisodeError::Inconsistent { .. })));
     }
 
     #[test]

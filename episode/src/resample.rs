@@ -34,10 +34,17 @@ impl Interp {
     /// sample itself, so a grid point on a source sample gets that exact value.
     #[inline]
     pub fn lerp(&self, vs: &[f64]) -> f64 {
+        self.lerp_by(|k| vs[k])
+    }
+
+    /// [`Interp::lerp`] of the column whose sample `k` is `v(k)`.
+    #[inline]
+    pub fn lerp_by(&self, v: impl Fn(usize) -> f64) -> f64 {
         if self.s >= 1.0 {
-            vs[self.k1]
+            v(self.k1)
         } else {
-            vs[self.k0] + self.s * (vs[self.k1] - vs[self.k0])
+            let a = v(self.k0);
+            a + self.s * (v(self.k1) - a)
         }
     }
 

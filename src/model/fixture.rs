@@ -191,7 +191,7 @@ pub fn synthetic_episode(id: i64, split: &str, n: usize, seed: u64) -> ustar_epi
         obs: x.clone(),
         state: x,
         extra_names: vec![],
-        extra: vec![vec![]; n],
+        extra: vec![],
     }
 }
 

@@ -258,14 +258,14 @@ impl Recorder {
         e.obs_mask.push(1);
         e.state.push(row.x);
         e.obs.push(row.x);
-        let mut extra = vec![f64::NAN; 24];
+        let mut extra = [f64::NAN; 24];
         if let Some(p) = pred {
             extra[..12].copy_from_slice(&p.mean);
             if let Some(s) = p.std {
                 extra[12..].copy_from_slice(&s);
             }
         }
-        e.extra.push(extra);
+        e.extra.extend_from_slice(&extra);
         self.rows_since_flush += 1;
         if self.rows_since_flush >= self.flush_rows {
             self.flush_part()?;
@@ -282,15 +282,7 @@ impl Recorder {
             if from >= e.len() {
                 continue;
             }
-            let mut c = Episode { id: e.id, split: e.split.clone(), extra_names: e.extra_names.clone(), ..Default::default() };
-            c.t = e.t[from..].to_vec();
-            c.controls = e.controls[from..].to_vec();
-            c.wind = e.wind[from..].to_vec();
-            c.obs_mask = e.obs_mask[from..].to_vec();
-            c.state = e.state[from..].to_vec();
-            c.obs = e.obs[from..].to_vec();
-            c.extra = e.extra[from..].to_vec();
-            chunk.push(c);
+            chunk.push(e.tail(from));
         }
         if !chunk.is_empty() {
             self.part_no += 1;

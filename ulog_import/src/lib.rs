@@ -76,10 +76,11 @@ pub struct ImportOptions {
     pub trim_s: f64,
     /// `episode_id` of the first episode of this file; later ones count up. Default 0.
     pub first_episode_id: i64,
-    /// Threads one import may use: with 2 or more, the file is read ahead on a second
-    /// thread and the 50 Hz assembly of a long log is split across threads. The output
-    /// does not depend on it. Default 2 (1 keeps everything on the calling thread, as
-    /// when many logs are imported in parallel).
+    /// Threads one import may use: with 2 or more, a very large file is read ahead on a
+    /// second thread, the attitude, rate and position series are prepared on two, and
+    /// the rows of the episodes are computed on several. The output does not depend on
+    /// it. Default 2 (1 keeps everything on the calling thread, as when many logs are
+    /// imported in parallel).
     pub threads: usize,
 }
 
@@ -307,6 +308,14 @@ pub enum ImportError {
         /// What was wrong.
         reason: String,
     },
+    /// A consistency check inside the importer failed: a bug, to be reported with the log.
+    #[error("{path}: internal error: {reason}")]
+    Internal {
+        /// The log.
+        path: PathBuf,
+        /// Which check failed.
+        reason: String,
+    },
     /// Nothing airborne and fixed-wing long enough to export.
     #[error("{path}: no airborne fixed-wing segment to export: {reason}")]
     NoFlight {
@@ -408,10 +417,10 @@ mod tests {
             .join(name)
     }
 
-    /// Regression guard for the parallel 50 Hz assembly: cutting the grid into any
-    /// number of parts (runs crossing a cut are joined) gives the same episodes,
-    /// segment reasons and warnings as one part, with gaps and trims placing runs and
-    /// cuts at every kind of boundary.
+    /// Regression guard for the parallel 50 Hz assembly: computing the kept rows in any
+    /// number of parts (cuts inside and between episodes, parts of several episodes)
+    /// gives the same episodes, segment reasons and warnings as one part, with gaps
+    /// and trims placing runs and cuts at every kind of boundary.
     #[test]
     fn assembly_cut_into_parts_gives_the_same_import_as_one_part() {
         let mut most_episodes = 0;
@@ -460,7 +469,10 @@ mod tests {
                 }
             }
         }
-        assert!(most_episodes >= 100, "the variants must split flights ({most_episodes})");
+        assert!(
+            most_episodes >= 100,
+            "the variants must split flights ({most_episodes})"
+        );
     }
 
     /// The read-ahead reader gives the same log as the windowed reader for chunk sizes
@@ -497,8 +509,9 @@ mod tests {
         for path in &paths {
             let want = show(&source::ulog::read_file(path, &meaning::NEEDED_TOPICS).unwrap());
             for chunk in [65_536, 100_003, 1 << 20] {
-                let got = source::ulog::read_file_ahead_chunked(path, &meaning::NEEDED_TOPICS, chunk)
-                    .unwrap();
+                let got =
+                    source::ulog::read_file_ahead_chunked(path, &meaning::NEEDED_TOPICS, chunk)
+                        .unwrap();
                 assert!(want == show(&got), "{} chunk {chunk}", path.display());
             }
         }
@@ -519,7 +532,9 @@ mod tests {
         assert_eq!(s.segments.len(), 1);
         assert!(s.segments[0].t_start >= 13.43, "{}", s.segments[0].t_start);
         assert!(s.warnings.iter().any(|w| w.contains("shorter than")
-            && w.contains("estimator reset at 13.43 s (vehicle_attitude quat_reset_counter 1 -> 2)")));
+            && w.contains(
+                "estimator reset at 13.43 s (vehicle_attitude quat_reset_counter 1 -> 2)"
+            )));
 
         let mut edited = log.clone();
         let lp = edited
@@ -529,20 +544,27 @@ mod tests {
             .unwrap();
         let col = |td: &source::TopicData, n: &str| td.fields.iter().position(|f| f == n).unwrap();
         let (valid, counter) = (col(lp, "xy_valid"), col(lp, "xy_reset_counter"));
+        let edit = |c: &mut source::Column, i: usize, f: &dyn Fn(f64) -> f64| match c {
+            source::Column::F32(v) => v[i] = f(v[i] as f64) as f32,
+            source::Column::F64(v) => v[i] = f(v[i]),
+        };
         for i in 0..lp.len() {
             let t = lp.timestamp[i] as f64 / 1e6;
             if (100.0..101.5).contains(&t) {
-                lp.columns[valid][i] = 0.0;
+                edit(&mut lp.columns[valid], i, &|_| 0.0);
             }
             if t >= 200.0 {
-                lp.columns[counter][i] += 1.0;
+                edit(&mut lp.columns[counter], i, &|v| v + 1.0);
             }
         }
         let imp = meaning::build(&path, &edited, None, &opts).unwrap();
         let s = &imp.summary;
         assert_eq!(s.segments.len(), 3, "{:?}", s.segments);
         let (a, b) = (&s.segments[0], &s.segments[1]);
-        assert!(a.t_end < 100.0 && a.ended_by.starts_with("gap of 1.5"), "{a:?}");
+        assert!(
+            a.t_end < 100.0 && a.ended_by.starts_with("gap of 1.5"),
+            "{a:?}"
+        );
         assert!(a.ended_by.contains("vehicle_local_position"), "{a:?}");
         assert!(b.t_start > 101.4 && b.t_end < 200.0, "{b:?}");
         assert!(
@@ -573,6 +595,10 @@ mod tests {
         }
         let imp = meaning::build(&path, &old, None, &opts).unwrap();
         assert!(imp.summary.segments[0].t_start < 12.0);
-        assert!(!imp.summary.warnings.iter().any(|w| w.contains("reset") || w.contains("invalid")));
+        assert!(!imp
+            .summary
+            .warnings
+            .iter()
+            .any(|w| w.contains("reset") || w.contains("invalid")));
     }
 }

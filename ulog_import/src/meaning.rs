@@ -21,7 +21,6 @@
 //!
 //! `t` is the log clock (`timestamp` µs / 1e6) on multiples of 0.02 s.
 
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -30,7 +29,7 @@ use ustar_episode::resample::{self, HoldCursor, LinearCursor};
 use ustar_episode::{Episode, DT};
 
 use crate::airframe::{Airframe, MAX_MOTORS, MAX_SERVOS};
-use crate::source::{Log, LogFormat, TopicData, TopicRequest};
+use crate::source::{Column, Log, LogFormat, TopicData, TopicRequest, Values};
 use crate::{
     Completeness, ControlMappingSummary, ImportError, ImportOptions, ImportSummary, Imported,
     SegmentSummary, ServoSummary, TopicSummary, WindSource, WindSummary,
@@ -192,7 +191,30 @@ ctrl_rudder = -yaw (+ = nose left), each clamped to [-1, 1]; ctrl_throttle in [0
 #[derive(Debug, Clone, Default)]
 struct Series<'a> {
     t: Vec<f64>,
-    v: Vec<Cow<'a, [f64]>>,
+    v: Vec<Col<'a>>,
+}
+
+/// One column of a [`Series`]: a range of a decoded column, or values of its own
+/// (stored as the decoded column was).
+#[derive(Debug, Clone)]
+enum Col<'a> {
+    Borrowed(Values<'a>),
+    Owned(Column),
+}
+
+impl Col<'_> {
+    #[inline]
+    fn values(&self) -> Values<'_> {
+        match self {
+            Col::Borrowed(v) => *v,
+            Col::Owned(c) => c.values(),
+        }
+    }
+    /// Value `i`.
+    #[inline]
+    fn get(&self, i: usize) -> f64 {
+        self.values().get(i)
+    }
 }
 
 impl<'a> Series<'a> {
@@ -200,7 +222,7 @@ impl<'a> Series<'a> {
     /// keeps the rows where `keep` holds for the selected columns.
     fn from_topic(
         td: &TopicData,
-        cols: &[&'a [f64]],
+        cols: &[Values<'a>],
         keep: impl Fn(&[f64]) -> bool,
     ) -> Series<'a> {
         let n = td.len();
@@ -208,7 +230,7 @@ impl<'a> Series<'a> {
         let mut row = vec![0.0; cols.len()];
         let mut keep_row = |i: usize| {
             for (k, c) in cols.iter().enumerate() {
-                row[k] = c[i];
+                row[k] = c.get(i);
             }
             keep(&row)
         };
@@ -222,7 +244,7 @@ impl<'a> Series<'a> {
             if (b..n).all(|i| !keep_row(i)) {
                 return Series {
                     t: ts[a..b].iter().map(|&x| x as f64 / 1e6).collect(),
-                    v: cols.iter().map(|c| Cow::Borrowed(&c[a..b])).collect(),
+                    v: cols.iter().map(|c| Col::Borrowed(c.slice(a..b))).collect(),
                 };
             }
         }
@@ -235,7 +257,13 @@ impl<'a> Series<'a> {
         };
         let at = |j: usize| if sorted { j } else { idx[j] };
         let mut t = Vec::with_capacity(n);
-        let mut v: Vec<Vec<f64>> = (0..cols.len()).map(|_| Vec::with_capacity(n)).collect();
+        let mut v: Vec<Column> = cols
+            .iter()
+            .map(|c| match c {
+                Values::F32(_) => Column::F32(Vec::with_capacity(n)),
+                Values::F64(_) => Column::F64(Vec::with_capacity(n)),
+            })
+            .collect();
         for j in 0..n {
             let i = at(j);
             if !sorted && j + 1 < n && ts[idx[j + 1]] == ts[i] {
@@ -246,12 +274,13 @@ impl<'a> Series<'a> {
             }
             t.push(ts[i] as f64 / 1e6);
             for (k, c) in cols.iter().enumerate() {
-                v[k].push(c[i]);
+                // an f32 value back into an f32 column: exact
+                v[k].push(c.get(i));
             }
         }
         Series {
             t,
-            v: v.into_iter().map(Cow::Owned).collect(),
+            v: v.into_iter().map(Col::Owned).collect(),
         }
     }
 
@@ -259,9 +288,38 @@ impl<'a> Series<'a> {
     fn into_owned(self) -> Series<'static> {
         Series {
             t: self.t,
-            v: self.v.into_iter().map(|c| Cow::Owned(c.into_owned())).collect(),
+            v: self
+                .v
+                .into_iter()
+                .map(|c| {
+                    Col::Owned(match c {
+                        Col::Owned(c) => c,
+                        Col::Borrowed(Values::F32(v)) => Column::F32(v.to_vec()),
+                        Col::Borrowed(Values::F64(v)) => Column::F64(v.to_vec()),
+                    })
+                })
+                .collect(),
         }
     }
+}
+
+/// `(a(), b())`, with `b` on a second thread when `parallel`.
+fn join2<A: Send, B: Send>(
+    parallel: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if !parallel {
+        return (a(), b());
+    }
+    std::thread::scope(|sc| {
+        let h = sc.spawn(b);
+        let ra = a();
+        (
+            ra,
+            h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
+        )
+    })
 }
 
 fn all_finite(r: &[f64]) -> bool {
@@ -302,9 +360,8 @@ fn intersect(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
     out
 }
 
-/// One usable 50 Hz row.
+/// The values of one usable 50 Hz row.
 struct Row {
-    t: f64,
     state: [f64; 12],
     controls: [f64; 4],
     wind: [f64; 3],
@@ -357,11 +414,22 @@ struct Signals<'s, 'a> {
     ctl: &'s Controls<'a>,
 }
 
+/// Where one usable grid time falls in each signal: enough to compute its [`Row`].
+struct Sample {
+    att: resample::Interp,
+    rate: resample::Interp,
+    pos: resample::Interp,
+    surf: usize,
+    thr: usize,
+    wind: Option<resample::Interp>,
+}
+
 impl Signals<'_, '_> {
-    /// The row at grid time `t` (non-decreasing from call to call), or why there is none.
-    fn row(&mut self, t: f64) -> Result<Row, NotUsable> {
+    /// Whether grid time `t` (non-decreasing from call to call) is usable, and where it
+    /// falls in each signal; or why it is not usable.
+    fn sample(&mut self, t: f64) -> Result<Sample, NotUsable> {
         let held = |c: &mut Option<(HoldCursor, &Series)>| {
-            c.as_mut().map(|(cur, s)| cur.at(t).map(|i| s.v[0][i]))
+            c.as_mut().map(|(cur, s)| cur.at(t).map(|i| s.v[0].get(i)))
         };
         if let Some(a) = held(&mut self.armed) {
             if a != Some(2.0) {
@@ -394,24 +462,40 @@ impl Signals<'_, '_> {
         let surf = self.surf.at(t).ok_or(NotUsable::Gap("control surfaces"))?;
         let thr = self.thr.at(t).ok_or(NotUsable::Gap("throttle"))?;
         let wind = match &mut self.wind {
-            Some((cur, w)) => {
-                let p = cur.at(t).ok_or(NotUsable::Gap("wind"))?;
-                [p.lerp(&w.v[0]), p.lerp(&w.v[1]), 0.0]
-            }
-            None => [0.0; 3],
+            Some((cur, _)) => Some(cur.at(t).ok_or(NotUsable::Gap("wind"))?),
+            None => None,
+        };
+        Ok(Sample {
+            att,
+            rate,
+            pos,
+            surf,
+            thr,
+            wind,
+        })
+    }
+
+    /// The row of a usable sample.
+    fn values(&self, s: &Sample) -> Row {
+        let wind = match (&s.wind, &self.wind) {
+            (Some(p), Some((_, w))) => [
+                p.lerp_by(|k| w.v[0].get(k)),
+                p.lerp_by(|k| w.v[1].get(k)),
+                0.0,
+            ],
+            _ => [0.0; 3],
         };
         let qv = &self.q_series.v;
-        let q = att.slerp(|k| {
-            let q = [qv[0][k], qv[1][k], qv[2][k], qv[3][k]];
+        let q = s.att.slerp(|k| {
+            let q = [qv[0].get(k), qv[1].get(k), qv[2].get(k), qv[3].get(k)];
             quat_normalize(q).unwrap_or(q)
         });
         let e = quat_to_euler(q);
-        let p = |k: usize| pos.lerp(&self.lpos_series.v[k]);
-        let r = |k: usize| rate.lerp(&self.rates_series.v[k]);
+        let p = |k: usize| s.pos.lerp_by(|i| self.lpos_series.v[k].get(i));
+        let r = |k: usize| s.rate.lerp_by(|i| self.rates_series.v[k].get(i));
         let vb = ned_to_body([p(3), p(4), p(5)], e);
-        let [de, da, dr] = self.ctl.surfaces(surf);
-        Ok(Row {
-            t,
+        let [de, da, dr] = self.ctl.surfaces(s.surf);
+        Row {
             state: [
                 vb[0],
                 vb[1],
@@ -426,9 +510,9 @@ impl Signals<'_, '_> {
                 p(1),
                 p(2),
             ],
-            controls: [de, da, dr, self.ctl.throttle(thr)],
+            controls: [de, da, dr, self.ctl.throttle(s.thr)],
             wind,
-        })
+        }
     }
 }
 
@@ -447,7 +531,7 @@ const LPOS_RESET_COUNTERS: [&str; 5] = [
 ];
 
 /// The columns of `names` that `td` has (old logs lack some), with their names.
-fn present<'a>(td: &'a TopicData, names: &[&'static str]) -> Vec<(&'static str, &'a [f64])> {
+fn present<'a>(td: &'a TopicData, names: &[&'static str]) -> Vec<(&'static str, Values<'a>)> {
     names
         .iter()
         .filter_map(|&n| td.column(n).map(|c| (n, c)))
@@ -477,8 +561,8 @@ impl Epochs {
 /// fit exactly in an f64). `None` when the topic has none of them.
 fn counter_signature(
     n: usize,
-    flags: &[(&'static str, &[f64])],
-    counters: &[(&'static str, &[f64])],
+    flags: &[(&'static str, Values)],
+    counters: &[(&'static str, Values)],
 ) -> Option<Vec<f64>> {
     if flags.is_empty() && counters.is_empty() {
         return None;
@@ -486,11 +570,18 @@ fn counter_signature(
     Some(
         (0..n)
             .map(|i| {
-                if flags.iter().any(|(_, c)| c[i] != 1.0) {
+                if flags.iter().any(|(_, c)| c.get(i) != 1.0) {
                     return f64::NAN;
                 }
                 counters.iter().enumerate().fold(0.0, |acc, (k, (_, c))| {
-                    acc + (c[i].rem_euclid(256.0)).floor() * 256f64.powi(k as i32)
+                    let v = c.get(i);
+                    // uint8 counters (the usual case) exactly, without the general rule's libm calls
+                    let byte = if (0.0..256.0).contains(&v) {
+                        v as u8 as f64
+                    } else {
+                        v.rem_euclid(256.0).floor()
+                    };
+                    acc + byte * (1u64 << (8 * k)) as f64
                 })
             })
             .collect(),
@@ -509,7 +600,7 @@ fn unpack(v: f64, k: usize) -> f64 {
 fn reset_epochs(
     s: &Series,
     first: usize,
-    counters: &[(&'static str, &[f64])],
+    counters: &[(&'static str, Values)],
     topic: &str,
     resets: &mut Vec<(f64, String)>,
 ) -> Epochs {
@@ -519,9 +610,12 @@ fn reset_epochs(
         epoch.reserve_exact(s.t.len());
         let mut e = 0u32;
         for i in 0..s.t.len() {
-            if i > 0 && col[i] != col[i - 1] {
+            if i > 0 && col.get(i) != col.get(i - 1) {
                 let changed: Vec<String> = (0..counters.len())
-                    .map(|k| (counters[k].0, unpack(col[i - 1], k), unpack(col[i], k)))
+                    .map(|k| {
+                        let (a, b) = (col.get(i - 1), col.get(i));
+                        (counters[k].0, unpack(a, k), unpack(b, k))
+                    })
                     .filter(|(_, a, b)| a != b)
                     .map(|(n, a, b)| format!("{n} {a} -> {b}"))
                     .collect();
@@ -541,90 +635,59 @@ fn reset_epochs(
     Epochs { epoch, base }
 }
 
-/// Fewest grid rows per part before the 50 Hz assembly is split across threads.
-const MIN_ROWS_PER_PART: usize = 32768;
+/// Fewest rows per thread when the rows of the episodes are computed on several.
+const MIN_ROWS_PER_THREAD: usize = 4096;
 
-/// A run of usable consecutive rows found by one part's scan.
-struct Piece {
-    /// Grid index of the first row (the rows are consecutive).
+/// A run of usable consecutive grid rows and what ended it.
+struct Run {
+    /// Grid index of the first row.
     start: usize,
-    /// The rows (id and name are set when the run is finished).
-    ep: Episode,
-    /// What ended the run; `None` while it reaches the end of its part.
-    reason: Option<String>,
+    /// Number of rows.
+    len: usize,
+    reason: String,
 }
 
-impl Piece {
-    /// An empty piece at grid row `start` with room for `cap` rows (address space only
-    /// until written, so a run never copies itself as it grows).
-    fn new(start: usize, cap: usize) -> Piece {
-        Piece {
-            start,
-            ep: Episode {
-                split: "real".into(),
-                t: Vec::with_capacity(cap),
-                state: Vec::with_capacity(cap),
-                controls: Vec::with_capacity(cap),
-                wind: Vec::with_capacity(cap),
-                obs: Vec::with_capacity(cap),
-                obs_mask: Vec::with_capacity(cap),
-                extra: Vec::with_capacity(cap),
-                ..Default::default()
-            },
-            reason: None,
+/// The rows `start..start + state.len()` of the grid that one thread computes into a
+/// slice of an episode's columns.
+struct Fill<'e> {
+    start: usize,
+    state: &'e mut [[f64; 12]],
+    controls: &'e mut [[f64; 4]],
+    wind: &'e mut [[f64; 3]],
+}
+
+/// Cuts the rows of `episodes` (episode `k` starting at grid row `starts[k]`) into
+/// `parts` runs of about equal length, as slices to fill.
+fn fills<'e>(episodes: &'e mut [Episode], starts: &[usize], parts: usize) -> Vec<Vec<Fill<'e>>> {
+    let total: usize = episodes.iter().map(|e| e.len()).sum();
+    let parts = parts.clamp(1, total.max(1));
+    let cut = |p: usize| p * total / parts;
+    let mut out: Vec<Vec<Fill>> = (0..parts).map(|_| Vec::new()).collect();
+    let (mut done, mut part) = (0, 0);
+    for (ep, &start) in episodes.iter_mut().zip(starts) {
+        let (mut state, mut controls, mut wind) =
+            (&mut ep.state[..], &mut ep.controls[..], &mut ep.wind[..]);
+        let mut at = start;
+        while !state.is_empty() {
+            while done >= cut(part + 1) {
+                part += 1;
+            }
+            let take = state.len().min(cut(part + 1) - done);
+            let (s0, s1) = state.split_at_mut(take);
+            let (c0, c1) = controls.split_at_mut(take);
+            let (w0, w1) = wind.split_at_mut(take);
+            out[part].push(Fill {
+                start: at,
+                state: s0,
+                controls: c0,
+                wind: w0,
+            });
+            (state, controls, wind) = (s1, c1, w1);
+            at += take;
+            done += take;
         }
     }
-
-    /// Grid index of the last row (`start` while empty).
-    fn end(&self) -> usize {
-        self.start + self.ep.len().saturating_sub(1)
-    }
-
-    fn push(&mut self, r: Row) {
-        let ep = &mut self.ep;
-        ep.t.push(r.t);
-        ep.state.push(r.state);
-        ep.controls.push(r.controls);
-        ep.wind.push(r.wind);
-        ep.obs.push([f64::NAN; 12]);
-        ep.obs_mask.push(0);
-        ep.extra.push(Vec::new());
-    }
-
-    /// Joins the piece that continues this one in the next part.
-    fn append(&mut self, next: Piece) {
-        let (a, b) = (&mut self.ep, next.ep);
-        a.t.extend(b.t);
-        a.state.extend(b.state);
-        a.controls.extend(b.controls);
-        a.wind.extend(b.wind);
-        a.obs.extend(b.obs);
-        a.obs_mask.extend(b.obs_mask);
-        a.extra.extend(b.extra);
-        self.reason = next.reason;
-    }
-}
-
-/// Keeps rows `a..=b` of an episode.
-fn keep_rows(ep: &mut Episode, a: usize, b: usize) {
-    fn keep<T>(v: &mut Vec<T>, a: usize, b: usize) {
-        v.truncate(b + 1);
-        v.drain(..a);
-    }
-    keep(&mut ep.t, a, b);
-    keep(&mut ep.state, a, b);
-    keep(&mut ep.controls, a, b);
-    keep(&mut ep.wind, a, b);
-    keep(&mut ep.obs, a, b);
-    keep(&mut ep.obs_mask, a, b);
-    keep(&mut ep.extra, a, b);
-}
-
-/// One part's scan: its runs in order, and why its first row is not usable (if not).
-struct Part {
-    lo: usize,
-    first: Option<NotUsable>,
-    pieces: Vec<Piece>,
+    out
 }
 
 /// A signal the rows need, with its coverage, for naming what ended a segment.
@@ -645,7 +708,7 @@ fn columns<'a>(
     log: &Log,
     td: &'a TopicData,
     names: &[&str],
-) -> Result<Vec<&'a [f64]>, ImportError> {
+) -> Result<Vec<Values<'a>>, ImportError> {
     names
         .iter()
         .map(|n| td.column(n).ok_or_else(|| missing_field(log, &td.topic, n)))
@@ -725,18 +788,18 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
         let rw = st.column("is_rotary_wing");
         let tr = st.column("in_transition_mode");
         if let Some(v) = st.column("is_vtol") {
-            is_vtol |= v.contains(&1.0);
+            is_vtol |= v.contains(1.0);
         }
         if vt.is_some() || rw.is_some() {
-            let fw: Vec<f64> = (0..st.len())
+            let fw: Vec<f32> = (0..st.len())
                 .map(|i| {
                     let fixed = match (vt, rw) {
-                        (Some(vt), _) => vt[i] == 2.0,
-                        (None, Some(rw)) => rw[i] == 0.0,
+                        (Some(vt), _) => vt.get(i) == 2.0,
+                        (None, Some(rw)) => rw.get(i) == 0.0,
                         _ => false,
                     };
-                    let transition = tr.is_some_and(|c| c[i] == 1.0);
-                    (fixed && !transition) as u8 as f64
+                    let transition = tr.is_some_and(|c| c.get(i) == 1.0);
+                    (fixed && !transition) as u8 as f32
                 })
                 .collect();
             let td = TopicData {
@@ -744,19 +807,22 @@ fn classify(log: &Log, warnings: &mut Vec<String>) -> Result<VehicleMode, Import
                 instance: st.instance,
                 timestamp: st.timestamp.clone(),
                 fields: vec!["fw".into()],
-                columns: vec![fw],
+                columns: vec![Column::F32(fw)],
             };
-            let series =
-                Series::from_topic(&td, &[td.column("fw").unwrap_or(&[])], |_| true).into_owned();
-            let n_fw = series.v[0].iter().filter(|&&x| x == 1.0).count();
+            let series = Series::from_topic(&td, &[td.columns[0].values()], |_| true).into_owned();
+            let n_fw = series.v[0].values().iter().filter(|&x| x == 1.0).count();
             let field = if vt.is_some() {
                 "vehicle_type"
             } else {
                 "is_rotary_wing"
             };
             if n_fw == 0 {
-                let seen: std::collections::BTreeSet<i64> =
-                    vt.or(rw).unwrap_or(&[]).iter().map(|&x| x as i64).collect();
+                let seen: std::collections::BTreeSet<i64> = vt
+                    .or(rw)
+                    .iter()
+                    .flat_map(|c| c.iter())
+                    .map(|x| x as i64)
+                    .collect();
                 let what = if is_vtol {
                     "a VTOL that never flew in fixed-wing mode"
                 } else {
@@ -872,9 +938,9 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
 }
 
 /// Mode of an integer-valued column (most frequent value).
-fn mode(c: &[f64]) -> Option<i64> {
+fn mode(c: Values) -> Option<i64> {
     let mut counts: BTreeMap<i64, usize> = BTreeMap::new();
-    for &x in c.iter().filter(|x| x.is_finite()) {
+    for x in c.iter().filter(|x| x.is_finite()) {
         *counts.entry(x as i64).or_default() += 1;
     }
     counts
@@ -1054,16 +1120,16 @@ impl Controls<'_> {
                 for (k, row) in unmix.iter().enumerate() {
                     let mut acc = 0.0;
                     for (j, &s) in used.iter().enumerate() {
-                        acc += row[s] * (v[j][i] - trims[j]);
+                        acc += row[s] * (v[j].get(i) - trims[j]);
                     }
                     out[k] = acc.clamp(-1.0, 1.0);
                 }
                 out
             }
             Mix::Legacy => [
-                (-v[1][i]).clamp(-1.0, 1.0),
-                v[0][i].clamp(-1.0, 1.0),
-                (-v[2][i]).clamp(-1.0, 1.0),
+                (-v[1].get(i)).clamp(-1.0, 1.0),
+                v[0].get(i).clamp(-1.0, 1.0),
+                (-v[2].get(i)).clamp(-1.0, 1.0),
             ],
         }
     }
@@ -1073,9 +1139,9 @@ impl Controls<'_> {
         let v = &self.thr.v;
         match &self.mix {
             Mix::Servo { .. } => {
-                (v.iter().map(|c| c[i]).sum::<f64>() / v.len() as f64).clamp(0.0, 1.0)
+                (v.iter().map(|c| c.get(i)).sum::<f64>() / v.len() as f64).clamp(0.0, 1.0)
             }
-            Mix::Legacy => v[3][i].clamp(0.0, 1.0),
+            Mix::Legacy => v[3].get(i).clamp(0.0, 1.0),
         }
     }
 }
@@ -1144,7 +1210,7 @@ fn controls<'a>(
             .iter()
             .map(|&(axis, sg)| (0..MAX_SERVOS).map(|s| sg * w[axis][s] + 0.0).collect())
             .collect();
-        let mcols: Vec<&[f64]> = af
+        let mcols: Vec<Values> = af
             .throttle_motors
             .iter()
             .filter(|&&m| m < MAX_MOTORS)
@@ -1243,8 +1309,8 @@ pub fn build(
     build_parts(path, log, airframe, opts, None)
 }
 
-/// [`build`] with the grid cut into exactly `parts` parts when given (tests of the
-/// join), else as many as [`ImportOptions::threads`] and the grid size allow.
+/// [`build`] with the rows computed in exactly `parts` parts when given (tests of the
+/// split), else in as many as [`ImportOptions::threads`] and the row count allow.
 pub(crate) fn build_parts(
     path: &Path,
     log: &Log,
@@ -1313,17 +1379,10 @@ pub(crate) fn build_parts(
     let mut qc = columns(log, att, &["q[0]", "q[1]", "q[2]", "q[3]"])?;
     let att_counters = present(att, &ATT_RESET_COUNTERS);
     qc.extend(att_counters.iter().map(|&(_, c)| c));
-    let q_series = Series::from_topic(att, &qc, |r| {
-        all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some()
-    });
     let av = log
         .first("vehicle_angular_velocity")
         .expect("checked above");
-    let rates = Series::from_topic(
-        av,
-        &columns(log, av, &["xyz[0]", "xyz[1]", "xyz[2]"])?,
-        all_finite,
-    );
+    let rc = columns(log, av, &["xyz[0]", "xyz[1]", "xyz[2]"])?;
     let lp = log.first("vehicle_local_position").expect("checked above");
     // x..vz, then one column standing for the validity flags and reset counters the log
     // has: NaN where a flag is 0, else the counters packed into one exact number.
@@ -1331,8 +1390,22 @@ pub(crate) fn build_parts(
     let lp_valid = present(lp, &LPOS_VALID_FLAGS);
     let lp_counters = present(lp, &LPOS_RESET_COUNTERS);
     let lp_sig = counter_signature(lp.len(), &lp_valid, &lp_counters);
-    lc.extend(lp_sig.as_deref());
-    let lpos = Series::from_topic(lp, &lc, all_finite);
+    lc.extend(lp_sig.as_deref().map(Values::F64));
+    // The three state series, the angular rates and local position on a second thread.
+    let (q_series, (rates, lpos)) = join2(
+        opts.threads > 1,
+        || {
+            Series::from_topic(att, &qc, |r| {
+                all_finite(r) && quat_normalize([r[0], r[1], r[2], r[3]]).is_some()
+            })
+        },
+        || {
+            (
+                Series::from_topic(av, &rc, all_finite),
+                Series::from_topic(lp, &lc, all_finite),
+            )
+        },
+    );
     let invalid = lp.len() - lpos.t.len();
     if invalid > 0 && !lp_valid.is_empty() {
         warnings.push(format!(
@@ -1343,13 +1416,7 @@ pub(crate) fn build_parts(
     }
     // Estimator resets: a row never interpolates across one, so the flight splits there.
     let mut resets = Vec::new();
-    let att_epoch = reset_epochs(
-        &q_series,
-        4,
-        &att_counters,
-        "vehicle_attitude",
-        &mut resets,
-    );
+    let att_epoch = reset_epochs(&q_series, 4, &att_counters, "vehicle_attitude", &mut resets);
     let lpos_epoch = reset_epochs(
         &lpos,
         6,
@@ -1508,84 +1575,37 @@ pub(crate) fn build_parts(
         "gap in data".into()
     };
 
-
     let describe = |why: NotUsable| match why {
         NotUsable::Reset(k) => resets[k].1.clone(),
         w => w.to_string(),
     };
-    // The grid is cut into parts scanned in parallel; runs that cross a cut are joined.
+    // Pass 1: which grid rows are usable, as runs of consecutive rows and what ended each.
     let n = grid.len();
-    let parts = match parts {
-        Some(p) => p.clamp(1, n.max(1)),
-        None if opts.threads > 1 => opts.threads.min(n / MIN_ROWS_PER_PART).max(1),
-        None => 1,
-    };
-    let scan = |lo: usize, hi: usize| -> Part {
+    let mut found: Vec<Run> = Vec::new();
+    {
         let mut sig = make_signals();
-        let mut part = Part {
-            lo,
-            first: None,
-            pieces: Vec::new(),
+        let mut cur: Option<(usize, usize)> = None;
+        let mut close = |cur: &mut Option<(usize, usize)>, reason: String| {
+            if let Some((start, len)) = cur.take() {
+                found.push(Run { start, len, reason });
+            }
         };
-        let mut cur: Option<Piece> = None;
-        for i in lo..hi {
+        for i in 0..n {
             if i > 0 && interval_of[i] != interval_of[i - 1] {
-                if let Some(mut p) = cur.take() {
-                    p.reason = Some(interval_end_reason(interval_of[i - 1]));
-                    part.pieces.push(p);
-                }
+                close(&mut cur, interval_end_reason(interval_of[i - 1]));
             }
-            match sig.row(grid[i]) {
-                Ok(row) => cur.get_or_insert_with(|| Piece::new(i, hi - i)).push(row),
-                Err(why) => {
-                    if i == lo {
-                        part.first = Some(why);
-                    }
-                    if let Some(mut p) = cur.take() {
-                        p.reason = Some(describe(why));
-                        part.pieces.push(p);
-                    }
-                }
+            match (sig.sample(grid[i]), &mut cur) {
+                (Ok(_), Some((_, len))) => *len += 1,
+                (Ok(_), None) => cur = Some((i, 1)),
+                (Err(why), _) => close(&mut cur, describe(why)),
             }
         }
-        // Still open: it reaches the end of the part (the merge decides how it ends).
-        part.pieces.extend(cur);
-        part
-    };
-    let cuts: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
-    let outs: Vec<Part> = if parts == 1 {
-        vec![scan(0, n)]
-    } else {
-        std::thread::scope(|sc| {
-            let handles: Vec<_> = (1..parts)
-                .map(|p| {
-                    let (lo, hi) = (cuts[p], cuts[p + 1]);
-                    sc.spawn(move || scan(lo, hi))
-                })
-                .collect();
-            let mut outs = vec![scan(cuts[0], cuts[1])];
-            for h in handles {
-                outs.push(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
-            }
-            outs
-        })
-    };
-    // What ends a run whose last row `e` is the last row of a part.
-    let first_status: BTreeMap<usize, Option<NotUsable>> =
-        outs.iter().map(|p| (p.lo, p.first)).collect();
-    let end_at_cut = |e: usize| -> String {
-        if e + 1 >= n || interval_of[e + 1] != interval_of[e] {
-            interval_end_reason(interval_of[e])
-        } else {
-            first_status
-                .get(&(e + 1))
-                .copied()
-                .flatten()
-                .map(describe)
-                .unwrap_or_default()
+        if let Some((start, len)) = cur {
+            close(&mut cur, interval_end_reason(interval_of[start + len - 1]));
         }
-    };
+    }
 
+    // The runs long enough to keep (less the trim) become episodes, their rows not yet computed.
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -1593,73 +1613,93 @@ pub(crate) fn build_parts(
     let trim_n = (opts.trim_s.max(0.0) / DT).round() as usize;
     let min_n = ((opts.min_segment_s.max(0.0) / DT).round() as usize).max(2);
     let mut episodes = Vec::new();
+    let mut starts = Vec::new();
     let mut segments = Vec::new();
-    let mut runs = 0usize;
+    let runs = found.len();
     let mut id = opts.first_episode_id;
-    let mut finish = |p: Piece, warnings: &mut Vec<String>| {
-        let reason = p.reason.unwrap_or_default();
-        let mut ep = p.ep;
-        runs += 1;
-        let n_run = ep.len();
-        let (a, b) = (trim_n, (n_run - 1).saturating_sub(trim_n));
+    for run in found {
+        let (a, b) = (trim_n, (run.len - 1).saturating_sub(trim_n));
         if b < a || b - a + 1 < min_n {
-            let n = if b >= a { b - a + 1 } else { 0 };
+            let kept = if b >= a { b - a + 1 } else { 0 };
             warnings.push(format!(
-                "airborne segment at {:.2} s with {n} samples ({:.2} s) is shorter than {} s; skipped (ended by {reason})",
-                ep.t[a.min(n_run - 1)],
-                n as f64 * DT,
-                opts.min_segment_s
+                "airborne segment at {:.2} s with {kept} samples ({:.2} s) is shorter than {} s; skipped (ended by {})",
+                grid[run.start + a.min(run.len - 1)],
+                kept as f64 * DT,
+                opts.min_segment_s,
+                run.reason
             ));
-            return;
+            continue;
         }
-        if trim_n > 0 {
-            keep_rows(&mut ep, a, b);
-        }
-        let n = ep.len();
-        ep.id = id;
-        ep.name = format!("{stem}#{id}");
+        let (lo, len) = (run.start + a, b - a + 1);
+        let t = grid[lo..lo + len].to_vec();
         let ended_by = if trim_n > 0 {
-            format!("{reason} ({} s trimmed from each end)", opts.trim_s)
+            format!("{} ({} s trimmed from each end)", run.reason, opts.trim_s)
         } else {
-            reason
+            run.reason
         };
         if ended_by.starts_with("gap") {
-            warnings.push(format!("flight split at {:.2} s: {ended_by}", ep.t[n - 1]));
+            warnings.push(format!("flight split at {:.2} s: {ended_by}", t[len - 1]));
         }
         segments.push(SegmentSummary {
             episode_id: id,
-            t_start: ep.t[0],
-            t_end: ep.t[n - 1],
-            samples: n,
+            t_start: t[0],
+            t_end: t[len - 1],
+            samples: len,
             ended_by,
         });
-        episodes.push(ep);
+        // Zeroed columns come from the allocator as untouched pages: each is written
+        // once, by the thread that computes it.
+        episodes.push(Episode {
+            id,
+            split: "real".into(),
+            name: format!("{stem}#{id}"),
+            t,
+            controls: vec![[0.0; 4]; len],
+            wind: vec![[0.0; 3]; len],
+            obs_mask: vec![0; len],
+            state: vec![[0.0; 12]; len],
+            ..Default::default()
+        });
+        starts.push(lo);
         id += 1;
-    };
-    let mut open: Option<Piece> = None;
-    for piece in outs.into_iter().flat_map(|p| p.pieces) {
-        if let Some(mut o) = open.take() {
-            if piece.start == o.end() + 1 && interval_of[piece.start] == interval_of[o.end()] {
-                o.append(piece);
-                if o.reason.is_some() {
-                    finish(o, &mut warnings);
-                } else {
-                    open = Some(o);
-                }
-                continue;
-            }
-            o.reason = Some(end_at_cut(o.end()));
-            finish(o, &mut warnings);
-        }
-        if piece.reason.is_some() {
-            finish(piece, &mut warnings);
-        } else {
-            open = Some(piece);
-        }
     }
-    if let Some(mut o) = open {
-        o.reason = Some(end_at_cut(o.end()));
-        finish(o, &mut warnings);
+
+    // Pass 2: the rows' values, the kept rows cut into parts computed in parallel.
+    let rows: usize = episodes.iter().map(|e| e.len()).sum();
+    let parts = match parts {
+        Some(p) => p,
+        None => opts.threads.min(rows / MIN_ROWS_PER_THREAD).max(1),
+    };
+    let compute = |fills: Vec<Fill>| -> Result<(), f64> {
+        let mut sig = make_signals();
+        for f in fills {
+            for j in 0..f.state.len() {
+                let t = grid[f.start + j];
+                // Pass 1 found this row usable; the same signals give the same answer.
+                let sample = sig.sample(t).map_err(|_| t)?;
+                let r = sig.values(&sample);
+                (f.state[j], f.controls[j], f.wind[j]) = (r.state, r.controls, r.wind);
+            }
+        }
+        Ok(())
+    };
+    let mut jobs = fills(&mut episodes, &starts, parts).into_iter();
+    let first = jobs.next().unwrap_or_default();
+    let done: Vec<Result<(), f64>> = std::thread::scope(|sc| {
+        let handles: Vec<_> = jobs.map(|f| sc.spawn(move || compute(f))).collect();
+        let mut done = vec![compute(first)];
+        for h in handles {
+            done.push(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        }
+        done
+    });
+    if let Some(Err(t)) = done.into_iter().find(|r| r.is_err()) {
+        return Err(ImportError::Internal {
+            path: path.into(),
+            reason: format!(
+                "the grid row at {t:.2} s was usable in the first pass and not in the second"
+            ),
+        });
     }
     if episodes.is_empty() {
         let why = if runs == 0 {

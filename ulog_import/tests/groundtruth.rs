@@ -16,20 +16,19 @@
 
 mod common;
 
-use ulog_import::source::read_path;
+use ulog_import::source::{read_path, Values};
 use ulog_import::{import_path, ImportOptions};
 use ustar_episode::frames::{ned_to_body, quat_normalize, quat_to_euler};
 use ustar_episode::resample;
 
-
-fn sorted(ts: &[u64], cols: Vec<&[f64]>) -> (Vec<f64>, Vec<Vec<f64>>) {
+fn sorted(ts: &[u64], cols: Vec<Values>) -> (Vec<f64>, Vec<Vec<f64>>) {
     let mut idx: Vec<usize> = (0..ts.len()).collect();
     idx.sort_by_key(|&i| ts[i]);
     idx.dedup_by_key(|i| ts[*i]);
     (
         idx.iter().map(|&i| ts[i] as f64 / 1e6).collect(),
         cols.iter()
-            .map(|c| idx.iter().map(|&i| c[i]).collect())
+            .map(|c| idx.iter().map(|&i| c.get(i)).collect())
             .collect(),
     )
 }

@@ -48,8 +48,8 @@ fn every_fixed_wing_log_imports_into_valid_episodes() {
                 );
                 assert_eq!(ep.wind[i][2], 0.0);
                 assert_eq!(ep.obs_mask[i], 0);
-                assert!(ep.obs[i].iter().all(|x| x.is_nan()));
             }
+            assert!(ep.obs.is_empty(), "an imported flight has no observations");
         }
         // The episodes written and read back through the shared format are identical.
         let dir = tempfile::tempdir().unwrap();

@@ -12,7 +12,6 @@ use ulog_import::meaning::NEEDED_TOPICS;
 use ulog_import::source::{read_path, TopicRequest};
 use ulog_import::{import_path, ImportOptions};
 
-
 fn requests() -> Vec<TopicRequest> {
     NEEDED_TOPICS
         .iter()
@@ -94,7 +93,7 @@ fn raw_topic_values_equal_pyulog_on_every_log() {
                 assert_eq!(col.len(), vals.len());
                 for (i, (a, b)) in col.iter().zip(vals).enumerate() {
                     match b.as_f64() {
-                        Some(b) => assert!(*a == b, "{name}: {topic}.{f}[{i}]: {a} vs pyulog {b}"),
+                        Some(b) => assert!(a == b, "{name}: {topic}.{f}[{i}]: {a} vs pyulog {b}"),
                         None => assert!(a.is_nan(), "{name}: {topic}.{f}[{i}]: {a} vs pyulog NaN"),
                     }
                     values += 1;

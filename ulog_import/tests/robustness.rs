@@ -84,8 +84,9 @@ fn check_cuts(path: &Path, n: usize) {
                     for (k, c) in t.columns.iter().enumerate() {
                         let fc = f.column(&t.fields[k]).unwrap();
                         assert!(c
+                            .values()
                             .iter()
-                            .zip(fc)
+                            .zip(fc.iter())
                             .all(|(a, b)| a == b || (a.is_nan() && b.is_nan())));
                     }
                 }

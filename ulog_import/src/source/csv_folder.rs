@@ -14,7 +14,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
-use super::{Log, LogFormat, TopicData, TopicRequest};
+use super::{Column, Log, LogFormat, TopicData, TopicRequest};
 use crate::{Completeness, ImportError};
 
 /// Largest CSV file read (bytes). A ulog2csv file of a 2-hour log at 200 Hz is far below.
@@ -205,7 +205,7 @@ pub fn read_topic_csv(
         instance,
         timestamp: Vec::new(),
         fields: wanted.iter().map(|w| w.1.clone()).collect(),
-        columns: vec![Vec::new(); wanted.len()],
+        columns: vec![Column::F64(Vec::new()); wanted.len()],
     };
     let mut warnings = Vec::new();
     let rows: Vec<&str> = lines.collect();

@@ -1,5 +1,5 @@
 //! The file-format layer: a `.ulg` file or a `ulog2csv` folder becomes a [`Log`] of
-//! plain topic tables (microsecond timestamps plus the requested fields as `f64`),
+//! plain topic tables (microsecond timestamps plus the requested fields, read as `f64`),
 //! initial parameters, info strings and a completeness report. Nothing here knows what
 //! a topic means; that is [`crate::meaning`].
 
@@ -42,16 +42,101 @@ pub struct TopicData {
     /// Names of the decoded fields (the requested ones the log has), parallel to `columns`.
     pub fields: Vec<String>,
     /// One column per field, one value per message.
-    pub columns: Vec<Vec<f64>>,
+    pub columns: Vec<Column>,
+}
+
+/// The values of one field. Fields that `f32` holds exactly (float32, bool and integers
+/// of up to 16 bits: nearly every field PX4 logs) are kept at 4 bytes a value, the rest
+/// (doubles, wider integers) at 8: decoded memory is most of an import's memory.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Column {
+    /// Stored as `f32`, exactly.
+    F32(Vec<f32>),
+    /// Stored as `f64`.
+    F64(Vec<f64>),
+}
+
+impl Column {
+    /// All values.
+    pub fn values(&self) -> Values<'_> {
+        match self {
+            Column::F32(v) => Values::F32(v),
+            Column::F64(v) => Values::F64(v),
+        }
+    }
+    /// Appends a value (rounded to `f32` in an `F32` column).
+    pub fn push(&mut self, v: f64) {
+        match self {
+            Column::F32(c) => c.push(v as f32),
+            Column::F64(c) => c.push(v),
+        }
+    }
+    /// Gives back unused reserved capacity.
+    pub fn shrink_to_fit(&mut self) {
+        match self {
+            Column::F32(c) => c.shrink_to_fit(),
+            Column::F64(c) => c.shrink_to_fit(),
+        }
+    }
+}
+
+/// A borrowed column, or a range of one, read as `f64`.
+#[derive(Debug, Clone, Copy)]
+pub enum Values<'a> {
+    /// Of an `f32` column.
+    F32(&'a [f32]),
+    /// Of an `f64` column.
+    F64(&'a [f64]),
+}
+
+impl<'a> Values<'a> {
+    /// Value `i`.
+    #[inline]
+    pub fn get(self, i: usize) -> f64 {
+        match self {
+            Values::F32(v) => v[i] as f64,
+            Values::F64(v) => v[i],
+        }
+    }
+    /// Number of values.
+    pub fn len(self) -> usize {
+        match self {
+            Values::F32(v) => v.len(),
+            Values::F64(v) => v.len(),
+        }
+    }
+    /// True when there are none.
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+    /// Values `r`.
+    pub fn slice(self, r: std::ops::Range<usize>) -> Values<'a> {
+        match self {
+            Values::F32(v) => Values::F32(&v[r]),
+            Values::F64(v) => Values::F64(&v[r]),
+        }
+    }
+    /// The values in order.
+    pub fn iter(self) -> impl Iterator<Item = f64> + 'a {
+        (0..self.len()).map(move |i| self.get(i))
+    }
+    /// The values as `f64`.
+    pub fn to_vec(self) -> Vec<f64> {
+        self.iter().collect()
+    }
+    /// True when some value equals `x`.
+    pub fn contains(self, x: f64) -> bool {
+        self.iter().any(|v| v == x)
+    }
 }
 
 impl TopicData {
     /// The column of a field, if the log has it.
-    pub fn column(&self, field: &str) -> Option<&[f64]> {
+    pub fn column(&self, field: &str) -> Option<Values<'_>> {
         self.fields
             .iter()
             .position(|f| f == field)
-            .map(|k| &self.columns[k][..])
+            .map(|k| self.columns[k].values())
     }
     /// Number of messages.
     pub fn len(&self) -> usize {

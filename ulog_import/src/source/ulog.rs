@@ -24,7 +24,7 @@ use px4_ulog::stream_parser::model::{
 };
 use px4_ulog::stream_parser::LogParser;
 
-use super::{Log, LogFormat, TopicData, TopicRequest};
+use super::{Column, Log, LogFormat, TopicData, TopicRequest};
 use crate::{Completeness, ImportError};
 
 /// The 7 magic bytes of a ULog header ("ULog", 0x01, 0x12, 0x35).
@@ -74,9 +74,10 @@ pub(crate) fn read_file_narrowed(
 }
 
 /// Files larger than this are read ahead on a second thread when allowed: below it
-/// the thread and its chunk copies cost more than they save (measured on the 18.8 MB
-/// SITL log, 2 cores).
-pub const READ_AHEAD_MIN_BYTES: u64 = 4 << 20;
+/// the thread and its chunk copies cost more than they save (measured on 2 cores with
+/// the SITL log repeated 1, 2, 4 and 8 times: 18.8, 37.5 and 75 MB imported faster
+/// reading in the parsing thread, 150 MB slightly faster read ahead).
+pub const READ_AHEAD_MIN_BYTES: u64 = 128 << 20;
 /// Bytes of the file each read-ahead chunk starts with.
 pub const AHEAD_CHUNK: usize = 512 << 10;
 
@@ -447,6 +448,40 @@ impl Kind {
         };
         v.unwrap_or(f64::NAN)
     }
+
+    /// True when `f32` holds every value of this type exactly.
+    fn exact_in_f32(self) -> bool {
+        matches!(
+            self,
+            Kind::I8 | Kind::U8 | Kind::Bool | Kind::I16 | Kind::U16 | Kind::F32
+        )
+    }
+
+    /// An empty column of the storage this type gets, with room for `cap` values.
+    fn column(self, cap: usize) -> Column {
+        if self.exact_in_f32() {
+            Column::F32(Vec::with_capacity(cap))
+        } else {
+            Column::F64(Vec::with_capacity(cap))
+        }
+    }
+}
+
+/// Appends the field of type `kind` at `off` of `d` to `col`, whose storage
+/// [`Kind::column`] chose for that type.
+#[inline]
+fn push_field(col: &mut Column, kind: Kind, d: &[u8], off: usize) {
+    match col {
+        Column::F32(c) => c.push(match kind {
+            Kind::F32 => d
+                .get(off..off + 4)
+                .and_then(|s| <[u8; 4]>::try_from(s).ok())
+                .map_or(f32::NAN, f32::from_le_bytes),
+            // exact: only types `exact_in_f32` get an F32 column
+            k => k.read(d, off) as f32,
+        }),
+        Column::F64(c) => c.push(kind.read(d, off)),
+    }
 }
 
 /// What to do with the data records of one msg_id.
@@ -475,7 +510,7 @@ fn push_record(topics: &mut [TopicData], slot: &Slot, data: &[u8]) {
         let t = &mut topics[*topic];
         t.timestamp.push(read_u64(data, *ts_off));
         for ((off, kind), col) in fields.iter().zip(t.columns.iter_mut()) {
-            col.push(kind.read(data, *off));
+            push_field(col, *kind, data, *off);
         }
     }
 }
@@ -580,39 +615,45 @@ impl Decoder {
         let topic = match self.index.get(&key) {
             Some(&i) => i,
             None => {
-                let mut names = Vec::new();
-                for want in req {
-                    if fmt.field_iter().any(|f| {
-                        f.flattened_field_name == *want && Kind::of(&f.field_type).is_some()
-                    }) {
-                        names.push(want.to_string());
-                    }
-                }
-                let n = names.len();
                 // Reserve for the most records of this size the input can hold (capped):
                 // address space only until written, and no copying as the columns grow.
                 let cap = ((self.file_bytes / (fmt.size() as u64 + 3)) as usize).min(MAX_RESERVE);
+                let (mut names, mut columns) = (Vec::new(), Vec::new());
+                for want in req {
+                    let kind = fmt
+                        .field_iter()
+                        .find(|f| f.flattened_field_name == *want)
+                        .and_then(|f| Kind::of(&f.field_type));
+                    if let Some(k) = kind {
+                        names.push(want.to_string());
+                        columns.push(k.column(cap));
+                    }
+                }
                 self.topics.push(TopicData {
                     topic: key.0.clone(),
                     instance: key.1,
                     timestamp: Vec::with_capacity(cap),
                     fields: names,
-                    columns: (0..n).map(|_| Vec::with_capacity(cap)).collect(),
+                    columns,
                 });
                 self.index.insert(key, self.topics.len() - 1);
                 self.topics.len() - 1
             }
         };
-        // A second msg_id for the same (topic, instance) must have the same fields.
-        let names = self.topics[topic].fields.clone();
-        let mut fields = Vec::with_capacity(names.len());
-        for name in &names {
-            match fmt.field_iter().find(|f| &f.flattened_field_name == name) {
-                Some(f) => match Kind::of(&f.field_type) {
-                    Some(k) => fields.push((f.offset as usize, k)),
-                    None => return Slot::Skip,
-                },
-                None => return Slot::Skip,
+        // A second msg_id for the same (topic, instance) must have the same fields, each
+        // of a type stored as its column is.
+        let td = &self.topics[topic];
+        let mut fields = Vec::with_capacity(td.fields.len());
+        for (name, col) in td.fields.iter().zip(&td.columns) {
+            let kind = fmt
+                .field_iter()
+                .find(|f| &f.flattened_field_name == name)
+                .and_then(|f| Some((f.offset as usize, Kind::of(&f.field_type)?)));
+            match kind {
+                Some((off, k)) if k.exact_in_f32() == matches!(col, Column::F32(_)) => {
+                    fields.push((off, k))
+                }
+                _ => return Slot::Skip,
             }
         }
         Slot::Decode {
