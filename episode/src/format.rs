@@ -420,7 +420,8 @@ fn fmt_f64(v: f64, out: &mut String) {
 /// several times faster than `{}`, which matters when the importer writes hundreds of
 /// thousands of values.
 fn push_display(s: &str, out: &mut String) {
-    if !s.contains(['e', 'E']) {
+    // zmij writes a lowercase `e` only
+    if !s.as_bytes().contains(&b'e') {
         // Positional already: only a trailing ".0" differs from `{}`.
         out.push_str(s.strip_suffix(".0").unwrap_or(s));
         return;
@@ -461,9 +462,11 @@ fn push_display(s: &str, out: &mut String) {
 /// on two threads (formatting numbers is most of a write).
 const WRITE_BLOCK_ROWS: usize = 8192;
 
-/// Appends row `i` of `e` as one CSV line.
-fn push_row(e: &Episode, i: usize, line: &mut String) {
-    line.push_str(&e.id.to_string());
+/// Appends row `i` of `e` as one CSV line; `id` is `e.id` as text.
+fn push_row(e: &Episode, id: &str, i: usize, line: &mut String) {
+    // room for the longest numbers: no growth check has to move the block mid-row
+    line.reserve(64 + 25 * (32 + e.extra_names.len()));
+    line.push_str(id);
     line.push(',');
     fmt_f64(e.t[i], line);
     line.push(',');
@@ -552,8 +555,9 @@ pub fn write_episodes_threads(
         .collect();
     let format = |(e, lo, hi): (&Episode, usize, usize), out: &mut String| {
         out.clear();
+        let id = e.id.to_string();
         for i in lo..hi {
-            push_row(e, i, out);
+            push_row(e, &id, i, out);
         }
     };
     let (mut a, mut b) = (String::new(), String::new());
