@@ -488,7 +488,12 @@ fn push_row(e: &Episode, id: &str, i: usize, line: &mut String) {
                 fmt_f64(*v, line);
             }
         }
-        None => line.push_str(",nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan"),
+        None => {
+            for _ in OBS_NAMES {
+                line.push(',');
+                fmt_f64(f64::NAN, line);
+            }
+        }
     }
     for v in e.extra_row(i) {
         line.push(',');

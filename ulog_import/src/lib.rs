@@ -363,6 +363,20 @@ pub fn import_ulog_bytes(
 mod tests {
     use super::*;
 
+    /// The same summary and the same episodes (NaN compared as text, through `Debug`).
+    fn assert_same_import(a: &Imported, b: &Imported, what: &str) {
+        assert_eq!(
+            serde_json::to_string(&a.summary).unwrap(),
+            serde_json::to_string(&b.summary).unwrap(),
+            "{what}"
+        );
+        assert_eq!(
+            format!("{:?}", a.episodes),
+            format!("{:?}", b.episodes),
+            "{what}"
+        );
+    }
+
     /// Decoding only the servo and motor fields the mapping uses must give the same
     /// episodes and summary as decoding every requested field.
     #[test]
@@ -380,16 +394,7 @@ mod tests {
             let bytes = std::fs::read(&path).unwrap();
             let mem = import_ulog_bytes(&path, &bytes, &opts).unwrap();
             for imp in [&got, &mem] {
-                assert_eq!(
-                    serde_json::to_string(&imp.summary).unwrap(),
-                    serde_json::to_string(&want.summary).unwrap(),
-                    "{name}"
-                );
-                assert_eq!(
-                    format!("{:?}", imp.episodes),
-                    format!("{:?}", want.episodes),
-                    "{name}"
-                );
+                assert_same_import(imp, &want, name);
             }
         }
     }
@@ -452,16 +457,7 @@ mod tests {
                     match (&one, &many) {
                         (Ok(a), Ok(b)) => {
                             most_episodes = most_episodes.max(a.episodes.len());
-                            assert_eq!(
-                                serde_json::to_string(&a.summary).unwrap(),
-                                serde_json::to_string(&b.summary).unwrap(),
-                                "{name} {parts} parts {opts:?}"
-                            );
-                            assert_eq!(
-                                format!("{:?}", a.episodes),
-                                format!("{:?}", b.episodes),
-                                "{name} {parts} parts {opts:?}"
-                            );
+                            assert_same_import(a, b, &format!("{name} {parts} parts {opts:?}"));
                         }
                         (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
                         _ => panic!("{name} {parts} parts: one part and many disagree"),

@@ -294,8 +294,7 @@ impl<'a> Series<'a> {
                 .map(|c| {
                     Col::Owned(match c {
                         Col::Owned(c) => c,
-                        Col::Borrowed(Values::F32(v)) => Column::F32(v.to_vec()),
-                        Col::Borrowed(Values::F64(v)) => Column::F64(v.to_vec()),
+                        Col::Borrowed(v) => v.to_column(),
                     })
                 })
                 .collect(),
@@ -1585,23 +1584,30 @@ pub(crate) fn build_parts(
     {
         let mut sig = make_signals();
         let mut cur: Option<(usize, usize)> = None;
-        let mut close = |cur: &mut Option<(usize, usize)>, reason: String| {
+        // The reason is only worded for a run that is open (most unusable rows end none).
+        let mut close = |cur: &mut Option<(usize, usize)>, reason: &dyn Fn() -> String| {
             if let Some((start, len)) = cur.take() {
-                found.push(Run { start, len, reason });
+                found.push(Run {
+                    start,
+                    len,
+                    reason: reason(),
+                });
             }
         };
         for i in 0..n {
             if i > 0 && interval_of[i] != interval_of[i - 1] {
-                close(&mut cur, interval_end_reason(interval_of[i - 1]));
+                close(&mut cur, &|| interval_end_reason(interval_of[i - 1]));
             }
             match (sig.sample(grid[i]), &mut cur) {
                 (Ok(_), Some((_, len))) => *len += 1,
                 (Ok(_), None) => cur = Some((i, 1)),
-                (Err(why), _) => close(&mut cur, describe(why)),
+                (Err(why), _) => close(&mut cur, &|| describe(why)),
             }
         }
         if let Some((start, len)) = cur {
-            close(&mut cur, interval_end_reason(interval_of[start + len - 1]));
+            close(&mut cur, &|| {
+                interval_end_reason(interval_of[start + len - 1])
+            });
         }
     }
 
@@ -1693,7 +1699,7 @@ pub(crate) fn build_parts(
         }
         done
     });
-    if let Some(Err(t)) = done.into_iter().find(|r| r.is_err()) {
+    if let Some(t) = done.into_iter().find_map(Result::err) {
         return Err(ImportError::Internal {
             path: path.into(),
             reason: format!(

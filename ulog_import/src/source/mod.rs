@@ -120,9 +120,12 @@ impl<'a> Values<'a> {
     pub fn iter(self) -> impl Iterator<Item = f64> + 'a {
         (0..self.len()).map(move |i| self.get(i))
     }
-    /// The values as `f64`.
-    pub fn to_vec(self) -> Vec<f64> {
-        self.iter().collect()
+    /// An owned copy, stored as the column it borrows from.
+    pub fn to_column(self) -> Column {
+        match self {
+            Values::F32(v) => Column::F32(v.to_vec()),
+            Values::F64(v) => Column::F64(v.to_vec()),
+        }
     }
     /// True when some value equals `x`.
     pub fn contains(self, x: f64) -> bool {

@@ -430,9 +430,6 @@ impl Kind {
     /// records px4-ulog accepted, whose size equals the format size).
     #[inline]
     fn read(self, d: &[u8], off: usize) -> f64 {
-        fn arr<const N: usize>(d: &[u8], off: usize) -> Option<[u8; N]> {
-            d.get(off..off + N).and_then(|s| s.try_into().ok())
-        }
         let v = match self {
             Kind::I8 => arr::<1>(d, off).map(|b| b[0] as i8 as f64),
             Kind::U8 => arr::<1>(d, off).map(|b| b[0] as f64),
@@ -467,16 +464,19 @@ impl Kind {
     }
 }
 
+/// The `N` bytes at `off` of `d`, if it holds them.
+#[inline]
+fn arr<const N: usize>(d: &[u8], off: usize) -> Option<[u8; N]> {
+    d.get(off..off + N).and_then(|s| s.try_into().ok())
+}
+
 /// Appends the field of type `kind` at `off` of `d` to `col`, whose storage
 /// [`Kind::column`] chose for that type.
 #[inline]
 fn push_field(col: &mut Column, kind: Kind, d: &[u8], off: usize) {
     match col {
         Column::F32(c) => c.push(match kind {
-            Kind::F32 => d
-                .get(off..off + 4)
-                .and_then(|s| <[u8; 4]>::try_from(s).ok())
-                .map_or(f32::NAN, f32::from_le_bytes),
+            Kind::F32 => arr(d, off).map_or(f32::NAN, f32::from_le_bytes),
             // exact: only types `exact_in_f32` get an F32 column
             k => k.read(d, off) as f32,
         }),
@@ -568,9 +568,7 @@ fn fast_data(d: &mut Decoder, w: &[u8]) -> usize {
 }
 
 fn read_u64(d: &[u8], off: usize) -> u64 {
-    d.get(off..off + 8)
-        .and_then(|s| <[u8; 8]>::try_from(s).ok())
-        .map_or(0, u64::from_le_bytes)
+    arr(d, off).map_or(0, u64::from_le_bytes)
 }
 
 struct Decoder {
