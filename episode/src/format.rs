@@ -9,8 +9,10 @@
 use std::collections::HashMap;
 use std::fmt;
 use std::fs;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
+
+use crate::atomic::write_atomic_with;
 
 /// Sample interval of every episode, seconds.
 pub const DT: f64 = 0.02;
@@ -535,20 +537,12 @@ pub fn write_episodes_threads(
             return Err(EpisodeError::Inconsistent { path: path.into(), id: e.id, message: "split label contains a comma or newline".into() });
         }
     }
-    let tmp = path.with_extension(match path.extension() {
-        Some(x) => format!("{}.tmp", x.to_string_lossy()),
-        None => "tmp".into(),
-    });
-    let io = |e: std::io::Error| EpisodeError::Io { path: tmp.clone(), source: e };
-    let file = fs::File::create(&tmp).map_err(io)?;
-    let mut w = BufWriter::with_capacity(1 << 20, file);
     let mut line = REQUIRED_COLUMNS.join(",");
     for n in extra_names {
         line.push(',');
         line.push_str(n);
     }
     line.push('\n');
-    w.write_all(line.as_bytes()).map_err(io)?;
     // Blocks of rows, formatted two at a time on two threads when there are several.
     let blocks: Vec<(&Episode, usize, usize)> = episodes
         .iter()
@@ -565,26 +559,26 @@ pub fn write_episodes_threads(
             push_row(e, &id, i, out);
         }
     };
-    let (mut a, mut b) = (String::new(), String::new());
-    for pair in blocks.chunks(if threads > 1 { 2 } else { 1 }) {
-        if let [first, second] = pair {
-            std::thread::scope(|sc| {
-                let h = sc.spawn(|| format(*second, &mut b));
-                format(*first, &mut a);
-                h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-            });
-            w.write_all(a.as_bytes()).map_err(io)?;
-            w.write_all(b.as_bytes()).map_err(io)?;
-        } else {
-            format(pair[0], &mut a);
-            w.write_all(a.as_bytes()).map_err(io)?;
+    write_atomic_with(path, |w| {
+        w.write_all(line.as_bytes())?;
+        let (mut a, mut b) = (String::new(), String::new());
+        for pair in blocks.chunks(if threads > 1 { 2 } else { 1 }) {
+            if let [first, second] = pair {
+                std::thread::scope(|sc| {
+                    let h = sc.spawn(|| format(*second, &mut b));
+                    format(*first, &mut a);
+                    h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+                });
+                w.write_all(a.as_bytes())?;
+                w.write_all(b.as_bytes())?;
+            } else {
+                format(pair[0], &mut a);
+                w.write_all(a.as_bytes())?;
+            }
         }
-    }
-    let file = w.into_inner().map_err(|e| io(e.into_error()))?;
-    file.sync_all().map_err(io)?;
-    drop(file);
-    fs::rename(&tmp, path).map_err(|e| EpisodeError::Io { path: path.into(), source: e })?;
-    Ok(())
+        Ok(())
+    })
+    .map_err(|e| EpisodeError::Io { path: e.path, source: e.source })
 }
 
 #[cfg(test)]

@@ -1,10 +1,12 @@
 //! The shared 50 Hz episode format and the small numerical pieces every ustar part needs.
 //!
+//! - [`atomic`]: write-then-rename, so no output is ever half-written.
 //! - [`format`]: the episode CSV described in `docs/data-format.md` (read with
 //!   validation, gap splitting and clear errors; write atomically).
 //! - [`frames`]: Euler angles, quaternions and body/NED rotations (FRD body, NED world).
 //! - [`resample`]: put irregular signals onto one 50 Hz clock (linear, hold, slerp).
 
+pub mod atomic;
 pub mod format;
 pub mod frames;
 pub mod resample;

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use ustar_episode::atomic::Staged;
 use crate::metrics::{Groups, Paired, HORIZONS};
 use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
@@ -479,12 +480,6 @@ pub fn console_summary(r: &Report) -> String {
 }
 
 /// Writes `path.tmp` fully; the caller renames.
-fn write_tmp(path: &Path, data: &[u8]) -> Result<PathBuf, ReportError> {
-    let tmp = path.with_file_name(format!(".{}.tmp", path.file_name().and_then(|s| s.to_str()).unwrap_or("report")));
-    std::fs::write(&tmp, data).map_err(|e| ReportError::Io { path: tmp.clone(), source: e })?;
-    Ok(tmp)
-}
-
 /// Paths of the four files in an output folder.
 pub fn report_paths(out: &Path) -> [PathBuf; 4] {
     ["flights.csv", "report.json", "report.md", "report.html"].map(|n| out.join(n))
@@ -501,20 +496,16 @@ pub fn write_all(out: &Path, report: &Report, result: &ReplayResult) -> Result<[
         markdown(report).into_bytes(),
         html::render(report, result).into_bytes(),
     ];
-    let mut tmps = Vec::new();
-    for (p, c) in paths.iter().zip(contents.iter()) {
-        match write_tmp(p, c) {
-            Ok(t) => tmps.push(t),
-            Err(e) => {
-                for t in &tmps {
-                    let _ = std::fs::remove_file(t);
-                }
-                return Err(e);
-            }
-        }
-    }
-    for (t, p) in tmps.iter().zip(paths.iter()) {
-        std::fs::rename(t, p).map_err(|e| ReportError::Io { path: p.clone(), source: e })?;
+    // Every file staged (written and synced) before any replaces its old version; a failure
+    // removes the staged ones.
+    let staged = paths
+        .iter()
+        .zip(contents.iter())
+        .map(|(p, c)| Staged::write(p, c))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| ReportError::Io { path: e.path, source: e.source })?;
+    for s in staged {
+        s.commit().map_err(|e| ReportError::Io { path: e.path, source: e.source })?;
     }
     Ok(paths)
 }
