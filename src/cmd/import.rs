@@ -146,13 +146,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             bail!("{} and {} would write the same output names; import them into different --out folders", prev.display(), p.display());
         }
     }
-    if let Some(a) = &args.airframe {
-        Airframe::from_toml_file(a)?;
-    }
+    // Parsed once, here; its errors name the file.
+    let airframe = match &args.airframe {
+        Some(a) => Some(Airframe::from_toml_file(a)?),
+        None => None,
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let opts = ImportOptions {
-        airframe: args.airframe.clone(),
+        airframe,
         wind_source: args.wind_source,
         gap_threshold_s: args.gap,
         min_segment_s: args.min_segment,

@@ -56,9 +56,10 @@ impl std::str::FromStr for WindSource {
 /// Settings of one import. Every field documents its default ([`Default`]).
 #[derive(Debug, Clone)]
 pub struct ImportOptions {
-    /// TOML airframe file that overrides the servo-slot-to-surface mapping the log's
-    /// `CA_SV_CS*` parameters give (see [`airframe`]). Default `None` (use the log).
-    pub airframe: Option<PathBuf>,
+    /// Airframe that overrides the servo-slot-to-surface mapping the log's `CA_SV_CS*`
+    /// parameters give, e.g. parsed once from a TOML file with
+    /// [`Airframe::from_toml_file`] (see [`airframe`]). Default `None` (use the log).
+    pub airframe: Option<Airframe>,
     /// Wind estimate to use. Default [`WindSource::Auto`].
     pub wind_source: WindSource,
     /// A gap longer than this (seconds) in any required topic splits the flight there,
@@ -328,18 +329,15 @@ pub enum ImportError {
 
 /// Imports one `.ulg` file or one folder of `ulog2csv` CSVs (see the module docs).
 pub fn import_path(path: &Path, opts: &ImportOptions) -> Result<Imported, ImportError> {
-    let airframe = match &opts.airframe {
-        Some(p) => Some(Airframe::from_toml_file(p)?),
-        None => None,
-    };
-    let narrow = |params: &_| meaning::used_fields(path, params, airframe.as_ref());
+    let airframe = opts.airframe.as_ref();
+    let narrow = |params: &_| meaning::used_fields(path, params, airframe);
     let log = source::read_path_narrowed(
         path,
         &meaning::NEEDED_TOPICS,
         Some(&narrow),
         opts.threads > 1,
     )?;
-    meaning::build(path, &log, airframe.as_ref(), opts)
+    meaning::build(path, &log, airframe, opts)
 }
 
 /// Imports a ULog held in memory; `name` only labels errors and episodes. This is the
@@ -349,14 +347,11 @@ pub fn import_ulog_bytes(
     bytes: &[u8],
     opts: &ImportOptions,
 ) -> Result<Imported, ImportError> {
-    let airframe = match &opts.airframe {
-        Some(p) => Some(Airframe::from_toml_file(p)?),
-        None => None,
-    };
-    let narrow = |params: &_| meaning::used_fields(name, params, airframe.as_ref());
+    let airframe = opts.airframe.as_ref();
+    let narrow = |params: &_| meaning::used_fields(name, params, airframe);
     let log =
         source::ulog::read_bytes_narrowed(name, bytes, &meaning::NEEDED_TOPICS, Some(&narrow))?;
-    meaning::build(name, &log, airframe.as_ref(), opts)
+    meaning::build(name, &log, airframe, opts)
 }
 
 #[cfg(test)]

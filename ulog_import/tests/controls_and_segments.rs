@@ -103,7 +103,7 @@ fn airframe_file_overrides_the_log_mapping() {
     let rev = import_path(
         &log,
         &ImportOptions {
-            airframe: Some(af.clone()),
+            airframe: Some(ulog_import::Airframe::from_toml_file(&af).unwrap()),
             ..Default::default()
         },
     )
@@ -119,26 +119,14 @@ fn airframe_file_overrides_the_log_mapping() {
     }
     // A broken airframe file is an error naming the file and what is wrong.
     std::fs::write(&af, "[[servo]]\nslot = 9\ntype = \"elevator\"\n").unwrap();
-    let e = import_path(
-        &log,
-        &ImportOptions {
-            airframe: Some(af.clone()),
-            ..Default::default()
-        },
-    )
-    .unwrap_err()
-    .to_string();
+    let e = ulog_import::Airframe::from_toml_file(&af)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("reversed.toml") && e.contains("slot 9"), "{e}");
     std::fs::write(&af, "[[servo]]\nslot = 1\ntype = \"wing\"\n").unwrap();
-    let e = import_path(
-        &log,
-        &ImportOptions {
-            airframe: Some(af),
-            ..Default::default()
-        },
-    )
-    .unwrap_err()
-    .to_string();
+    let e = ulog_import::Airframe::from_toml_file(&af)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("unknown type"), "{e}");
 }
 

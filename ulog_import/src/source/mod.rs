@@ -201,6 +201,30 @@ impl Log {
     pub fn param(&self, name: &str) -> Option<f64> {
         self.params.get(name).copied()
     }
+    /// The PX4 software version: the info `ver_sw_release` (`0xMMmmppTT`) as
+    /// `vMM.mm.pp` plus the release type unless final (`dev`, `alpha`, `beta`, `rc`, with
+    /// the type byte), else the `ver_sw` string (a git hash), else `None`.
+    pub fn px4_version(&self) -> Option<String> {
+        self.info
+            .get("ver_sw_release")
+            .and_then(|v| v.parse::<u32>().ok())
+            .map(|v| {
+                let kind = match v & 0xff {
+                    0xff => "".to_string(),
+                    t if t >= 0xc0 => format!(" rc ({t:#x})"),
+                    t if t >= 0x80 => format!(" beta ({t:#x})"),
+                    t if t >= 0x40 => format!(" alpha ({t:#x})"),
+                    t => format!(" dev ({t:#x})"),
+                };
+                format!(
+                    "v{}.{}.{}{kind}",
+                    v >> 24,
+                    (v >> 16) & 0xff,
+                    (v >> 8) & 0xff
+                )
+            })
+            .or_else(|| self.info.get("ver_sw").cloned())
+    }
 }
 
 /// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
