@@ -342,6 +342,7 @@ fn coverage(t: &[f64], gap: f64) -> Vec<(f64, f64)> {
     out
 }
 
+/// The intervals both `a` and `b` cover (each sorted, disjoint).
 fn intersect(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
     let (mut i, mut j, mut out) = (0, 0, Vec::new());
     while i < a.len() && j < b.len() {
@@ -365,6 +366,7 @@ pub(super) struct Run {
     start: usize,
     /// Number of rows.
     len: usize,
+    /// What ended it, in words (a segment's `ended_by`).
     reason: String,
 }
 

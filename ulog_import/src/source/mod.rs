@@ -250,3 +250,50 @@ pub(crate) fn read_path_narrowed(
         ulog::read_file_narrowed(path, requests, narrow, read_ahead)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `ver_sw_release` is `0xMMmmppTT`; without it, `ver_sw` as is.
+    #[test]
+    fn px4_version_decodes_ver_sw_release() {
+        let log = |info: &[(&str, &str)]| Log {
+            path: PathBuf::from("x.ulg"),
+            format: LogFormat::Ulog,
+            bytes: 0,
+            params: BTreeMap::new(),
+            param_changes: Vec::new(),
+            info: info
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            topics: Vec::new(),
+            all_topics: Vec::new(),
+            dropouts: 0,
+            dropout_ms: 0,
+            completeness: Completeness::Complete,
+            warnings: Vec::new(),
+        };
+        let release = |v: u32| log(&[("ver_sw_release", &v.to_string()), ("ver_sw", "abc")]);
+        assert_eq!(release(0x010f_02ff).px4_version().unwrap(), "v1.15.2");
+        assert_eq!(
+            release(0x0111_00c0).px4_version().unwrap(),
+            "v1.17.0 rc (0xc0)"
+        );
+        assert_eq!(
+            release(0x010e_0080).px4_version().unwrap(),
+            "v1.14.0 beta (0x80)"
+        );
+        assert_eq!(
+            release(0x010d_0040).px4_version().unwrap(),
+            "v1.13.0 alpha (0x40)"
+        );
+        assert_eq!(
+            release(0x0106_0000).px4_version().unwrap(),
+            "v1.6.0 dev (0x0)"
+        );
+        assert_eq!(log(&[("ver_sw", "abc")]).px4_version().unwrap(), "abc");
+        assert_eq!(log(&[]).px4_version(), None);
+    }
+}
