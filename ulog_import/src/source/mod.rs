@@ -201,6 +201,30 @@ impl Log {
     pub fn param(&self, name: &str) -> Option<f64> {
         self.params.get(name).copied()
     }
+    /// The PX4 software version: the info `ver_sw_release` (`0xMMmmppTT`) as
+    /// `vMM.mm.pp` plus the release type unless final (`dev`, `alpha`, `beta`, `rc`, with
+    /// the type byte), else the `ver_sw` string (a git hash), else `None`.
+    pub fn px4_version(&self) -> Option<String> {
+        self.info
+            .get("ver_sw_release")
+            .and_then(|v| v.parse::<u32>().ok())
+            .map(|v| {
+                let kind = match v & 0xff {
+                    0xff => "".to_string(),
+                    t if t >= 0xc0 => format!(" rc ({t:#x})"),
+                    t if t >= 0x80 => format!(" beta ({t:#x})"),
+                    t if t >= 0x40 => format!(" alpha ({t:#x})"),
+                    t => format!(" dev ({t:#x})"),
+                };
+                format!(
+                    "v{}.{}.{}{kind}",
+                    v >> 24,
+                    (v >> 16) & 0xff,
+                    (v >> 8) & 0xff
+                )
+            })
+            .or_else(|| self.info.get("ver_sw").cloned())
+    }
 }
 
 /// Reads `path`: a regular file is parsed as ULog, a folder as `ulog2csv` output.
@@ -224,5 +248,52 @@ pub(crate) fn read_path_narrowed(
         csv_folder::read_folder(path, requests)
     } else {
         ulog::read_file_narrowed(path, requests, narrow, read_ahead)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `ver_sw_release` is `0xMMmmppTT`; without it, `ver_sw` as is.
+    #[test]
+    fn px4_version_decodes_ver_sw_release() {
+        let log = |info: &[(&str, &str)]| Log {
+            path: PathBuf::from("x.ulg"),
+            format: LogFormat::Ulog,
+            bytes: 0,
+            params: BTreeMap::new(),
+            param_changes: Vec::new(),
+            info: info
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            topics: Vec::new(),
+            all_topics: Vec::new(),
+            dropouts: 0,
+            dropout_ms: 0,
+            completeness: Completeness::Complete,
+            warnings: Vec::new(),
+        };
+        let release = |v: u32| log(&[("ver_sw_release", &v.to_string()), ("ver_sw", "abc")]);
+        assert_eq!(release(0x010f_02ff).px4_version().unwrap(), "v1.15.2");
+        assert_eq!(
+            release(0x0111_00c0).px4_version().unwrap(),
+            "v1.17.0 rc (0xc0)"
+        );
+        assert_eq!(
+            release(0x010e_0080).px4_version().unwrap(),
+            "v1.14.0 beta (0x80)"
+        );
+        assert_eq!(
+            release(0x010d_0040).px4_version().unwrap(),
+            "v1.13.0 alpha (0x40)"
+        );
+        assert_eq!(
+            release(0x0106_0000).px4_version().unwrap(),
+            "v1.6.0 dev (0x0)"
+        );
+        assert_eq!(log(&[("ver_sw", "abc")]).px4_version().unwrap(), "abc");
+        assert_eq!(log(&[]).px4_version(), None);
     }
 }
