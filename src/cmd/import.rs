@@ -12,7 +12,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use ulog_import::{import_path, Airframe, ImportOptions, ImportSummary, WindSource};
+use ulog_import::{import_path, ImportOptions, ImportSummary, WindSource};
 
 /// Flags of `ustar import`.
 #[derive(clap::Args, Debug)]
@@ -23,7 +23,8 @@ pub struct Args {
     /// Output folder (created if absent).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// TOML airframe file overriding the servo mapping of the logs' CA_SV_CS* parameters.
+    /// Airframe file (docs/airframe-format.md) over the logs' own CA_SV_CS*/CA_ROTOR*
+    /// parameters, or the bare name of one in airframes/ (e.g. px4_sih_airplane).
     #[arg(long, value_name = "FILE")]
     pub airframe: Option<PathBuf>,
     /// Wind estimate: auto, airspeed-sensor, sideslip, ekf or zero.
@@ -148,7 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     // Parsed once, here; its errors name the file.
     let airframe = match &args.airframe {
-        Some(a) => Some(Airframe::from_toml_file(a)?),
+        Some(a) => Some(super::read_airframe(a)?),
         None => None,
     };
     std::fs::create_dir_all(&args.out)

@@ -13,11 +13,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-pub mod airframe;
 pub mod meaning;
 pub mod source;
 
-pub use airframe::{Airframe, ServoDef, SurfaceRole};
+pub use ustar_airframe::{AirframeFile, Allocation, ServoDef, SurfaceRole};
 
 /// Which wind estimate becomes the episode's `wind_n`, `wind_e` (`wind_d` is always 0).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -56,10 +55,10 @@ impl std::str::FromStr for WindSource {
 /// Settings of one import. Every field documents its default ([`Default`]).
 #[derive(Debug, Clone)]
 pub struct ImportOptions {
-    /// Airframe that overrides the servo-slot-to-surface mapping the log's `CA_SV_CS*`
-    /// parameters give, e.g. parsed once from a TOML file with
-    /// [`Airframe::from_toml_file`] (see [`airframe`]). Default `None` (use the log).
-    pub airframe: Option<Airframe>,
+    /// Airframe file whose `[params]` take precedence over the log's parameters and whose
+    /// `[[servo]]` / `[throttle]` tables override the layout (`docs/airframe-format.md`),
+    /// parsed once with [`AirframeFile::read`]. Default `None` (use the log).
+    pub airframe: Option<AirframeFile>,
     /// Wind estimate to use. Default [`WindSource::Auto`].
     pub wind_source: WindSource,
     /// A gap longer than this (seconds) in any required topic splits the flight there,

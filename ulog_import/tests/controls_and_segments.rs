@@ -103,7 +103,7 @@ fn airframe_file_overrides_the_log_mapping() {
     let rev = import_path(
         &log,
         &ImportOptions {
-            airframe: Some(ulog_import::Airframe::from_toml_file(&af).unwrap()),
+            airframe: Some(ulog_import::AirframeFile::read(&af).unwrap()),
             ..Default::default()
         },
     )
@@ -119,12 +119,12 @@ fn airframe_file_overrides_the_log_mapping() {
     }
     // A broken airframe file is an error naming the file and what is wrong.
     std::fs::write(&af, "[[servo]]\nslot = 9\ntype = \"elevator\"\n").unwrap();
-    let e = ulog_import::Airframe::from_toml_file(&af)
+    let e = ulog_import::AirframeFile::read(&af)
         .unwrap_err()
         .to_string();
     assert!(e.contains("reversed.toml") && e.contains("slot 9"), "{e}");
     std::fs::write(&af, "[[servo]]\nslot = 1\ntype = \"wing\"\n").unwrap();
-    let e = ulog_import::Airframe::from_toml_file(&af)
+    let e = ulog_import::AirframeFile::read(&af)
         .unwrap_err()
         .to_string();
     assert!(e.contains("unknown type"), "{e}");
@@ -236,7 +236,7 @@ fn two_flights_in_one_log_become_two_episodes() {
 }
 
 /// `W s` for a servo vector `s` produced by PX4's allocator `s = B^-1 tau`.
-fn unmix(af: &ulog_import::Airframe, s: &[f64]) -> [f64; 3] {
+fn unmix(af: &ulog_import::Allocation, s: &[f64]) -> [f64; 3] {
     let w = af.torque_rows();
     let mut out = [0.0; 3];
     for (a, row) in w.iter().enumerate() {
@@ -253,7 +253,7 @@ fn elevons_of_the_real_flying_wing_unmix_into_roll_and_pitch() {
         &[],
     )
     .unwrap();
-    let af = ulog_import::Airframe::from_params(&log)
+    let af = ulog_import::Allocation::from_params(&log.params, "log")
         .unwrap()
         .expect("CA_SV_CS_COUNT present");
     assert_eq!(af.servos.len(), 2);
@@ -269,11 +269,14 @@ fn elevons_of_the_real_flying_wing_unmix_into_roll_and_pitch() {
 
 #[test]
 fn v_tail_unmixes_into_pitch_and_yaw() {
-    let af = ulog_import::Airframe::from_toml_str(
+    let af = ulog_import::AirframeFile::parse(
         Path::new("vtail.toml"),
         "[[servo]]\nslot = 0\ntype = \"left_aileron\"\n[[servo]]\nslot = 1\ntype = \"right_aileron\"\n\
          [[servo]]\nslot = 2\ntype = \"left_v_tail\"\n[[servo]]\nslot = 3\ntype = 8\n",
     )
+    .unwrap()
+    .allocation(&Default::default(), "none")
+    .unwrap()
     .unwrap();
     // PX4 defaults: V-tail left (P 0.5, Y 0.5), right (P 0.5, Y -0.5); split ailerons -0.5/+0.5.
     let (roll, pitch, yaw) = (-0.4, 0.25, 0.1);

@@ -196,7 +196,7 @@ fn ulog2csv_folder_imports_to_the_same_episodes_as_the_ulg() {
     let with_af = import_path(
         dir.path(),
         &ImportOptions {
-            airframe: Some(ulog_import::Airframe::from_toml_file(&af).unwrap()),
+            airframe: Some(ulog_import::AirframeFile::read(&af).unwrap()),
             ..opts.clone()
         },
     )

@@ -1,20 +1,48 @@
 //! The control commands: which servo slots and motors the control mapping reads, and
 //! how their raw samples become the episode's elevator, aileron, rudder and throttle.
 //!
-//! With `actuator_servos` (PX4 >= 1.13) the servo commands are unmixed with the torque
-//! rows of the log's `CA_SV_CS*` parameters or an airframe file ([`Airframe`]), and the
-//! throttle is the mean of the mapped `actuator_motors` slots. Older logs give roll,
+//! With `actuator_servos` (PX4 >= 1.13) the servo commands are unmixed by the one rule of
+//! the `ustar-airframe` crate (shared with `ustar shadow`): PX4's allocation inverted with
+//! the log's `CA_SV_CS*` parameters, or an airframe file over them ([`AirframeFile`]); the
+//! throttle is the mean of the forward `actuator_motors` slots. Older logs give roll,
 //! pitch, yaw and throttle directly in `actuator_controls_0` (`_1` on a VTOL). Either
 //! way the PX4 torque commands are turned into the JSBSim convention ([`CONVENTION`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use ustar_airframe::{AirframeError, AirframeFile, Allocation, Unmix, MAX_MOTORS, MAX_SERVOS};
+
 use super::series::{all_finite, columns, missing_field, Series};
 use super::summary::truncation_note;
-use crate::airframe::{Airframe, MAX_MOTORS, MAX_SERVOS};
 use crate::source::{Log, LogFormat, Values};
-use crate::{Completeness, ControlMappingSummary, ImportError, ServoSummary};
+use crate::{ControlMappingSummary, ImportError, ServoSummary};
+
+/// Where the layout comes from when the log's own parameters give it.
+const LOG_SOURCE: &str = "log parameters CA_SV_CS*, CA_ROTOR*";
+
+/// The layout from the log's parameters, with the airframe file over them when given;
+/// `None` when neither gives `CA_SV_CS_COUNT` nor a servo list.
+fn allocation(
+    path: &Path,
+    params: &BTreeMap<String, f64>,
+    over: Option<&AirframeFile>,
+) -> Result<Option<Allocation>, ImportError> {
+    let a = match over {
+        Some(f) => f.allocation(params, LOG_SOURCE),
+        None => Allocation::from_params(params, LOG_SOURCE),
+    };
+    a.map_err(|e| ImportError::Mapping {
+        path: match &e {
+            AirframeError::Mapping(_) => path.to_path_buf(),
+            AirframeError::Io { path, .. } | AirframeError::Format { path, .. } => path.clone(),
+        },
+        reason: match e {
+            AirframeError::Mapping(r) => r,
+            other => other.to_string(),
+        },
+    })
+}
 
 /// `actuator_motors.control[i]`, i < [`MAX_MOTORS`]; the first [`MAX_SERVOS`] name the
 /// `actuator_servos` slots too.
@@ -42,46 +70,14 @@ pub(super) const SERVO_FIELDS: &[&str] = MOTOR_FIELDS.split_at(MAX_SERVOS).0;
 pub(crate) fn used_fields(
     path: &Path,
     params: &BTreeMap<String, f64>,
-    over: Option<&Airframe>,
+    over: Option<&AirframeFile>,
 ) -> Vec<(&'static str, Vec<&'static str>)> {
-    let from_log;
-    let af = match over {
-        Some(a) => a,
-        None => {
-            let log = Log {
-                path: path.to_path_buf(),
-                format: LogFormat::Ulog,
-                bytes: 0,
-                params: params.clone(),
-                param_changes: Vec::new(),
-                info: BTreeMap::new(),
-                topics: Vec::new(),
-                all_topics: Vec::new(),
-                dropouts: 0,
-                dropout_ms: 0,
-                completeness: Completeness::Complete,
-                warnings: Vec::new(),
-            };
-            match Airframe::from_params(&log) {
-                Ok(Some(a)) => {
-                    from_log = a;
-                    &from_log
-                }
-                _ => return Vec::new(),
-            }
-        }
+    let Ok(Some(a)) = allocation(path, params, over) else {
+        return Vec::new();
     };
-    let w = af.torque_rows();
-    let servos = (0..MAX_SERVOS)
-        .filter(|&s| w.iter().any(|r| r[s] != 0.0))
-        .map(|s| SERVO_FIELDS[s])
-        .collect();
-    let motors = af
-        .throttle_motors
-        .iter()
-        .filter(|&&m| m < MAX_MOTORS)
-        .map(|&m| MOTOR_FIELDS[m])
-        .collect();
+    let u = a.unmix();
+    let servos = u.used.iter().map(|&s| SERVO_FIELDS[s]).collect();
+    let motors = u.motors.iter().map(|&m| MOTOR_FIELDS[m]).collect();
     vec![("actuator_servos", servos), ("actuator_motors", motors)]
 }
 
@@ -109,13 +105,8 @@ pub(super) struct Controls<'a> {
 
 /// How raw control samples become `[elevator, aileron, rudder]` and throttle.
 enum Mix {
-    /// `ctrl_k = clamp(sum_j unmix[k][used[j]] (servo_j - trim_j), -1, 1)` over the used
-    /// servo columns; throttle = clamp(mean of the motor columns, 0, 1).
-    Servo {
-        used: Vec<usize>,
-        trims: Vec<f64>,
-        unmix: Vec<Vec<f64>>,
-    },
+    /// The shared unmixing; column j of `surf` is slot `used[j]`, of `thr` motor `motors[j]`.
+    Servo(Unmix),
     /// actuator_controls: elevator = -control[1], aileron = control[0],
     /// rudder = -control[2], throttle = control[3].
     Legacy,
@@ -126,17 +117,7 @@ impl Controls<'_> {
     pub(super) fn surfaces(&self, i: usize) -> [f64; 3] {
         let v = &self.surf.v;
         match &self.mix {
-            Mix::Servo { used, trims, unmix } => {
-                let mut out = [0.0; 3];
-                for (k, row) in unmix.iter().enumerate() {
-                    let mut acc = 0.0;
-                    for (j, &s) in used.iter().enumerate() {
-                        acc += row[s] * (v[j].get(i) - trims[j]);
-                    }
-                    out[k] = acc.clamp(-1.0, 1.0);
-                }
-                out
-            }
+            Mix::Servo(u) => u.surfaces(|j| v[j].get(i)),
             Mix::Legacy => [
                 (-v[1].get(i)).clamp(-1.0, 1.0),
                 v[0].get(i).clamp(-1.0, 1.0),
@@ -149,9 +130,7 @@ impl Controls<'_> {
     pub(super) fn throttle(&self, i: usize) -> f64 {
         let v = &self.thr.v;
         match &self.mix {
-            Mix::Servo { .. } => {
-                (v.iter().map(|c| c.get(i)).sum::<f64>() / v.len() as f64).clamp(0.0, 1.0)
-            }
+            Mix::Servo(u) => u.throttle(|j| v[j].get(i)),
             Mix::Legacy => v[3].get(i).clamp(0.0, 1.0),
         }
     }
@@ -162,21 +141,18 @@ impl Controls<'_> {
 /// `is_vtol`). Warns when an axis has no servo or the airframe file goes unused.
 pub(super) fn controls<'a>(
     log: &'a Log,
-    over: Option<&Airframe>,
+    over: Option<&AirframeFile>,
     is_vtol: bool,
     warnings: &mut Vec<String>,
 ) -> Result<Controls<'a>, ImportError> {
     if let Some(servos) = log.first("actuator_servos") {
-        let af = match over {
-            Some(a) => a.clone(),
-            None => Airframe::from_params(log)?.ok_or_else(|| ImportError::Mapping {
-                path: log.path.clone(),
-                reason: match log.format {
-                    LogFormat::Ulog2Csv => "actuator_servos is present but the folder has no parameters (CA_SV_CS*); add pyulog's `ulog_params` output as `<log>_params.csv` or pass an airframe file".into(),
-                    LogFormat::Ulog => "actuator_servos is present but the log has no CA_SV_CS_COUNT parameter; pass an airframe file".into(),
-                },
-            })?,
-        };
+        let af = allocation(&log.path, &log.params, over)?.ok_or_else(|| ImportError::Mapping {
+            path: log.path.clone(),
+            reason: match log.format {
+                LogFormat::Ulog2Csv => "actuator_servos is present but the folder has no parameters (CA_SV_CS*); add pyulog's `ulog_params` output as `<log>_params.csv` or pass an airframe file".into(),
+                LogFormat::Ulog => "actuator_servos is present but the log has no CA_SV_CS_COUNT parameter; pass an airframe file".into(),
+            },
+        })?;
         let motors = log
             .first("actuator_motors")
             .ok_or_else(|| ImportError::MissingTopics {
@@ -187,47 +163,26 @@ pub(super) fn controls<'a>(
                     truncation_note(log)
                 ),
             })?;
-        let w = af.torque_rows();
-        let axes = ["roll", "pitch", "yaw"];
-        for (a, row) in w.iter().enumerate() {
-            if row.iter().all(|v| *v == 0.0) {
-                warnings.push(format!(
-                    "{}: no servo makes {} torque; that command is 0",
-                    af.source, axes[a]
-                ));
-            }
+        for axis in af.missing_axes() {
+            warnings.push(format!(
+                "{}: no servo makes {axis} torque; that command is 0",
+                af.source
+            ));
         }
-        let used: Vec<usize> = (0..MAX_SERVOS)
-            .filter(|&s| w.iter().any(|r| r[s] != 0.0))
-            .collect();
-        let mut cols = Vec::new();
-        for &s in &used {
-            cols.push(
+        let unmix = af.unmix();
+        let cols = unmix
+            .used
+            .iter()
+            .map(|&s| {
                 servos
                     .column(SERVO_FIELDS[s])
-                    .ok_or_else(|| missing_field(log, "actuator_servos", SERVO_FIELDS[s]))?,
-            );
-        }
-        let trims: Vec<f64> = used
-            .iter()
-            .map(|s| {
-                af.servos
-                    .iter()
-                    .find(|d| d.slot == *s)
-                    .map_or(0.0, |d| d.trim)
+                    .ok_or_else(|| missing_field(log, "actuator_servos", SERVO_FIELDS[s]))
             })
-            .collect();
+            .collect::<Result<Vec<Values>, _>>()?;
         let surf = Series::from_topic(servos, &cols, all_finite);
-        // ctrl = S W (servo - trim), S = diag(-1 pitch->elevator, +1 roll->aileron, -1 yaw->rudder)
-        let sign_rows: [(usize, f64); 3] = [(1, -1.0), (0, 1.0), (2, -1.0)];
-        let unmix: Vec<Vec<f64>> = sign_rows
+        let mcols: Vec<Values> = unmix
+            .motors
             .iter()
-            .map(|&(axis, sg)| (0..MAX_SERVOS).map(|s| sg * w[axis][s] + 0.0).collect())
-            .collect();
-        let mcols: Vec<Values> = af
-            .throttle_motors
-            .iter()
-            .filter(|&&m| m < MAX_MOTORS)
             .map(|&m| {
                 motors
                     .column(MOTOR_FIELDS[m])
@@ -244,26 +199,23 @@ pub(super) fn controls<'a>(
                 torque: d.torque,
             })
             .collect();
+        let summary = ControlMappingSummary {
+            schema: "actuator_servos+actuator_motors".into(),
+            source: format!(
+                "{}; throttle = mean of actuator_motors control{:?}",
+                af.source, af.throttle_motors
+            ),
+            servos: servo_sum,
+            unmix: unmix.rows.iter().map(|r| r.to_vec()).collect(),
+            convention: CONVENTION.into(),
+        };
         return Ok(Controls {
             surf,
             thr,
-            mix: Mix::Servo {
-                used,
-                trims,
-                unmix: unmix.clone(),
-            },
+            mix: Mix::Servo(unmix),
             surf_topic: format!("actuator_servos {}", servos.instance),
             thr_topic: format!("actuator_motors {}", motors.instance),
-            summary: ControlMappingSummary {
-                schema: "actuator_servos+actuator_motors".into(),
-                source: format!(
-                    "{}; throttle = mean of actuator_motors control{:?}",
-                    af.source, af.throttle_motors
-                ),
-                servos: servo_sum,
-                unmix,
-                convention: CONVENTION.into(),
-            },
+            summary,
         });
     }
     let topic = if is_vtol && log.first("actuator_controls_1").is_some() {
@@ -282,8 +234,8 @@ pub(super) fn controls<'a>(
     };
     if let Some(a) = over {
         warnings.push(format!(
-            "{} ignored: this log has no actuator_servos ({topic} is used)",
-            a.source
+            "airframe file {} ignored: this log has no actuator_servos ({topic} is used)",
+            a.path.display()
         ));
     }
     let cols = columns(

@@ -27,7 +27,7 @@
 
 use std::path::Path;
 
-use crate::airframe::Airframe;
+use ustar_airframe::AirframeFile;
 use crate::source::{Log, TopicRequest};
 use crate::{ImportError, ImportOptions, Imported};
 
@@ -123,7 +123,7 @@ pub const NEEDED_TOPICS: [TopicRequest; 12] = [
 pub fn build(
     path: &Path,
     log: &Log,
-    airframe: Option<&Airframe>,
+    airframe: Option<&AirframeFile>,
     opts: &ImportOptions,
 ) -> Result<Imported, ImportError> {
     build_parts(path, log, airframe, opts, None)
@@ -134,7 +134,7 @@ pub fn build(
 pub(crate) fn build_parts(
     path: &Path,
     log: &Log,
-    airframe: Option<&Airframe>,
+    airframe: Option<&AirframeFile>,
     opts: &ImportOptions,
     parts: Option<usize>,
 ) -> Result<Imported, ImportError> {
