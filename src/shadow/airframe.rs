@@ -131,23 +131,6 @@ impl Params {
     }
 }
 
-/// Decodes a PARAM_VALUE value: PX4 sends integer types bytewise (the float's bits are the integer).
-pub fn param_value(msg: &mavlink::common::PARAM_VALUE_DATA) -> (String, f64) {
-    use mavlink::common::MavParamType as T;
-    let name = String::from_utf8_lossy(&msg.param_id[..]).trim_end_matches('\0').to_string();
-    let bits = msg.param_value.to_bits();
-    let v = match msg.param_type {
-        T::MAV_PARAM_TYPE_INT32 => bits as i32 as f64,
-        T::MAV_PARAM_TYPE_UINT32 => bits as f64,
-        T::MAV_PARAM_TYPE_INT16 => (bits as u16) as i16 as f64,
-        T::MAV_PARAM_TYPE_UINT16 => (bits as u16) as f64,
-        T::MAV_PARAM_TYPE_INT8 => (bits as u8) as i8 as f64,
-        T::MAV_PARAM_TYPE_UINT8 => (bits as u8) as f64,
-        _ => msg.param_value as f64,
-    };
-    (name, v)
-}
-
 /// What one output channel does.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Role {
@@ -355,18 +338,5 @@ mod tests {
         // allocation for roll 0.3: left -0.3, right +0.3
         let c = m.controls(&[1350.0, 1500.0, 1500.0, 1000.0, 1650.0]).unwrap();
         assert!((c[1] - 0.3).abs() < 1e-12, "{c:?}");
-    }
-
-    #[test]
-    fn integer_params_are_decoded_bytewise() {
-        use mavlink::common::{MavParamType, PARAM_VALUE_DATA};
-        let msg = PARAM_VALUE_DATA {
-            param_value: f32::from_bits(201),
-            param_count: 956,
-            param_index: 3,
-            param_id: "PWM_MAIN_FUNC1".into(),
-            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
-        };
-        assert_eq!(param_value(&msg), ("PWM_MAIN_FUNC1".to_string(), 201.0));
     }
 }

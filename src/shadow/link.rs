@@ -17,7 +17,7 @@ use std::sync::mpsc::Receiver;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mavlink::common::MavMessage;
+use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 
 /// Errors opening or using a link.
@@ -82,6 +82,8 @@ fn decode_frame(buf: &[u8]) -> Frame {
         }
         let plen = buf[1] as usize;
         let signed = buf[2] & 0x01 != 0;
+        // any incompatibility flag but signing (such as 32-bit system ids) is refused,
+        // so an accepted frame's system id fits a u8
         if buf[2] & !0x01 != 0 {
             return Frame::Bad { skip: 1, unknown: false, unparsable: None };
         }
@@ -122,7 +124,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
             return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: None };
         }
         let header = MavHeader {
-            system_id: raw.system_id(),
+            system_id: raw.system_id().into(),
             component_id: raw.component_id(),
             sequence: raw.sequence(),
         };
@@ -363,11 +365,6 @@ pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
 const MAX_BATCH: usize = 512;
 
 impl Link {
-    /// The address this link was opened with.
-    pub fn address(&self) -> &str {
-        &self.address
-    }
-
     /// True for a recorded file (read-only; runs to its end).
     pub fn is_file(&self) -> bool {
         matches!(self.transport, Transport::File { .. })
@@ -706,7 +703,7 @@ fn read_tlog(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::common::{ATTITUDE_DATA, HEARTBEAT_DATA};
+    use mavlink::dialects::common::{ATTITUDE_DATA, HEARTBEAT_DATA};
 
     fn att(t: u32) -> MavMessage {
         MavMessage::ATTITUDE(ATTITUDE_DATA { time_boot_ms: t, roll: 0.1, ..Default::default() })

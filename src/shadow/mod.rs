@@ -1,17 +1,26 @@
 //! Live MAVLink shadow prediction beside a flying vehicle (`ustar shadow`).
 //!
 //! [`link`] opens the vehicle link (UDP, TCP, serial, or a recorded `.tlog` through the
-//! same path) and decodes frames, counting what is corrupt; [`airframe`] turns PWM outputs
-//! into the model's controls with the vehicle's own parameters; [`assemble`] builds 50 Hz
-//! rows on the vehicle's clock; [`score`] predicts and scores each next row against
-//! Persistence; [`session`] runs all of it with the live display, alerts, republishing
-//! and the episode CSV recording.
+//! same path) and decodes frames, counting what is corrupt; `vehicle` speaks the protocol
+//! with the vehicle (heartbeats, stream-rate requests, parameters); [`airframe`] turns PWM
+//! outputs into the model's controls with the vehicle's own parameters; `ingest` turns
+//! messages into measurements for [`assemble`], which builds 50 Hz rows on the vehicle's
+//! clock; [`score`] predicts and scores each next row against Persistence; [`session`]
+//! runs the loop, with the console (`display`), republishing (`republish`), the episode
+//! CSV recording (`recorder`) and the end-of-session [`Summary`].
 
 pub mod airframe;
 pub mod assemble;
+mod display;
+mod ingest;
 pub mod link;
+mod recorder;
+mod republish;
 pub mod score;
 pub mod session;
+mod summary;
+mod vehicle;
 
+pub use display::print_summary;
 pub use score::{Prediction, Predictor, PredictorStream};
-pub use session::{print_summary, run, Config, ShadowError, Summary};
+pub use session::{run, Config, ShadowError, Summary};
