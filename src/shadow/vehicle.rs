@@ -103,7 +103,8 @@ struct Streams {
 
 /// The vehicle's parameters and the controls mapping built from them.
 struct Parameters {
-    params: Params,
+    /// The values known (from the airframe file and the link).
+    known: Params,
     mixer: Option<Mixer>,
     requested_at: Option<Instant>,
     last_rx: Option<f64>,
@@ -113,9 +114,9 @@ struct Parameters {
 impl Parameters {
     /// Builds the mapping once the parameters are complete, announcing it.
     fn try_mixer(&mut self, display: &mut Display) {
-        if self.mixer.is_none() && self.params.complete() {
-            if let Some(m) = Mixer::new(&self.params) {
-                display.event(&format!("controls mapping ({} parameters): {}", self.params.len(), m.description));
+        if self.mixer.is_none() && self.known.complete() {
+            if let Some(m) = Mixer::new(&self.known) {
+                display.event(&format!("controls mapping ({} parameters): {}", self.known.len(), m.description));
                 self.mixer = Some(m);
             }
         }
@@ -148,7 +149,7 @@ impl Vehicle {
             own_seq: 0,
             last_heartbeat: None,
             streams: Streams { requests, next: 0, sent_at: None, meters: BTreeMap::new(), window_start: None, reported: false },
-            params: Parameters { params, mixer, requested_at: None, last_rx: None, read_rounds: 0 },
+            params: Parameters { known: params, mixer, requested_at: None, last_rx: None, read_rounds: 0 },
         }
     }
 
@@ -169,12 +170,12 @@ impl Vehicle {
 
     /// Number of parameter values known.
     pub fn params_known(&self) -> usize {
-        self.params.params.len()
+        self.params.known.len()
     }
 
     /// Essential parameters still missing (empty once a mapping can be built).
     pub fn params_missing(&self) -> Vec<String> {
-        self.params.params.missing()
+        self.params.known.missing()
     }
 
     /// The rate requests and their answers, for the summary.
@@ -236,7 +237,7 @@ impl Vehicle {
         match msg {
             MavMessage::PARAM_VALUE(p) => {
                 let (name, v) = param_value(p);
-                self.params.params.set_from_link(&name, v, p.param_index, p.param_count);
+                self.params.known.set_from_link(&name, v, p.param_index, p.param_count);
                 self.params.last_rx = Some(rx);
                 self.params.try_mixer(display);
             }
@@ -283,8 +284,9 @@ impl Vehicle {
 
     /// The requests due at `now` (receive clock). Live, once the vehicle is known: the next
     /// rate request (3 tries of 1 s each), and reads by name of the parameters missing
-    /// after the list stalls for 2 s (3 rounds, then the mapping is given up with a
-    /// warning). A recording: the parameters settle 3 s after the last value.
+    /// after the list stalls for 2 s (3 rounds; then the list counts as settled, with a
+    /// warning if there is still no mapping). A recording: the list settles 3 s after the
+    /// last value.
     pub fn requests(&mut self, link: &mut Link, now: f64, display: &mut Display) {
         let live = !link.is_file();
         if let (true, Some((sys, comp))) = (live, self.id) {
@@ -294,11 +296,11 @@ impl Vehicle {
             }
         }
         let p = &mut self.params;
-        if !live && p.mixer.is_none() && !p.params.list_settled {
+        if !live && p.mixer.is_none() && !p.known.list_settled {
             // a recording: the list is in it or it is not
             if let Some(t) = p.last_rx {
                 if now - t >= 3.0 {
-                    p.params.list_settled = true;
+                    p.known.list_settled = true;
                     p.try_mixer(display);
                 }
             }
@@ -347,7 +349,7 @@ impl Vehicle {
         if self.params.read_rounds < 3 {
             self.params.read_rounds += 1;
             self.params.requested_at = Some(Instant::now());
-            for name in self.params.params.missing() {
+            for name in self.params.known.missing() {
                 if name.ends_with('n') {
                     for n in 1..=8 {
                         self.read_param(link, sys, comp, &format!("PWM_MAIN_FUNC{n}"));
@@ -356,17 +358,17 @@ impl Vehicle {
                     self.read_param(link, sys, comp, &name);
                 }
             }
-            if self.params.params.missing().is_empty() {
-                self.params.params.list_settled = true;
+            if self.params.known.missing().is_empty() {
+                self.params.known.list_settled = true;
                 self.params.try_mixer(display);
             }
-        } else if !self.params.params.list_settled {
-            self.params.params.list_settled = true;
+        } else if !self.params.known.list_settled {
+            self.params.known.list_settled = true;
             self.params.try_mixer(display);
             if self.params.mixer.is_none() {
                 display.warn(&format!(
                     "parameters {:?} did not arrive: controls cannot be normalised; pass --airframe FILE.toml",
-                    self.params.params.missing()
+                    self.params.known.missing()
                 ));
             }
         }
