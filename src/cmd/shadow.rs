@@ -35,9 +35,10 @@ pub struct Args {
     /// Replay a file: recording at its recorded pace (default: as fast as possible).
     #[arg(long)]
     pub realtime: bool,
-    /// PX4 parameters (a [params] table, e.g. PWM_MAIN_FUNC1 = 201) overriding those read
-    /// over the link; needed for recordings without a parameter list.
-    #[arg(long, value_name = "FILE.toml")]
+    /// Airframe file (docs/airframe-format.md; the same file `ustar import --airframe`
+    /// takes) or the bare name of one in airframes/ (e.g. px4_sih_airplane): its [params]
+    /// override those read over the link; needed for recordings without a parameter list.
+    #[arg(long, value_name = "FILE.toml|NAME")]
     pub airframe: Option<PathBuf>,
     /// Alert when a state stays outside its 95 % interval for N consecutive steps (0: off).
     #[arg(long, value_name = "N", default_value_t = 10)]
@@ -63,11 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.realtime && !args.connect.starts_with("file:") {
         bail!("--realtime only applies to file: recordings");
     }
-    if let Some(p) = &args.airframe {
-        if !p.is_file() {
-            bail!("--airframe {}: no such file", p.display());
-        }
-    }
+    let airframe = args.airframe.as_deref().map(super::read_airframe).transpose()?;
     let model = Model::load(&args.model).with_context(|| format!("loading the model from {}", args.model.display()))?;
     let cfg = Config {
         connect: args.connect.clone(),
@@ -75,7 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         republish: args.republish,
         duration: args.duration,
         realtime: args.realtime,
-        airframe: args.airframe,
+        airframe,
         alert_steps: args.alert_steps,
         summary: args.summary,
         exit_after_silence: args.exit_after_silence,

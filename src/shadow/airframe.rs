@@ -1,36 +1,18 @@
-//! From PWM outputs to the model's controls: the vehicle's own PX4 output and
-//! control-allocation parameters (read over the link, or from a TOML airframe file) turn
-//! SERVO_OUTPUT_RAW / ACTUATOR_OUTPUT_STATUS microseconds into roll, pitch and yaw torque
-//! commands and throttle, then into the JSBSim sign convention of `docs/data-format.md`.
-//!
-//! Per output channel n (1-based): `PWM_MAIN_FUNCn` (101-112 motor 1-12, 201-208 servo 1-8),
-//! `PWM_MAIN_MINn` / `MAXn` / `DISn` (defaults 1000 / 2000 / 900 µs, PX4's defaults and the
-//! fixed values of SITL, which has no such parameters), bit n-1 of `PWM_MAIN_REV`.
-//! A servo's normalised position is `s = (pwm - (min+max)/2) / ((max-min)/2)`, a motor's
-//! `(pwm - min) / (max - min)`. Servo k's torque effectiveness is
-//! `CA_SV_CSk_TRQ_R/_P/_Y`, so the commanded torque is `τ = Σ_k TRQ_k (s_k - CA_SV_CSk_TRIM)`,
-//! which inverts PX4's allocation `s = pinv(B) τ + trim` for any surface layout.
-//! PX4 torque is roll right / nose up / nose right positive; the episode convention is
-//! aileron = roll, elevator = -pitch (nose down positive), rudder = -yaw (nose left positive).
+//! From PWM outputs to the model's controls, live: the vehicle's PX4 parameters (read over
+//! the link, or from an airframe file) are collected here ([`Params`]); the output channels
+//! and the unmixing come from the `ustar-airframe` crate, the rule `ustar import` uses too.
+//! This module only adds the step from SERVO_OUTPUT_RAW / ACTUATOR_OUTPUT_STATUS pulses to
+//! actuator values ([`ustar_airframe::OutputChannel::actuator_value`]: servo in [-1, 1]
+//! about the channel's centre, motor in [0, 1]) and the disarmed test.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-/// Errors reading an airframe file.
-#[derive(Debug, thiserror::Error)]
-pub enum AirframeError {
-    /// The file could not be read.
-    #[error("{path}: {err}")]
-    Io { path: PathBuf, err: std::io::Error },
-    /// The file is not valid TOML or a value is not a number.
-    #[error("{path}: {message}")]
-    Format { path: PathBuf, message: String },
-}
+use ustar_airframe::{Actuator, AirframeFile, Allocation, Outputs, Unmix, MAX_MOTORS, MAX_SERVOS, PWM_DEFAULTS};
 
 /// Parameter values by PX4 name (integers stored as f64).
 #[derive(Debug, Clone, Default)]
 pub struct Params {
-    values: BTreeMap<String, f64>,
+    values: ustar_airframe::Params,
+    /// The airframe file the fixed values came from.
+    file: Option<AirframeFile>,
     /// Names set from the airframe file; link values never replace them.
     fixed: std::collections::BTreeSet<String>,
     /// Set by the session when the vehicle's parameter list stopped arriving.
@@ -42,32 +24,15 @@ pub struct Params {
 }
 
 impl Params {
-    /// Reads an airframe TOML file: a `[params]` table of PX4 parameter names and numbers.
-    /// ```toml
-    /// [params]
-    /// PWM_MAIN_FUNC1 = 201
-    /// CA_SV_CS0_TRQ_R = 1.0
-    /// ```
-    pub fn from_toml(path: &Path) -> Result<Params, AirframeError> {
-        let text = std::fs::read_to_string(path).map_err(|e| AirframeError::Io { path: path.into(), err: e })?;
-        let fmt = |m: String| AirframeError::Format { path: path.into(), message: m };
-        let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| fmt(e.to_string()))?;
-        let table = doc
-            .get("params")
-            .and_then(|v| v.as_table())
-            .ok_or_else(|| fmt("no [params] table (PX4 parameter names = numbers)".into()))?;
-        let mut p = Params::default();
-        for (k, v) in table {
-            let x = match v {
-                toml::Value::Integer(i) => *i as f64,
-                toml::Value::Float(f) => *f,
-                toml::Value::Boolean(b) => f64::from(u8::from(*b)),
-                other => return Err(fmt(format!("params.{k}: expected a number, found {}", other.type_str()))),
-            };
-            p.values.insert(k.clone(), x);
-            p.fixed.insert(k.clone());
+    /// The values of an airframe file's `[params]`, which link values never replace; its
+    /// `[[servo]]` / `[throttle]` overrides are kept for [`Mixer::new`].
+    pub fn from_file(file: AirframeFile) -> Params {
+        Params {
+            values: file.params.clone(),
+            fixed: file.params.keys().cloned().collect(),
+            file: Some(file),
+            ..Params::default()
         }
-        Ok(p)
     }
 
     /// Records a value from a PARAM_VALUE message (file values take precedence).
@@ -101,13 +66,16 @@ impl Params {
     /// Essential names not known yet (`PWM_MAIN_FUNCn` stands for "no output function at all").
     pub fn missing(&self) -> Vec<String> {
         let mut m = Vec::new();
-        if !(1..=16).any(|n| self.get(&format!("PWM_MAIN_FUNC{n}")).is_some()) {
+        if !Outputs::any_function(&self.values) {
             m.push("PWM_MAIN_FUNCn".to_string());
+        }
+        if self.file.as_ref().is_some_and(|f| f.servos.is_some()) {
+            return m; // the file lists the servos
         }
         match self.get("CA_SV_CS_COUNT") {
             None => m.push("CA_SV_CS_COUNT".to_string()),
             Some(c) => {
-            for k in 0..(c.max(0.0) as usize).min(8) {
+            for k in 0..(c.max(0.0) as usize).min(MAX_SERVOS) {
                 for s in ["TRQ_R", "TRQ_P", "TRQ_Y"] {
                     let n = format!("CA_SV_CS{k}_{s}");
                     if self.get(&n).is_none() {
@@ -131,30 +99,11 @@ impl Params {
     }
 }
 
-/// What one output channel does.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Role {
-    Motor,
-    /// Control-allocation servo index (0-based, `CA_SV_CSk`).
-    Servo(usize),
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Channel {
-    index: usize,
-    role: Role,
-    min: f64,
-    max: f64,
-    dis: f64,
-    rev: bool,
-}
-
 /// The output mapping built from [`Params`].
 #[derive(Debug, Clone)]
 pub struct Mixer {
-    channels: Vec<Channel>,
-    /// Per servo k: (TRQ_R, TRQ_P, TRQ_Y, TRIM).
-    servos: Vec<[f64; 4]>,
+    outputs: Outputs,
+    unmix: Unmix,
     /// Human-readable description of the mapping and the defaults used.
     pub description: String,
 }
@@ -174,104 +123,82 @@ impl Mixer {
         if !p.complete() {
             return None;
         }
-        let rev = p.get("PWM_MAIN_REV").unwrap_or(0.0) as u32;
-        let mut channels = Vec::new();
-        let mut defaults = Vec::new();
-        let mut desc = Vec::new();
-        for n in 1..=16usize {
-            let Some(f) = p.get(&format!("PWM_MAIN_FUNC{n}")) else { continue };
-            let f = f as i64;
-            let role = match f {
-                101..=112 => Role::Motor,
-                201..=208 => Role::Servo((f - 201) as usize),
-                _ => continue,
-            };
-            let get = |what: &str, d: f64, defaults: &mut Vec<String>| match p.get(&format!("PWM_MAIN_{what}{n}")) {
-                Some(v) => v,
-                None => {
-                    defaults.push(format!("{what}{n}"));
-                    d
-                }
-            };
-            let min = get("MIN", 1000.0, &mut defaults);
-            let max = get("MAX", 2000.0, &mut defaults);
-            let dis = get("DIS", 900.0, &mut defaults);
-            let ch = Channel { index: n - 1, role, min, max, dis, rev: rev & (1 << (n - 1)) != 0 };
-            desc.push(match role {
-                Role::Motor => format!("ch{n}=motor{}", f - 100),
-                Role::Servo(k) => format!("ch{n}=CS{k}"),
-            });
-            channels.push(ch);
-        }
-        let count = p.get("CA_SV_CS_COUNT").unwrap_or(0.0).max(0.0) as usize;
-        let servos: Vec<[f64; 4]> = (0..count.min(8))
-            .map(|k| {
-                let g = |s: &str| p.get(&format!("CA_SV_CS{k}_{s}")).unwrap_or(0.0);
-                [g("TRQ_R"), g("TRQ_P"), g("TRQ_Y"), g("TRIM")]
+        let alloc = match &p.file {
+            Some(f) => f.allocation(&p.values, "vehicle parameters"),
+            None => Allocation::from_params(&p.values, "vehicle parameters"),
+        };
+        let alloc = alloc.ok().flatten()?;
+        let outputs = Outputs::from_params(&p.values);
+        let mut unmix = alloc.unmix();
+        let mut desc: Vec<String> = outputs
+            .channels
+            .iter()
+            .map(|c| match c.actuator {
+                Actuator::Motor(m) => format!("ch{}=motor{}", c.index + 1, m + 1),
+                Actuator::Servo(k) => format!("ch{}=CS{k}", c.index + 1),
             })
             .collect();
-        for (k, s) in servos.iter().enumerate() {
-            let ty = p.get(&format!("CA_SV_CS{k}_TYPE")).map(|t| t.to_string()).unwrap_or_else(|| "?".into());
-            desc.push(format!("CS{k} type {ty} trq [{}, {}, {}] trim {}", s[0], s[1], s[2], s[3]));
+        for d in &alloc.servos {
+            let ty = p.get(&format!("CA_SV_CS{}_TYPE", d.slot)).map(|t| t.to_string()).unwrap_or_else(|| "?".into());
+            desc.push(format!("CS{} type {ty} trq [{}, {}, {}] trim {}", d.slot, d.torque[0], d.torque[1], d.torque[2], d.trim));
         }
+        let drives = |a: Actuator| outputs.channels.iter().any(|c| c.actuator == a);
+        let unwired: Vec<usize> = unmix.used.iter().copied().filter(|&k| !drives(Actuator::Servo(k))).collect();
+        if !unwired.is_empty() {
+            desc.push(format!("servo slot(s) {unwired:?} drive no output channel: their torque share is left out"));
+        }
+        let (wired, idle): (Vec<usize>, Vec<usize>) = unmix.motors.iter().partition(|&&m| drives(Actuator::Motor(m)));
+        if !idle.is_empty() {
+            desc.push(format!("throttle motor(s) {idle:?} drive no output channel: left out of the mean"));
+        }
+        unmix.motors = wired;
+        desc.push(format!("throttle = mean of motor slot(s) {:?}", unmix.motors));
         let mut description = desc.join(", ");
-        if !defaults.is_empty() {
+        if !outputs.defaulted.is_empty() {
             description.push_str(&format!(
-                "; PWM_MAIN_MIN/MAX/DIS not sent for {} channel value(s), PX4 defaults 1000/2000/900 µs used (SITL has none)",
-                defaults.len()
+                "; PWM_MAIN_MIN/MAX/DIS not sent for {} channel value(s), PX4 defaults {}/{}/{} µs used (SITL has none)",
+                outputs.defaulted.len(),
+                PWM_DEFAULTS[0],
+                PWM_DEFAULTS[1],
+                PWM_DEFAULTS[2]
             ));
         }
-        Some(Mixer { channels, servos, description })
+        Some(Mixer { outputs, unmix, description })
     }
 
     /// Controls `[elevator, aileron, rudder, throttle]` (JSBSim convention) from output
     /// values in µs indexed by channel (0-based); 0 or NaN means "not sent".
     pub fn controls(&self, pwm: &[f64]) -> Result<[f64; 4], MixError> {
-        let mut torque = [0.0f64; 3];
-        let mut thr_sum = 0.0;
-        let mut motors = 0usize;
+        let mut servo = [f64::NAN; MAX_SERVOS];
+        let mut motor = [0.0f64; MAX_MOTORS];
         let mut disarmed = true;
-        for ch in &self.channels {
+        for ch in &self.outputs.channels {
             let v = pwm.get(ch.index).copied().unwrap_or(0.0);
             if !(v.is_finite() && v > 0.0) {
                 return Err(MixError::ChannelMissing);
             }
-            if (v - ch.dis).abs() > 0.5 {
+            if (v - ch.disarmed).abs() > 0.5 {
                 disarmed = false;
             }
-            match ch.role {
-                Role::Motor => {
-                    let mut m = ((v - ch.min) / (ch.max - ch.min)).clamp(0.0, 1.0);
-                    if ch.rev {
-                        m = 1.0 - m;
-                    }
-                    thr_sum += m;
-                    motors += 1;
-                }
-                Role::Servo(k) => {
-                    let half = (ch.max - ch.min) / 2.0;
-                    let mut s = ((v - (ch.min + ch.max) / 2.0) / half).clamp(-1.0, 1.0);
-                    if ch.rev {
-                        s = -s;
-                    }
-                    if let Some(e) = self.servos.get(k) {
-                        for a in 0..3 {
-                            torque[a] += e[a] * (s - e[3]);
-                        }
-                    }
-                }
+            match ch.actuator {
+                Actuator::Motor(m) => motor[m] = ch.actuator_value(v),
+                Actuator::Servo(k) => servo[k] = ch.actuator_value(v),
             }
         }
-        if disarmed && !self.channels.is_empty() {
+        if disarmed && !self.outputs.channels.is_empty() {
             return Err(MixError::Disarmed);
         }
-        let thr = if motors > 0 { thr_sum / motors as f64 } else { 0.0 };
-        Ok([
-            (-torque[1]).clamp(-1.0, 1.0),
-            torque[0].clamp(-1.0, 1.0),
-            (-torque[2]).clamp(-1.0, 1.0),
-            thr,
-        ])
+        let u = &self.unmix;
+        // A slot that drives no channel contributes nothing: it reads as its trim.
+        let [e, a, r] = u.surfaces(|j| {
+            let s = servo[u.used[j]];
+            if s.is_nan() {
+                u.trims[j]
+            } else {
+                s
+            }
+        });
+        Ok([e, a, r, u.throttle(|j| motor[u.motors[j]])])
     }
 }
 

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use ustar_episode::format::EpisodeError;
 
-use super::airframe::{AirframeError, Params};
+use super::airframe::Params;
 use super::assemble::{AssembleConfig, Assembler, Event};
 use super::display::{Display, Status};
 use super::ingest::Ingest;
@@ -29,9 +29,6 @@ pub enum ShadowError {
     /// Opening or reading a link failed.
     #[error(transparent)]
     Link(#[from] LinkError),
-    /// The airframe file is unusable.
-    #[error(transparent)]
-    Airframe(#[from] AirframeError),
     /// The recording could not be written.
     #[error("recording: {0}")]
     Record(#[from] EpisodeError),
@@ -56,8 +53,9 @@ pub struct Config {
     pub duration: Option<f64>,
     /// Pace a `file:` recording at its recorded speed. Default false (as fast as possible).
     pub realtime: bool,
-    /// PX4 parameters from a TOML file, overriding those read over the link. Default none.
-    pub airframe: Option<PathBuf>,
+    /// Airframe file (`docs/airframe-format.md`): its `[params]` override those read over the
+    /// link, its `[[servo]]` / `[throttle]` the layout. Default none.
+    pub airframe: Option<ustar_airframe::AirframeFile>,
     /// Consecutive steps outside the 95 % interval that raise an alert (0: off). Default 10.
     pub alert_steps: u32,
     /// JSON summary file. Default none.
@@ -120,7 +118,7 @@ pub fn run<P: Predictor + ?Sized>(cfg: &Config, predictor: &P, out: &mut dyn Wri
         return Err(ShadowError::BadDt(dt));
     }
     let params = match &cfg.airframe {
-        Some(p) => Params::from_toml(p)?,
+        Some(f) => Params::from_file(f.clone()),
         None => Params::default(),
     };
     let link = connect(&cfg.connect, cfg.realtime)?;
