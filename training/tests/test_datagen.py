@@ -15,7 +15,8 @@ import pytest
 
 from ustar_train import datagen as D
 from ustar_train import presets as P
-from ustar_train.c172x import C172x, wrap_pi
+from ustar_train.angles import wrap_pi
+from ustar_train.c172x import C172x
 from ustar_train.episodes import read_episodes
 
 

@@ -11,7 +11,8 @@ import torch
 import synth
 from ustar_train.losses import gaussian_nll
 from ustar_train.metrics import Uncertainty, t_quantile, z_value
-from ustar_train.model import build_model, fit_scalers, h_kin
+from ustar_train.model import build_model, fit_scalers
+from ustar_train.physics import h_kin
 
 
 @pytest.fixture(scope="module")

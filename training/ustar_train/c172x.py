@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .angles import wrap_pi
+
 os.environ.setdefault("JSBSIM_DEBUG", "0")
 import jsbsim  # noqa: E402
 
@@ -101,13 +103,6 @@ def derived_aircraft_dir() -> Path:
     (dst / "c172x.xml").write_text(derived, encoding="utf-8")
     _derived_dir = out
     return out
-
-
-def wrap_pi(a):
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(a, dtype=np.float64)
-    w = np.mod(a + math.pi, 2.0 * math.pi) - math.pi
-    return np.where(w == -math.pi, math.pi, w)
 
 
 def _scale(cmd: float, rng_deg: tuple[float, float]) -> float:

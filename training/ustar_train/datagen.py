@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from . import presets as P
-from .c172x import C172x, body_to_ned, derived_aircraft_dir, jsbsim_version, wrap_pi
+from .angles import wrap_pi
+from .c172x import C172x, body_to_ned, derived_aircraft_dir, jsbsim_version
 from .episodes import Episode, write_episodes
 
 EXTRA_COLUMNS = ["pn_direct", "pe_direct", "pd_direct",

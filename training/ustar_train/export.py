@@ -25,7 +25,8 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from .episodes import Episode, read_dir
-from .model import SCALE_NAMES, ModelConfig, UStarModel
+from .model import ModelConfig, UStarModel
+from .physics import SCALE_NAMES
 
 FORMAT = "ustar-checkpoint"
 FORMAT_VERSION = 1

@@ -15,7 +15,9 @@ import math
 
 import torch
 
-from .model import UStarModel, h_kin, wrap
+from .angles import wrap
+from .model import UStarModel
+from .physics import h_kin
 
 FAST = [1, 2, 3, 4, 5]  # F = {v, w, p, q, r}
 SLOPE = [1, 3, 4, 5]  # H = {v, p, q, r}

@@ -12,11 +12,11 @@ from statistics import NormalDist
 
 import numpy as np
 
+from .angles import wrap_np
 from .episodes import GROUPS
 
 HORIZONS_S = (0.2, 1.0, 3.0, 5.0, 10.0, 20.0)
 CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
-ANGLE_IDX = (6, 7, 8)
 
 
 def z_value(p: float) -> float:
@@ -25,9 +25,9 @@ def z_value(p: float) -> float:
 
 
 def state_error(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """pred - ref with the angle columns 6-8 wrapped (atan2(sin, cos))."""
+    """pred - ref with the angle columns 6-8 wrapped (`wrap_np`, atan2(sin, cos))."""
     e = np.asarray(pred, dtype=np.float64) - np.asarray(ref, dtype=np.float64)
-    e[..., 6:9] = np.arctan2(np.sin(e[..., 6:9]), np.cos(e[..., 6:9]))
+    e[..., 6:9] = wrap_np(e[..., 6:9])
     return e
 
 

@@ -1,10 +1,11 @@
-"""The U-STAR-PIML model and its baselines E1-E5 (paper §3, Appendix A.1), one file.
+"""The U-STAR-PIML model and its baselines E1-E5 (paper §3, Appendix A.1).
 
 The forward pass is exactly the one written in docs/checkpoint-format.md, which the Rust
 predictor implements too: normalised window features [z, dz], a one-layer GRU encoder,
 residual / gate / log-variance heads, the compact 6DoF prior `f6dof` with learnable global
 log-scales, a global physics coefficient tau = sigmoid(tau_logit), hard attitude and
-position kinematics `h_kin`, forward Euler (or RK4) and psi/phi wrapping.
+position kinematics `h_kin`, forward Euler (or RK4) and psi/phi wrapping. The prior and the
+kinematics are in physics.py, the wrap in angles.py.
 
 The variant (e1..e5) decides which components exist; only their tensors are in the
 state_dict. The module runs in float32 for training and in float64 (`model.double()`) for
@@ -20,11 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from .angles import wrap, wrap_np
+from .physics import Physics, h_kin
+
 STATE_DIM, CONTROL_DIM, WIND_DIM = 12, 4, 3
 FEAT_DIM = STATE_DIM + CONTROL_DIM + WIND_DIM  # 19
-ANGLES = (6, 7, 8)
-POSITIONS = (9, 10, 11)
-SCALE_NAMES = ["lift", "drag", "side", "thrust", "roll", "pitch", "yaw"]
 VARIANTS = ("e1", "e2", "e3", "e4", "e5")
 
 COMPONENTS = {
@@ -64,118 +65,6 @@ class ModelConfig:
         d["logvar_clip"] = list(self.logvar_clip)
         return {"state_dim": STATE_DIM, "control_dim": CONTROL_DIM, "wind_dim": WIND_DIM, **d,
                 "components": self.components()}
-
-
-def wrap(a: torch.Tensor) -> torch.Tensor:
-    """Wrap angles to (-pi, pi] as atan2(sin a, cos a)."""
-    return torch.atan2(torch.sin(a), torch.cos(a))
-
-
-def wrap_np(a: np.ndarray) -> np.ndarray:
-    """NumPy twin of `wrap`."""
-    return np.arctan2(np.sin(a), np.cos(a))
-
-
-def rotation_body_to_ned(phi: torch.Tensor, theta: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
-    """R = Rz(psi) Ry(theta) Rx(phi), shape [..., 3, 3]."""
-    cph, sph = torch.cos(phi), torch.sin(phi)
-    cth, sth = torch.cos(theta), torch.sin(theta)
-    cps, sps = torch.cos(psi), torch.sin(psi)
-    r00 = cth * cps
-    r01 = sph * sth * cps - cph * sps
-    r02 = cph * sth * cps + sph * sps
-    r10 = cth * sps
-    r11 = sph * sth * sps + cph * cps
-    r12 = cph * sth * sps - sph * cps
-    r20 = -sth
-    r21 = sph * cth
-    r22 = cph * cth
-    return torch.stack([torch.stack([r00, r01, r02], -1), torch.stack([r10, r11, r12], -1),
-                        torch.stack([r20, r21, r22], -1)], -2)
-
-
-def h_kin(x: torch.Tensor) -> torch.Tensor:
-    """Hard kinematics: [phi_dot, theta_dot, psi_dot, pn_dot, pe_dot, pd_dot] of state x [..., 12]."""
-    u, v, w, p, q, r, phi, theta, psi = (x[..., i] for i in range(9))
-    cph, sph = torch.cos(phi), torch.sin(phi)
-    cth = torch.cos(theta)
-    cth = torch.where(cth >= 0, cth.clamp(min=1e-4), cth.clamp(max=-1e-4))
-    tth = torch.sin(theta) / cth
-    qs_rc = q * sph + r * cph
-    phid = p + tth * qs_rc
-    thd = q * cph - r * sph
-    psid = qs_rc / cth
-    R = rotation_body_to_ned(phi, theta, psi)
-    vel = torch.stack([u, v, w], -1).unsqueeze(-1)
-    pos = (R @ vel).squeeze(-1)
-    return torch.cat([torch.stack([phid, thd, psid], -1), pos], -1)
-
-
-class Physics(nn.Module):
-    """Compact 6DoF prior f6dof (Appendix A.1) with global learnable log-scales (7)."""
-
-    def __init__(self, nominal: dict[str, float]):
-        super().__init__()
-        from .physics_params import NOMINAL_KEYS
-
-        missing = [k for k in NOMINAL_KEYS if k not in nominal]
-        if missing:
-            raise ValueError(f"physics nominal parameters missing: {missing}")
-        self.P = {k: float(nominal[k]) for k in NOMINAL_KEYS}
-        self.log_scales = nn.Parameter(torch.zeros(len(SCALE_NAMES)))
-        P = self.P
-        J = np.array([[P["Ixx"], 0.0, -P["Ixz"]], [0.0, P["Iyy"], 0.0], [-P["Ixz"], 0.0, P["Izz"]]])
-        self._J = J
-        self._Jinv = np.linalg.inv(J)
-
-    def forward(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """Body acceleration and angular acceleration [..., 6] at state x, control u, wind w."""
-        P = self.P
-        lam = torch.exp(self.log_scales).to(x.dtype)
-        l_lift, l_drag, l_side, l_thr, l_roll, l_pitch, l_yaw = (lam[i] for i in range(7))
-        vb = x[..., 0:3]
-        om = x[..., 3:6]
-        phi, theta, psi = x[..., 6], x[..., 7], x[..., 8]
-        e, a, rr, thr = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
-        de = torch.where(e >= 0, e * P["de_max_pos"], e * P["de_max_neg"])
-        da = torch.where(a >= 0, a * P["da_max_pos"], a * P["da_max_neg"])
-        dr = torch.where(rr >= 0, rr * P["dr_max_pos"], rr * P["dr_max_neg"])
-        R = rotation_body_to_ned(phi, theta, psi)
-        w_body = (R.transpose(-1, -2) @ w.unsqueeze(-1)).squeeze(-1)
-        vr = vb - w_body
-        ur, vvr, wr = vr[..., 0], vr[..., 1], vr[..., 2]
-        Va = torch.sqrt((vr * vr).sum(-1)).clamp(min=1.0)
-        alpha = torch.atan2(wr, ur)
-        beta = torch.asin((vvr / Va).clamp(-1.0, 1.0))
-        qbar = 0.5 * P["rho"] * Va * Va
-        p, q, r = om[..., 0], om[..., 1], om[..., 2]
-        ph = p * P["b"] / (2 * Va)
-        qh = q * P["c"] / (2 * Va)
-        rh = r * P["b"] / (2 * Va)
-        CLn = P["CL0"] + P["CLa"] * alpha + P["CLq"] * qh + P["CLde"] * de
-        CL = l_lift * CLn
-        CD = l_drag * (P["CD0"] + P["CDk"] * CLn * CLn)
-        CY = l_side * (P["CYb"] * beta + P["CYdr"] * dr)
-        Cl = l_roll * (P["Clb"] * beta + P["Clp"] * ph + P["Clr"] * rh + P["Clda"] * da + P["Cldr"] * dr)
-        Cm = l_pitch * (P["Cm0"] + P["Cma"] * alpha + P["Cmq"] * qh + P["Cmde"] * de)
-        Cn = l_yaw * (P["Cnb"] * beta + P["Cnp"] * ph + P["Cnr"] * rh + P["Cnda"] * da + P["Cndr"] * dr)
-        T = l_thr * thr * (P["T0"] + P["T1"] * Va)
-        qS = qbar * P["S"]
-        sa, ca = torch.sin(alpha), torch.cos(alpha)
-        Fx = qS * (CL * sa - CD * ca) + T
-        Fy = qS * CY
-        Fz = qS * (-CL * ca - CD * sa)
-        F = torch.stack([Fx, Fy, Fz], -1)
-        M = torch.stack([qS * P["b"] * Cl, qS * P["c"] * Cm, qS * P["b"] * Cn], -1)
-        g = P["g"]
-        cth = torch.cos(theta)
-        grav = g * torch.stack([-torch.sin(theta), cth * torch.sin(phi), cth * torch.cos(phi)], -1)
-        vdot = F / P["mass"] - torch.cross(om, vb, dim=-1) + grav
-        J = torch.as_tensor(self._J, dtype=x.dtype, device=x.device)
-        Jinv = torch.as_tensor(self._Jinv, dtype=x.dtype, device=x.device)
-        Jom = om @ J.T
-        omdot = (M - torch.cross(om, Jom, dim=-1)) @ Jinv.T
-        return torch.cat([vdot, omdot], -1)
 
 
 class Scaler(nn.Module):
@@ -252,9 +141,6 @@ class UStarModel(nn.Module):
         d = torch.cat([d[..., :6], ang, d[..., 9:]], -1)
         dz = torch.cat([dz[:, :1], d], 1)
         return torch.cat([z, dz], -1)
-
-    def physics_derivative(self, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        return self.physics(x, u, w)
 
     def _F(self, x, u, w, res, alpha):
         """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages)."""

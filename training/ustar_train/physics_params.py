@@ -25,6 +25,9 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from .physics import NOMINAL_KEYS, Physics
 
 SLUG_TO_KG = 14.59390293720636
 FT_TO_M = 0.3048
@@ -36,13 +39,6 @@ REF_ALTITUDE_M = 1000.0
 # Linearisation ranges (rad): the clean-flight envelope the generator keeps to (alpha < 12 deg).
 ALPHA_FIT = (-0.05, 0.12)
 BETA_FIT = (-0.1, 0.1)
-
-NOMINAL_KEYS = [
-    "mass", "Ixx", "Iyy", "Izz", "Ixz", "S", "b", "c", "rho", "g",
-    "CL0", "CLa", "CLq", "CLde", "CD0", "CDk", "CYb", "CYdr", "Clb", "Clp", "Clr", "Clda",
-    "Cldr", "Cm0", "Cma", "Cmq", "Cmde", "Cnb", "Cnp", "Cnr", "Cnda", "Cndr", "T0", "T1",
-    "de_max_pos", "de_max_neg", "da_max_pos", "da_max_neg", "dr_max_pos", "dr_max_neg",
-]
 
 
 class PhysicsParamsError(RuntimeError):
@@ -248,10 +244,6 @@ def _trim_calibrate(p: dict, trim: dict) -> tuple[float, float]:
     JSBSim's own 50 m/s trim. This absorbs, at the trim point, what the compact form lacks:
     the propeller pitching moment, the transfer of the aero moments from the aero reference
     point to the CG and the |de| / |beta| drag terms. Returns (dCD0, dCm0)."""
-    import torch
-
-    from .model import Physics
-
     x = torch.tensor([trim["x"]], dtype=torch.float64)
     e = trim["de"] / p["de_max_pos"] if trim["de"] >= 0 else trim["de"] / p["de_max_neg"]
     a = trim["da"] / p["da_max_pos"] if trim["da"] >= 0 else trim["da"] / p["da_max_neg"]

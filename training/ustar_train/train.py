@@ -28,7 +28,8 @@ import torch
 
 from .episodes import Episode, read_dir
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
-from .model import UStarModel, build_model, fit_scalers, reference_derivative, wrap_np
+from .angles import wrap, wrap_np
+from .model import UStarModel, build_model, fit_scalers, reference_derivative
 
 # Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
 # single values (gate, reg) as S3-4 and nll as S5-6 (see PROTOCOL.md "Model and training").
@@ -207,7 +208,7 @@ def _init_uncertainty(model: UStarModel, tset: WindowSet, device, rng, n: int = 
             out = model(b["xw"], b["uw"], b["ww"])
             xt = b["xw"][:, -1]
             d = out["mean"] - xt
-            d = torch.cat([d[:, :6], torch.atan2(torch.sin(d[:, 6:9]), torch.cos(d[:, 6:9])), d[:, 9:]], -1)
+            d = torch.cat([d[:, :6], wrap(d[:, 6:9]), d[:, 9:]], -1)
             sq += ((d - b["dx"]) ** 2).sum(0).double().cpu()
         mse = (sq / len(idx)).clamp(min=1e-20)
         model.logvar_offset.copy_(torch.log(mse).to(model.logvar_offset))
