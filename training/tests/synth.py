@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ustar_train.episodes import DT, Episode
 from ustar_train.angles import wrap_np
+from ustar_train.episodes import DT, Episode
 from ustar_train.physics import Physics, h_kin
 from ustar_train.physics_params import nominal_parameters
 

@@ -83,7 +83,8 @@ def test_every_sampled_parameter_lies_in_its_range(name):
             assert inside(f, exc["sine_freq_hz"])
     # the shift presets really widen their factor, the others stay nominal
     if name == "ood_param":
-        assert cfg["mass_scale"] == [0.82, 1.18] and cfg["aero_scale"] == [0.85, 1.15] and cfg["density_scale"] == [0.92, 1.08]
+        assert cfg["mass_scale"] == [0.82, 1.18] and cfg["aero_scale"] == [0.85, 1.15]
+        assert cfg["density_scale"] == [0.92, 1.08]
     elif name == "ood_delay":
         assert cfg["delay_steps"] == [3, 12]
     else:
@@ -144,7 +145,7 @@ def test_wind_process_mean_and_std_match_configuration():
 def test_stored_wind_follows_the_manifest_process(tmp_path):
     eps, m = _gen(tmp_path, ["ood_wind"], n=2)["ood_wind"]
     e_all = []
-    for ep, entry in zip(eps, m["episodes"]):
+    for ep, entry in zip(eps, m["episodes"], strict=True):
         p = entry["params"]
         for a in range(3):
             mu, sd, tau = p["wind_mean_mps"][a], p["wind_std_mps"][a], p["wind_tau_s"][a]
@@ -170,13 +171,14 @@ def test_reconstructed_position_matches_direct_jsbsim_position(tmp_path, name):
 
 def test_ood_delay_applied_commands_lag_stored_commands_by_the_drawn_delay(tmp_path):
     eps, m = _gen(tmp_path, ["ood_delay", "id_test"], n=2)["ood_delay"]
-    for ep, entry in zip(eps, m["episodes"]):
+    for ep, entry in zip(eps, m["episodes"], strict=True):
         d = entry["params"]["delay_steps"]
         assert 3 <= d <= 12
         applied = np.column_stack([ep.extra[f"applied_{c}"] for c in ("elevator", "aileron", "rudder", "throttle")])
         np.testing.assert_array_equal(applied[d:], ep.u[:-d])
         trim = entry["trim"]
-        np.testing.assert_array_equal(applied[:d], np.tile([trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]], (d, 1)))
+        trim_cmd = [trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]]
+        np.testing.assert_array_equal(applied[:d], np.tile(trim_cmd, (d, 1)))
         # with the delay one step shorter or longer the columns would not match
         assert not np.array_equal(applied[d - 1:], ep.u[:-(d - 1)])
         assert not np.array_equal(applied[d + 1:], ep.u[:-(d + 1)])
@@ -198,7 +200,7 @@ def test_stored_noise_scales_with_the_multiplier(tmp_path):
     # observation residual exactly three times larger.
     one = _gen(tmp_path / "one", ["ood_noise"], n=1, overrides={"ood_noise": {"obs_noise_multiplier": 1.0}})
     three = _gen(tmp_path / "three", ["ood_noise"], n=1)
-    e1, m1 = one["ood_noise"][0][0], one["ood_noise"][1]
+    e1 = one["ood_noise"][0][0]
     e3, m3 = three["ood_noise"][0][0], three["ood_noise"][1]
     np.testing.assert_array_equal(e1.x, e3.x)
     np.testing.assert_array_equal(e1.obs_mask, e3.obs_mask)
@@ -220,7 +222,8 @@ def test_unknown_preset_gives_clear_error_and_writes_nothing(tmp_path):
     with pytest.raises(P.PresetError, match="unknown preset `id_trian`"):
         D.generate(["id_trian"], out, progress=False)
     assert not out.exists()
-    args = argparse.Namespace(preset="bogus", out=str(out), seed=42, workers=1, episodes=1, config=None, no_progress=True)
+    args = argparse.Namespace(preset="bogus", out=str(out), seed=42, workers=1, episodes=1, config=None,
+                              no_progress=True)
     assert D.run(args) == 2
     assert not out.exists()
 
@@ -357,14 +360,15 @@ def test_reset_starts_moving_with_the_air_mass():
     s = C172x()
     trim = s.trim(50.0, 1000.0, -2.0)
     x = s.reset(50.0, 1000.0, -2.0, offsets={"u": 0.3}, wind_ned=np.array([2.0, -1.0, 0.0]))
-    assert s.air_data()["airspeed"] == pytest.approx(math.sqrt((trim["u"] + 0.3) ** 2 + trim["v"] ** 2 + trim["w"] ** 2), rel=1e-6)
+    va = math.sqrt((trim["u"] + 0.3) ** 2 + trim["v"] ** 2 + trim["w"] ** 2)
+    assert s.air_data()["airspeed"] == pytest.approx(va, rel=1e-6)
     assert x[8] == pytest.approx(-2.0) and x[9] == 0.0 and x[10] == 0.0
 
 
 def test_initial_state_is_the_trim_plus_the_recorded_perturbation(tmp_path):
     from ustar_train.c172x import body_to_ned
     eps, m = _gen(tmp_path, ["id_test"], n=2)["id_test"]
-    for ep, entry in zip(eps, m["episodes"]):
+    for ep, entry in zip(eps, m["episodes"], strict=True):
         tr, off = entry["trim"], entry["ic_offsets_applied"]
         x0 = ep.x[0]
         phi, theta, psi = tr["phi"] + off["phi"], tr["theta"] + off["theta"], tr["psi"] + off["psi"]

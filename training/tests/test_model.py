@@ -27,7 +27,9 @@ def _windows(episodes, n=32, H=50):
             xs.append(ep.x[t - H + 1:t + 1])
             us.append(ep.u[t - H + 1:t + 1])
             ws.append(ep.w[t - H + 1:t + 1])
-    f = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float64)  # noqa: E731
+    def f(a):
+        return torch.as_tensor(np.stack(a), dtype=torch.float64)
+
     return f(xs), f(us), f(ws)
 
 
@@ -113,7 +115,8 @@ def test_nll_matches_formula():
     g = torch.Generator().manual_seed(1)
     e = torch.randn(64, 12, generator=g, dtype=torch.float64)
     s = torch.randn(64, 12, generator=g, dtype=torch.float64)
-    expected = np.mean([0.5 * (ei ** 2 / math.exp(si) + si) for ei, si in zip(e.flatten().tolist(), s.flatten().tolist())])
+    pairs = zip(e.flatten().tolist(), s.flatten().tolist(), strict=True)
+    expected = np.mean([0.5 * (ei ** 2 / math.exp(si) + si) for ei, si in pairs])
     assert abs(float(gaussian_nll(e, s)) - expected) < 1e-12
     ref = torch.nn.GaussianNLLLoss(eps=0.0)(torch.zeros_like(e), e, torch.exp(s))
     assert abs(float(gaussian_nll(e, s)) - float(ref)) < 1e-12
@@ -137,4 +140,5 @@ def test_state_dict_names_follow_the_contract(episodes):
               "gate_head.0.weight", "logvar_head.2.bias", "logvar_offset", "tau_logit", "physics.log_scales"):
         assert n in names
     assert set(build_model("e2").state_dict()).isdisjoint({"tau_logit", "physics.log_scales", "gate_head.0.weight"})
-    assert set(build_model("e1").state_dict()) == {f"scaler.{a}_{b}" for a in ("x", "u", "w", "xdot") for b in ("mean", "scale")} | {"physics.log_scales"}
+    scalers = {f"scaler.{a}_{b}" for a in ("x", "u", "w", "xdot") for b in ("mean", "scale")}
+    assert set(build_model("e1").state_dict()) == scalers | {"physics.log_scales"}

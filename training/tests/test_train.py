@@ -51,7 +51,8 @@ def test_ci_train_exports_and_reload_gives_identical_outputs(ci_model):
             assert torch.equal(out[k], g[f"windows.{k}"]), k
         phys = m.physics_step(g["windows.x"][:, -1], g["windows.u"][:, -1], g["windows.w"][:, -1])
         assert torch.equal(phys, g["windows.physics_mean"])
-        pred, _ = m.rollout(g["rollout.x"][None], g["rollout.u"][None], g["rollout.w"][None], g["rollout.mean"].shape[0])
+        pred, _ = m.rollout(g["rollout.x"][None], g["rollout.u"][None], g["rollout.w"][None],
+                            g["rollout.mean"].shape[0])
     assert torch.equal(pred[0], g["rollout.mean"])
     sd = load_file(str(ci_model / "model.safetensors"))
     assert all(v.dtype == torch.float32 for v in sd.values())
@@ -78,7 +79,8 @@ def test_evaluate_cli_writes_metrics(ci_model, ci_data, tmp_path):
     from ustar_train.cli import main
 
     out = tmp_path / "ev.json"
-    assert main(["evaluate", "--model", str(ci_model), "--data", str(ci_data), "--preset", "id_test", "--out", str(out)]) == 0
+    argv = ["evaluate", "--model", str(ci_model), "--data", str(ci_data), "--preset", "id_test", "--out", str(out)]
+    assert main(argv) == 0
     d = json.loads(out.read_text())
     p = d["pooled"]
     assert p["one_step"]["model"]["groups"]["all"] > 0

@@ -1,10 +1,10 @@
 """A small JSBSim C172x simulator in SI units, shared by the data generator and test peers.
 
-It wraps the `jsbsim` package's bundled c172x with the choices of
-/work/shared/notes/jsbsim-c172x.md: integration at 0.005 s with 4 sub-steps per stored
-0.02 s sample; a full trim; the flight-control system (with its actuator hysteresis)
-bypassed after the trim, so surface positions are written straight from the normalised
-commands with the c172x limits; mass/inertia, aerodynamic and air-density scale factors
+It wraps the `jsbsim` package's bundled c172x with the choices of the project's JSBSim
+c172x notes (training/PROTOCOL.md gives them and their reasons): integration at 0.005 s
+with 4 sub-steps per stored 0.02 s sample; a full trim; the flight-control system (with its
+actuator hysteresis) bypassed after the trim, so surface positions are written straight
+from the normalised commands with the c172x limits; mass/inertia, aerodynamic and air-density scale factors
 applied at run time without touching the shipped aircraft files (the aerodynamic scale
 uses a derived copy of c172x.xml written to a per-process temporary folder).
 
@@ -29,7 +29,7 @@ import numpy as np
 from .angles import wrap_pi
 
 os.environ.setdefault("JSBSIM_DEBUG", "0")
-import jsbsim  # noqa: E402
+import jsbsim  # noqa: E402 - JSBSIM_DEBUG must be set before jsbsim is imported
 
 FT = 0.3048  # metres per foot
 SLUG_FT2 = 1.3558179483314004  # kg m^2 per slug ft^2
@@ -87,7 +87,8 @@ def derived_aircraft_dir() -> Path:
     )
     if n_sub != n_axes_fn or n_sub == 0:
         raise RuntimeError(
-            f"{src / 'c172x.xml'}: expected one aero/qbar-area per aero coefficient, found {n_sub} for {n_axes_fn} coefficients")
+            f"{src / 'c172x.xml'}: expected one aero/qbar-area per aero coefficient, "
+            f"found {n_sub} for {n_axes_fn} coefficients")
     # Declare the property so it exists (value 1) before any coefficient reads it.
     decl = f'<aerodynamics>\n      <property value="1.0">{AERO_SCALE_PROPERTY}</property>'
     new_aero = new_aero.replace("<aerodynamics>", decl, 1)
@@ -143,7 +144,7 @@ def surfaces_from_commands(controls: np.ndarray) -> dict[str, float]:
 def _pm_inertia(m: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Inertia tensor (about the origin) of point masses m[i] at r[i] (any consistent units)."""
     J = np.zeros((3, 3))
-    for mi, ri in zip(m, r):
+    for mi, ri in zip(m, r, strict=True):
         J += mi * (np.dot(ri, ri) * np.eye(3) - np.outer(ri, ri))
     return J
 
@@ -248,7 +249,7 @@ class C172x:
             for s, i in ((1.0, 2 * j), (-1.0, 2 * j + 1)):
                 loc = g + s * a[j] * E[:, j]
                 fdm[f"inertia/pointmass-weight-lbs[{i}]"] = float(m_pair[j])
-                for ax, val in zip("XYZ", loc):
+                for ax, val in zip("XYZ", loc, strict=True):
                     fdm[f"inertia/pointmass-location-{ax}-inches[{i}]"] = float(val)
 
     @staticmethod
@@ -306,7 +307,8 @@ class C172x:
             fdm.do_trim(1)
         except Exception as e:  # jsbsim.TrimFailureError
             raise RuntimeError(f"C172x: full trim failed at {airspeed_mps:.2f} m/s, {altitude_m:.1f} m, "
-                               f"scales aero {self.aero_scale}, mass {self.mass_scale}, density {self.density_scale}: {e}") from None
+                               f"scales aero {self.aero_scale}, mass {self.mass_scale}, "
+                               f"density {self.density_scale}: {e}") from None
         left, right = fdm["fcs/left-aileron-pos-rad"], fdm["fcs/right-aileron-pos-rad"]
         eff = 0.5 * (left - right)
         res = {
@@ -360,7 +362,10 @@ class C172x:
         fdm["simulation/models/FGFCS/enabled"] = 0
         fdm.run_ic()
         self._set_wind(wind)
-        u0 = np.array([trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]]) if controls is None else controls
+        if controls is None:
+            u0 = np.array([trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]])
+        else:
+            u0 = controls
         self._set_controls(u0)
         # refresh the derived outputs (airspeed, alpha, ...) for the wind just set; dt = 0, no motion
         fdm.suspend_integration()
@@ -387,7 +392,8 @@ class C172x:
         controls = np.asarray(controls, dtype=np.float64)
         wind_ned = np.asarray(wind_ned, dtype=np.float64)
         if controls.shape != (4,) or wind_ned.shape != (3,):
-            raise ValueError(f"C172x.step: controls must have shape (4,), wind (3,); got {controls.shape}, {wind_ned.shape}")
+            raise ValueError(f"C172x.step: controls must have shape (4,), wind (3,); "
+                             f"got {controls.shape}, {wind_ned.shape}")
         if not (np.all(np.isfinite(controls)) and np.all(np.isfinite(wind_ned))):
             raise ValueError("C172x.step: non-finite control or wind value")
         self._set_controls(controls)
@@ -400,7 +406,10 @@ class C172x:
         """Current 12-state in SI: body ground velocity, body rates, Euler angles (phi, psi wrapped),
         pn, pe (m, geodetic position relative to the reset point, local north/east) and pd = -altitude MSL."""
         fdm = self._require()
-        lat0, lon0, _h0 = self._origin if self._origin else (fdm["position/lat-geod-rad"], fdm["position/long-gc-rad"], 0.0)
+        if self._origin:
+            lat0, lon0, _h0 = self._origin
+        else:
+            lat0, lon0, _h0 = fdm["position/lat-geod-rad"], fdm["position/long-gc-rad"], 0.0
         pn, pe = geodetic_to_ne(fdm["position/lat-geod-rad"], fdm["position/long-gc-rad"],
                                 fdm["position/h-sl-meters"], lat0, lon0, _h0)
         return np.array([

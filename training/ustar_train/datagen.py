@@ -115,7 +115,8 @@ def excitation_commands(trim: dict[str, float], ex: dict[str, Any], t: np.ndarra
     """Commanded [elevator, aileron, rudder, throttle] over `t`: trim + small sines + the episode's profile, clipped."""
     u = np.tile([trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]], (len(t), 1))
     for ch in range(4):
-        u[:, ch] += ex["sine_amplitude"][ch] * np.sin(2 * math.pi * ex["sine_freq_hz"][ch] * t + ex["sine_phase_rad"][ch])
+        u[:, ch] += ex["sine_amplitude"][ch] * np.sin(2 * math.pi * ex["sine_freq_hz"][ch] * t
+                                                      + ex["sine_phase_rad"][ch])
     prof = ex["profile"]
     if prof.endswith("_doublet"):
         ch = {"elevator_doublet": 0, "aileron_doublet": 1, "rudder_doublet": 2}[prof]
@@ -320,7 +321,7 @@ def generate(preset_names: list[str], out_dir: str | os.PathLike, seed: int = 42
             pool.close()
             pool.join()
     paths = {}
-    for (path, n, eps), digest in zip(jobs, hashes):
+    for (path, n, eps), digest in zip(jobs, hashes, strict=True):
         cfg = {k: v for k, v in cfgs[n].items() if k != "name"}
         manifest = {
             "preset": n, "generator_version": GENERATOR_VERSION, "seed": seed,

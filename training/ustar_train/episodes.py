@@ -80,7 +80,8 @@ def write_episodes(path: str | os.PathLike, episodes: list[Episode]) -> None:
     for ep in episodes:
         ep.validate(str(path))
         if list(ep.extra) != extra_names:
-            raise EpisodeFormatError(f"{path}: episode {ep.id} has extra columns {list(ep.extra)}, expected {extra_names}")
+            raise EpisodeFormatError(
+                f"{path}: episode {ep.id} has extra columns {list(ep.extra)}, expected {extra_names}")
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="\n", encoding="utf-8") as f:
         f.write(",".join(COLUMNS + extra_names) + "\n")
@@ -124,14 +125,16 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
             try:
                 ids.append(int(rec[idx["episode_id"]]))
             except ValueError:
-                raise EpisodeFormatError(f"{path}: row {rownum}, column `episode_id`: {rec[idx['episode_id']]!r} is not an integer") from None
+                raise EpisodeFormatError(f"{path}: row {rownum}, column `episode_id`: "
+                                         f"{rec[idx['episode_id']]!r} is not an integer") from None
             splits.append(rec[idx["split"]])
             vals = []
             for c in num_cols + extra_cols:
                 try:
                     vals.append(float(rec[c]))
                 except ValueError:
-                    raise EpisodeFormatError(f"{path}: row {rownum}, column `{header[c]}`: cannot parse {rec[c]!r}") from None
+                    raise EpisodeFormatError(
+                        f"{path}: row {rownum}, column `{header[c]}`: cannot parse {rec[c]!r}") from None
             rows.append(vals)
     if not rows:
         raise EpisodeFormatError(f"{path}: no data rows")
@@ -141,7 +144,7 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
     starts = np.flatnonzero(np.r_[True, ids_arr[1:] != ids_arr[:-1]])
     ends = np.r_[starts[1:], len(ids_arr)]
     seen: set[int] = set()
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts, ends, strict=True):
         eid = int(ids_arr[s])
         if eid in seen:
             raise EpisodeFormatError(f"{path}: row {s + 1}: episode {eid} appears again after other episodes")
@@ -155,10 +158,12 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
         ep.validate(str(path))
         dt = np.diff(ep.t)
         if np.any(dt <= 0):
-            raise EpisodeFormatError(f"{path}: episode {eid}: time does not increase at row {s + 2 + int(np.argmax(dt <= 0))}")
+            row = s + 2 + int(np.argmax(dt <= 0))
+            raise EpisodeFormatError(f"{path}: episode {eid}: time does not increase at row {row}")
         if np.any(np.abs(dt - DT) > 1e-5):
             k = int(np.argmax(np.abs(dt - DT) > 1e-5))
-            raise EpisodeFormatError(f"{path}: episode {eid}: time gap at row {s + 2 + k} ({ep.t[k]} -> {ep.t[k + 1]} s)")
+            raise EpisodeFormatError(
+                f"{path}: episode {eid}: time gap at row {s + 2 + k} ({ep.t[k]} -> {ep.t[k + 1]} s)")
         out.append(ep)
     return out
 

@@ -84,7 +84,7 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     per_ep = []
     rolls = rollout_predictions(m, usable) if rollout else [None] * len(usable)
     pers_all, model_all = [], []
-    for ep, rp in zip(usable, rolls):
+    for ep, rp in zip(usable, rolls, strict=True):
         pr = one_step_predictions(m, ep)
         tgt = ep.x[H:]
         cur = ep.x[H - 1:-1]
@@ -171,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
     groups = read_dir(args.data)
     eps = groups.get(args.preset)
     if not eps:
-        print(f"ustar-train evaluate: {args.data}: no episodes with split {args.preset!r} (found {sorted(groups)})", file=sys.stderr)
+        print(f"ustar-train evaluate: {args.data}: no episodes with split {args.preset!r} (found {sorted(groups)})",
+              file=sys.stderr)
         return 2
     res = evaluate_episodes(model, eps, rollout=not args.no_rollout)
     doc = {"checkpoint": card.get("name"), "variant": card.get("variant"), "preset": args.preset,

@@ -151,7 +151,9 @@ def golden_tensors(model: UStarModel, episodes: list[Episode], n_windows: int = 
     H = model.cfg.history
     m = copy.deepcopy(model).double().eval().cpu()
     xw, uw, ww = _windows_from(episodes, H, n_windows)
-    t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    def t(a) -> torch.Tensor:
+        return torch.as_tensor(a, dtype=torch.float64)
+
     g: dict[str, torch.Tensor] = {"windows.x": t(xw), "windows.u": t(uw), "windows.w": t(ww)}
     with torch.no_grad():
         out = m(g["windows.x"], g["windows.u"], g["windows.w"])
@@ -161,7 +163,8 @@ def golden_tensors(model: UStarModel, episodes: list[Episode], n_windows: int = 
         if "gate" in out:
             g["windows.gate"] = out["gate"]
         if m.comp["physics"]:
-            g["windows.physics_mean"] = m.physics_step(g["windows.x"][:, -1], g["windows.u"][:, -1], g["windows.w"][:, -1])
+            g["windows.physics_mean"] = m.physics_step(g["windows.x"][:, -1], g["windows.u"][:, -1],
+                                                       g["windows.w"][:, -1])
         ep = next((e for e in episodes if len(e) >= H + k_rollout), None)
         if ep is None:
             raise CheckpointError(f"golden: no episode with {H + k_rollout} samples for the rollout")
@@ -190,8 +193,9 @@ def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
     golden = golden_tensors(m32, golden_episodes)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp", dir=out_dir.parent))
     try:
-        save_file(sd, str(tmp / "model.safetensors"), metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
-        save_file(golden, str(tmp / "golden.safetensors"), metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
+        meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION)}
+        save_file(sd, str(tmp / "model.safetensors"), metadata=meta)
+        save_file(golden, str(tmp / "golden.safetensors"), metadata=meta)
         with open(tmp / "model.json", "w", encoding="utf-8") as f:
             json.dump(card, f, indent=2)
             f.write("\n")
@@ -226,7 +230,8 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{card_path}: not valid JSON ({e})") from None
     if card.get("format") != FORMAT or card.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{card_path}: format {card.get('format')!r} version {card.get('format_version')!r}, expected {FORMAT!r} {FORMAT_VERSION}")
+        raise CheckpointError(f"{card_path}: format {card.get('format')!r} version {card.get('format_version')!r}, "
+                              f"expected {FORMAT!r} {FORMAT_VERSION}")
     arch = card.get("architecture", {})
     try:
         cfg = ModelConfig(variant=card["variant"], history=int(arch["history"]), dt=float(arch["dt"]),
@@ -272,7 +277,8 @@ def golden_split(groups: dict[str, list[Episode]]) -> list[Episode]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="existing checkpoint folder (model.json + model.safetensors)")
-    p.add_argument("--data", required=True, help="episode folder; the golden windows come from id_test (else id_val, id_train, any)")
+    p.add_argument("--data", required=True,
+                   help="episode folder; the golden windows come from id_test (else id_val, id_train, any)")
     p.add_argument("--out", required=True, help="parent folder of the exported checkpoint, e.g. models/")
     p.add_argument("--name", default=None, help="checkpoint name (default: the card's name)")
 

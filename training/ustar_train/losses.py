@@ -95,7 +95,8 @@ def rollout_terms(model: UStarModel, batch: dict, K: int, gamma: float, pos_turn
     pos = ((1.0 + BETA_S * man) * e_slope).mean()
     if pos_turn > 0:
         vr_prev = torch.cat([vr[:, :1], vr[:, :-1]], 1)
-        c = (0.5 * torch.sigmoid((((vr_prev - vr) / sp) ** 2).sum(-1)) + 0.5 * torch.exp(-((vr / sp) ** 2).sum(-1))).clamp(0, 1)
+        c = (0.5 * torch.sigmoid((((vr_prev - vr) / sp) ** 2).sum(-1))
+             + 0.5 * torch.exp(-((vr / sp) ** 2).sum(-1))).clamp(0, 1)
         pos = pos + pos_turn * ((1.0 + BETA_T * c) * e_slope).mean()
     if pos_band > 0:
         ep = (pred[..., HORIZ] - tgt[..., HORIZ]) / s.x_scale[HORIZ]

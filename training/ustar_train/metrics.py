@@ -50,7 +50,7 @@ class SSE:
         return self
 
     def per_state(self) -> list[float | None]:
-        return [float(math.sqrt(s / n)) if n > 0 else None for s, n in zip(self.sse, self.n)]
+        return [float(math.sqrt(s / n)) if n > 0 else None for s, n in zip(self.sse, self.n, strict=True)]
 
     def groups(self) -> dict[str, float | None]:
         out = {}
@@ -164,7 +164,8 @@ class Rollout:
             "whole_rmse": g["all"],
             "groups": g,
             "position_rmse": g["position"],
-            "normalised_curve": [{"t": round(k * self.dt, 10), "rmse": float(math.sqrt(self.curve_sse[k] / self.curve_n[k]))}
+            "normalised_curve": [{"t": round(k * self.dt, 10),
+                                  "rmse": float(math.sqrt(self.curve_sse[k] / self.curve_n[k]))}
                                  for k in sorted(self.curve_sse)],
         }
 

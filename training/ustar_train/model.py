@@ -199,7 +199,9 @@ class UStarModel(nn.Module):
 
     def physics_step(self, xt: torch.Tensor, ut: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
         """Physics-only baseline step (checkpoint-format.md §9): dyn = f6dof, learned scales, no tau."""
-        F = lambda x: torch.cat([self.physics(x, ut, wt), h_kin(x)], -1)  # noqa: E731
+        def F(x: torch.Tensor) -> torch.Tensor:
+            return torch.cat([self.physics(x, ut, wt), h_kin(x)], -1)
+
         mu, _ = self._integrate(F, xt)
         return mu
 

@@ -113,7 +113,8 @@ def _aero_from_xml(alpha_ref: float) -> tuple[dict[str, float], list[str]]:
     beta0 = d2[:, int(np.argmin(np.abs(c2)))]
     cl = cl + grid * np.interp(grid / DEG, r2, beta0)
     p["CLa"], p["CL0"] = (float(v) for v in np.polyfit(grid, cl, 1))
-    notes.append("CL0, CLa: least-squares line over alpha in [-0.05, 0.12] rad of CLwbh(alpha) + alpha*CLalpha(alpha, beta=0, flaps 0)")
+    notes.append("CL0, CLa: least-squares line over alpha in [-0.05, 0.12] rad of "
+                 "CLwbh(alpha) + alpha*CLalpha(alpha, beta=0, flaps 0)")
     p["CLq"] = _value(root, "aero/coefficient/CLq", path)
     p["CLde"] = _value(root, "aero/coefficient/CLDe", path)
     # Drag: CDo + CDwbh(alpha, flaps 0) fitted as CD0 + CDk * CL(alpha)^2 with the fitted CL line.
@@ -125,7 +126,8 @@ def _aero_from_xml(alpha_ref: float) -> tuple[dict[str, float], list[str]]:
     A = np.stack([np.ones_like(grid), cln**2], axis=1)
     (cd0, cdk), *_ = np.linalg.lstsq(A, cd, rcond=None)
     p["CD0"], p["CDk"] = float(cd0), float(cdk)
-    notes.append("CD0, CDk: least squares of CDo + CDwbh(alpha, flaps 0) = CD0 + CDk*CL^2 over the same alpha range (CDDe |de| and CDbeta |beta| terms dropped: not in the compact form)")
+    notes.append("CD0, CDk: least squares of CDo + CDwbh(alpha, flaps 0) = CD0 + CDk*CL^2 over the same alpha range "
+                 "(CDDe |de| and CDbeta |beta| terms dropped: not in the compact form)")
     # Side force, moments: tables in beta are linear through 0; slopes over BETA_FIT.
     for key, fname in (("CYb", "CYb"), ("Clb", "Clb"), ("Cnb", "Cnb")):
         xs, ys = _table_1d(root, f"aero/coefficient/{fname}", path)
@@ -145,7 +147,9 @@ def _aero_from_xml(alpha_ref: float) -> tuple[dict[str, float], list[str]]:
     p["Cnr"] = _value(root, "aero/coefficient/Cnr", path)
     p["Cnda"] = _value(root, "aero/coefficient/Cnda", path)
     p["Cndr"] = _value(root, "aero/coefficient/Cndr", path)
-    notes.append("CYb, Clb, Cnb: slopes of the beta tables over [-0.1, 0.1] rad; CLq, CLde, CYdr, Clp, Clda, Cldr, Cm0 (Cmo), Cma, Cmq, Cmde, Cnp, Cnr, Cnda, Cndr: <value> of the c172x.xml functions (CLadot, Cmadot, CYda, CYp, CYr and flap terms are not in the compact form)")
+    notes.append("CYb, Clb, Cnb: slopes of the beta tables over [-0.1, 0.1] rad; CLq, CLde, CYdr, Clp, Clda, Cldr, "
+                 "Cm0 (Cmo), Cma, Cmq, Cmde, Cnp, Cnr, Cnda, Cndr: <value> of the c172x.xml functions "
+                 "(CLadot, Cmadot, CYda, CYp, CYr and flap terms are not in the compact form)")
     # Surface limits: FCS aerosurface_scale ranges (deg).
     fcs = {c.get("name"): c for c in root.iter("aerosurface_scale")}
     try:
@@ -166,7 +170,8 @@ def _aero_from_xml(alpha_ref: float) -> tuple[dict[str, float], list[str]]:
     # Effective aileron = (left - right)/2 with right driven by -cmd: |min| and max average.
     p["da_max_pos"] = p["da_max_neg"] = 0.5 * (amax - amin) * DEG
     p["dr_max_pos"], p["dr_max_neg"] = rmax * DEG, -rmin * DEG
-    notes.append("surface limits: FCS aerosurface_scale ranges (elevator -28/+23 deg, effective aileron (|-20|+15)/2 deg, rudder +-16 deg)")
+    notes.append("surface limits: FCS aerosurface_scale ranges (elevator -28/+23 deg, "
+                 "effective aileron (|-20|+15)/2 deg, rudder +-16 deg)")
     return p, notes
 
 
@@ -207,7 +212,8 @@ def _mass_geometry_thrust() -> tuple[dict[str, float], list[str], float]:
     except Exception as e:  # noqa: BLE001 - jsbsim raises its own TrimFailureError
         raise PhysicsParamsError(f"c172x trim at 50 m/s failed: {e}") from None
     alpha_ref = float(fdm["aero/alpha-rad"])
-    trim = {"x": [fdm["velocities/u-fps"] * FT_TO_M, fdm["velocities/v-fps"] * FT_TO_M, fdm["velocities/w-fps"] * FT_TO_M,
+    trim = {"x": [fdm["velocities/u-fps"] * FT_TO_M, fdm["velocities/v-fps"] * FT_TO_M,
+                  fdm["velocities/w-fps"] * FT_TO_M,
                   0.0, 0.0, 0.0, fdm["attitude/phi-rad"], fdm["attitude/theta-rad"], 0.0, 0.0, 0.0, 0.0],
             "de": fdm["fcs/elevator-pos-rad"], "da": fdm["fcs/effective-aileron-pos"],
             "dr": fdm["fcs/rudder-pos-rad"], "throttle": fdm["fcs/throttle-pos-norm"]}
@@ -231,10 +237,12 @@ def _mass_geometry_thrust() -> tuple[dict[str, float], list[str], float]:
     (t0, t1), *_ = np.linalg.lstsq(np.array(rows), np.array(target), rcond=None)
     p["T0"], p["T1"] = float(t0), float(t1)
     notes = [
-        "mass, Ixx, Iyy, Izz, Ixz: JSBSim 1.3.3 c172x loaded, inertia/* read after run_ic (slug, slug ft^2 -> kg, kg m^2)",
+        "mass, Ixx, Iyy, Izz, Ixz: JSBSim 1.3.3 c172x loaded, inertia/* read after run_ic "
+        "(slug, slug ft^2 -> kg, kg m^2)",
         "S, b, c: metrics/Sw-sqft, bw-ft, cbarw-ft (ft -> m)",
         f"rho: JSBSim standard atmosphere at {REF_ALTITUDE_M:.0f} m; g: standard gravity 9.80665",
-        "T0, T1: least squares of propulsion/engine/thrust-lbs (lbf -> N) = throttle*(T0 + T1*Va) over JSBSim full trims at Va = 35, 40, ..., 60 m/s, 1000 m (steady engine; throttle 0.60-0.83)",
+        "T0, T1: least squares of propulsion/engine/thrust-lbs (lbf -> N) = throttle*(T0 + T1*Va) "
+        "over JSBSim full trims at Va = 35, 40, ..., 60 m/s, 1000 m (steady engine; throttle 0.60-0.83)",
     ]
     return p, notes, alpha_ref
 
@@ -269,9 +277,12 @@ def _compute() -> tuple[tuple[tuple[str, float], ...], str]:
     dcd0, dcm0 = _trim_calibrate(p, trim)
     p["CD0"] += dcd0
     p["Cm0"] += dcm0
-    notes2.append(f"trim calibration: CD0 {dcd0:+.5f} and Cm0 {dcm0:+.5f} so that u_dot = q_dot = 0 under this prior at JSBSim's 50 m/s trim "
-                  "(absorbs the propeller pitching moment, the aero-reference-point-to-CG transfer and the |de|, |beta| drag terms the compact form lacks; "
-                  "the propeller rolling and yawing moments have no term in the compact form and are left to the residual)")
+    notes2.append(f"trim calibration: CD0 {dcd0:+.5f} and Cm0 {dcm0:+.5f} so that u_dot = q_dot = 0 "
+                  "under this prior at JSBSim's 50 m/s trim "
+                  "(absorbs the propeller pitching moment, the aero-reference-point-to-CG transfer "
+                  "and the |de|, |beta| drag terms the compact form lacks; "
+                  "the propeller rolling and yawing moments have no term in the compact form "
+                  "and are left to the residual)")
     missing = [k for k in NOMINAL_KEYS if k not in p]
     if missing:
         raise PhysicsParamsError(f"nominal parameters missing: {missing}")

@@ -158,7 +158,8 @@ def validate_config(cfg: dict[str, Any]) -> None:
         d = cfg[group]
         keys = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pd"] if group == "ic_std" else STATE_KEYS
         if not isinstance(d, dict) or sorted(d) != sorted(keys):
-            raise PresetError(f"{where}: `{group}` must have exactly the keys {keys}, got {sorted(d) if isinstance(d, dict) else d!r}")
+            got = sorted(d) if isinstance(d, dict) else d
+            raise PresetError(f"{where}: `{group}` must have exactly the keys {keys}, got {got!r}")
         for k, v in d.items():
             if not (_num(v) and v >= 0):
                 raise PresetError(f"{where}: `{group}.{k}` is a standard deviation and must be >= 0, got {v!r}")
@@ -169,13 +170,15 @@ def validate_config(cfg: dict[str, Any]) -> None:
     lo, hi = cfg["u_clip_mps"]
     a, b = cfg["trim_airspeed_mps"]
     if a < lo or b > hi:
-        raise PresetError(f"{where}: `trim_airspeed_mps` {cfg['trim_airspeed_mps']} lies outside `u_clip_mps` {cfg['u_clip_mps']}")
+        raise PresetError(f"{where}: `trim_airspeed_mps` {cfg['trim_airspeed_mps']} "
+                          f"lies outside `u_clip_mps` {cfg['u_clip_mps']}")
     exc = cfg["excitation"]
     for key, positive in _EXC_RANGES.items():
         _check_range(exc, key, positive, f"{where} excitation")
     profiles = exc["profiles"]
     if not (isinstance(profiles, list) and profiles and set(profiles) <= KNOWN_PROFILES):
-        raise PresetError(f"{where}: `excitation.profiles` must be a non-empty list from {sorted(KNOWN_PROFILES)}, got {profiles!r}")
+        raise PresetError(f"{where}: `excitation.profiles` must be a non-empty list from {sorted(KNOWN_PROFILES)}, "
+                          f"got {profiles!r}")
     for key in ("elevator_doublet_amplitude", "aileron_doublet_amplitude", "rudder_doublet_amplitude",
                 "throttle_step_amplitude"):
         if not (_num(exc[key]) and 0 <= exc[key] <= 1):

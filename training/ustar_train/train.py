@@ -17,7 +17,6 @@ import argparse
 import copy
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -26,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .angles import wrap, wrap_np
 from .episodes import Episode, read_dir
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
-from .angles import wrap, wrap_np
 from .model import UStarModel, build_model, fit_scalers, reference_derivative
 
 # Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
@@ -138,7 +137,9 @@ class WindowSet:
         xw = self.x[win].copy()
         pos0 = xw[:, -1:, 9:12].copy()
         xw[..., 9:12] -= pos0
-        f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+        def f(a) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=torch.float32, device=device)
+
         b = {"xw": f(xw), "uw": f(self.u[win]), "ww": f(self.w[win]), "dx": f(self.dx[t]), "xdot_ref": f(self.xdot[t])}
         if rollout_n > 0:
             r = slice(0, min(rollout_n, len(idx)))
@@ -252,7 +253,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
                     "val_windows": len(vidx), "stages": []}
     t0 = time.time()
-    for stage, n_ep in zip(stages, epochs):
+    for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
         if stage.uncertainty_only:
             for p in model.parameters():
@@ -353,6 +354,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)", flush=True)
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     card = build_card(model, name, record, metrics, src)
-    out = write_checkpoint(model, Path(args.out) / name, card, golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")}))
+    golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
+    out = write_checkpoint(model, Path(args.out) / name, card, golden)
     print(f"exported {out} (training {record['wall_time_s']:.0f}s)")
     return 0
