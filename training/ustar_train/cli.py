@@ -20,6 +20,7 @@ SUBCOMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse `argv` (default: sys.argv), run the chosen subcommand, return its exit status."""
     parser = argparse.ArgumentParser(prog="ustar-train", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     modules = {}

@@ -155,6 +155,7 @@ def summary(result: dict) -> dict:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `ustar-train evaluate`."""
     p.add_argument("--model", required=True, help="checkpoint folder (model.json + model.safetensors)")
     p.add_argument("--data", required=True, help="episode folder (all *.csv; episodes selected by split label)")
     p.add_argument("--preset", required=True, help="split label to evaluate, e.g. id_test, ood_wind")
@@ -164,6 +165,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`ustar-train evaluate`: metrics of a checkpoint on one preset as JSON (to --out or stdout); exit status."""
     from .export import load_checkpoint
 
     torch.set_num_threads(max(1, args.threads))

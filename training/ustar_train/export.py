@@ -39,6 +39,7 @@ class CheckpointError(ValueError):
 
 
 def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -175,6 +176,7 @@ def golden_tensors(model: UStarModel, episodes: list[Episode], n_windows: int = 
 
 
 def state_dict_f32(model: UStarModel) -> dict[str, torch.Tensor]:
+    """The state_dict as contiguous float32 CPU tensors (the model.safetensors contents)."""
     return {k: v.detach().to(torch.float32).cpu().contiguous() for k, v in model.state_dict().items()}
 
 
@@ -276,6 +278,7 @@ def golden_split(groups: dict[str, list[Episode]]) -> list[Episode]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `ustar-train export`."""
     p.add_argument("--model", required=True, help="existing checkpoint folder (model.json + model.safetensors)")
     p.add_argument("--data", required=True,
                    help="episode folder; the golden windows come from id_test (else id_val, id_train, any)")
@@ -284,6 +287,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`ustar-train export`: re-export a checkpoint to <out>/<name>/ with fresh golden windows; exit status."""
     model, card = load_checkpoint(args.model)
     name = args.name or card["name"]
     card["name"] = name

@@ -53,6 +53,7 @@ class ModelConfig:
     nominal: dict[str, float] = field(default_factory=dict)
 
     def components(self) -> dict[str, bool]:
+        """Which components (physics, residual, gate, tau, logvar) the variant has."""
         if self.variant not in COMPONENTS:
             raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
         return dict(COMPONENTS[self.variant])
@@ -77,6 +78,7 @@ class Scaler(nn.Module):
             self.register_buffer(f"{name}_scale", torch.ones(n))
 
     def set(self, name: str, mean: np.ndarray, scale: np.ndarray) -> None:
+        """Set scaler `name` (x, u, w or xdot); every scale must be finite and positive."""
         scale = np.asarray(scale, dtype=np.float64)
         if np.any(~np.isfinite(scale)) or np.any(scale <= 0):
             raise ValueError(f"scaler {name}: scale must be finite and positive, got {scale}")
@@ -123,6 +125,7 @@ class UStarModel(nn.Module):
         return [p for n, p in self.named_parameters() if n.startswith(("logvar_head.", "logvar_offset"))]
 
     def tau(self) -> torch.Tensor:
+        """The global physics coefficient sigmoid(tau_logit)."""
         return torch.sigmoid(self.tau_logit)
 
     # ---- forward ---------------------------------------------------------------------------

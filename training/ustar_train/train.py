@@ -315,6 +315,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `ustar-train train`."""
     p.add_argument("--variant", required=True, choices=sorted(SCHEDULES), help="E1..E5")
     p.add_argument("--profile", default="cpu", choices=sorted(PROFILES), help="schedule (default: cpu)")
     p.add_argument("--data", required=True, help="episode folder with id_train and id_val episodes")
@@ -327,6 +328,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`ustar-train train`: train a variant, evaluate it on id_val and id_test, export it; exit status."""
     from .evaluate import evaluate_episodes, summary
     from .export import build_card, code_commit, code_dirty, data_manifest, golden_split, write_checkpoint
     from .physics_params import nominal_parameters
