@@ -84,7 +84,7 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     per_ep = []
     rolls = rollout_predictions(m, usable) if rollout else [None] * len(usable)
     pers_all, model_all = [], []
-    for ep, rp in zip(usable, rolls):
+    for ep, rp in zip(usable, rolls, strict=True):
         pr = one_step_predictions(m, ep)
         tgt = ep.x[H:]
         cur = ep.x[H - 1:-1]
@@ -155,6 +155,7 @@ def summary(result: dict) -> dict:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `ustar-train evaluate`."""
     p.add_argument("--model", required=True, help="checkpoint folder (model.json + model.safetensors)")
     p.add_argument("--data", required=True, help="episode folder (all *.csv; episodes selected by split label)")
     p.add_argument("--preset", required=True, help="split label to evaluate, e.g. id_test, ood_wind")
@@ -164,6 +165,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`ustar-train evaluate`: metrics of a checkpoint on one preset as JSON (to --out or stdout); exit status."""
     from .export import load_checkpoint
 
     torch.set_num_threads(max(1, args.threads))
@@ -171,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
     groups = read_dir(args.data)
     eps = groups.get(args.preset)
     if not eps:
-        print(f"ustar-train evaluate: {args.data}: no episodes with split {args.preset!r} (found {sorted(groups)})", file=sys.stderr)
+        print(f"ustar-train evaluate: {args.data}: no episodes with split {args.preset!r} (found {sorted(groups)})",
+              file=sys.stderr)
         return 2
     res = evaluate_episodes(model, eps, rollout=not args.no_rollout)
     doc = {"checkpoint": card.get("name"), "variant": card.get("variant"), "preset": args.preset,

@@ -15,7 +15,9 @@ import math
 
 import torch
 
-from .model import UStarModel, h_kin, wrap
+from .angles import wrap
+from .model import UStarModel
+from .physics import h_kin
 
 FAST = [1, 2, 3, 4, 5]  # F = {v, w, p, q, r}
 SLOPE = [1, 3, 4, 5]  # H = {v, p, q, r}
@@ -93,7 +95,8 @@ def rollout_terms(model: UStarModel, batch: dict, K: int, gamma: float, pos_turn
     pos = ((1.0 + BETA_S * man) * e_slope).mean()
     if pos_turn > 0:
         vr_prev = torch.cat([vr[:, :1], vr[:, :-1]], 1)
-        c = (0.5 * torch.sigmoid((((vr_prev - vr) / sp) ** 2).sum(-1)) + 0.5 * torch.exp(-((vr / sp) ** 2).sum(-1))).clamp(0, 1)
+        c = (0.5 * torch.sigmoid((((vr_prev - vr) / sp) ** 2).sum(-1))
+             + 0.5 * torch.exp(-((vr / sp) ** 2).sum(-1))).clamp(0, 1)
         pos = pos + pos_turn * ((1.0 + BETA_T * c) * e_slope).mean()
     if pos_band > 0:
         ep = (pred[..., HORIZ] - tgt[..., HORIZ]) / s.x_scale[HORIZ]

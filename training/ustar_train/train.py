@@ -17,7 +17,6 @@ import argparse
 import copy
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -26,9 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .angles import wrap, wrap_np
 from .episodes import Episode, read_dir
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
-from .model import UStarModel, build_model, fit_scalers, reference_derivative, wrap_np
+from .model import UStarModel, build_model, fit_scalers, reference_derivative
 
 # Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
 # single values (gate, reg) as S3-4 and nll as S5-6 (see PROTOCOL.md "Model and training").
@@ -137,7 +137,9 @@ class WindowSet:
         xw = self.x[win].copy()
         pos0 = xw[:, -1:, 9:12].copy()
         xw[..., 9:12] -= pos0
-        f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+        def f(a) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=torch.float32, device=device)
+
         b = {"xw": f(xw), "uw": f(self.u[win]), "ww": f(self.w[win]), "dx": f(self.dx[t]), "xdot_ref": f(self.xdot[t])}
         if rollout_n > 0:
             r = slice(0, min(rollout_n, len(idx)))
@@ -207,7 +209,7 @@ def _init_uncertainty(model: UStarModel, tset: WindowSet, device, rng, n: int = 
             out = model(b["xw"], b["uw"], b["ww"])
             xt = b["xw"][:, -1]
             d = out["mean"] - xt
-            d = torch.cat([d[:, :6], torch.atan2(torch.sin(d[:, 6:9]), torch.cos(d[:, 6:9])), d[:, 9:]], -1)
+            d = torch.cat([d[:, :6], wrap(d[:, 6:9]), d[:, 9:]], -1)
             sq += ((d - b["dx"]) ** 2).sum(0).double().cpu()
         mse = (sq / len(idx)).clamp(min=1e-20)
         model.logvar_offset.copy_(torch.log(mse).to(model.logvar_offset))
@@ -251,7 +253,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
                     "val_windows": len(vidx), "stages": []}
     t0 = time.time()
-    for stage, n_ep in zip(stages, epochs):
+    for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
         if stage.uncertainty_only:
             for p in model.parameters():
@@ -313,6 +315,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of `ustar-train train`."""
     p.add_argument("--variant", required=True, choices=sorted(SCHEDULES), help="E1..E5")
     p.add_argument("--profile", default="cpu", choices=sorted(PROFILES), help="schedule (default: cpu)")
     p.add_argument("--data", required=True, help="episode folder with id_train and id_val episodes")
@@ -325,6 +328,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`ustar-train train`: train a variant, evaluate it on id_val and id_test, export it; exit status."""
     from .evaluate import evaluate_episodes, summary
     from .export import build_card, code_commit, code_dirty, data_manifest, golden_split, write_checkpoint
     from .physics_params import nominal_parameters
@@ -352,6 +356,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)", flush=True)
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     card = build_card(model, name, record, metrics, src)
-    out = write_checkpoint(model, Path(args.out) / name, card, golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")}))
+    golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
+    out = write_checkpoint(model, Path(args.out) / name, card, golden)
     print(f"exported {out} (training {record['wall_time_s']:.0f}s)")
     return 0
