@@ -180,6 +180,24 @@ def state_dict_f32(model: UStarModel) -> dict[str, torch.Tensor]:
     return {k: v.detach().to(torch.float32).cpu().contiguous() for k, v in model.state_dict().items()}
 
 
+def canonical_header(path: Path) -> None:
+    """Rewrite a safetensors file's JSON header with its keys sorted, in place.
+
+    safetensors writes `__metadata__` from a hash map, so the same tensors and metadata
+    gave files that differed in key order from run to run; sorted, the same seed gives the
+    same bytes. Offsets are explicit in the header, so only the order changes (the header
+    keeps its length: same compact JSON, same space padding).
+    """
+    with open(path, "r+b") as f:
+        n = int.from_bytes(f.read(8), "little")
+        raw = f.read(n)
+        text = json.dumps(json.loads(raw), sort_keys=True, separators=(",", ":")).encode()
+        if len(text) > n:
+            raise ValueError(f"{path}: canonical header longer than the original ({len(text)} > {n})")
+        f.seek(8)
+        f.write(text + b" " * (n - len(text)))
+
+
 def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
                      golden_episodes: list[Episode]) -> Path:
     """Write model.safetensors, model.json, golden.safetensors into `out_dir` atomically.
@@ -196,8 +214,9 @@ def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp", dir=out_dir.parent))
     try:
         meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION)}
-        save_file(sd, str(tmp / "model.safetensors"), metadata=meta)
-        save_file(golden, str(tmp / "golden.safetensors"), metadata=meta)
+        for name, tensors in (("model.safetensors", sd), ("golden.safetensors", golden)):
+            save_file(tensors, str(tmp / name), metadata=meta)
+            canonical_header(tmp / name)
         with open(tmp / "model.json", "w", encoding="utf-8") as f:
             json.dump(card, f, indent=2)
             f.write("\n")
