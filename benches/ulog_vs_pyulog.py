@@ -5,7 +5,8 @@ Usage: ulog_vs_pyulog.py LOG.ulg OUT_DIR [memory|write]
 Reads the same topics and fields the Rust importer decodes (pyulog with a topic filter),
 resamples them to one 50 Hz grid with numpy (linear; quaternion components linearly then
 renormalised), converts attitude to Euler angles and velocity to body axes, and with
-`write` writes one CSV (fsync'd, as the Rust writer does). Prints one JSON line: {"seconds": compute time, "max_rss_kb": peak RSS}.
+`write` writes one CSV (fsync'd, as the Rust writer does). Prints one JSON line:
+{"seconds": compute time, "max_rss_kb": peak RSS}.
 """
 import json
 import os

@@ -4,6 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+  echo "== ustar set-up: rustfmt and clippy (the test command's lint step)"
+  rustup component add rustfmt clippy
+fi
 echo "== ustar set-up: cargo build --release"
 cargo build --release --locked 2>&1 | tail -n 3
 

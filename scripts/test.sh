@@ -3,12 +3,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
+echo "== Lint: cargo fmt, clippy (warnings are errors), ruff (training/pyproject.toml)"
+cargo fmt --all --check
+cargo clippy --workspace --all-targets --release --locked -- -D warnings
+.venv/bin/ruff check --config training/pyproject.toml training tests/python scripts benches ulog_import/tests
 echo "== CI data (2 episodes per preset) and the CI-profile E5 model"
 .venv/bin/ustar-train datagen --preset all --episodes 2 --out target/ci/data --no-progress
 .venv/bin/ustar-train train --variant e5 --profile ci --data target/ci/data --out target/ci/models --name e5-ci
 export USTAR_CI_DATA="$PWD/target/ci/data" USTAR_CI_MODEL="$PWD/target/ci/models/e5-ci"
-echo "== Python lint (ruff, configured in training/pyproject.toml) and tests (generator, model, CI-profile training and export)"
-.venv/bin/ruff check training
+echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"
 cargo test --workspace --release --locked

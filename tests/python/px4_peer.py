@@ -40,7 +40,7 @@ NORMAL_RATES_HZ = {  # PX4 v1.16 NORMAL link defaults (shared notes)
 SIM_HZ = 50.0
 
 PARAMS: dict[str, tuple[float, int]] = {}
-for n, f in zip(range(1, 9), (201, 202, 203, 101, 0, 0, 0, 0)):
+for n, f in zip(range(1, 9), (201, 202, 203, 101, 0, 0, 0, 0), strict=True):
     PARAMS[f"PWM_MAIN_FUNC{n}"] = (f, mav.MAV_PARAM_TYPE_INT32)
 for n in range(1, 5):
     PARAMS[f"PWM_MAIN_MIN{n}"] = (1000, mav.MAV_PARAM_TYPE_INT32)
@@ -51,7 +51,7 @@ PARAMS["CA_AIRFRAME"] = (1, mav.MAV_PARAM_TYPE_INT32)
 PARAMS["CA_SV_CS_COUNT"] = (3, mav.MAV_PARAM_TYPE_INT32)
 for k, (ty, trq) in enumerate(((15, (1.0, 0.0, 0.0)), (3, (0.0, 1.0, 0.0)), (4, (0.0, 0.0, 1.0)))):
     PARAMS[f"CA_SV_CS{k}_TYPE"] = (ty, mav.MAV_PARAM_TYPE_INT32)
-    for axis, v in zip("RPY", trq):
+    for axis, v in zip("RPY", trq, strict=True):
         PARAMS[f"CA_SV_CS{k}_TRQ_{axis}"] = (v, mav.MAV_PARAM_TYPE_REAL32)
     PARAMS[f"CA_SV_CS{k}_TRIM"] = (0.0, mav.MAV_PARAM_TYPE_REAL32)
 NAMES = sorted(PARAMS)
@@ -170,14 +170,16 @@ def main() -> int:
                 elif t == "PARAM_REQUEST_LIST":
                     pending_params = list(NAMES)
                 elif t == "PARAM_REQUEST_READ":
-                    name = r.param_id.rstrip("\x00") if isinstance(r.param_id, str) else r.param_id.decode().rstrip("\x00")
+                    pid = r.param_id if isinstance(r.param_id, str) else r.param_id.decode()
+                    name = pid.rstrip("\x00")
                     if name in PARAMS:
                         param_msg(m, name)
         for _ in range(min(20, len(pending_params))):  # PX4 streams the list over a few loops
             param_msg(m, pending_params.pop(0))
         # controls: trim + multisine excitation + pitch/bank hold, quantised to integer µs
         phi, theta, p, q = x[6], x[7], x[3], x[4]
-        elev = trim_u[0] + 0.04 * math.sin(2 * math.pi * 0.31 * t_sim + ph[0]) + 0.8 * (theta - theta0) + 0.3 * q
+        elev = (trim_u[0] + 0.04 * math.sin(2 * math.pi * 0.31 * t_sim + ph[0])
+                + 0.8 * (theta - theta0) + 0.3 * q)
         bank_cmd = 0.25 * math.sin(2 * math.pi * 0.05 * t_sim + ph[1])
         ail = trim_u[1] - 0.6 * (phi - bank_cmd) - 0.2 * p + 0.03 * math.sin(2 * math.pi * 0.7 * t_sim + ph[2])
         rud = trim_u[2] + 0.03 * math.sin(2 * math.pi * 0.43 * t_sim + ph[3])
@@ -186,14 +188,16 @@ def main() -> int:
                int(round(1500 + 500 * float(np.clip(-elev, -1, 1)))),
                int(round(1500 + 500 * float(np.clip(-rud, -1, 1)))),
                int(round(1000 + 1000 * float(np.clip(thr, 0, 1))))]
-        u = np.array([-(pwm[1] - 1500) / 500.0, (pwm[0] - 1500) / 500.0, -(pwm[2] - 1500) / 500.0, (pwm[3] - 1000) / 1000.0])
+        u = np.array([-(pwm[1] - 1500) / 500.0, (pwm[0] - 1500) / 500.0,
+                      -(pwm[2] - 1500) / 500.0, (pwm[3] - 1000) / 1000.0])
         # stream the state at this sample, then fly the commands to the next one
         ms = int(round(t_boot * 1000.0))
         if k % int(SIM_HZ) == 0:
             m.heartbeat_send(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_PX4,
-                             mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mav.MAV_STATE_ACTIVE)
+                             mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
+                             mav.MAV_STATE_ACTIVE)
 
-        def due_now(mid: int) -> bool:
+        def due_now(mid: int, rates=rates, k=k) -> bool:
             hz = rates.get(mid, 0.0)
             if hz <= 0:
                 return False
@@ -208,7 +212,8 @@ def main() -> int:
         if due_now(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
             m.local_position_ned_send(ms, x[9], x[10], x[11], vn[0], vn[1], vn[2])
         if due_now(mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
-            m.servo_output_raw_send(int(round(t_boot * 1e6)) & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3], 0, 0, 0, 0)
+            m.servo_output_raw_send(int(round(t_boot * 1e6)) & 0xFFFFFFFF, 0,
+                                    pwm[0], pwm[1], pwm[2], pwm[3], 0, 0, 0, 0)
         if due_now(mav.MAVLINK_MSG_ID_WIND_COV):
             m.wind_cov_send(int(round(t_boot * 1e6)), wind[0], wind[1], wind[2], 0.1, 0.1, 1000.0, 0.5, 0.5)
         x = sim.step(u, wind)

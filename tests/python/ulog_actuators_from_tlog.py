@@ -18,8 +18,8 @@ import argparse
 import re
 import struct
 import sys
-import tomllib
 
+import tomllib
 from pymavlink import mavutil
 
 TYPES = {"int8_t": "b", "uint8_t": "B", "bool": "?", "char": "c", "int16_t": "h",
