@@ -10,7 +10,7 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
 use super::card::Components;
-use super::load::expected_tensors;
+use super::tensors::{Layout, Role};
 
 /// What to build. Defaults: `e5`, Euler, hidden 16, head 16, history 50, seed 1.
 #[derive(Debug, Clone)]
@@ -83,7 +83,8 @@ pub fn components_for(variant: &str, logvar: bool) -> Components {
     Components { physics, residual, gate, tau, logvar: logvar && residual }
 }
 
-/// Scalers of the fixture: `(mean, scale)` for x, u, w, xdot.
+/// Scalers of the fixture: `(mean, scale)` for x, u, w, xdot (the order of the
+/// checkpoint's scaler tensors).
 pub fn fixture_scalers() -> [(Vec<f64>, Vec<f64>); 4] {
     [
         (
@@ -103,31 +104,29 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     let (nh, hh) = (spec.hidden, spec.head);
     let mut rng = SplitMix(spec.seed);
     let sc = fixture_scalers();
-    let names = ["x", "u", "w", "xdot"];
     let mut tensors: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();
     let tau_logit: f32 = -0.4;
     let log_scales: Vec<f32> = (0..7).map(|_| (0.05 * rng.uniform()) as f32).collect();
-    for (name, shape) in expected_tensors(&comps, nh, hh) {
-        let len: usize = shape.iter().product();
-        let vals: Vec<f32> = if let Some(rest) = name.strip_prefix("scaler.") {
-            let (n, which) = rest.rsplit_once('_').expect("scaler names are scaler.<n>_<mean|scale>");
-            let k = names.iter().position(|x| *x == n).expect("known scaler");
-            let v = if which == "mean" { &sc[k].0 } else { &sc[k].1 };
-            v.iter().map(|x| *x as f32).collect()
-        } else if name == "tau_logit" {
-            vec![tau_logit]
-        } else if name == "physics.log_scales" {
-            log_scales.clone()
-        } else {
-            let fan_in = match shape.len() {
-                2 => shape[1],
-                _ => nh.max(1),
-            };
-            let amp = 1.0 / (fan_in as f64).sqrt();
-            let amp = if name == "logvar_offset" { 1.0 } else { amp };
-            (0..len).map(|_| (amp * rng.uniform()) as f32).collect()
+    for t in Layout::new(&comps, nh, hh).all() {
+        let len: usize = t.shape.iter().product();
+        let vals: Vec<f32> = match t.role {
+            Role::Scaler { index, mean } => {
+                let v = if mean { &sc[index].0 } else { &sc[index].1 };
+                v.iter().map(|x| *x as f32).collect()
+            }
+            Role::TauLogit => vec![tau_logit],
+            Role::PhysicsLogScales => log_scales.clone(),
+            Role::LogvarOffset => (0..len).map(|_| rng.uniform() as f32).collect(),
+            Role::Layer => {
+                let fan_in = match t.shape.len() {
+                    2 => t.shape[1],
+                    _ => nh.max(1),
+                };
+                let amp = 1.0 / (fan_in as f64).sqrt();
+                (0..len).map(|_| (amp * rng.uniform()) as f32).collect()
+            }
         };
-        tensors.push((name, shape, vals));
+        tensors.push((t.name.clone(), t.shape.clone(), vals));
     }
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()

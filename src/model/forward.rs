@@ -13,73 +13,18 @@ use std::cell::RefCell;
 use rayon::prelude::*;
 
 use super::card::{Integrator, Variant};
-use super::load::{FEAT, GRU_IN};
+use super::layers::{Gru, Hidden, FEAT, GRU_IN};
 use super::physics::h_kin;
-use super::simd::{dispatch, sigmoid_fast, tanh_fast};
+use super::simd::dispatch;
 use super::{Model, StepOutput};
 use ustar_episode::frames::wrap_angle;
 
 /// Windows per batch in [`Model::one_step_flight`].
 const BATCH: usize = 64;
 
-/// A one-layer GRU with PyTorch's gate order (r, z, n).
-#[derive(Debug, Clone)]
-pub(crate) struct Gru {
-    /// Hidden size.
-    pub nh: usize,
-    /// `weight_ih_l0` transposed: `[GRU_IN][3 nh]`.
-    pub(super) w_ih_t: Vec<f64>,
-    /// `weight_hh_l0` transposed: `[nh][3 nh]`.
-    w_hh_t: Vec<f64>,
-    b_ih: Vec<f64>,
-    b_hh: Vec<f64>,
-}
-
-fn transpose(w: &[f64], rows: usize, cols: usize) -> Vec<f64> {
-    let mut t = vec![0.0; rows * cols];
-    for r in 0..rows {
-        for c in 0..cols {
-            t[c * rows + r] = w[r * cols + c];
-        }
-    }
-    t
-}
-
 #[inline]
 fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
-}
-
-/// `out = bias + Wᵀ x` for `w_t` holding `W` transposed (`x.len()` rows of `n`):
-/// register-blocked over 32 outputs (8 AVX2 accumulators), so each output block stays
-/// in registers while the rows stream past. Plain multiply and add (no `mul_add`: where
-/// the FMA feature is not enabled at compile time it would become a slow library call).
-#[inline(always)]
-fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: usize) {
-    const BLK: usize = 32;
-    let full = n / BLK * BLK;
-    let mut c0 = 0;
-    while c0 < full {
-        let mut acc = [0.0; BLK];
-        if let Some(b) = bias {
-            acc.copy_from_slice(&b[c0..c0 + BLK]);
-        }
-        for (k, &xk) in x.iter().enumerate() {
-            let row = &w_t[k * n + c0..k * n + c0 + BLK];
-            for l in 0..BLK {
-                acc[l] += xk * row[l];
-            }
-        }
-        out[c0..c0 + BLK].copy_from_slice(&acc);
-        c0 += BLK;
-    }
-    for c in full..n {
-        let mut a = bias.map_or(0.0, |b| b[c]);
-        for (k, &xk) in x.iter().enumerate() {
-            a += xk * w_t[k * n + c];
-        }
-        out[c] = a;
-    }
 }
 
 /// `out += a * row` (vectorises).
@@ -87,81 +32,6 @@ fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: us
 fn axpy(out: &mut [f64], a: f64, row: &[f64]) {
     for (o, r) in out.iter_mut().zip(row) {
         *o += a * r;
-    }
-}
-
-impl Gru {
-    pub fn new(nh: usize, inp: usize, w_ih: &[f64], w_hh: &[f64], b_ih: &[f64], b_hh: &[f64]) -> Gru {
-        Gru {
-            nh,
-            w_ih_t: transpose(w_ih, 3 * nh, inp),
-            w_hh_t: transpose(w_hh, 3 * nh, nh),
-            b_ih: b_ih.to_vec(),
-            b_hh: b_hh.to_vec(),
-        }
-    }
-
-    /// `out = b_ih + W_ih[:, cols] v` for the input columns `cols.start..` of `v`'s length.
-    #[inline(always)]
-    pub(super) fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
-        let g3 = 3 * self.nh;
-        let w = &self.w_ih_t[col0 * g3..(col0 + v.len()) * g3];
-        matvec_t(out, if with_bias { Some(&self.b_ih) } else { None }, v, w, g3);
-    }
-
-    /// `out = b_hh + W_hh h` at batch 1.
-    #[inline(always)]
-    pub(super) fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
-        matvec_t(out, Some(&self.b_hh), h, &self.w_hh_t, 3 * self.nh);
-    }
-
-    /// The gate update for one sample: `gi` input projection (bias included), `gh`
-    /// hidden projection (bias included), `h` updated in place.
-    #[inline(always)]
-    pub(super) fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
-        let nh = self.nh;
-        let (gir, rest) = gi.split_at(nh);
-        let (giz, gin) = rest.split_at(nh);
-        let (ghr, rest) = gh.split_at(nh);
-        let (ghz, ghn) = rest.split_at(nh);
-        let (gin, ghn, h) = (&gin[..nh], &ghn[..nh], &mut h[..nh]);
-        for j in 0..nh {
-            let r = sigmoid_fast(gir[j] + ghr[j]);
-            let z = sigmoid_fast(giz[j] + ghz[j]);
-            let n = tanh_fast(gin[j] + r * ghn[j]);
-            h[j] = (1.0 - z) * n + z * h[j];
-        }
-    }
-}
-
-/// `Linear → tanh → Linear`.
-#[derive(Debug, Clone)]
-pub(crate) struct Mlp {
-    inp: usize,
-    hid: usize,
-    out: usize,
-    w0_t: Vec<f64>,
-    b0: Vec<f64>,
-    w2_t: Vec<f64>,
-    b2: Vec<f64>,
-}
-
-impl Mlp {
-    pub fn new(inp: usize, hid: usize, out: usize, w0: &[f64], b0: &[f64], w2: &[f64], b2: &[f64]) -> Mlp {
-        Mlp { inp, hid, out, w0_t: transpose(w0, hid, inp), b0: b0.to_vec(), w2_t: transpose(w2, out, hid), b2: b2.to_vec() }
-    }
-
-    /// Evaluates the head; `tmp` has length `hid`, `out` length `out`.
-    #[inline]
-    fn forward(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
-        debug_assert_eq!(x.len(), self.inp);
-        dispatch(#[inline(always)] || {
-            matvec_t(tmp, Some(&self.b0), x, &self.w0_t, self.hid);
-            for t in tmp.iter_mut() {
-                *t = tanh_fast(*t);
-            }
-            matvec_t(out, Some(&self.b2), tmp, &self.w2_t, self.out);
-        })
     }
 }
 
@@ -376,13 +246,13 @@ pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64;
         let (nh, g3) = (gru.nh, 3 * gru.nh);
         s.gi.resize(g3, 0.0);
         s.gh.resize(g3, 0.0);
-        s.h.clear();
         s.h.resize(nh, 0.0);
         let pref = [x[t][9], x[t][10], x[t][11]];
         let mut g = [0.0; GRU_IN];
         let (gi, gh, hh) = (&mut s.gi, &mut s.gh, &mut s.h);
         dispatch(#[inline(always)] || {
-            for k in 0..hlen {
+            // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
+            gru.run_windows(Hidden::One, hlen, gi, gh, hh, #[inline(always)] |k, _, gi| {
                 m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
                 if k == 0 {
                     g[FEAT..].fill(0.0);
@@ -390,9 +260,7 @@ pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64;
                     m.dz(&x[k - 1], &u[k - 1], &w[k - 1], &x[k], &u[k], &w[k], &mut g[FEAT..]);
                 }
                 gru.project(0, &g, gi, true);
-                gru.hidden_proj(hh, gh);
-                gru.cell(gi, gh, hh);
-            }
+            });
         });
         m.finish(Some(&s.h), &x[t], &u[t], &w[t], &mut s.heads)
     })
@@ -432,6 +300,27 @@ fn project_samples(m: &Model, gru: &Gru, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[
         );
     }
     (p, q)
+}
+
+/// Step input of a window from per-sample projections: `gi = p - c + q`, with `q`
+/// left out at the window's first step (where `dz = 0`).
+#[inline(always)]
+fn shifted_input(gi: &mut [f64], p: &[f64], c: &[f64], q: Option<&[f64]>) {
+    let g3 = gi.len();
+    let (p, c) = (&p[..g3], &c[..g3]);
+    match q {
+        None => {
+            for g in 0..g3 {
+                gi[g] = p[g] - c[g];
+            }
+        }
+        Some(q) => {
+            let q = &q[..g3];
+            for g in 0..g3 {
+                gi[g] = p[g] - c[g] + q[g];
+            }
+        }
+    }
 }
 
 /// `C = W_z[:, 9..12] (x - pref)[9..12] / scale`.
@@ -523,39 +412,13 @@ impl Model {
         let mut hs = vec![0.0; b * nh];
         let mut gh = vec![0.0; b * g3];
         let mut gi = vec![0.0; g3];
-        for k in 0..hlen {
-            // gh = H · W_hh^T (b × g3); the bias is added per row below.
-            unsafe {
-                matrixmultiply::dgemm(
-                    b, nh, g3, 1.0,
-                    hs.as_ptr(), nh as isize, 1,
-                    gru.w_hh_t.as_ptr(), g3 as isize, 1,
-                    0.0, gh.as_mut_ptr(), g3 as isize, 1,
-                );
-            }
-            dispatch(#[inline(always)] || {
-                for bi in 0..b {
-                    let i = w0 + bi + k;
-                    let pi = &p[i * g3..(i + 1) * g3];
-                    let ci = &c[bi * g3..(bi + 1) * g3];
-                    if k == 0 {
-                        for g in 0..g3 {
-                            gi[g] = pi[g] - ci[g];
-                        }
-                    } else {
-                        let qi = &q[i * g3..(i + 1) * g3];
-                        for g in 0..g3 {
-                            gi[g] = pi[g] - ci[g] + qi[g];
-                        }
-                    }
-                    let ghr = &mut gh[bi * g3..(bi + 1) * g3];
-                    for (v, bb) in ghr.iter_mut().zip(&gru.b_hh) {
-                        *v += bb;
-                    }
-                    gru.cell(&gi, ghr, &mut hs[bi * nh..(bi + 1) * nh]);
-                }
+        dispatch(#[inline(always)] || {
+            gru.run_windows(Hidden::Batch(b), hlen, &mut gi, &mut gh, &mut hs, #[inline(always)] |k, bi, gi| {
+                let i = w0 + bi + k;
+                let qi = (k > 0).then(|| &q[i * g3..(i + 1) * g3]);
+                shifted_input(gi, &p[i * g3..(i + 1) * g3], &c[bi * g3..(bi + 1) * g3], qi);
             });
-        }
+        });
         let mut heads = HeadScratch::default();
         (0..b)
             .map(|bi| {
@@ -601,24 +464,12 @@ impl Model {
                 for k in 0..kmax {
                     let t = hlen - 1 + k;
                     position_shift(self, gru, &buf[t], &pref, &mut c);
-                    h.fill(0.0);
                     dispatch(#[inline(always)] || {
-                        for kk in 0..hlen {
+                        gru.run_windows(Hidden::One, hlen, &mut gi, &mut gh, &mut h, #[inline(always)] |kk, _, gi| {
                             let slot = (k + kk) % hlen;
-                            let pi = &p[slot * g3..(slot + 1) * g3];
-                            if kk == 0 {
-                                for g in 0..g3 {
-                                    gi[g] = pi[g] - c[g];
-                                }
-                            } else {
-                                let qi = &q[slot * g3..(slot + 1) * g3];
-                                for g in 0..g3 {
-                                    gi[g] = pi[g] - c[g] + qi[g];
-                                }
-                            }
-                            gru.hidden_proj(&h, &mut gh);
-                            gru.cell(&gi, &gh, &mut h);
-                        }
+                            let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
+                            shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
+                        });
                     });
                     let o = self.finish(Some(&h), &buf[t], &u[t], &w[t], &mut hs);
                     buf.push(o.mean);

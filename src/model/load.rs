@@ -1,4 +1,8 @@
 //! Reading `model.safetensors` + `model.json` and every consistency check between them.
+//!
+//! The tensors a card's components call for come from the one table in
+//! [`super::tensors`]; this module reads a safetensors file ([`TensorFile`], also used for
+//! golden files), checks it against that table and the card, and builds the [`Model`].
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -6,15 +10,11 @@ use std::path::{Path, PathBuf};
 use safetensors::{Dtype, SafeTensors};
 use sha2::{Digest, Sha256};
 
-use super::card::{Components, ModelCard};
-use super::forward::{Gru, Mlp};
+use super::card::ModelCard;
+use super::layers::{Gru, Mlp};
 use super::physics::Physics;
+use super::tensors::{Layout, Tensor, SCALERS};
 use super::{Encoder, Model, ModelError, Norm};
-
-/// Input width of the GRU: `[z, dz]`.
-pub(crate) const GRU_IN: usize = 38;
-/// Width of the current-feature vector `c`.
-pub(crate) const FEAT: usize = 19;
 
 /// A safetensors file read into F64 vectors by name, with its path for error messages.
 pub(crate) struct TensorFile {
@@ -89,61 +89,38 @@ fn arr<const N: usize>(v: &[f64]) -> [f64; N] {
     a
 }
 
-/// Every tensor name and shape the components call for.
-pub(crate) fn expected_tensors(c: &Components, hidden: usize, head: usize) -> Vec<(String, Vec<usize>)> {
-    let mut v: Vec<(String, Vec<usize>)> = Vec::new();
-    for (n, d) in [("x", 12), ("u", 4), ("w", 3), ("xdot", 12)] {
-        v.push((format!("scaler.{n}_mean"), vec![d]));
-        v.push((format!("scaler.{n}_scale"), vec![d]));
-    }
-    if c.residual {
-        v.push(("encoder.weight_ih_l0".into(), vec![3 * hidden, GRU_IN]));
-        v.push(("encoder.weight_hh_l0".into(), vec![3 * hidden, hidden]));
-        v.push(("encoder.bias_ih_l0".into(), vec![3 * hidden]));
-        v.push(("encoder.bias_hh_l0".into(), vec![3 * hidden]));
-        v.push(("residual_head.0.weight".into(), vec![head, hidden]));
-        v.push(("residual_head.0.bias".into(), vec![head]));
-        v.push(("residual_head.2.weight".into(), vec![6, head]));
-        v.push(("residual_head.2.bias".into(), vec![6]));
-    }
-    if c.gate {
-        v.push(("gate_head.0.weight".into(), vec![head, hidden + FEAT]));
-        v.push(("gate_head.0.bias".into(), vec![head]));
-        v.push(("gate_head.2.weight".into(), vec![6, head]));
-        v.push(("gate_head.2.bias".into(), vec![6]));
-    }
-    if c.logvar {
-        v.push(("logvar_head.0.weight".into(), vec![head, hidden + FEAT]));
-        v.push(("logvar_head.0.bias".into(), vec![head]));
-        v.push(("logvar_head.2.weight".into(), vec![12, head]));
-        v.push(("logvar_head.2.bias".into(), vec![12]));
-        v.push(("logvar_offset".into(), vec![12]));
-    }
-    if c.tau {
-        v.push(("tau_logit".into(), vec![]));
-    }
-    if c.physics {
-        v.push(("physics.log_scales".into(), vec![7]));
-    }
-    v
-}
-
 fn rel_close(a: f64, b: f64, tol: f64) -> bool {
     (a - b).abs() <= tol * a.abs().max(b.abs()).max(1e-12)
 }
 
-fn mlp(tf: &TensorFile, prefix: &str, inp: usize, hid: usize, out: usize) -> Result<Mlp, ModelError> {
-    Ok(Mlp::new(
-        inp,
-        hid,
-        out,
-        tf.get(&format!("{prefix}.0.weight"), &[hid, inp])?,
-        tf.get(&format!("{prefix}.0.bias"), &[hid])?,
-        tf.get(&format!("{prefix}.2.weight"), &[out, hid])?,
-        tf.get(&format!("{prefix}.2.bias"), &[out])?,
-    ))
+impl TensorFile {
+    /// The values of a tensor of the table, checked to have its shape.
+    fn tensor(&self, t: &Tensor) -> Result<&[f64], ModelError> {
+        self.get(&t.name, &t.shape)
+    }
+
+    /// The values of a layer's four tensors.
+    fn layer(&self, t: &[Tensor; 4]) -> Result<[&[f64]; 4], ModelError> {
+        Ok([self.tensor(&t[0])?, self.tensor(&t[1])?, self.tensor(&t[2])?, self.tensor(&t[3])?])
+    }
 }
 
+/// A GRU from its tensors (`weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0`).
+fn gru(tf: &TensorFile, t: &[Tensor; 4]) -> Result<Gru, ModelError> {
+    let [w_ih, w_hh, b_ih, b_hh] = tf.layer(t)?;
+    let (nh, inp) = (t[1].shape[1], t[0].shape[1]);
+    Ok(Gru::new(nh, inp, w_ih, w_hh, b_ih, b_hh))
+}
+
+/// A head from its tensors (`0.weight` `[hid, inp]`, `0.bias`, `2.weight` `[out, hid]`,
+/// `2.bias`).
+fn mlp(tf: &TensorFile, t: &[Tensor; 4]) -> Result<Mlp, ModelError> {
+    let [w0, b0, w2, b2] = tf.layer(t)?;
+    let (hid, inp, out) = (t[0].shape[0], t[0].shape[1], t[2].shape[0]);
+    Ok(Mlp::new(inp, hid, out, w0, b0, w2, b2))
+}
+
+/// Loads and checks a checkpoint folder (see [`Model::load`]).
 pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     if !dir.is_dir() {
         return Err(ModelError::NotADir { path: dir.into() });
@@ -160,26 +137,25 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     let a = &card.architecture;
     let c = a.components;
     let (nh, hh) = (a.hidden_size, a.head_hidden);
-    let expected = expected_tensors(&c, nh, hh);
-    let names: BTreeSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    let layout = Layout::new(&c, nh, hh);
+    let names: BTreeSet<&str> = layout.all().map(|t| t.name.as_str()).collect();
     for name in tf.tensors.keys() {
         if !names.contains(name.as_str()) {
             return Err(ModelError::UnexpectedTensor { path: st_path, tensor: name.clone(), components: format!("{c:?}") });
         }
     }
-    for (name, shape) in &expected {
-        tf.get(name, shape)?;
+    for t in layout.all() {
+        tf.tensor(t)?;
     }
 
     // Scalers: tensors are the truth; the card must agree.
     let mut norm_parts: BTreeMap<&str, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
-    for (n, ms) in [("x", &card.scalers.x), ("u", &card.scalers.u), ("w", &card.scalers.w), ("xdot", &card.scalers.xdot)] {
+    let card_scalers = [&card.scalers.x, &card.scalers.u, &card.scalers.w, &card.scalers.xdot];
+    for (((n, _), ms), [tm, ts]) in SCALERS.iter().zip(card_scalers).zip(&layout.scalers) {
         let d = ms.mean.len();
-        let mean = tf.get(&format!("scaler.{n}_mean"), &[d])?.to_vec();
-        let scale = tf.get(&format!("scaler.{n}_scale"), &[d])?.to_vec();
-        for (what, card_v, tens, tname) in
-            [("mean", &ms.mean, &mean, format!("scaler.{n}_mean")), ("scale", &ms.scale, &scale, format!("scaler.{n}_scale"))]
-        {
+        let mean = tf.tensor(tm)?.to_vec();
+        let scale = tf.tensor(ts)?.to_vec();
+        for (what, card_v, tens, tname) in [("mean", &ms.mean, &mean, &tm.name), ("scale", &ms.scale, &scale, &ts.name)] {
             for k in 0..d {
                 if !rel_close(card_v[k], tens[k], 1e-6) {
                     return Err(ModelError::Mismatch {
@@ -194,7 +170,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         if let Some(k) = scale.iter().position(|s| *s <= 0.0) {
             return Err(ModelError::Card {
                 path: st_path.clone(),
-                field: format!("scaler.{n}_scale[{k}]"),
+                field: format!("{}[{k}]", ts.name),
                 message: format!("scale must be > 0, found {}", scale[k]),
             });
         }
@@ -211,52 +187,40 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         xdot_scale: arr(&norm_parts["xdot"].1),
     };
 
-    let encoder = if c.residual {
-        Some(Encoder {
-            gru: Gru::new(
-                nh,
-                GRU_IN,
-                tf.get("encoder.weight_ih_l0", &[3 * nh, GRU_IN])?,
-                tf.get("encoder.weight_hh_l0", &[3 * nh, nh])?,
-                tf.get("encoder.bias_ih_l0", &[3 * nh])?,
-                tf.get("encoder.bias_hh_l0", &[3 * nh])?,
-            ),
-            residual_head: mlp(&tf, "residual_head", nh, hh, 6)?,
-        })
-    } else {
-        None
+    let encoder = match (&layout.encoder, &layout.residual_head) {
+        (Some(g), Some(r)) => Some(Encoder { gru: gru(&tf, g)?, residual_head: mlp(&tf, r)? }),
+        _ => None,
     };
-    let gate_head = if c.gate { Some(mlp(&tf, "gate_head", nh + FEAT, hh, 6)?) } else { None };
-    let logvar_head = if c.logvar {
-        Some((mlp(&tf, "logvar_head", nh + FEAT, hh, 12)?, arr(tf.get("logvar_offset", &[12])?)))
-    } else {
-        None
+    let gate_head = layout.gate_head.as_ref().map(|t| mlp(&tf, t)).transpose()?;
+    let logvar_head = match (&layout.logvar_head, &layout.logvar_offset) {
+        (Some(l), Some(off)) => Some((mlp(&tf, l)?, arr(tf.tensor(off)?))),
+        _ => None,
     };
-    let tau = if c.tau {
-        let logit = tf.get("tau_logit", &[])?[0];
+    let tau = if let Some(t) = &layout.tau_logit {
+        let logit = tf.tensor(t)?[0];
         let tau = 1.0 / (1.0 + (-logit).exp());
         let card_tau = card.tau.expect("checked by the card parser");
         if !rel_close(tau, card_tau, 1e-6) {
             return Err(ModelError::Mismatch {
                 path: card_path.clone(),
                 field: "tau".into(),
-                tensor: "tau_logit".into(),
-                message: format!("card tau {card_tau} but sigmoid(tau_logit) = {tau}"),
+                tensor: t.name.clone(),
+                message: format!("card tau {card_tau} but sigmoid({}) = {tau}", t.name),
             });
         }
         Some(tau)
     } else {
         None
     };
-    let physics = if c.physics {
+    let physics = if let Some(t) = &layout.physics_log_scales {
         let pc = card.physics.as_ref().expect("checked by the card parser");
-        let ls: [f64; 7] = arr(tf.get("physics.log_scales", &[7])?);
+        let ls: [f64; 7] = arr(tf.tensor(t)?);
         for k in 0..7 {
             if !rel_close(ls[k].exp(), pc.scales[k], 1e-6) {
                 return Err(ModelError::Mismatch {
                     path: card_path.clone(),
                     field: format!("physics.scales[{k}]"),
-                    tensor: "physics.log_scales".into(),
+                    tensor: t.name.clone(),
                     message: format!("card {} but exp(log_scales[{k}]) = {}", pc.scales[k], ls[k].exp()),
                 });
             }

@@ -15,15 +15,24 @@
 //! - [`Model::stream`]: a [`StreamPredictor`] fed one row at a time that keeps each
 //!   row's input projection, so a live one-step prediction (the shadow) costs only the
 //!   recurrence over the window.
+//!
+//! Modules: `card` parses `model.json`; `tensors` declares every tensor of
+//! `model.safetensors` once; `load` reads and checks a checkpoint against both; `layers`
+//! holds the GRU and the heads (and the one loop over a window's steps); `forward` is
+//! the forward pass behind the entry points above, `stream` the streaming predictor,
+//! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
+//! check against PyTorch, `fixture` small random checkpoints for tests.
 
 mod card;
 pub mod fixture;
 mod forward;
 pub mod golden;
+mod layers;
 mod load;
 pub mod physics;
 mod simd;
 mod stream;
+mod tensors;
 
 use std::path::PathBuf;
 
@@ -34,7 +43,7 @@ pub use card::{
 pub use forward::{FlightOneStep, RolloutOutput};
 pub use stream::StreamPredictor;
 
-use forward::{Gru, Mlp};
+use layers::{Gru, Mlp};
 use physics::Physics;
 
 /// Everything that can go wrong loading a checkpoint or a golden file.

@@ -15,7 +15,7 @@
 //! relative).
 
 use super::forward::HeadScratch;
-use super::load::FEAT;
+use super::layers::{Hidden, FEAT};
 use super::simd::dispatch;
 use super::{Model, StepOutput};
 
@@ -132,9 +132,8 @@ impl StreamPredictor<'_> {
         let wpos = &gru.w_ih_t[9 * g3..12 * g3];
         let (p, q, xs) = (&self.p, &self.q, &self.x);
         let (gi, gh, h) = (&mut self.gi, &mut self.gh, &mut self.h);
-        h.fill(0.0);
         dispatch(#[inline(always)] || {
-            for k in 0..hl {
+            gru.run_windows(Hidden::One, hl, gi, gh, h, #[inline(always)] |k, _, gi| {
                 let slot = (first + k) % hl;
                 let pi = &p[slot * g3..(slot + 1) * g3];
                 if k == 0 {
@@ -155,9 +154,7 @@ impl StreamPredictor<'_> {
                         gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
                     }
                 }
-                gru.hidden_proj(h, gh);
-                gru.cell(gi, gh, h);
-            }
+            });
         });
         Some(m.finish(Some(&self.h), &xt, &ut, &wt, &mut self.heads))
     }

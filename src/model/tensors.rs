@@ -1,0 +1,110 @@
+//! The tensors of `model.safetensors` (docs/checkpoint-format.md, "Tensors in
+//! `model.safetensors`"), each declared once with its name, shape and what it holds.
+//!
+//! The loader checks a file against this table and builds the layers from it; the test
+//! fixture writes a file from it. PyTorch's names are spelled here and nowhere else.
+
+use super::card::Components;
+use super::layers::{FEAT, GRU_IN};
+
+/// The scalers, in `scaler.<name>_mean` / `scaler.<name>_scale` order, with their widths.
+pub(crate) const SCALERS: [(&str, usize); 4] = [("x", 12), ("u", 4), ("w", 3), ("xdot", 12)];
+
+/// What a tensor holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Role {
+    /// `scaler.<name>_mean` (`mean`) or `scaler.<name>_scale` of `SCALERS[index]`.
+    Scaler { index: usize, mean: bool },
+    /// A weight matrix or bias vector of the GRU or a head.
+    Layer,
+    /// `logvar_offset`, added to the clipped log-variance.
+    LogvarOffset,
+    /// `tau_logit`, the scalar whose sigmoid is the physics weight τ.
+    TauLogit,
+    /// `physics.log_scales`, the logs of the seven physics scales.
+    PhysicsLogScales,
+}
+
+/// One tensor: its name in the file, its shape, and what it holds.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Tensor {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub role: Role,
+}
+
+fn tensor(name: String, shape: Vec<usize>, role: Role) -> Tensor {
+    Tensor { name, shape, role }
+}
+
+/// The four tensors of a one-layer GRU with input width [`GRU_IN`] and hidden size
+/// `nh`: `weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0` (PyTorch's order).
+fn gru(prefix: &str, nh: usize) -> [Tensor; 4] {
+    let t = |n: &str, shape: Vec<usize>| tensor(format!("{prefix}.{n}"), shape, Role::Layer);
+    [
+        t("weight_ih_l0", vec![3 * nh, GRU_IN]),
+        t("weight_hh_l0", vec![3 * nh, nh]),
+        t("bias_ih_l0", vec![3 * nh]),
+        t("bias_hh_l0", vec![3 * nh]),
+    ]
+}
+
+/// The four tensors of `Linear(inp, hid) → tanh → Linear(hid, out)`: `0.weight`,
+/// `0.bias`, `2.weight`, `2.bias` (PyTorch's `nn.Sequential` indices).
+fn mlp(prefix: &str, inp: usize, hid: usize, out: usize) -> [Tensor; 4] {
+    let t = |n: &str, shape: Vec<usize>| tensor(format!("{prefix}.{n}"), shape, Role::Layer);
+    [t("0.weight", vec![hid, inp]), t("0.bias", vec![hid]), t("2.weight", vec![out, hid]), t("2.bias", vec![out])]
+}
+
+/// Every tensor a checkpoint's components call for, grouped by what uses it.
+#[derive(Debug, Clone)]
+pub(crate) struct Layout {
+    /// `[mean, scale]` per scaler, in [`SCALERS`] order.
+    pub scalers: [[Tensor; 2]; 4],
+    /// The GRU (`components.residual`).
+    pub encoder: Option<[Tensor; 4]>,
+    /// The residual head, embedding → 6 (`components.residual`).
+    pub residual_head: Option<[Tensor; 4]>,
+    /// The gate head, `[embedding, c]` → 6 (`components.gate`).
+    pub gate_head: Option<[Tensor; 4]>,
+    /// The log-variance head, `[embedding, c]` → 12 (`components.logvar`).
+    pub logvar_head: Option<[Tensor; 4]>,
+    /// `logvar_offset` (`components.logvar`).
+    pub logvar_offset: Option<Tensor>,
+    /// `tau_logit` (`components.tau`).
+    pub tau_logit: Option<Tensor>,
+    /// `physics.log_scales` (`components.physics`).
+    pub physics_log_scales: Option<Tensor>,
+}
+
+impl Layout {
+    /// The tensors of components `c` with GRU hidden size `hidden` and head width `head`.
+    pub fn new(c: &Components, hidden: usize, head: usize) -> Layout {
+        let scaler = |index: usize, mean: bool| {
+            let (n, d) = SCALERS[index];
+            let which = if mean { "mean" } else { "scale" };
+            tensor(format!("scaler.{n}_{which}"), vec![d], Role::Scaler { index, mean })
+        };
+        Layout {
+            scalers: std::array::from_fn(|i| [scaler(i, true), scaler(i, false)]),
+            encoder: c.residual.then(|| gru("encoder", hidden)),
+            residual_head: c.residual.then(|| mlp("residual_head", hidden, head, 6)),
+            gate_head: c.gate.then(|| mlp("gate_head", hidden + FEAT, head, 6)),
+            logvar_head: c.logvar.then(|| mlp("logvar_head", hidden + FEAT, head, 12)),
+            logvar_offset: c.logvar.then(|| tensor("logvar_offset".into(), vec![12], Role::LogvarOffset)),
+            tau_logit: c.tau.then(|| tensor("tau_logit".into(), vec![], Role::TauLogit)),
+            physics_log_scales: c.physics.then(|| tensor("physics.log_scales".into(), vec![7], Role::PhysicsLogScales)),
+        }
+    }
+
+    /// Every tensor, in a fixed order: scalers, encoder, residual head, gate head,
+    /// log-variance head and offset, `tau_logit`, `physics.log_scales`.
+    pub fn all(&self) -> impl Iterator<Item = &Tensor> {
+        let layers = [&self.encoder, &self.residual_head, &self.gate_head, &self.logvar_head];
+        self.scalers
+            .iter()
+            .flatten()
+            .chain(layers.into_iter().flatten().flatten())
+            .chain([&self.logvar_offset, &self.tau_logit, &self.physics_log_scales].into_iter().flatten())
+    }
+}
