@@ -4,7 +4,8 @@
 //!
 //! Everything is accumulated as sums (squared errors, counts), so per-flight values and
 //! pooled values come from the same code: pooled = sums over flights, never a mean of
-//! per-flight RMSEs.
+//! per-flight RMSEs. The sums take one sample at a time ([`SqAcc::push_errors`]), so the
+//! live shadow (`crate::shadow::score`) scores its steps with the same code as replay.
 
 pub mod stats;
 
@@ -47,19 +48,23 @@ pub fn state_error(j: usize, pred: f64, reference: f64) -> f64 {
     }
 }
 
+/// z of the two-sided 95 % interval, `Φ⁻¹(0.975)` (docs/metrics.md): the 0.95 entry of
+/// [`z_levels`], as a constant.
+pub const Z95: f64 = 1.959963984540054;
+
 /// `z_p = Φ⁻¹((1 + p) / 2)` for each of [`CALIBRATION_LEVELS`].
 pub fn z_levels() -> &'static [f64; 11] {
     static Z: OnceLock<[f64; 11]> = OnceLock::new();
     Z.get_or_init(|| CALIBRATION_LEVELS.map(|p| stats::normal_quantile((1.0 + p) / 2.0)))
 }
 
-/// Sums of squared errors per state over a number of rows.
+/// Sums of squared errors per state over a number of rows, added one row at a time.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SqAcc {
     /// Σ e² per state.
     pub sum_sq: [f64; 12],
     /// Rows added.
-    pub n: usize,
+    pub n: u64,
 }
 
 /// RMSE of each state group (`null` with no data).
@@ -86,6 +91,14 @@ impl SqAcc {
         }
         self.n += 1;
     }
+    /// Adds the errors of one prediction against its reference ([`errors`]: angles
+    /// wrapped) and returns them.
+    #[inline]
+    pub fn push_errors(&mut self, pred: &[f64; 12], reference: &[f64; 12]) -> [f64; 12] {
+        let e = errors(pred, reference);
+        self.push(&e);
+        e
+    }
     /// Adds another accumulator.
     pub fn merge(&mut self, o: &SqAcc) {
         for j in 0..12 {
@@ -93,14 +106,18 @@ impl SqAcc {
         }
         self.n += o.n;
     }
-    /// RMSE over the states of `r` and all rows.
+    /// RMSE over the states of `r` and all rows (`None` before the first row).
     pub fn rmse(&self, r: Range<usize>) -> Option<f64> {
         if self.n == 0 {
             return None;
         }
-        let len = r.len();
+        let len = r.len() as u64;
         let s: f64 = self.sum_sq[r].iter().sum();
         Some((s / (self.n * len) as f64).sqrt())
+    }
+    /// RMSE of every group of [`GROUPS`], in that order, with the group names.
+    pub fn named_groups(&self) -> [(&'static str, Option<f64>); 5] {
+        GROUPS.map(|(name, r)| (name, self.rmse(r)))
     }
     /// Per-state RMSE.
     pub fn per_state(&self) -> [Option<f64>; 12] {
@@ -322,11 +339,10 @@ impl OneStepAcc {
         for (i, m) in mean.iter().enumerate() {
             let t = h - 1 + i;
             let target = &x[t + 1];
-            let e = errors(m, target);
-            a.model.push(&e);
-            a.persistence.push(&errors(&x[t], target));
+            let e = a.model.push_errors(m, target);
+            a.persistence.push_errors(&x[t], target);
             if let (Some(p), Some(acc)) = (physics, a.physics.as_mut()) {
-                acc.push(&errors(&p[i], target));
+                acc.push_errors(&p[i], target);
             }
             let de: [f64; 12] = std::array::from_fn(|j| xdot[i][j] - dref[t][j]);
             a.derivative.push(&de);
@@ -538,6 +554,22 @@ mod tests {
     fn angle_errors_wrap() {
         assert!((state_error(8, 3.1, -3.1) - (6.2 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);
         assert_eq!(state_error(9, 3.1, -3.1), 6.2);
+    }
+
+    #[test]
+    fn z95_is_the_095_calibration_level() {
+        assert_eq!(CALIBRATION_LEVELS[I95], 0.95);
+        assert_eq!(z_levels()[I95].to_bits(), Z95.to_bits());
+    }
+
+    #[test]
+    fn named_groups_follow_groups() {
+        let mut a = SqAcc::default();
+        let e = a.push_errors(&[1.0; 12], &[0.0; 12]);
+        assert_eq!(e, [1.0; 12]);
+        let g = a.named_groups();
+        assert_eq!(g.map(|(n, _)| n), GROUPS.map(|(n, _)| n));
+        assert_eq!(g[4], ("all", a.rmse(0..12)));
     }
 
     #[test]

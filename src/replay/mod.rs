@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::metrics::{
-    paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, StateValues, Uncertainty, GROUPS,
+    paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, StateValues, Uncertainty,
 };
 use crate::model::{FlightOneStep, Model, RolloutOutput};
 pub use input::{read_inputs, InputError, InputFlight, InputWarning, Inputs};
@@ -251,7 +251,7 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
     Summary {
         name: name.to_string(),
         samples,
-        windows: os.model.n,
+        windows: os.model.n as usize,
         one_step: OneStepSummary { model: m, persistence: p, physics: os.physics.as_ref().map(SqAcc::groups) },
         one_step_per_state: PerState {
             model: per_state(&os.model),
@@ -303,9 +303,4 @@ impl ReplayResult {
             .collect();
         paired(&d)
     }
-}
-
-/// Group names in report order (the `all` group first).
-pub fn group_names() -> [&'static str; 5] {
-    [GROUPS[4].0, GROUPS[0].0, GROUPS[1].0, GROUPS[2].0, GROUPS[3].0]
 }

@@ -5,6 +5,7 @@
 //!
 //! The windows scored are exactly those of `ustar replay`'s one-step run on the recorded
 //! episode: within each contiguous segment of N rows, the windows ending at H-1 .. N-2.
+//! The error rule, the sums, the groups and the 95 % z are those of [`crate::metrics`].
 
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -12,18 +13,8 @@ use std::time::Instant;
 use ustar_episode::format::STATE_NAMES;
 
 use super::assemble::Row;
-
-/// z for a two-sided 95 % interval (`docs/metrics.md`).
-pub const Z95: f64 = 1.959963984540054;
-
-/// The state groups of `docs/metrics.md`.
-pub const GROUPS: [(&str, std::ops::Range<usize>); 5] = [
-    ("body_velocity", 0..3),
-    ("angular_rate", 3..6),
-    ("attitude", 6..9),
-    ("position", 9..12),
-    ("all", 0..12),
-];
+use crate::metrics::SqAcc;
+pub use crate::metrics::{state_error, GROUPS, Z95};
 
 /// A one-step prediction of the next row's state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,44 +82,26 @@ impl PredictorStream for crate::model::StreamPredictor<'_> {
     }
 }
 
-/// Error of `pred` against `reference` for state `j` (angles φ, θ, ψ wrapped).
-pub fn state_error(j: usize, pred: f64, reference: f64) -> f64 {
-    let e = pred - reference;
-    if (6..9).contains(&j) {
-        e.sin().atan2(e.cos())
-    } else {
-        e
-    }
-}
-
-/// Running sums of squared errors per state.
+/// Running sums of squared errors per state, one scored step at a time: the metrics'
+/// [`SqAcc`] (`n` is the number of scored steps), with the shadow's views of it.
 #[derive(Debug, Clone, Default)]
-pub struct Sums {
-    /// Σ e² per state.
-    pub sq: [f64; 12],
-    /// Number of scored steps.
-    pub n: u64,
+pub struct Sums(pub SqAcc);
+
+impl std::ops::Deref for Sums {
+    type Target = SqAcc;
+    fn deref(&self) -> &SqAcc {
+        &self.0
+    }
 }
 
 impl Sums {
-    fn add(&mut self, e: &[f64; 12]) {
-        for (s, e) in self.sq.iter_mut().zip(e) {
-            *s += e * e;
-        }
-        self.n += 1;
-    }
     /// RMSE of a group (`None` before the first scored step).
     pub fn group_rmse(&self, range: std::ops::Range<usize>) -> Option<f64> {
-        if self.n == 0 {
-            return None;
-        }
-        let k = range.len() as f64;
-        let s: f64 = self.sq[range].iter().sum();
-        Some((s / (self.n as f64 * k)).sqrt())
+        self.0.rmse(range)
     }
     /// RMSE of every group, in [`GROUPS`] order.
     pub fn groups(&self) -> Vec<(&'static str, Option<f64>)> {
-        GROUPS.iter().map(|(n, r)| (*n, self.group_rmse(r.clone()))).collect()
+        self.0.named_groups().to_vec()
     }
 }
 
@@ -270,14 +243,8 @@ impl<'p> Scorer<'p> {
         if let Some((k, pred)) = self.pending.take() {
             if k == row.tick {
                 let prev = *self.x.back().expect("a pending prediction implies history");
-                let mut e = [0.0; 12];
-                let mut ep = [0.0; 12];
-                for j in 0..12 {
-                    e[j] = state_error(j, pred.mean[j], row.x[j]);
-                    ep[j] = state_error(j, prev[j], row.x[j]);
-                }
-                self.model.add(&e);
-                self.persistence.add(&ep);
+                let e = self.model.0.push_errors(&pred.mean, &row.x);
+                self.persistence.0.push_errors(&prev, &row.x);
                 if let Some(sd) = pred.std {
                     self.with_interval += 1;
                     for j in 0..12 {
