@@ -86,8 +86,8 @@ impl SqAcc {
     /// Adds one row of errors.
     #[inline]
     pub fn push(&mut self, e: &[f64; 12]) {
-        for j in 0..12 {
-            self.sum_sq[j] += e[j] * e[j];
+        for (s, e) in self.sum_sq.iter_mut().zip(e) {
+            *s += e * e;
         }
         self.n += 1;
     }

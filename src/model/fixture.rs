@@ -194,9 +194,12 @@ pub fn synthetic_episode(id: i64, split: &str, n: usize, seed: u64) -> ustar_epi
     }
 }
 
+/// The states, controls and wind of a flight, one row per sample.
+pub type Flight = (Vec<[f64; 12]>, Vec<[f64; 4]>, Vec<[f64; 3]>);
+
 /// A smooth synthetic flight of `n` samples (a gentle climbing turn with noise-free
 /// kinematics), for tests and benchmarks that need windows.
-pub fn synthetic_flight(n: usize, seed: u64) -> (Vec<[f64; 12]>, Vec<[f64; 4]>, Vec<[f64; 3]>) {
+pub fn synthetic_flight(n: usize, seed: u64) -> Flight {
     let mut rng = SplitMix(seed);
     let ph = [rng.uniform(), rng.uniform(), rng.uniform()];
     let mut x = Vec::with_capacity(n);

@@ -6,7 +6,9 @@
 //! `P_i = W_z z_i + b_ih` (positions relative to the flight's first sample) and
 //! `Q_i = W_dz dz_i`, and a window ending at t uses `P_{s+k} - C_t + [k > 0] Q_{s+k}` with
 //! `C_t = W_z[:, 9..12] (x_t - x_0)[9..12] / scale`. The recurrence of a batch of windows
-//! is a matrix-matrix product per time step (`matrixmultiply::dgemm`).
+//! is a matrix-matrix product per time step (`matrixmultiply::dgemm`). Every path runs
+//! its windows through the one window loop, `Gru::run_windows` (in `layers`), and forms
+//! only the step inputs itself.
 
 use std::cell::RefCell;
 
@@ -44,6 +46,7 @@ struct Scratch {
     heads: HeadScratch,
 }
 
+/// Working memory of the heads ([`Model::finish`]): `[embedding, c]` and the hidden layer.
 #[derive(Debug, Clone, Default)]
 pub(super) struct HeadScratch {
     ec: Vec<f64>,
@@ -118,6 +121,7 @@ impl Model {
 
     /// `dz` between two consecutive samples (19 values), angles wrapped.
     #[inline]
+    #[allow(clippy::too_many_arguments)] // two samples of three parts each, and the output
     pub(crate) fn dz(&self, xp: &[f64; 12], up: &[f64; 4], wp: &[f64; 3], x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: &mut [f64]) {
         let n = &self.norm;
         for j in 0..12 {
@@ -190,8 +194,8 @@ impl Model {
             let nh = enc.gru.nh;
             hs.fit(nh, self.card.architecture.head_hidden);
             enc.residual_head.forward(e, &mut hs.tmp, &mut res);
-            for j in 0..6 {
-                res[j] *= self.norm.xdot_scale[j];
+            for (r, s) in res.iter_mut().zip(&self.norm.xdot_scale) {
+                *r *= s;
             }
             if self.gate_head.is_some() || self.logvar_head.is_some() {
                 hs.ec[..nh].copy_from_slice(e);
@@ -233,6 +237,7 @@ impl Model {
     }
 }
 
+/// [`Model::predict_one`] (slice lengths checked by the caller), in per-thread scratch.
 pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> StepOutput {
     let hlen = x.len();
     let t = hlen - 1;

@@ -1,5 +1,7 @@
 //! `golden.safetensors`: PyTorch inputs and outputs for the parity check
 //! (docs/checkpoint-format.md, "golden.safetensors"), and the comparison itself.
+//!
+//! The golden file is read with the checkpoint's safetensors reader, F64 tensors only.
 
 use std::path::Path;
 
@@ -41,15 +43,22 @@ fn rows<const D: usize>(v: &[f64]) -> Vec<[f64; D]> {
     v.chunks_exact(D).map(|c| std::array::from_fn(|j| c[j])).collect()
 }
 
+/// The leading dimension of tensor `name`, checked to have shape `[_, rest..]`.
+fn leading(tf: &TensorFile, name: &str, rest: &[usize]) -> Result<usize, ModelError> {
+    let (s, _) = tf.get_any(name)?;
+    if s.len() != rest.len() + 1 || s[1..] != *rest {
+        let expected = std::iter::once(s.first().copied().unwrap_or(0)).chain(rest.iter().copied()).collect();
+        return Err(ModelError::Shape { path: tf.path.clone(), tensor: name.into(), expected, found: s.to_vec() });
+    }
+    Ok(s[0])
+}
+
 impl Golden {
     /// Reads a golden file (F64 tensors) for a model with window length `history`.
     pub fn read(path: &Path, history: usize) -> Result<Golden, ModelError> {
         let tf = TensorFile::read(path, &[Dtype::F64])?;
-        let (s, _) = tf.get_any("windows.x")?;
-        if s.len() != 3 || s[1] != history || s[2] != 12 {
-            return Err(ModelError::Shape { path: path.into(), tensor: "windows.x".into(), expected: vec![s.first().copied().unwrap_or(0), history, 12], found: s.to_vec() });
-        }
-        let n = s[0];
+        // Windows `[N, H, d]` and per-window outputs `[N, d]`.
+        let n = leading(&tf, "windows.x", &[history, 12])?;
         let win = |name: &str, d: usize| -> Result<Vec<f64>, ModelError> { Ok(tf.get(name, &[n, history, d])?.to_vec()) };
         let split = |v: Vec<f64>, d: usize| -> Vec<Vec<f64>> { v.chunks_exact(history * d).map(|c| c.to_vec()).collect() };
         let x = split(win("windows.x", 12)?, 12).iter().map(|c| rows::<12>(c)).collect();
@@ -62,11 +71,7 @@ impl Golden {
                 Ok(None)
             }
         };
-        let (sk, _) = tf.get_any("rollout.mean")?;
-        if sk.len() != 2 || sk[1] != 12 {
-            return Err(ModelError::Shape { path: path.into(), tensor: "rollout.mean".into(), expected: vec![sk.first().copied().unwrap_or(0), 12], found: sk.to_vec() });
-        }
-        let k = sk[0];
+        let k = leading(&tf, "rollout.mean", &[12])?;
         Ok(Golden {
             x,
             u,
@@ -106,14 +111,23 @@ pub fn rel_err(a: f64, b: f64, floor: f64) -> f64 {
     (a - b).abs() / b.abs().max(floor)
 }
 
+/// [`rel_err`] with the difference wrapped for an angle; NaN counts as infinitely wrong.
+fn error(a: f64, b: f64, floor: f64, angle: bool) -> f64 {
+    let e = if angle { ustar_episode::frames::wrap_angle(a - b).abs() / b.abs().max(floor) } else { rel_err(a, b, floor) };
+    if e.is_nan() {
+        f64::INFINITY
+    } else {
+        e
+    }
+}
+
 /// Compares the model with the golden outputs; returns the worst case per output. Angles
 /// (states 6..9 of `mean` and `rollout`) are compared as wrapped differences.
 pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
     let outs: Vec<_> = g.x.iter().zip(&g.u).zip(&g.w).map(|((x, u), w)| model.predict_one(x, u, w)).collect();
     let mut worst: Vec<Worst> = Vec::new();
     let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
-        let e = if angle { ustar_episode::frames::wrap_angle(a - b).abs() / b.abs().max(floor) } else { rel_err(a, b, floor) };
-        let e = if e.is_nan() { f64::INFINITY } else { e };
+        let e = error(a, b, floor, angle);
         match worst.iter_mut().find(|w| w.output == name) {
             Some(w) if w.error >= e => {}
             Some(w) => *w = Worst { output: name.into(), index: idx, component: comp, rust: a, torch: b, error: e },
@@ -153,14 +167,13 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
 
     let k = g.rollout_mean.len();
     let mut x = g.rollout_x.clone();
-    x.extend(std::iter::repeat([0.0; 12]).take(k));
+    x.extend(std::iter::repeat_n([0.0; 12], k));
     let r = model.rollout(&x, &g.rollout_u, &g.rollout_w, Some(k));
     let mut rw: Option<Worst> = None;
     for (i, (a, b)) in r.mean.iter().zip(&g.rollout_mean).enumerate() {
         for j in 0..12 {
-            let e = if (6..9).contains(&j) { ustar_episode::frames::wrap_angle(a[j] - b[j]).abs() / b[j].abs().max(floor) } else { rel_err(a[j], b[j], floor) };
-            let e = if e.is_nan() { f64::INFINITY } else { e };
-            if rw.as_ref().map_or(true, |w| e > w.error) {
+            let e = error(a[j], b[j], floor, (6..9).contains(&j));
+            if rw.as_ref().is_none_or(|w| e > w.error) {
                 rw = Some(Worst { output: "rollout".into(), index: i, component: j, rust: a[j], torch: b[j], error: e });
             }
         }

@@ -85,7 +85,14 @@ pub(crate) enum Hidden {
 
 impl Gru {
     /// A GRU from PyTorch's tensors (`w_ih` is `[3 nh][inp]`, `w_hh` is `[3 nh][nh]`).
-    pub fn new(nh: usize, inp: usize, w_ih: &[f64], w_hh: &[f64], b_ih: &[f64], b_hh: &[f64]) -> Gru {
+    pub fn new(
+        nh: usize,
+        inp: usize,
+        w_ih: &[f64],
+        w_hh: &[f64],
+        b_ih: &[f64],
+        b_hh: &[f64],
+    ) -> Gru {
         Gru {
             nh,
             w_ih_t: transpose(w_ih, 3 * nh, inp),
@@ -100,7 +107,13 @@ impl Gru {
     pub fn project(&self, col0: usize, v: &[f64], out: &mut [f64], with_bias: bool) {
         let g3 = 3 * self.nh;
         let w = &self.w_ih_t[col0 * g3..(col0 + v.len()) * g3];
-        matvec_t(out, if with_bias { Some(&self.b_ih) } else { None }, v, w, g3);
+        matvec_t(
+            out,
+            if with_bias { Some(&self.b_ih) } else { None },
+            v,
+            w,
+            g3,
+        );
     }
 
     /// `out = b_hh + W_hh h` at batch 1.
@@ -160,10 +173,20 @@ impl Gru {
                     // all row-major with the strides given.
                     unsafe {
                         matrixmultiply::dgemm(
-                            b, nh, g3, 1.0,
-                            h.as_ptr(), nh as isize, 1,
-                            self.w_hh_t.as_ptr(), g3 as isize, 1,
-                            0.0, gh.as_mut_ptr(), g3 as isize, 1,
+                            b,
+                            nh,
+                            g3,
+                            1.0,
+                            h.as_ptr(),
+                            nh as isize,
+                            1,
+                            self.w_hh_t.as_ptr(),
+                            g3 as isize,
+                            1,
+                            0.0,
+                            gh.as_mut_ptr(),
+                            g3 as isize,
+                            1,
                         );
                     }
                     for bi in 0..b {
@@ -194,20 +217,39 @@ pub(crate) struct Mlp {
 
 impl Mlp {
     /// A head from PyTorch's tensors (`w0` is `[hid][inp]`, `w2` is `[out][hid]`).
-    pub fn new(inp: usize, hid: usize, out: usize, w0: &[f64], b0: &[f64], w2: &[f64], b2: &[f64]) -> Mlp {
-        Mlp { inp, hid, out, w0_t: transpose(w0, hid, inp), b0: b0.to_vec(), w2_t: transpose(w2, out, hid), b2: b2.to_vec() }
+    pub fn new(
+        inp: usize,
+        hid: usize,
+        out: usize,
+        w0: &[f64],
+        b0: &[f64],
+        w2: &[f64],
+        b2: &[f64],
+    ) -> Mlp {
+        Mlp {
+            inp,
+            hid,
+            out,
+            w0_t: transpose(w0, hid, inp),
+            b0: b0.to_vec(),
+            w2_t: transpose(w2, out, hid),
+            b2: b2.to_vec(),
+        }
     }
 
     /// Evaluates the head; `tmp` has length `hid`, `out` length `out`.
     #[inline]
     pub fn forward(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
         debug_assert_eq!(x.len(), self.inp);
-        dispatch(#[inline(always)] || {
-            matvec_t(tmp, Some(&self.b0), x, &self.w0_t, self.hid);
-            for t in tmp.iter_mut() {
-                *t = tanh_fast(*t);
-            }
-            matvec_t(out, Some(&self.b2), tmp, &self.w2_t, self.out);
-        })
+        dispatch(
+            #[inline(always)]
+            || {
+                matvec_t(tmp, Some(&self.b0), x, &self.w0_t, self.hid);
+                for t in tmp.iter_mut() {
+                    *t = tanh_fast(*t);
+                }
+                matvec_t(out, Some(&self.b2), tmp, &self.w2_t, self.out);
+            },
+        )
     }
 }

@@ -215,13 +215,13 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     let physics = if let Some(t) = &layout.physics_log_scales {
         let pc = card.physics.as_ref().expect("checked by the card parser");
         let ls: [f64; 7] = arr(tf.tensor(t)?);
-        for k in 0..7 {
-            if !rel_close(ls[k].exp(), pc.scales[k], 1e-6) {
+        for (k, l) in ls.iter().enumerate() {
+            if !rel_close(l.exp(), pc.scales[k], 1e-6) {
                 return Err(ModelError::Mismatch {
                     path: card_path.clone(),
                     field: format!("physics.scales[{k}]"),
                     tensor: t.name.clone(),
-                    message: format!("card {} but exp(log_scales[{k}]) = {}", pc.scales[k], ls[k].exp()),
+                    message: format!("card {} but exp(log_scales[{k}]) = {}", pc.scales[k], l.exp()),
                 });
             }
         }

@@ -28,8 +28,11 @@ pub(crate) enum Role {
 /// One tensor: its name in the file, its shape, and what it holds.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct Tensor {
+    /// Name in the safetensors file.
     pub name: String,
+    /// Shape (`[]` for a scalar).
     pub shape: Vec<usize>,
+    /// What it holds.
     pub role: Role,
 }
 
@@ -53,7 +56,12 @@ fn gru(prefix: &str, nh: usize) -> [Tensor; 4] {
 /// `0.bias`, `2.weight`, `2.bias` (PyTorch's `nn.Sequential` indices).
 fn mlp(prefix: &str, inp: usize, hid: usize, out: usize) -> [Tensor; 4] {
     let t = |n: &str, shape: Vec<usize>| tensor(format!("{prefix}.{n}"), shape, Role::Layer);
-    [t("0.weight", vec![hid, inp]), t("0.bias", vec![hid]), t("2.weight", vec![out, hid]), t("2.bias", vec![out])]
+    [
+        t("0.weight", vec![hid, inp]),
+        t("0.bias", vec![hid]),
+        t("2.weight", vec![out, hid]),
+        t("2.bias", vec![out]),
+    ]
 }
 
 /// Every tensor a checkpoint's components call for, grouped by what uses it.
@@ -83,28 +91,53 @@ impl Layout {
         let scaler = |index: usize, mean: bool| {
             let (n, d) = SCALERS[index];
             let which = if mean { "mean" } else { "scale" };
-            tensor(format!("scaler.{n}_{which}"), vec![d], Role::Scaler { index, mean })
+            tensor(
+                format!("scaler.{n}_{which}"),
+                vec![d],
+                Role::Scaler { index, mean },
+            )
         };
         Layout {
             scalers: std::array::from_fn(|i| [scaler(i, true), scaler(i, false)]),
             encoder: c.residual.then(|| gru("encoder", hidden)),
             residual_head: c.residual.then(|| mlp("residual_head", hidden, head, 6)),
             gate_head: c.gate.then(|| mlp("gate_head", hidden + FEAT, head, 6)),
-            logvar_head: c.logvar.then(|| mlp("logvar_head", hidden + FEAT, head, 12)),
-            logvar_offset: c.logvar.then(|| tensor("logvar_offset".into(), vec![12], Role::LogvarOffset)),
-            tau_logit: c.tau.then(|| tensor("tau_logit".into(), vec![], Role::TauLogit)),
-            physics_log_scales: c.physics.then(|| tensor("physics.log_scales".into(), vec![7], Role::PhysicsLogScales)),
+            logvar_head: c
+                .logvar
+                .then(|| mlp("logvar_head", hidden + FEAT, head, 12)),
+            logvar_offset: c
+                .logvar
+                .then(|| tensor("logvar_offset".into(), vec![12], Role::LogvarOffset)),
+            tau_logit: c
+                .tau
+                .then(|| tensor("tau_logit".into(), vec![], Role::TauLogit)),
+            physics_log_scales: c
+                .physics
+                .then(|| tensor("physics.log_scales".into(), vec![7], Role::PhysicsLogScales)),
         }
     }
 
     /// Every tensor, in a fixed order: scalers, encoder, residual head, gate head,
     /// log-variance head and offset, `tau_logit`, `physics.log_scales`.
     pub fn all(&self) -> impl Iterator<Item = &Tensor> {
-        let layers = [&self.encoder, &self.residual_head, &self.gate_head, &self.logvar_head];
+        let layers = [
+            &self.encoder,
+            &self.residual_head,
+            &self.gate_head,
+            &self.logvar_head,
+        ];
         self.scalers
             .iter()
             .flatten()
             .chain(layers.into_iter().flatten().flatten())
-            .chain([&self.logvar_offset, &self.tau_logit, &self.physics_log_scales].into_iter().flatten())
+            .chain(
+                [
+                    &self.logvar_offset,
+                    &self.tau_logit,
+                    &self.physics_log_scales,
+                ]
+                .into_iter()
+                .flatten(),
+            )
     }
 }
