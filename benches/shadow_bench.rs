@@ -91,7 +91,7 @@ fn main() {
 
     // 2. replay through file: as fast as possible
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
-    let airframe = root().join("tests/data/mavlink/sih_airplane.toml");
+    let airframe = root().join("airframes/px4_sih_airplane.toml");
     let base = Config { airframe: Some(airframe), quiet: true, tty: Some(false), ..Config::default() };
     let cfg = Config { connect: format!("file:{}", tlog.display()), ..base.clone() };
     let t0 = Instant::now();

@@ -179,7 +179,7 @@ fn px4_tlog_through_file_and_udp_replay() {
     let Some((model, python)) = setup("px4_tlog_through_file_and_udp_replay") else { return };
     let d = tmpdir("shadow_tlog");
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
-    let airframe = root().join("tests/data/mavlink/sih_airplane.toml");
+    let airframe = root().join("airframes/px4_sih_airplane.toml");
     let m = model.to_str().unwrap();
     let file_summary = d.join("file.json");
     let o = wait(
@@ -249,7 +249,7 @@ fn px4_tlog_over_tcp_both_ways_and_serial_equals_file() {
     }
     let d = tmpdir("shadow_streams");
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
-    let airframe = root().join("tests/data/mavlink/sih_airplane.toml");
+    let airframe = root().join("airframes/px4_sih_airplane.toml");
     let (m, af, tl) = (model.to_str().unwrap(), airframe.to_str().unwrap(), tlog.to_str().unwrap());
     let run_shadow = |connect: &str, summary: &Path| {
         shadow(&[
@@ -377,7 +377,7 @@ fn mission_tlog_params_match_the_airframe_file() {
         json(&p)
     };
     let own = run(&[], "own.json");
-    let file = run(&["--airframe", root().join("tests/data/mavlink/sih_airplane.toml").to_str().unwrap()], "file.json");
+    let file = run(&["--airframe", root().join("airframes/px4_sih_airplane.toml").to_str().unwrap()], "file.json");
     let map = |v: &Value| v["controls_mapping"].as_str().unwrap_or("none").split(';').next().unwrap().to_string();
     assert_eq!(map(&own), map(&file));
     assert!(num(&own, &["params_known"]) > 900.0, "the tlog's parameter list was not read");

@@ -5,7 +5,6 @@
 //! `real`) and each input gets `<stem>.summary.json` (the [`ImportSummary`], or the
 //! reason it was refused). Every file is written to a temporary name and renamed.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -75,15 +74,7 @@ fn stem(p: &Path) -> String {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    let mut f =
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    f.write_all(bytes)
-        .and_then(|_| f.sync_all())
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    drop(f);
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    Ok(ustar_episode::atomic::write_atomic(path, bytes)?)
 }
 
 enum Outcome {

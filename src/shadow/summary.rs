@@ -107,13 +107,10 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// Writes the summary as pretty JSON to `path` (through a temporary file).
+    /// Writes the summary as pretty JSON to `path`, atomically (`ustar_episode::atomic`).
     pub fn write_json(&self, path: &Path) -> Result<(), ShadowError> {
         let text = serde_json::to_string_pretty(self).expect("summary serialises");
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, text).map_err(|e| ShadowError::Io { path: tmp.clone(), err: e })?;
-        std::fs::rename(&tmp, path).map_err(|e| ShadowError::Io { path: path.into(), err: e })?;
-        Ok(())
+        ustar_episode::atomic::write_atomic(path, text.as_bytes()).map_err(|e| ShadowError::Io { path: e.path, err: e.source })
     }
 }
 
