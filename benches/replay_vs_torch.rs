@@ -21,7 +21,10 @@ use ustar::model::Model;
 use ustar_episode::{read_episodes, write_episodes, ReadOptions};
 
 fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+    std::env::var(k)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(d)
 }
 
 fn pick_data(root: &Path, tmp: &Path) -> PathBuf {
@@ -34,7 +37,11 @@ fn pick_data(root: &Path, tmp: &Path) -> PathBuf {
         return preferred;
     }
     if let Ok(rd) = std::fs::read_dir(root.join("data/samples")) {
-        let mut v: Vec<PathBuf> = rd.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "csv")).collect();
+        let mut v: Vec<PathBuf> = rd
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+            .collect();
         v.sort();
         if let Some(p) = v.into_iter().next() {
             return p;
@@ -48,7 +55,9 @@ fn pick_data(root: &Path, tmp: &Path) -> PathBuf {
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let model_dir = std::env::var("USTAR_BENCH_MODEL").map(PathBuf::from).unwrap_or_else(|_| root.join("models/e5-default"));
+    let model_dir = std::env::var("USTAR_BENCH_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root.join("models/e5-default"));
     let threads: usize = env_or("USTAR_BENCH_THREADS", 2);
     let steps: usize = env_or("USTAR_BENCH_ROLLOUT_STEPS", 100);
     let repeats: usize = env_or("USTAR_BENCH_REPEATS", 3);
@@ -62,12 +71,22 @@ fn main() {
     let tmp = std::env::temp_dir().join(format!("ustar-bench-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("temp dir");
     let data = pick_data(root, &tmp);
-    let eps = read_episodes(&data, &ReadOptions { min_samples: model.history() + 1 }).expect("read bench data").episodes;
+    let eps = read_episodes(
+        &data,
+        &ReadOptions {
+            min_samples: model.history() + 1,
+        },
+    )
+    .expect("read bench data")
+    .episodes;
     let h = model.history();
     let windows: usize = eps.iter().map(|e| e.len() - h).sum();
     println!("replay_vs_torch: checkpoint {} ({}), data {} ({} flights, {windows} windows), {threads} thread(s)", model.card().name, model.card().variant.as_str(), data.display(), eps.len());
 
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
     // (a) one-step.
     let mut best = f64::INFINITY;
     let mut sink = 0.0;
@@ -104,7 +123,11 @@ fn main() {
     let p1_ms = t0.elapsed().as_secs_f64() / n1 as f64 * 1e3;
     std::hint::black_box(sink);
 
-    println!("  rust  one-step: {:.0} windows/s ({:.4} ms per window, best of {repeats})", rust_wps, 1e3 / rust_wps);
+    println!(
+        "  rust  one-step: {:.0} windows/s ({:.4} ms per window, best of {repeats})",
+        rust_wps,
+        1e3 / rust_wps
+    );
     println!("  rust  rollout : {rust_step_ms:.4} ms per step at batch 1 ({k} steps)");
     println!("  rust  predict_one (shadow path): {p1_ms:.4} ms per call");
     println!("  paper: 0.0266 ms per one-step forward (E5, RTX 4070, batch 256); rust per-window time here is {:.2}x that", (1e3 / rust_wps) / 0.0266);
@@ -115,7 +138,10 @@ fn main() {
         return;
     }
     if !py.is_file() {
-        println!("  torch peer skipped: {} not found (scripts/setup.sh)", py.display());
+        println!(
+            "  torch peer skipped: {} not found (scripts/setup.sh)",
+            py.display()
+        );
         return;
     }
     let out = Command::new(&py)
@@ -124,21 +150,53 @@ fn main() {
         .arg(&model_dir)
         .arg("--data")
         .arg(&data)
-        .args(["--threads", &threads.to_string(), "--rollout-steps", &k.to_string(), "--repeats", &repeats.to_string()])
+        .args([
+            "--threads",
+            &threads.to_string(),
+            "--rollout-steps",
+            &k.to_string(),
+            "--repeats",
+            &repeats.to_string(),
+        ])
         .output()
         .expect("run the torch peer");
     if !out.status.success() {
-        println!("  torch peer failed: {}", String::from_utf8_lossy(&out.stderr));
+        println!(
+            "  torch peer failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         std::process::exit(1);
     }
-    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or("").to_string();
+    let line = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .last()
+        .unwrap_or("")
+        .to_string();
     let j: serde_json::Value = serde_json::from_str(&line).expect("torch peer JSON");
-    let t_wps = j["one_step_windows_per_s"].as_f64().expect("one_step_windows_per_s");
+    let t_wps = j["one_step_windows_per_s"]
+        .as_f64()
+        .expect("one_step_windows_per_s");
     let t_step = j["rollout_step_ms"].as_f64().expect("rollout_step_ms");
-    assert_eq!(j["windows"].as_u64(), Some(windows as u64), "both sides must see the same windows");
-    println!("  torch one-step: {:.0} windows/s ({:.4} ms per window, batch {}, torch {})", t_wps, 1e3 / t_wps, j["batch"], j["torch"]);
+    assert_eq!(
+        j["windows"].as_u64(),
+        Some(windows as u64),
+        "both sides must see the same windows"
+    );
+    println!(
+        "  torch one-step: {:.0} windows/s ({:.4} ms per window, batch {}, torch {})",
+        t_wps,
+        1e3 / t_wps,
+        j["batch"],
+        j["torch"]
+    );
     println!("  torch rollout : {t_step:.4} ms per step at batch 1 (eager)");
-    println!("(a) one-step throughput ratio rust/torch: {:.1}x (target >= 5x)", rust_wps / t_wps);
-    println!("(b) rollout per-step latency ratio torch/rust: {:.1}x (target >= 20x)", t_step / rust_step_ms);
+    println!(
+        "(a) one-step throughput ratio rust/torch: {:.1}x (target >= 5x)",
+        rust_wps / t_wps
+    );
+    println!(
+        "(b) rollout per-step latency ratio torch/rust: {:.1}x (target >= 20x)",
+        t_step / rust_step_ms
+    );
     let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -25,7 +25,12 @@ fn model_dir() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("USTAR_CI_MODEL") {
         return Some(PathBuf::from(p));
     }
-    [root().join("models/e5-default"), root().join("work-data/early-model/e5")].into_iter().find(|p| p.join("model.json").is_file())
+    [
+        root().join("models/e5-default"),
+        root().join("work-data/early-model/e5"),
+    ]
+    .into_iter()
+    .find(|p| p.join("model.json").is_file())
 }
 
 /// The frames of a .tlog (8-byte big-endian µs timestamp + one raw frame per record).
@@ -60,17 +65,38 @@ fn main() {
     // 1. prediction latency over sliding windows of a synthetic flight
     let (x, u, w) = ustar::model::fixture::synthetic_flight(h + 3000, 7);
     for k in 0..200 {
-        std::hint::black_box(Predictor::predict(&model, &x[k..k + h], &u[k..k + h], &w[k..k + h]));
+        std::hint::black_box(Predictor::predict(
+            &model,
+            &x[k..k + h],
+            &u[k..k + h],
+            &w[k..k + h],
+        ));
     }
     let mut lat = Vec::with_capacity(3000);
     for k in 0..3000 {
         let t0 = Instant::now();
-        std::hint::black_box(Predictor::predict(&model, &x[k..k + h], &u[k..k + h], &w[k..k + h]));
+        std::hint::black_box(Predictor::predict(
+            &model,
+            &x[k..k + h],
+            &u[k..k + h],
+            &w[k..k + h],
+        ));
         lat.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    let (p50, p99) = (percentile(&lat, 50.0).unwrap(), percentile(&lat, 99.0).unwrap());
-    println!("prediction latency: p50 {p50:.1} µs, p99 {p99:.1} µs over {} calls", lat.len());
-    println!("  p99 / 1 ms target = {:.3} ({}); 20 ms real-time budget / p50 = {:.1}x", p99 / 1000.0, if p99 < 1000.0 { "met" } else { "NOT met" }, 20_000.0 / p50);
+    let (p50, p99) = (
+        percentile(&lat, 50.0).unwrap(),
+        percentile(&lat, 99.0).unwrap(),
+    );
+    println!(
+        "prediction latency: p50 {p50:.1} µs, p99 {p99:.1} µs over {} calls",
+        lat.len()
+    );
+    println!(
+        "  p99 / 1 ms target = {:.3} ({}); 20 ms real-time budget / p50 = {:.1}x",
+        p99 / 1000.0,
+        if p99 < 1000.0 { "met" } else { "NOT met" },
+        20_000.0 / p50
+    );
 
     // 1b. the streaming predictor the shadow uses: one push + predict per row, same windows
     let mut st = model.stream();
@@ -85,17 +111,39 @@ fn main() {
         std::hint::black_box(st.predict());
         lat_s.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    let (s50, s99) = (percentile(&lat_s, 50.0).unwrap(), percentile(&lat_s, 99.0).unwrap());
+    let (s50, s99) = (
+        percentile(&lat_s, 50.0).unwrap(),
+        percentile(&lat_s, 99.0).unwrap(),
+    );
     println!("streaming prediction (push + predict, as in the shadow): p50 {s50:.1} µs, p99 {s99:.1} µs over {} rows", lat_s.len());
-    println!("  predict_one p50 / streaming p50 = {:.2}x; p99 / 1 ms target = {:.3} ({})", p50 / s50, s99 / 1000.0, if s99 < 1000.0 { "met" } else { "NOT met" });
+    println!(
+        "  predict_one p50 / streaming p50 = {:.2}x; p99 / 1 ms target = {:.3} ({})",
+        p50 / s50,
+        s99 / 1000.0,
+        if s99 < 1000.0 { "met" } else { "NOT met" }
+    );
 
     // 2. replay through file: as fast as possible
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
     let airframe = root().join("airframes/px4_sih_airplane.toml");
-    let base = Config { airframe: Some(airframe), quiet: true, tty: Some(false), ..Config::default() };
-    let cfg = Config { connect: format!("file:{}", tlog.display()), ..base.clone() };
+    let base = Config {
+        airframe: Some(airframe),
+        quiet: true,
+        tty: Some(false),
+        ..Config::default()
+    };
+    let cfg = Config {
+        connect: format!("file:{}", tlog.display()),
+        ..base.clone()
+    };
     let t0 = Instant::now();
-    let file = shadow::run(&cfg, &model, &mut std::io::sink(), Arc::new(AtomicBool::new(false))).expect("file: replay");
+    let file = shadow::run(
+        &cfg,
+        &model,
+        &mut std::io::sink(),
+        Arc::new(AtomicBool::new(false)),
+    )
+    .expect("file: replay");
     let wall = t0.elapsed().as_secs_f64();
     println!(
         "file: replay: {:.1} s of flight ({} rows, {} predictions) in {wall:.2} s = {:.0}x real time (target >= 100x)",
@@ -116,11 +164,20 @@ fn main() {
             0.02
         }
         fn predict(&self, x: &[[f64; 12]], _u: &[[f64; 4]], _w: &[[f64; 3]]) -> shadow::Prediction {
-            shadow::Prediction { mean: *x.last().unwrap(), std: None }
+            shadow::Prediction {
+                mean: *x.last().unwrap(),
+                std: None,
+            }
         }
     }
     let t0 = Instant::now();
-    let free = shadow::run(&cfg, &Hold(h), &mut std::io::sink(), Arc::new(AtomicBool::new(false))).expect("file: replay");
+    let free = shadow::run(
+        &cfg,
+        &Hold(h),
+        &mut std::io::sink(),
+        Arc::new(AtomicBool::new(false)),
+    )
+    .expect("file: replay");
     let wall_free = t0.elapsed().as_secs_f64();
     println!(
         "file: replay without the model (Persistence): {:.0}x real time; the model's forward pass takes {:.0} % of the model run",
@@ -132,8 +189,17 @@ fn main() {
     let frames = tlog_frames(&std::fs::read(&tlog).unwrap());
     let mut best = None;
     for speed in [25.0, 50.0, 100.0, 200.0, 400.0] {
-        let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-        let cfg = Config { connect: format!("udpin:127.0.0.1:{port}"), exit_after_silence: Some(0.5), duration: Some(60.0), ..base.clone() };
+        let port = UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let cfg = Config {
+            connect: format!("udpin:127.0.0.1:{port}"),
+            exit_after_silence: Some(0.5),
+            duration: Some(60.0),
+            ..base.clone()
+        };
         let frames = frames.clone();
         let sender = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(200));
@@ -150,7 +216,13 @@ fn main() {
             }
             t0.elapsed().as_secs_f64()
         });
-        let sum = shadow::run(&cfg, &model, &mut std::io::sink(), Arc::new(AtomicBool::new(false))).expect("udp replay");
+        let sum = shadow::run(
+            &cfg,
+            &model,
+            &mut std::io::sink(),
+            Arc::new(AtomicBool::new(false)),
+        )
+        .expect("udp replay");
         let send_s = sender.join().unwrap();
         let lost = sum.link_stats.lost_frames;
         let complete = lost == 0 && sum.rows == file.rows;
@@ -173,7 +245,12 @@ fn main() {
     }
     // what can be kept up indefinitely is bounded by the processing rate, i.e. the file: rate
     match best.map(|s| s.min(file_rate)) {
-        Some(r) => println!("fastest sustained replay with no drops: {r:.0}x real time (target >= 100x: {})", if r >= 100.0 { "met" } else { "NOT met" }),
-        None => println!("fastest sustained replay with no drops: below 25x real time (target >= 100x: NOT met)"),
+        Some(r) => println!(
+            "fastest sustained replay with no drops: {r:.0}x real time (target >= 100x: {})",
+            if r >= 100.0 { "met" } else { "NOT met" }
+        ),
+        None => println!(
+            "fastest sustained replay with no drops: below 25x real time (target >= 100x: NOT met)"
+        ),
     }
 }

@@ -27,7 +27,14 @@ pub const GROUPS: [(&str, Range<usize>); 5] = [
 ];
 
 /// Rollout horizons (label, seconds) of paper Table 7.
-pub const HORIZONS: [(&str, f64); 6] = [("0.2", 0.2), ("1", 1.0), ("3", 3.0), ("5", 5.0), ("10", 10.0), ("20", 20.0)];
+pub const HORIZONS: [(&str, f64); 6] = [
+    ("0.2", 0.2),
+    ("1", 1.0),
+    ("3", 3.0),
+    ("5", 5.0),
+    ("10", 10.0),
+    ("20", 20.0),
+];
 
 /// Nominal levels of the calibration curve.
 pub const CALIBRATION_LEVELS: [f64; 11] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99];
@@ -173,7 +180,10 @@ pub struct Uncertainty {
 fn groups_as_map<S: Serializer>(g: &[GroupUncertainty], s: S) -> Result<S::Ok, S::Error> {
     let mut m = s.serialize_map(Some(g.len()))?;
     for x in g {
-        m.serialize_entry(&x.group, &serde_json::json!({"picp90": x.picp90, "picp95": x.picp95, "mpiw95": x.mpiw95}))?;
+        m.serialize_entry(
+            &x.group,
+            &serde_json::json!({"picp90": x.picp90, "picp95": x.picp95, "mpiw95": x.mpiw95}),
+        )?;
     }
     m.end()
 }
@@ -241,10 +251,13 @@ impl UncAcc {
         self.n += o.n;
     }
     fn picp(&self, level: usize, r: Range<usize>) -> Option<f64> {
-        (self.n > 0).then(|| self.inside[level][r.clone()].iter().sum::<u64>() as f64 / (self.n * r.len()) as f64)
+        (self.n > 0).then(|| {
+            self.inside[level][r.clone()].iter().sum::<u64>() as f64 / (self.n * r.len()) as f64
+        })
     }
     fn mpiw(&self, k: usize, r: Range<usize>) -> Option<f64> {
-        (self.n > 0).then(|| self.width[k][r.clone()].iter().sum::<f64>() / (self.n * r.len()) as f64)
+        (self.n > 0)
+            .then(|| self.width[k][r.clone()].iter().sum::<f64>() / (self.n * r.len()) as f64)
     }
     /// The metrics.
     pub fn summary(&self) -> Uncertainty {
@@ -258,7 +271,11 @@ impl UncAcc {
             nll: (self.n > 0).then(|| self.nll.iter().sum::<f64>() / (self.n * 12) as f64),
             calibration_error95: picp95.map(|p| (p - 0.95).abs()),
             calibration_curve: if self.n > 0 {
-                CALIBRATION_LEVELS.iter().enumerate().map(|(l, p)| [*p, self.picp(l, 0..12).unwrap_or(f64::NAN)]).collect()
+                CALIBRATION_LEVELS
+                    .iter()
+                    .enumerate()
+                    .map(|(l, p)| [*p, self.picp(l, 0..12).unwrap_or(f64::NAN)])
+                    .collect()
             } else {
                 Vec::new()
             },
@@ -279,7 +296,13 @@ impl UncAcc {
 /// Reference derivative at every sample (docs/metrics.md "Derivative RMSE").
 pub fn reference_derivative(x: &[[f64; 12]], dt: f64) -> Vec<[f64; 12]> {
     let n = x.len();
-    let diff = |a: &[f64; 12], b: &[f64; 12], j: usize| if (6..9).contains(&j) { wrap_angle(a[j] - b[j]) } else { a[j] - b[j] };
+    let diff = |a: &[f64; 12], b: &[f64; 12], j: usize| {
+        if (6..9).contains(&j) {
+            wrap_angle(a[j] - b[j])
+        } else {
+            a[j] - b[j]
+        }
+    };
     (0..n)
         .map(|t| {
             std::array::from_fn(|j| {
@@ -424,10 +447,22 @@ impl RolloutAcc {
     /// Accumulates predictions `pred[k]` of samples `h + k` against the recorded `x`.
     /// Non-finite predictions mark the rollout as diverged: sums that would include them
     /// become unavailable (`None`, whole flight: NaN).
-    pub fn from_flight(x: &[[f64; 12]], h: usize, dt: f64, x_scale: &[f64; 12], pred: &[[f64; 12]]) -> RolloutAcc {
+    pub fn from_flight(
+        x: &[[f64; 12]],
+        h: usize,
+        dt: f64,
+        x_scale: &[f64; 12],
+        pred: &[[f64; 12]],
+    ) -> RolloutAcc {
         let k = pred.len();
-        let mut a = RolloutAcc { curve_step_s: horizon_steps(CURVE_STEP_S, dt).max(1) as f64 * dt, ..Default::default() };
-        let nh: Vec<usize> = HORIZONS.iter().map(|(_, s)| horizon_steps(*s, dt)).collect();
+        let mut a = RolloutAcc {
+            curve_step_s: horizon_steps(CURVE_STEP_S, dt).max(1) as f64 * dt,
+            ..Default::default()
+        };
+        let nh: Vec<usize> = HORIZONS
+            .iter()
+            .map(|(_, s)| horizon_steps(*s, dt))
+            .collect();
         let curve_steps: Vec<usize> = {
             let step = horizon_steps(CURVE_STEP_S, dt).max(1);
             (1..=k / step).map(|i| i * step).collect()
@@ -485,7 +520,9 @@ impl RolloutAcc {
         let fin = |v: Option<f64>| v.filter(|x| x.is_finite());
         let g = self.whole.groups();
         RolloutSummary {
-            horizons: Horizons(std::array::from_fn(|i| fin(self.horizons[i].as_ref().and_then(|a| a.rmse(0..12))))),
+            horizons: Horizons(std::array::from_fn(|i| {
+                fin(self.horizons[i].as_ref().and_then(|a| a.rmse(0..12)))
+            })),
             whole_flight: Groups {
                 all: fin(g.all),
                 body_velocity: fin(g.body_velocity),
@@ -498,7 +535,10 @@ impl RolloutAcc {
                 .curve
                 .iter()
                 .enumerate()
-                .filter_map(|(i, c)| fin(c.rmse(0..12)).map(|v| [((i + 1) as f64 * self.curve_step_s * 1e9).round() / 1e9, v]))
+                .filter_map(|(i, c)| {
+                    fin(c.rmse(0..12))
+                        .map(|v| [((i + 1) as f64 * self.curve_step_s * 1e9).round() / 1e9, v])
+                })
                 .collect(),
             diverged_at_step: self.diverged_at,
         }
@@ -527,7 +567,11 @@ pub struct Paired {
 /// The paired t interval of the differences `d`.
 pub fn paired(d: &[f64]) -> Paired {
     let n = d.len();
-    let mut p = Paired { n, model_wins: d.iter().filter(|v| **v > 0.0).count(), ..Default::default() };
+    let mut p = Paired {
+        n,
+        model_wins: d.iter().filter(|v| **v > 0.0).count(),
+        ..Default::default()
+    };
     if n == 0 {
         return p;
     }

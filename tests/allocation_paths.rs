@@ -131,13 +131,25 @@ fn import_and_shadow_unmix_one_flight_alike_with_a_non_default_airframe() {
         }
     }
     assert!(common > 10_000, "only {common} common time stamps");
-    assert!(worst <= 1e-9, "controls differ by {worst:e} on {common} common rows");
-    assert!(moved.iter().all(|m| *m > 1e-3), "every control moves: {moved:?}");
+    assert!(
+        worst <= 1e-9,
+        "controls differ by {worst:e} on {common} common rows"
+    );
+    assert!(
+        moved.iter().all(|m| *m > 1e-3),
+        "every control moves: {moved:?}"
+    );
 
     // The file's torques took effect: the import with the log's own (unit) torques differs.
     let own = dir.path().join("own");
-    run(Command::new(bin).arg("import").arg(&rewritten).arg("--out").arg(&own));
+    run(Command::new(bin)
+        .arg("import")
+        .arg(&rewritten)
+        .arg("--out")
+        .arg(&own));
     let c = controls(&own.join("mission_05_actuators.0.csv"));
-    let differs = a.iter().any(|(t, ca)| c.get(t).is_some_and(|cc| (cc[1] - ca[1]).abs() > 1e-3));
+    let differs = a
+        .iter()
+        .any(|(t, ca)| c.get(t).is_some_and(|cc| (cc[1] - ca[1]).abs() > 1e-3));
     assert!(differs, "the airframe file changed nothing");
 }

@@ -22,22 +22,44 @@ fn write_card(dir: &Path, v: &serde_json::Value) {
 }
 
 /// Rewrites model.safetensors through `edit(name, shape, f32 values)`; None drops it.
-fn edit_tensors(dir: &Path, edit: impl Fn(&str, Vec<usize>, Vec<f32>) -> Option<(Vec<usize>, Vec<f32>)>, extra: Option<(&str, Vec<usize>, Vec<f32>)>) {
+fn edit_tensors(
+    dir: &Path,
+    edit: impl Fn(&str, Vec<usize>, Vec<f32>) -> Option<(Vec<usize>, Vec<f32>)>,
+    extra: Option<(&str, Vec<usize>, Vec<f32>)>,
+) {
     let bytes = std::fs::read(dir.join("model.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let mut out: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
     for (name, view) in st.tensors() {
-        let vals: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let vals: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         if let Some((shape, vals)) = edit(&name, view.shape().to_vec(), vals) {
-            out.push((name, shape, vals.iter().flat_map(|v| v.to_le_bytes()).collect()));
+            out.push((
+                name,
+                shape,
+                vals.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
         }
     }
     if let Some((n, s, v)) = extra {
-        out.push((n.to_string(), s, v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+        out.push((
+            n.to_string(),
+            s,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        ));
     }
     let views: Vec<(String, safetensors::tensor::TensorView)> = out
         .iter()
-        .map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap()))
+        .map(|(n, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                    .unwrap(),
+            )
+        })
         .collect();
     let data = safetensors::tensor::serialize(views, &None).unwrap();
     std::fs::write(dir.join("model.safetensors"), data).unwrap();
@@ -54,7 +76,11 @@ fn err(dir: &Path) -> ModelError {
 fn fixture_loads_for_every_variant() {
     for v in ["e1", "e2", "e3", "e4", "e5"] {
         for integ in ["euler", "rk4"] {
-            let (_td, dir) = fixture(&FixtureSpec { variant: v.into(), integrator: integ.into(), ..Default::default() });
+            let (_td, dir) = fixture(&FixtureSpec {
+                variant: v.into(),
+                integrator: integ.into(),
+                ..Default::default()
+            });
             let m = Model::load(&dir).unwrap_or_else(|e| panic!("{v}/{integ}: {e}"));
             assert_eq!(m.card().variant.as_str(), v);
             assert_eq!(m.history(), 50);
@@ -68,19 +94,48 @@ fn fixture_loads_for_every_variant() {
 #[test]
 fn missing_tensor_is_named() {
     let (_td, dir) = fixture(&FixtureSpec::default());
-    edit_tensors(&dir, |n, s, v| if n == "gate_head.2.bias" { None } else { Some((s, v)) }, None);
+    edit_tensors(
+        &dir,
+        |n, s, v| {
+            if n == "gate_head.2.bias" {
+                None
+            } else {
+                Some((s, v))
+            }
+        },
+        None,
+    );
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::MissingTensor { tensor, .. } if tensor == "gate_head.2.bias"), "{e}");
+    assert!(
+        matches!(&e, ModelError::MissingTensor { tensor, .. } if tensor == "gate_head.2.bias"),
+        "{e}"
+    );
     let msg = e.to_string();
-    assert!(msg.contains("model.safetensors") && msg.contains("gate_head.2.bias"), "{msg}");
+    assert!(
+        msg.contains("model.safetensors") && msg.contains("gate_head.2.bias"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn wrong_shape_is_named() {
     let (_td, dir) = fixture(&FixtureSpec::default());
-    edit_tensors(&dir, |n, s, v| if n == "encoder.weight_hh_l0" { Some((vec![v.len() / 8, 8], v)) } else { Some((s, v)) }, None);
+    edit_tensors(
+        &dir,
+        |n, s, v| {
+            if n == "encoder.weight_hh_l0" {
+                Some((vec![v.len() / 8, 8], v))
+            } else {
+                Some((s, v))
+            }
+        },
+        None,
+    );
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "encoder.weight_hh_l0" && expected == &vec![48, 16]), "{e}");
+    assert!(
+        matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "encoder.weight_hh_l0" && expected == &vec![48, 16]),
+        "{e}"
+    );
     assert!(e.to_string().contains("model.safetensors"));
 }
 
@@ -98,7 +153,10 @@ fn non_finite_weight_is_named() {
         None,
     );
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::NonFinite { tensor, index: 7, .. } if tensor == "residual_head.0.weight"), "{e}");
+    assert!(
+        matches!(&e, ModelError::NonFinite { tensor, index: 7, .. } if tensor == "residual_head.0.weight"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -124,9 +182,22 @@ fn unknown_format_version_is_reported() {
     c["format_version"] = serde_json::json!(2);
     write_card(&dir, &c);
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::UnknownVersion { found: 2, supported: 1, .. }), "{e}");
+    assert!(
+        matches!(
+            &e,
+            ModelError::UnknownVersion {
+                found: 2,
+                supported: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
     let msg = e.to_string();
-    assert!(msg.contains("model.json") && msg.contains("format_version"), "{msg}");
+    assert!(
+        msg.contains("model.json") && msg.contains("format_version"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -170,7 +241,10 @@ fn scaler_mismatch_between_card_and_tensor_is_named() {
     c["scalers"]["x"]["scale"][4] = serde_json::json!(123.0);
     write_card(&dir, &c);
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::Mismatch { field, tensor, .. } if field == "scalers.x.scale[4]" && tensor == "scaler.x_scale"), "{e}");
+    assert!(
+        matches!(&e, ModelError::Mismatch { field, tensor, .. } if field == "scalers.x.scale[4]" && tensor == "scaler.x_scale"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -179,7 +253,9 @@ fn tau_mismatch_is_named() {
     let mut c = card(&dir);
     c["tau"] = serde_json::json!(0.9);
     write_card(&dir, &c);
-    assert!(matches!(err(&dir), ModelError::Mismatch { field, tensor, .. } if field == "tau" && tensor == "tau_logit"));
+    assert!(
+        matches!(err(&dir), ModelError::Mismatch { field, tensor, .. } if field == "tau" && tensor == "tau_logit")
+    );
 }
 
 #[test]
@@ -188,14 +264,25 @@ fn physics_scale_mismatch_is_named() {
     let mut c = card(&dir);
     c["physics"]["scales"][3] = serde_json::json!(2.0);
     write_card(&dir, &c);
-    assert!(matches!(err(&dir), ModelError::Mismatch { field, .. } if field == "physics.scales[3]"));
+    assert!(
+        matches!(err(&dir), ModelError::Mismatch { field, .. } if field == "physics.scales[3]")
+    );
 }
 
 #[test]
 fn tensor_not_used_by_components_is_an_error() {
-    let (_td, dir) = fixture(&FixtureSpec { variant: "e3".into(), ..Default::default() });
-    edit_tensors(&dir, |_, s, v| Some((s, v)), Some(("gate_head.2.bias", vec![6], vec![0.0; 6])));
-    assert!(matches!(err(&dir), ModelError::UnexpectedTensor { tensor, .. } if tensor == "gate_head.2.bias"));
+    let (_td, dir) = fixture(&FixtureSpec {
+        variant: "e3".into(),
+        ..Default::default()
+    });
+    edit_tensors(
+        &dir,
+        |_, s, v| Some((s, v)),
+        Some(("gate_head.2.bias", vec![6], vec![0.0; 6])),
+    );
+    assert!(
+        matches!(err(&dir), ModelError::UnexpectedTensor { tensor, .. } if tensor == "gate_head.2.bias")
+    );
 }
 
 #[test]
@@ -205,14 +292,20 @@ fn variant_against_components_is_checked() {
     c["architecture"]["components"]["gate"] = serde_json::json!(false);
     write_card(&dir, &c);
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::Card { field, .. } if field == "architecture.components"), "{e}");
+    assert!(
+        matches!(&e, ModelError::Card { field, .. } if field == "architecture.components"),
+        "{e}"
+    );
 }
 
 #[test]
 fn missing_nominal_parameter_is_named() {
     let (_td, dir) = fixture(&FixtureSpec::default());
     let mut c = card(&dir);
-    c["physics"]["nominal"].as_object_mut().unwrap().remove("Cmq");
+    c["physics"]["nominal"]
+        .as_object_mut()
+        .unwrap()
+        .remove("Cmq");
     write_card(&dir, &c);
     assert!(matches!(err(&dir), ModelError::Card { field, .. } if field == "physics.nominal.Cmq"));
 }
@@ -225,7 +318,12 @@ fn missing_card_field_is_reported_with_file() {
     write_card(&dir, &c);
     let e = err(&dir);
     let msg = e.to_string();
-    assert!(matches!(&e, ModelError::Json { .. }) && msg.contains("history") && msg.contains("model.json"), "{msg}");
+    assert!(
+        matches!(&e, ModelError::Json { .. })
+            && msg.contains("history")
+            && msg.contains("model.json"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -238,11 +336,17 @@ fn card_that_is_not_json_is_reported() {
 #[test]
 fn missing_files_and_folders_are_reported() {
     let td = tempfile::tempdir().unwrap();
-    assert!(matches!(err(&td.path().join("nope")), ModelError::NotADir { .. }));
+    assert!(matches!(
+        err(&td.path().join("nope")),
+        ModelError::NotADir { .. }
+    ));
     let (_td, dir) = fixture(&FixtureSpec::default());
     std::fs::remove_file(dir.join("model.safetensors")).unwrap();
     let e = err(&dir);
-    assert!(matches!(&e, ModelError::Io { path, .. } if path.ends_with("model.safetensors")), "{e}");
+    assert!(
+        matches!(&e, ModelError::Io { path, .. } if path.ends_with("model.safetensors")),
+        "{e}"
+    );
 }
 
 #[test]
@@ -253,13 +357,29 @@ fn wrong_dtype_is_named() {
     let mut owned: Vec<(String, Vec<usize>, safetensors::Dtype, Vec<u8>)> = Vec::new();
     for (n, v) in st.tensors() {
         if n == "logvar_offset" {
-            owned.push((n, v.shape().to_vec(), safetensors::Dtype::I32, v.data().to_vec()));
+            owned.push((
+                n,
+                v.shape().to_vec(),
+                safetensors::Dtype::I32,
+                v.data().to_vec(),
+            ));
         } else {
             owned.push((n, v.shape().to_vec(), v.dtype(), v.data().to_vec()));
         }
     }
-    let views: Vec<(String, safetensors::tensor::TensorView)> =
-        owned.iter().map(|(n, s, d, b)| (n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap())).collect();
-    std::fs::write(dir.join("model.safetensors"), safetensors::tensor::serialize(views, &None).unwrap()).unwrap();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = owned
+        .iter()
+        .map(|(n, s, d, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+            )
+        })
+        .collect();
+    std::fs::write(
+        dir.join("model.safetensors"),
+        safetensors::tensor::serialize(views, &None).unwrap(),
+    )
+    .unwrap();
     assert!(matches!(err(&dir), ModelError::Dtype { tensor, .. } if tensor == "logvar_offset"));
 }

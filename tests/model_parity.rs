@@ -26,7 +26,11 @@ fn checkpoints() -> Vec<PathBuf> {
         if let Ok(v) = std::env::var(var) {
             for p in v.split(':').filter(|s| !s.is_empty()) {
                 let p = PathBuf::from(p);
-                assert!(p.join("golden.safetensors").is_file(), "${var}: {} has no golden.safetensors", p.display());
+                assert!(
+                    p.join("golden.safetensors").is_file(),
+                    "${var}: {} has no golden.safetensors",
+                    p.display()
+                );
                 out.push(p);
             }
         }
@@ -37,9 +41,14 @@ fn checkpoints() -> Vec<PathBuf> {
 
 fn check(dir: &Path) -> Result<String, String> {
     let m = Model::load(dir).map_err(|e| e.to_string())?;
-    let g = Golden::read(&dir.join("golden.safetensors"), m.history()).map_err(|e| e.to_string())?;
+    let g =
+        Golden::read(&dir.join("golden.safetensors"), m.history()).map_err(|e| e.to_string())?;
     if g.x.len() < 64 || g.rollout_mean.len() < 50 {
-        return Err(format!("golden has {} windows and {} rollout steps (need >= 64 and >= 50)", g.x.len(), g.rollout_mean.len()));
+        return Err(format!(
+            "golden has {} windows and {} rollout steps (need >= 64 and >= 50)",
+            g.x.len(),
+            g.rollout_mean.len()
+        ));
     }
     let worst = compare(&m, &g, FLOOR);
     let mut lines = Vec::new();
@@ -50,10 +59,21 @@ fn check(dir: &Path) -> Result<String, String> {
         bad |= !ok;
         lines.push(format!(
             "  {:<14} worst rel err {:.3e} (window/step {}, component {}: rust {} torch {}) {}",
-            w.output, w.error, w.index, w.component, w.rust, w.torch, if ok { "ok" } else { "FAIL" }
+            w.output,
+            w.error,
+            w.index,
+            w.component,
+            w.rust,
+            w.torch,
+            if ok { "ok" } else { "FAIL" }
         ));
     }
-    let text = format!("{} ({}):\n{}", dir.display(), m.card().variant.as_str(), lines.join("\n"));
+    let text = format!(
+        "{} ({}):\n{}",
+        dir.display(),
+        m.card().variant.as_str(),
+        lines.join("\n")
+    );
     if bad {
         Err(text)
     } else {
@@ -78,5 +98,9 @@ fn golden_parity_with_pytorch() {
             }
         }
     }
-    assert!(failures.is_empty(), "parity failed:\n{}", failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "parity failed:\n{}",
+        failures.join("\n")
+    );
 }

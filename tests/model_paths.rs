@@ -14,7 +14,15 @@ fn batched_and_incremental_paths_match_predict_one() {
     for v in ["e1", "e2", "e3", "e4", "e5"] {
         for integ in ["euler", "rk4"] {
             let td = tempfile::tempdir().unwrap();
-            write_fixture(td.path(), &FixtureSpec { variant: v.into(), integrator: integ.into(), ..Default::default() }).unwrap();
+            write_fixture(
+                td.path(),
+                &FixtureSpec {
+                    variant: v.into(),
+                    integrator: integ.into(),
+                    ..Default::default()
+                },
+            )
+            .unwrap();
             let m = Model::load(td.path()).unwrap();
             let h = m.history();
             let flight = m.one_step_flight(&x, &u, &w);
@@ -23,8 +31,16 @@ fn batched_and_incremental_paths_match_predict_one() {
                 let t = h - 1 + i;
                 let o = m.predict_one(&x[t + 1 - h..=t], &u[t + 1 - h..=t], &w[t + 1 - h..=t]);
                 for j in 0..12 {
-                    assert!(close(flight.mean[i][j], o.mean[j]), "{v}/{integ} window {i} mean[{j}]: {} vs {}", flight.mean[i][j], o.mean[j]);
-                    assert!(close(flight.xdot[i][j], o.xdot[j]), "{v}/{integ} window {i} xdot[{j}]");
+                    assert!(
+                        close(flight.mean[i][j], o.mean[j]),
+                        "{v}/{integ} window {i} mean[{j}]: {} vs {}",
+                        flight.mean[i][j],
+                        o.mean[j]
+                    );
+                    assert!(
+                        close(flight.xdot[i][j], o.xdot[j]),
+                        "{v}/{integ} window {i} xdot[{j}]"
+                    );
                     if let Some(l) = o.logvar {
                         assert!(close(flight.logvar.as_ref().unwrap()[i][j], l[j]));
                     }
@@ -45,7 +61,12 @@ fn batched_and_incremental_paths_match_predict_one() {
                 let o = m.predict_one(&buf[s..s + h], &u[s..s + h], &w[s..s + h]);
                 buf.push(o.mean);
                 for j in 0..12 {
-                    assert!(close(r.mean[s][j], o.mean[j]), "{v}/{integ} rollout step {s} [{j}]: {} vs {}", r.mean[s][j], o.mean[j]);
+                    assert!(
+                        close(r.mean[s][j], o.mean[j]),
+                        "{v}/{integ} rollout step {s} [{j}]: {} vs {}",
+                        r.mean[s][j],
+                        o.mean[j]
+                    );
                 }
                 if let Some(pm) = &r.physics_mean {
                     phys = m.physics_step(&phys, &u[t], &w[t]).unwrap();

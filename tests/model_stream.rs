@@ -16,7 +16,9 @@ fn rel(a: f64, b: f64) -> f64 {
 fn worst(s: &StepOutput, o: &StepOutput) -> f64 {
     let mut e: f64 = 0.0;
     for j in 0..12 {
-        e = e.max(rel(s.mean[j], o.mean[j])).max(rel(s.xdot[j], o.xdot[j]));
+        e = e
+            .max(rel(s.mean[j], o.mean[j]))
+            .max(rel(s.xdot[j], o.xdot[j]));
     }
     assert_eq!(s.logvar.is_some(), o.logvar.is_some());
     assert_eq!(s.gate.is_some(), o.gate.is_some());
@@ -27,7 +29,12 @@ fn worst(s: &StepOutput, o: &StepOutput) -> f64 {
     for (a, b) in s.gate.iter().flatten().zip(o.gate.iter().flatten()) {
         e = e.max(rel(*a, *b));
     }
-    for (a, b) in s.physics_mean.iter().flatten().zip(o.physics_mean.iter().flatten()) {
+    for (a, b) in s
+        .physics_mean
+        .iter()
+        .flatten()
+        .zip(o.physics_mean.iter().flatten())
+    {
         e = e.max(rel(*a, *b));
     }
     e
@@ -48,12 +55,21 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
             s[10] -= 12_000.0;
         }
     }
-    assert!((1..n).any(|i| (x[i][8] - x[i - 1][8]).abs() > 6.0), "ψ must wrap in the test data");
+    assert!(
+        (1..n).any(|i| (x[i][8] - x[i - 1][8]).abs() > 6.0),
+        "ψ must wrap in the test data"
+    );
     for v in ["e1", "e2", "e3", "e4", "e5"] {
         for integ in ["euler", "rk4"] {
             for hidden in [16, 20] {
                 let td = tempfile::tempdir().unwrap();
-                let spec = FixtureSpec { variant: v.into(), integrator: integ.into(), hidden, seed: 3, ..Default::default() };
+                let spec = FixtureSpec {
+                    variant: v.into(),
+                    integrator: integ.into(),
+                    hidden,
+                    seed: 3,
+                    ..Default::default()
+                };
                 write_fixture(td.path(), &spec).unwrap();
                 let m = Model::load(td.path()).unwrap();
                 let h = m.history();
@@ -67,12 +83,16 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
                     s.push(&x[i], &u[i], &w[i]);
                     let got = s.predict();
                     if i + 1 - start < h {
-                        assert!(got.is_none(), "{v}/{integ}/{hidden}: prediction before H rows (row {i})");
+                        assert!(
+                            got.is_none(),
+                            "{v}/{integ}/{hidden}: prediction before H rows (row {i})"
+                        );
                         assert!(!s.is_warm());
                         continue;
                     }
                     let got = got.expect("warm stream predicts");
-                    let want = m.predict_one(&x[i + 1 - h..=i], &u[i + 1 - h..=i], &w[i + 1 - h..=i]);
+                    let want =
+                        m.predict_one(&x[i + 1 - h..=i], &u[i + 1 - h..=i], &w[i + 1 - h..=i]);
                     let e = worst(&got, &want);
                     assert!(e <= 1e-12, "{v}/{integ}/hidden {hidden} row {i}: relative difference {e:e}\n{got:?}\n{want:?}");
                     err = err.max(e);

@@ -34,17 +34,30 @@ impl Checker {
                 }
                 let ok = (a - b).abs() <= TOL * a.abs().max(b.abs()) + 1e-300;
                 if !ok {
-                    self.failures.push(format!("{what}: rust {a} vs python {b} (rel {:.3e})", (a - b).abs() / b.abs().max(1e-300)));
+                    self.failures.push(format!(
+                        "{what}: rust {a} vs python {b} (rel {:.3e})",
+                        (a - b).abs() / b.abs().max(1e-300)
+                    ));
                 }
             }
-            (a, _) => self.failures.push(format!("{what}: rust {a:?} vs python {py}")),
+            (a, _) => self
+                .failures
+                .push(format!("{what}: rust {a:?} vs python {py}")),
         }
     }
 
     fn groups(&mut self, what: &str, g: &ustar::metrics::Groups, py: &Value) {
         self.num(&format!("{what}.all"), g.all, &py["all"]);
-        self.num(&format!("{what}.body_velocity"), g.body_velocity, &py["body_velocity"]);
-        self.num(&format!("{what}.angular_rate"), g.angular_rate, &py["angular_rate"]);
+        self.num(
+            &format!("{what}.body_velocity"),
+            g.body_velocity,
+            &py["body_velocity"],
+        );
+        self.num(
+            &format!("{what}.angular_rate"),
+            g.angular_rate,
+            &py["angular_rate"],
+        );
         self.num(&format!("{what}.attitude"), g.attitude, &py["attitude"]);
         self.num(&format!("{what}.position"), g.position, &py["position"]);
     }
@@ -57,14 +70,33 @@ impl Checker {
 
     fn rollout(&mut self, what: &str, r: &ustar::metrics::RolloutSummary, py: &Value) {
         for (k, (label, _)) in ustar::metrics::HORIZONS.iter().enumerate() {
-            self.num(&format!("{what}.horizon[{label}]"), r.horizons.0[k], &py["horizon_rmse"][label]);
+            self.num(
+                &format!("{what}.horizon[{label}]"),
+                r.horizons.0[k],
+                &py["horizon_rmse"][label],
+            );
         }
-        self.num(&format!("{what}.whole"), r.whole_flight.all, &py["whole_rmse"]);
+        self.num(
+            &format!("{what}.whole"),
+            r.whole_flight.all,
+            &py["whole_rmse"],
+        );
         self.groups(&format!("{what}.groups"), &r.whole_flight, &py["groups"]);
-        self.num(&format!("{what}.position_rmse"), r.position_rmse, &py["position_rmse"]);
-        let pc = py["normalised_curve"].as_array().cloned().unwrap_or_default();
+        self.num(
+            &format!("{what}.position_rmse"),
+            r.position_rmse,
+            &py["position_rmse"],
+        );
+        let pc = py["normalised_curve"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
         if pc.len() != r.normalised_curve.len() {
-            self.failures.push(format!("{what}.normalised_curve: {} points vs python {}", r.normalised_curve.len(), pc.len()));
+            self.failures.push(format!(
+                "{what}.normalised_curve: {} points vs python {}",
+                r.normalised_curve.len(),
+                pc.len()
+            ));
         }
         for (i, (a, b)) in r.normalised_curve.iter().zip(&pc).enumerate() {
             self.num(&format!("{what}.curve[{i}].t"), Some(a[0]), &b["t"]);
@@ -74,35 +106,95 @@ impl Checker {
 
     fn summary(&mut self, what: &str, s: &Summary, py: &Value) {
         let os = &py["one_step"];
-        self.groups(&format!("{what}.one_step.model"), &s.one_step.model, &os["model"]["groups"]);
-        self.per_state(&format!("{what}.one_step.model"), &s.one_step_per_state.model, &os["model"]["per_state"]);
-        self.groups(&format!("{what}.one_step.persistence"), &s.one_step.persistence, &os["persistence"]["groups"]);
-        self.per_state(&format!("{what}.one_step.persistence"), &s.one_step_per_state.persistence, &os["persistence"]["per_state"]);
+        self.groups(
+            &format!("{what}.one_step.model"),
+            &s.one_step.model,
+            &os["model"]["groups"],
+        );
+        self.per_state(
+            &format!("{what}.one_step.model"),
+            &s.one_step_per_state.model,
+            &os["model"]["per_state"],
+        );
+        self.groups(
+            &format!("{what}.one_step.persistence"),
+            &s.one_step.persistence,
+            &os["persistence"]["groups"],
+        );
+        self.per_state(
+            &format!("{what}.one_step.persistence"),
+            &s.one_step_per_state.persistence,
+            &os["persistence"]["per_state"],
+        );
         if let Some(ph) = &s.one_step.physics {
-            self.groups(&format!("{what}.one_step.physics"), ph, &os["physics"]["groups"]);
+            self.groups(
+                &format!("{what}.one_step.physics"),
+                ph,
+                &os["physics"]["groups"],
+            );
         }
-        self.groups(&format!("{what}.derivative"), &s.derivative.groups, &py["derivative"]["groups"]);
-        self.per_state(&format!("{what}.derivative"), &s.derivative.per_state, &py["derivative"]["per_state"]);
+        self.groups(
+            &format!("{what}.derivative"),
+            &s.derivative.groups,
+            &py["derivative"]["groups"],
+        );
+        self.per_state(
+            &format!("{what}.derivative"),
+            &s.derivative.per_state,
+            &py["derivative"]["per_state"],
+        );
         if let Some(u) = &s.uncertainty {
             let pu = &py["uncertainty"];
-            for (k, v) in [("picp90", u.picp90), ("picp95", u.picp95), ("mpiw90", u.mpiw90), ("mpiw95", u.mpiw95), ("nll", u.nll), ("calibration_error95", u.calibration_error95)] {
+            for (k, v) in [
+                ("picp90", u.picp90),
+                ("picp95", u.picp95),
+                ("mpiw90", u.mpiw90),
+                ("mpiw95", u.mpiw95),
+                ("nll", u.nll),
+                ("calibration_error95", u.calibration_error95),
+            ] {
                 self.num(&format!("{what}.uncertainty.{k}"), v, &pu[k]);
             }
             for (i, c) in u.calibration_curve.iter().enumerate() {
-                self.num(&format!("{what}.calibration_curve[{i}]"), Some(c[1]), &pu["calibration_curve"][i]["picp"]);
+                self.num(
+                    &format!("{what}.calibration_curve[{i}]"),
+                    Some(c[1]),
+                    &pu["calibration_curve"][i]["picp"],
+                );
             }
             for g in &u.groups {
                 let pg = &pu["groups"][&g.group];
-                self.num(&format!("{what}.uncertainty.{}.picp90", g.group), g.picp90, &pg["picp90"]);
-                self.num(&format!("{what}.uncertainty.{}.picp95", g.group), g.picp95, &pg["picp95"]);
-                self.num(&format!("{what}.uncertainty.{}.mpiw95", g.group), g.mpiw95, &pg["mpiw95"]);
+                self.num(
+                    &format!("{what}.uncertainty.{}.picp90", g.group),
+                    g.picp90,
+                    &pg["picp90"],
+                );
+                self.num(
+                    &format!("{what}.uncertainty.{}.picp95", g.group),
+                    g.picp95,
+                    &pg["picp95"],
+                );
+                self.num(
+                    &format!("{what}.uncertainty.{}.mpiw95", g.group),
+                    g.mpiw95,
+                    &pg["mpiw95"],
+                );
             }
         } else if !py["uncertainty"].is_null() {
-            self.failures.push(format!("{what}.uncertainty: missing on the Rust side"));
+            self.failures
+                .push(format!("{what}.uncertainty: missing on the Rust side"));
         }
         if let Some(ro) = &s.rollout {
-            self.rollout(&format!("{what}.rollout.model"), &ro.model, &py["rollout"]["model"]);
-            self.rollout(&format!("{what}.rollout.persistence"), &ro.persistence, &py["rollout"]["persistence"]);
+            self.rollout(
+                &format!("{what}.rollout.model"),
+                &ro.model,
+                &py["rollout"]["model"],
+            );
+            self.rollout(
+                &format!("{what}.rollout.persistence"),
+                &ro.persistence,
+                &py["rollout"]["persistence"],
+            );
         }
     }
 }
@@ -116,9 +208,15 @@ fn replay_matches_ustar_train_evaluate() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let exe = root.join(".venv/bin/ustar-train");
     if !exe.is_file() {
-        return skip(&format!("{} not found (run scripts/setup.sh)", exe.display()));
+        return skip(&format!(
+            "{} not found (run scripts/setup.sh)",
+            exe.display()
+        ));
     }
-    let (Ok(model_dir), Ok(data_dir)) = (std::env::var("USTAR_CI_MODEL"), std::env::var("USTAR_CI_DATA")) else {
+    let (Ok(model_dir), Ok(data_dir)) = (
+        std::env::var("USTAR_CI_MODEL"),
+        std::env::var("USTAR_CI_DATA"),
+    ) else {
         return skip("USTAR_CI_MODEL and USTAR_CI_DATA are not both set");
     };
     let preset = std::env::var("USTAR_CI_PRESET").unwrap_or_else(|_| "id_test".into());
@@ -128,7 +226,10 @@ fn replay_matches_ustar_train_evaluate() {
         Err(_) => {
             let out = td.path().join("eval.json");
             let st = Command::new(&exe)
-                .args(["evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset, "--out"])
+                .args([
+                    "evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset,
+                    "--out",
+                ])
                 .arg(&out)
                 .status()
                 .expect("run ustar-train evaluate");
@@ -140,20 +241,50 @@ fn replay_matches_ustar_train_evaluate() {
 
     let model = Model::load(Path::new(&model_dir)).unwrap();
     let all = read_inputs(&[PathBuf::from(&data_dir)], model.history() + 1).unwrap();
-    let flights: Vec<InputFlight> = all.flights.into_iter().filter(|f| f.episode.split == preset).collect();
+    let flights: Vec<InputFlight> = all
+        .flights
+        .into_iter()
+        .filter(|f| f.episode.split == preset)
+        .collect();
     assert!(!flights.is_empty(), "no {preset} flights in {data_dir}");
-    let inputs = Inputs { flights, warnings: all.warnings };
-    let res = replay(&model, &inputs, &ReplayOptions { rollout: true, keep_traces: false }, &|_| {});
+    let inputs = Inputs {
+        flights,
+        warnings: all.warnings,
+    };
+    let res = replay(
+        &model,
+        &inputs,
+        &ReplayOptions {
+            rollout: true,
+            keep_traces: false,
+        },
+        &|_| {},
+    );
 
-    let mut c = Checker { compared: 0, worst: (0.0, String::new()), failures: Vec::new() };
+    let mut c = Checker {
+        compared: 0,
+        worst: (0.0, String::new()),
+        failures: Vec::new(),
+    };
     let eps = py["episodes"].as_array().expect("episodes list");
-    assert_eq!(eps.len(), res.flights.len(), "flight count: python {} vs rust {}", eps.len(), res.flights.len());
+    assert_eq!(
+        eps.len(),
+        res.flights.len(),
+        "flight count: python {} vs rust {}",
+        eps.len(),
+        res.flights.len()
+    );
     for (f, s) in res.flights.iter().zip(res.flight_summaries()) {
         let pe = eps
             .iter()
             .find(|e| e["episode_id"].as_i64() == Some(f.episode_id))
             .unwrap_or_else(|| panic!("episode {} missing in python output", f.episode_id));
-        assert_eq!(pe["windows"].as_u64(), Some(s.windows as u64), "{}: window count", f.name);
+        assert_eq!(
+            pe["windows"].as_u64(),
+            Some(s.windows as u64),
+            "{}: window count",
+            f.name
+        );
         c.summary(&f.name, &s, pe);
     }
     c.summary("pooled", &res.pooled(), &py["pooled"]);
@@ -165,5 +296,15 @@ fn replay_matches_ustar_train_evaluate() {
     c.num("paired.ci95_high", pr.ci95_high, &pp["ci95"][1]);
     println!("replay_crosscheck: {} values compared on {} {preset} flights; worst relative difference {:.3e} ({})", c.compared, res.flights.len(), c.worst.0, c.worst.1);
     assert!(c.compared > 100, "too few values compared ({})", c.compared);
-    assert!(c.failures.is_empty(), "{} mismatches:\n{}", c.failures.len(), c.failures.iter().take(40).cloned().collect::<Vec<_>>().join("\n"));
+    assert!(
+        c.failures.is_empty(),
+        "{} mismatches:\n{}",
+        c.failures.len(),
+        c.failures
+            .iter()
+            .take(40)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
 }

@@ -22,9 +22,12 @@ fn model_dir() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("USTAR_CI_MODEL") {
         return Some(PathBuf::from(p));
     }
-    [root().join("models/e5-default"), root().join("work-data/early-model/e5")]
-        .into_iter()
-        .find(|p| p.join("model.json").is_file())
+    [
+        root().join("models/e5-default"),
+        root().join("work-data/early-model/e5"),
+    ]
+    .into_iter()
+    .find(|p| p.join("model.json").is_file())
 }
 
 fn python() -> Option<PathBuf> {
@@ -48,7 +51,11 @@ fn setup(test: &str) -> Option<(PathBuf, PathBuf)> {
 }
 
 fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 fn tmpdir(name: &str) -> PathBuf {
@@ -67,7 +74,11 @@ fn wait(mut c: Child, secs: u64, what: &str) -> Output {
             None if t0.elapsed() > Duration::from_secs(secs) => {
                 let _ = c.kill();
                 let o = c.wait_with_output().unwrap();
-                panic!("{what} did not finish within {secs} s\nstdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+                panic!(
+                    "{what} did not finish within {secs} s\nstdout:\n{}\nstderr:\n{}",
+                    String::from_utf8_lossy(&o.stdout),
+                    String::from_utf8_lossy(&o.stderr)
+                );
             }
             None => std::thread::sleep(Duration::from_millis(50)),
         }
@@ -106,7 +117,10 @@ fn py(python: &Path, script: &str, args: &[&str]) -> Child {
 }
 
 fn json(p: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+    serde_json::from_str(
+        &std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .unwrap()
 }
 
 fn num(v: &Value, path: &[&str]) -> f64 {
@@ -114,10 +128,17 @@ fn num(v: &Value, path: &[&str]) -> f64 {
     for k in path {
         x = &x[*k];
     }
-    x.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
 }
 
-const GROUPS: [&str; 5] = ["body_velocity", "angular_rate", "attitude", "position", "all"];
+const GROUPS: [&str; 5] = [
+    "body_velocity",
+    "angular_rate",
+    "attitude",
+    "position",
+    "all",
+];
 
 /// Live one-step RMSE and `ustar replay` of the recorded CSV must agree to this relative
 /// tolerance. Both run the same float64 forward pass on the same numbers (the CSV writes
@@ -128,20 +149,41 @@ const REPLAY_TOL: f64 = 1e-9;
 
 #[test]
 fn jsbsim_peer_live_rmse_matches_replay() {
-    let Some((model, python)) = setup("jsbsim_peer_live_rmse_matches_replay") else { return };
+    let Some((model, python)) = setup("jsbsim_peer_live_rmse_matches_replay") else {
+        return;
+    };
     let d = tmpdir("shadow_jsbsim");
     let port = free_udp_port();
     let (csv, summary) = (d.join("live.csv"), d.join("summary.json"));
     let sh = shadow(&[
-        "--connect", &format!("udpin:127.0.0.1:{port}"),
-        "--model", model.to_str().unwrap(),
-        "--record", csv.to_str().unwrap(),
-        "--summary", summary.to_str().unwrap(),
-        "--duration", "60",
-        "--exit-after-silence", "2",
+        "--connect",
+        &format!("udpin:127.0.0.1:{port}"),
+        "--model",
+        model.to_str().unwrap(),
+        "--record",
+        csv.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+        "--duration",
+        "60",
+        "--exit-after-silence",
+        "2",
     ]);
     std::thread::sleep(Duration::from_millis(300));
-    let peer = py(&python, "px4_peer.py", &["--target", &format!("127.0.0.1:{port}"), "--duration", "30", "--speed", "4", "--max-wall", "40"]);
+    let peer = py(
+        &python,
+        "px4_peer.py",
+        &[
+            "--target",
+            &format!("127.0.0.1:{port}"),
+            "--duration",
+            "30",
+            "--speed",
+            "4",
+            "--max-wall",
+            "40",
+        ],
+    );
     ok(&wait(peer, 60, "px4_peer.py"), "px4_peer.py");
     let out = wait(sh, 30, "ustar shadow");
     ok(&out, "ustar shadow");
@@ -149,9 +191,16 @@ fn jsbsim_peer_live_rmse_matches_replay() {
     // the stream requests were acknowledged and raised the rates above PX4's NORMAL defaults
     let reqs = s["rate_requests"].as_array().unwrap();
     assert_eq!(reqs.len(), 5, "{reqs:?}");
-    assert!(reqs.iter().all(|r| r["result"] == "MAV_RESULT_ACCEPTED"), "{reqs:?}");
+    assert!(
+        reqs.iter().all(|r| r["result"] == "MAV_RESULT_ACCEPTED"),
+        "{reqs:?}"
+    );
     // receive-clock rate: 50 Hz x speed 4 once raised (NORMAL default would be 1 Hz x 4)
-    assert!(num(&s, &["rates", "LOCAL_POSITION_NED", "last_window_hz"]) > 100.0, "{}", s["rates"]);
+    assert!(
+        num(&s, &["rates", "LOCAL_POSITION_NED", "last_window_hz"]) > 100.0,
+        "{}",
+        s["rates"]
+    );
     assert!(s["controls_mapping"].as_str().unwrap().contains("ch2=CS1"));
     let scored = num(&s, &["scored_steps"]);
     assert!(scored > 1000.0, "only {scored} steps scored");
@@ -159,24 +208,41 @@ fn jsbsim_peer_live_rmse_matches_replay() {
     // the same flight through `ustar replay`
     let rep = d.join("replay");
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
-        .args(["replay", "--no-rollout", "--model", model.to_str().unwrap(), "--out", rep.to_str().unwrap(), csv.to_str().unwrap()])
+        .args([
+            "replay",
+            "--no-rollout",
+            "--model",
+            model.to_str().unwrap(),
+            "--out",
+            rep.to_str().unwrap(),
+            csv.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     ok(&o, "ustar replay");
     let r = json(&rep.join("report.json"));
-    assert_eq!(num(&r, &["pooled", "windows"]), scored, "replay scored a different number of windows");
+    assert_eq!(
+        num(&r, &["pooled", "windows"]),
+        scored,
+        "replay scored a different number of windows"
+    );
     for g in GROUPS {
         for (live, replay) in [("model_rmse", "model"), ("persistence_rmse", "persistence")] {
             let a = num(&s, &[live, g]);
             let b = num(&r, &["pooled", "one_step", replay, g]);
-            assert!((a - b).abs() <= REPLAY_TOL * b.abs().max(1e-12), "{live}.{g}: live {a} vs replay {b}");
+            assert!(
+                (a - b).abs() <= REPLAY_TOL * b.abs().max(1e-12),
+                "{live}.{g}: live {a} vs replay {b}"
+            );
         }
     }
 }
 
 #[test]
 fn px4_tlog_through_file_and_udp_replay() {
-    let Some((model, python)) = setup("px4_tlog_through_file_and_udp_replay") else { return };
+    let Some((model, python)) = setup("px4_tlog_through_file_and_udp_replay") else {
+        return;
+    };
     let d = tmpdir("shadow_tlog");
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
     let airframe = root().join("airframes/px4_sih_airplane.toml");
@@ -184,11 +250,16 @@ fn px4_tlog_through_file_and_udp_replay() {
     let file_summary = d.join("file.json");
     let o = wait(
         shadow(&[
-            "--connect", &format!("file:{}", tlog.display()),
-            "--model", m,
-            "--airframe", airframe.to_str().unwrap(),
-            "--record", d.join("file.csv").to_str().unwrap(),
-            "--summary", file_summary.to_str().unwrap(),
+            "--connect",
+            &format!("file:{}", tlog.display()),
+            "--model",
+            m,
+            "--airframe",
+            airframe.to_str().unwrap(),
+            "--record",
+            d.join("file.csv").to_str().unwrap(),
+            "--summary",
+            file_summary.to_str().unwrap(),
         ]),
         60,
         "ustar shadow file:",
@@ -201,20 +272,41 @@ fn px4_tlog_through_file_and_udp_replay() {
     assert!(num(&f, &["scored_steps"]) > 2000.0);
     assert_eq!(num(&f, &["link_stats", "decode", "malformed"]), 0.0);
     assert!(num(&f, &["rates", "WIND_COV", "count"]) > 300.0);
-    assert!(f["warnings"].as_array().unwrap().iter().all(|w| !w.as_str().unwrap().contains("no controls mapping")));
+    assert!(f["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|w| !w.as_str().unwrap().contains("no controls mapping")));
     // the same capture over UDP loopback at 10x its recorded pace
     let port = free_udp_port();
     let udp_summary = d.join("udp.json");
     let sh = shadow(&[
-        "--connect", &format!("udpin:127.0.0.1:{port}"),
-        "--model", m,
-        "--airframe", airframe.to_str().unwrap(),
-        "--summary", udp_summary.to_str().unwrap(),
-        "--duration", "40",
-        "--exit-after-silence", "2",
+        "--connect",
+        &format!("udpin:127.0.0.1:{port}"),
+        "--model",
+        m,
+        "--airframe",
+        airframe.to_str().unwrap(),
+        "--summary",
+        udp_summary.to_str().unwrap(),
+        "--duration",
+        "40",
+        "--exit-after-silence",
+        "2",
     ]);
     std::thread::sleep(Duration::from_millis(300));
-    let rp = py(&python, "tlog_send.py", &["--tlog", tlog.to_str().unwrap(), "--target", &format!("udp:127.0.0.1:{port}"), "--speed", "10"]);
+    let rp = py(
+        &python,
+        "tlog_send.py",
+        &[
+            "--tlog",
+            tlog.to_str().unwrap(),
+            "--target",
+            &format!("udp:127.0.0.1:{port}"),
+            "--speed",
+            "10",
+        ],
+    );
     ok(&wait(rp, 40, "tlog_send.py"), "tlog_send.py");
     ok(&wait(sh, 30, "ustar shadow udpin:"), "ustar shadow udpin:");
     let u = json(&udp_summary);
@@ -234,7 +326,11 @@ fn px4_tlog_through_file_and_udp_replay() {
 }
 
 fn free_tcp_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// The byte-stream transports lose nothing, so the same capture sent over TCP (the shadow
@@ -242,7 +338,9 @@ fn free_tcp_port() -> u16 {
 /// give exactly the rows and errors of reading the file.
 #[test]
 fn px4_tlog_over_tcp_both_ways_and_serial_equals_file() {
-    let Some((model, python)) = setup("px4_tlog_over_tcp_both_ways_and_serial_equals_file") else { return };
+    let Some((model, python)) = setup("px4_tlog_over_tcp_both_ways_and_serial_equals_file") else {
+        return;
+    };
     if !cfg!(unix) {
         eprintln!("px4_tlog_over_tcp_both_ways_and_serial_equals_file: SKIPPED: needs a Unix pseudo-terminal");
         return;
@@ -250,20 +348,39 @@ fn px4_tlog_over_tcp_both_ways_and_serial_equals_file() {
     let d = tmpdir("shadow_streams");
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
     let airframe = root().join("airframes/px4_sih_airplane.toml");
-    let (m, af, tl) = (model.to_str().unwrap(), airframe.to_str().unwrap(), tlog.to_str().unwrap());
+    let (m, af, tl) = (
+        model.to_str().unwrap(),
+        airframe.to_str().unwrap(),
+        tlog.to_str().unwrap(),
+    );
     let run_shadow = |connect: &str, summary: &Path| {
         shadow(&[
-            "--connect", connect,
-            "--model", m,
-            "--airframe", af,
-            "--summary", summary.to_str().unwrap(),
-            "--duration", "40",
-            "--exit-after-silence", "2",
+            "--connect",
+            connect,
+            "--model",
+            m,
+            "--airframe",
+            af,
+            "--summary",
+            summary.to_str().unwrap(),
+            "--duration",
+            "40",
+            "--exit-after-silence",
+            "2",
         ])
     };
     let file_summary = d.join("file.json");
     let o = wait(
-        shadow(&["--connect", &format!("file:{tl}"), "--model", m, "--airframe", af, "--summary", file_summary.to_str().unwrap()]),
+        shadow(&[
+            "--connect",
+            &format!("file:{tl}"),
+            "--model",
+            m,
+            "--airframe",
+            af,
+            "--summary",
+            file_summary.to_str().unwrap(),
+        ]),
         60,
         "ustar shadow file:",
     );
@@ -271,68 +388,175 @@ fn px4_tlog_over_tcp_both_ways_and_serial_equals_file() {
     let f = json(&file_summary);
     let same_as_file = |what: &str, summary: &Path| {
         let u = json(summary);
-        assert_eq!(num(&u, &["link_stats", "decode", "malformed"]), 0.0, "{what}");
+        assert_eq!(
+            num(&u, &["link_stats", "decode", "malformed"]),
+            0.0,
+            "{what}"
+        );
         assert_eq!(num(&u, &["rows"]), num(&f, &["rows"]), "{what}: rows");
-        assert_eq!(num(&u, &["scored_steps"]), num(&f, &["scored_steps"]), "{what}: scored steps");
+        assert_eq!(
+            num(&u, &["scored_steps"]),
+            num(&f, &["scored_steps"]),
+            "{what}: scored steps"
+        );
         for g in GROUPS {
             let (a, b) = (num(&u, &["model_rmse", g]), num(&f, &["model_rmse", g]));
-            assert!((a - b).abs() <= 1e-12 * b.abs(), "{what} {g}: {a} vs file {b}");
+            assert!(
+                (a - b).abs() <= 1e-12 * b.abs(),
+                "{what} {g}: {a} vs file {b}"
+            );
         }
-        assert!(num(&u, &["link_stats", "reconnects"]) >= 1.0 || what == "serial", "{what}");
+        assert!(
+            num(&u, &["link_stats", "reconnects"]) >= 1.0 || what == "serial",
+            "{what}"
+        );
     };
 
     // tcpin: the shadow listens, the sender connects
     let port = free_tcp_port();
     let s_in = d.join("tcpin.json");
     let sh = run_shadow(&format!("tcpin:127.0.0.1:{port}"), &s_in);
-    let tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", &format!("tcp-connect:127.0.0.1:{port}"), "--speed", "20"]);
-    ok(&wait(tx, 40, "tlog_send.py tcp-connect"), "tlog_send.py tcp-connect");
+    let tx = py(
+        &python,
+        "tlog_send.py",
+        &[
+            "--tlog",
+            tl,
+            "--target",
+            &format!("tcp-connect:127.0.0.1:{port}"),
+            "--speed",
+            "20",
+        ],
+    );
+    ok(
+        &wait(tx, 40, "tlog_send.py tcp-connect"),
+        "tlog_send.py tcp-connect",
+    );
     ok(&wait(sh, 30, "ustar shadow tcpin:"), "ustar shadow tcpin:");
     same_as_file("tcpin", &s_in);
 
     // tcpout: the sender listens, the shadow connects (and retries until it can)
     let port = free_tcp_port();
     let s_out = d.join("tcpout.json");
-    let tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", &format!("tcp-listen:127.0.0.1:{port}"), "--speed", "20"]);
+    let tx = py(
+        &python,
+        "tlog_send.py",
+        &[
+            "--tlog",
+            tl,
+            "--target",
+            &format!("tcp-listen:127.0.0.1:{port}"),
+            "--speed",
+            "20",
+        ],
+    );
     std::thread::sleep(Duration::from_millis(300));
     let sh = run_shadow(&format!("tcpout:127.0.0.1:{port}"), &s_out);
-    ok(&wait(tx, 40, "tlog_send.py tcp-listen"), "tlog_send.py tcp-listen");
-    ok(&wait(sh, 30, "ustar shadow tcpout:"), "ustar shadow tcpout:");
+    ok(
+        &wait(tx, 40, "tlog_send.py tcp-listen"),
+        "tlog_send.py tcp-listen",
+    );
+    ok(
+        &wait(sh, 30, "ustar shadow tcpout:"),
+        "ustar shadow tcpout:",
+    );
     same_as_file("tcpout", &s_out);
 
     // serial: a pseudo-terminal; the sender prints its device path, then streams
     use std::io::BufRead;
-    let mut tx = py(&python, "tlog_send.py", &["--tlog", tl, "--target", "pty", "--speed", "20", "--pty-wait", "1.5"]);
+    let mut tx = py(
+        &python,
+        "tlog_send.py",
+        &[
+            "--tlog",
+            tl,
+            "--target",
+            "pty",
+            "--speed",
+            "20",
+            "--pty-wait",
+            "1.5",
+        ],
+    );
     let mut line = String::new();
-    std::io::BufReader::new(tx.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    std::io::BufReader::new(tx.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
     let dev = line.trim().to_string();
-    assert!(dev.starts_with("/dev/"), "no pseudo-terminal path from tlog_send.py: {line:?}");
+    assert!(
+        dev.starts_with("/dev/"),
+        "no pseudo-terminal path from tlog_send.py: {line:?}"
+    );
     let s_ser = d.join("serial.json");
     let sh = run_shadow(&format!("serial:{dev}:57600"), &s_ser);
     ok(&wait(tx, 40, "tlog_send.py pty"), "tlog_send.py pty");
-    ok(&wait(sh, 30, "ustar shadow serial:"), "ustar shadow serial:");
+    ok(
+        &wait(sh, 30, "ustar shadow serial:"),
+        "ustar shadow serial:",
+    );
     same_as_file("serial", &s_ser);
 }
 
 #[test]
 fn fault_proxy_drops_reorders_corrupts_and_cuts_the_link() {
-    let Some((model, python)) = setup("fault_proxy_drops_reorders_corrupts_and_cuts_the_link") else { return };
+    let Some((model, python)) = setup("fault_proxy_drops_reorders_corrupts_and_cuts_the_link")
+    else {
+        return;
+    };
     let d = tmpdir("shadow_faults");
     let (sp, pp) = (free_udp_port(), free_udp_port());
     let summary = d.join("summary.json");
     let csv = d.join("faults.csv");
     let sh = shadow(&[
-        "--connect", &format!("udpin:127.0.0.1:{sp}"),
-        "--model", model.to_str().unwrap(),
-        "--record", csv.to_str().unwrap(),
-        "--summary", summary.to_str().unwrap(),
-        "--duration", "60",
-        "--exit-after-silence", "8",
+        "--connect",
+        &format!("udpin:127.0.0.1:{sp}"),
+        "--model",
+        model.to_str().unwrap(),
+        "--record",
+        csv.to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+        "--duration",
+        "60",
+        "--exit-after-silence",
+        "8",
     ]);
-    let proxy = py(&python, "fault_proxy.py", &["--listen", &format!("127.0.0.1:{pp}"), "--forward", &format!("127.0.0.1:{sp}"), "--cut-at", "4", "--cut-for", "5", "--idle", "3", "--max-wall", "60"]);
+    let proxy = py(
+        &python,
+        "fault_proxy.py",
+        &[
+            "--listen",
+            &format!("127.0.0.1:{pp}"),
+            "--forward",
+            &format!("127.0.0.1:{sp}"),
+            "--cut-at",
+            "4",
+            "--cut-for",
+            "5",
+            "--idle",
+            "3",
+            "--max-wall",
+            "60",
+        ],
+    );
     std::thread::sleep(Duration::from_millis(400));
     // 36 s of flight at 3x: 12 s of wall time; the clock restarts (reboot) at 30 s
-    let peer = py(&python, "px4_peer.py", &["--target", &format!("127.0.0.1:{pp}"), "--duration", "36", "--speed", "3", "--reboot-at", "30", "--max-wall", "40"]);
+    let peer = py(
+        &python,
+        "px4_peer.py",
+        &[
+            "--target",
+            &format!("127.0.0.1:{pp}"),
+            "--duration",
+            "36",
+            "--speed",
+            "3",
+            "--reboot-at",
+            "30",
+            "--max-wall",
+            "40",
+        ],
+    );
     ok(&wait(peer, 60, "px4_peer.py"), "px4_peer.py");
     let po = wait(proxy, 60, "fault_proxy.py");
     ok(&po, "fault_proxy.py");
@@ -342,14 +566,29 @@ fn fault_proxy_drops_reorders_corrupts_and_cuts_the_link() {
     let l = &s["link_stats"];
     let a = &s["assembly"];
     let msg = format!("{s:#}\nproxy: {}", String::from_utf8_lossy(&po.stderr));
-    assert!(num(l, &["decode", "malformed"]) > 0.0, "corrupt frames not counted: {msg}");
+    assert!(
+        num(l, &["decode", "malformed"]) > 0.0,
+        "corrupt frames not counted: {msg}"
+    );
     assert!(num(l, &["lost_frames"]) > 0.0, "{msg}");
-    assert!(num(l, &["out_of_sequence"]) > 0.0, "reordered/duplicated frames not seen: {msg}");
-    assert!(num(l, &["outages"]) >= 1.0 && num(l, &["longest_outage_s"]) > 4.0, "the 5 s cut was not reported: {msg}");
-    assert!(num(a, &["gaps"]) >= 1.0 && num(a, &["missing_rows"]) > 200.0, "{msg}");
+    assert!(
+        num(l, &["out_of_sequence"]) > 0.0,
+        "reordered/duplicated frames not seen: {msg}"
+    );
+    assert!(
+        num(l, &["outages"]) >= 1.0 && num(l, &["longest_outage_s"]) > 4.0,
+        "the 5 s cut was not reported: {msg}"
+    );
+    assert!(
+        num(a, &["gaps"]) >= 1.0 && num(a, &["missing_rows"]) > 200.0,
+        "{msg}"
+    );
     assert_eq!(num(a, &["reboots"]), 1.0, "{msg}");
     // a rebooted PX4 is back at its default rates: the shadow asked for them again
-    assert!(String::from_utf8_lossy(&out.stdout).contains("stream rates requested again"), "{msg}");
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("stream rates requested again"),
+        "{msg}"
+    );
     assert!(num(&s, &["history_restarts"]) >= 2.0, "{msg}");
     // ~36 s of flight less 15 s cut, warm-ups and the 1 Hz default outputs after the reboot
     assert!(num(&s, &["scored_steps"]) > 300.0, "{msg}");
@@ -361,25 +600,59 @@ fn fault_proxy_drops_reorders_corrupts_and_cuts_the_link() {
 
 #[test]
 fn mission_tlog_params_match_the_airframe_file() {
-    let Some((model, _)) = setup("mission_tlog_params_match_the_airframe_file") else { return };
+    let Some((model, _)) = setup("mission_tlog_params_match_the_airframe_file") else {
+        return;
+    };
     let shared = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
     if !shared.is_file() {
-        eprintln!("mission_tlog_params_match_the_airframe_file: SKIPPED: {} not present", shared.display());
+        eprintln!(
+            "mission_tlog_params_match_the_airframe_file: SKIPPED: {} not present",
+            shared.display()
+        );
         return;
     }
     let d = tmpdir("shadow_params");
     let run = |extra: &[&str], name: &str| {
         let p = d.join(name);
-        let mut args = vec!["--connect".to_string(), format!("file:{}", shared.display()), "--model".into(), model.to_str().unwrap().into(), "--duration".into(), "20".into(), "--summary".into(), p.to_str().unwrap().into()];
+        let mut args = vec![
+            "--connect".to_string(),
+            format!("file:{}", shared.display()),
+            "--model".into(),
+            model.to_str().unwrap().into(),
+            "--duration".into(),
+            "20".into(),
+            "--summary".into(),
+            p.to_str().unwrap().into(),
+        ];
         args.extend(extra.iter().map(|s| s.to_string()));
         let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
         ok(&wait(shadow(&a), 60, "ustar shadow"), "ustar shadow");
         json(&p)
     };
     let own = run(&[], "own.json");
-    let file = run(&["--airframe", root().join("airframes/px4_sih_airplane.toml").to_str().unwrap()], "file.json");
-    let map = |v: &Value| v["controls_mapping"].as_str().unwrap_or("none").split(';').next().unwrap().to_string();
+    let file = run(
+        &[
+            "--airframe",
+            root()
+                .join("airframes/px4_sih_airplane.toml")
+                .to_str()
+                .unwrap(),
+        ],
+        "file.json",
+    );
+    let map = |v: &Value| {
+        v["controls_mapping"]
+            .as_str()
+            .unwrap_or("none")
+            .split(';')
+            .next()
+            .unwrap()
+            .to_string()
+    };
     assert_eq!(map(&own), map(&file));
-    assert!(num(&own, &["params_known"]) > 900.0, "the tlog's parameter list was not read");
+    assert!(
+        num(&own, &["params_known"]) > 900.0,
+        "the tlog's parameter list was not read"
+    );
     assert_eq!(num(&own, &["rows"]), num(&file, &["rows"]));
 }

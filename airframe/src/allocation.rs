@@ -134,7 +134,8 @@ const SIGN_ROWS: [(usize, f64); 3] = [(1, -1.0), (0, 1.0), (2, -1.0)];
 /// fixes every rotor's axis forward; otherwise those with `CA_ROTORn_AX` > 0.5 (a VTOL's
 /// pusher). Motor 0 when none qualifies.
 fn forward_rotors(p: &Params) -> Vec<usize> {
-    let rotors = (p.get("CA_ROTOR_COUNT").copied().unwrap_or(0.0).max(0.0) as usize).min(MAX_MOTORS);
+    let rotors =
+        (p.get("CA_ROTOR_COUNT").copied().unwrap_or(0.0).max(0.0) as usize).min(MAX_MOTORS);
     let fixed_wing = p.get("CA_AIRFRAME").copied() == Some(CA_AIRFRAME_FIXED_WING);
     let mut m: Vec<usize> = (0..rotors)
         .filter(|i| fixed_wing || p.get(&format!("CA_ROTOR{i}_AX")).copied().unwrap_or(0.0) > 0.5)
@@ -221,18 +222,34 @@ mod tests {
             ("CA_SV_CS0_TYPE", 5.0),
             ("CA_SV_CS1_TYPE", 6.0),
         ]);
-        let u = Allocation::from_params(&p, "test").unwrap().unwrap().unmix();
+        let u = Allocation::from_params(&p, "test")
+            .unwrap()
+            .unwrap()
+            .unmix();
         // PX4 defaults: left elevon [-0.5, 0.5, 0], right [0.5, 0.5, 0]; nose-up pitch 0.4 and
         // roll 0.2 -> left 0.2, right 0.6 (pinv of B = [[-1, 1], [1, 1]]).
         let s = [0.2, 0.6];
         let c = u.surfaces(|j| s[j]);
-        assert!((c[0] + 0.4).abs() < 1e-12 && (c[1] - 0.2).abs() < 1e-12 && c[2] == 0.0, "{c:?}");
+        assert!(
+            (c[0] + 0.4).abs() < 1e-12 && (c[1] - 0.2).abs() < 1e-12 && c[2] == 0.0,
+            "{c:?}"
+        );
     }
 
     #[test]
     fn fixed_wing_rotors_all_push_forward_vtol_lift_rotors_do_not() {
-        let fw = params(&[("CA_SV_CS_COUNT", 0.0), ("CA_AIRFRAME", 1.0), ("CA_ROTOR_COUNT", 2.0)]);
-        assert_eq!(Allocation::from_params(&fw, "t").unwrap().unwrap().throttle_motors, vec![0, 1]);
+        let fw = params(&[
+            ("CA_SV_CS_COUNT", 0.0),
+            ("CA_AIRFRAME", 1.0),
+            ("CA_ROTOR_COUNT", 2.0),
+        ]);
+        assert_eq!(
+            Allocation::from_params(&fw, "t")
+                .unwrap()
+                .unwrap()
+                .throttle_motors,
+            vec![0, 1]
+        );
         let vtol = params(&[
             ("CA_SV_CS_COUNT", 0.0),
             ("CA_AIRFRAME", 2.0),
@@ -247,6 +264,8 @@ mod tests {
     #[test]
     fn too_many_servos_is_an_error_and_no_count_is_no_layout() {
         assert!(Allocation::from_params(&params(&[("CA_SV_CS_COUNT", 9.0)]), "t").is_err());
-        assert!(Allocation::from_params(&params(&[]), "t").unwrap().is_none());
+        assert!(Allocation::from_params(&params(&[]), "t")
+            .unwrap()
+            .is_none());
     }
 }

@@ -72,9 +72,15 @@ pub struct AirframeFile {
 impl AirframeFile {
     /// Reads and checks an airframe file; only regular files up to a few MB are read.
     pub fn read(path: &Path) -> Result<AirframeFile, AirframeError> {
-        let io = |source| AirframeError::Io { path: path.into(), source };
+        let io = |source| AirframeError::Io {
+            path: path.into(),
+            source,
+        };
         let meta = std::fs::metadata(path).map_err(io)?;
-        let bad = |message: String| AirframeError::Format { path: path.into(), message };
+        let bad = |message: String| AirframeError::Format {
+            path: path.into(),
+            message,
+        };
         if !meta.is_file() {
             return Err(bad("not a regular file".into()));
         }
@@ -90,7 +96,10 @@ impl AirframeFile {
 
     /// Parses airframe TOML text; `path` names it in errors.
     pub fn parse(path: &Path, text: &str) -> Result<AirframeFile, AirframeError> {
-        let bad = |message: String| AirframeError::Format { path: path.into(), message };
+        let bad = |message: String| AirframeError::Format {
+            path: path.into(),
+            message,
+        };
         let raw: TomlAirframe =
             toml::from_str(text).map_err(|e| bad(format!("invalid airframe TOML: {e}")))?;
         let mut params = Params::new();
@@ -216,7 +225,12 @@ fn servo_list(
         if !trim.is_finite() {
             return Err(bad(format!("servo slot {}: trim must be finite", s.slot)));
         }
-        servos.push(ServoDef { slot: s.slot, role, torque, trim });
+        servos.push(ServoDef {
+            slot: s.slot,
+            role,
+            torque,
+            trim,
+        });
     }
     servos.sort_by_key(|s| s.slot);
     Ok(servos)
@@ -224,7 +238,9 @@ fn servo_list(
 
 /// The airframe files shipped with this source checkout (`airframes/`).
 pub fn bundled_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("airframes")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("airframes")
 }
 
 /// An `--airframe` argument as a path: an existing file as given; a bare name (no folder,
@@ -271,7 +287,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(f.notices.len(), 1);
-        let a = f.allocation(&p(&[("CA_SV_CS_COUNT", 3.0)]), "log").unwrap().unwrap();
+        let a = f
+            .allocation(&p(&[("CA_SV_CS_COUNT", 3.0)]), "log")
+            .unwrap()
+            .unwrap();
         assert_eq!(a.servos.len(), 1);
         assert_eq!(a.servos[0].torque, [0.0, 1.0, 0.0]);
         assert_eq!(a.throttle_motors, vec![2]);
@@ -288,8 +307,13 @@ mod tests {
             ("name = \"x\"\n", "nothing to map"),
             ("[prams]\n", "invalid airframe TOML"),
         ] {
-            let e = AirframeFile::parse(Path::new("bad.toml"), text).unwrap_err().to_string();
-            assert!(e.starts_with("bad.toml: ") && e.contains(want), "{text:?}: {e}");
+            let e = AirframeFile::parse(Path::new("bad.toml"), text)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with("bad.toml: ") && e.contains(want),
+                "{text:?}: {e}"
+            );
         }
     }
 
@@ -297,6 +321,9 @@ mod tests {
     fn bare_names_resolve_to_the_bundled_files() {
         let r = resolve(Path::new("px4_sih_airplane"), &[bundled_dir()]);
         assert!(r.is_file(), "{}", r.display());
-        assert_eq!(resolve(Path::new("no/such.toml"), &[bundled_dir()]), Path::new("no/such.toml"));
+        assert_eq!(
+            resolve(Path::new("no/such.toml"), &[bundled_dir()]),
+            Path::new("no/such.toml")
+        );
     }
 }

@@ -55,8 +55,12 @@ impl Outputs {
             };
             let f = f as i64;
             let actuator = match f {
-                101..=112 if ((f - 101) as usize) < MAX_MOTORS => Actuator::Motor((f - 101) as usize),
-                201..=208 if ((f - 201) as usize) < MAX_SERVOS => Actuator::Servo((f - 201) as usize),
+                101..=112 if ((f - 101) as usize) < MAX_MOTORS => {
+                    Actuator::Motor((f - 101) as usize)
+                }
+                201..=208 if ((f - 201) as usize) < MAX_SERVOS => {
+                    Actuator::Servo((f - 201) as usize)
+                }
                 _ => continue,
             };
             let mut range = |what: &str, d: f64| match p.get(&format!("PWM_MAIN_{what}{n}")) {
@@ -78,7 +82,10 @@ impl Outputs {
                 reversed: rev & (1 << (n - 1)) != 0,
             });
         }
-        Outputs { channels, defaulted }
+        Outputs {
+            channels,
+            defaulted,
+        }
     }
 
     /// True when some channel drives an output function (`PWM_MAIN_FUNCn` given at all).
@@ -135,7 +142,10 @@ mod tests {
         assert_eq!(o.channels[0].actuator, Actuator::Servo(0));
         assert!((o.channels[0].actuator_value(1700.0) - 0.5).abs() < 1e-12);
         assert_eq!(o.channels[1].actuator, Actuator::Motor(0));
-        assert!((o.channels[1].actuator_value(1250.0) - 0.75).abs() < 1e-12, "reversed");
+        assert!(
+            (o.channels[1].actuator_value(1250.0) - 0.75).abs() < 1e-12,
+            "reversed"
+        );
         assert_eq!(o.defaulted, vec!["DIS1", "MIN2", "MAX2", "DIS2"]);
     }
 }

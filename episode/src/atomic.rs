@@ -30,7 +30,10 @@ impl Staged {
         dest: &Path,
         write: impl FnOnce(&mut BufWriter<&File>) -> io::Result<()>,
     ) -> Result<Staged, AtomicWriteError> {
-        let err = |source| AtomicWriteError { path: dest.into(), source };
+        let err = |source| AtomicWriteError {
+            path: dest.into(),
+            source,
+        };
         let dir = match dest.parent() {
             Some(d) if !d.as_os_str().is_empty() => d,
             _ => Path::new("."),
@@ -47,7 +50,10 @@ impl Staged {
             w.flush().map_err(err)?;
         }
         tmp.as_file().sync_all().map_err(err)?;
-        Ok(Staged { tmp, dest: dest.into() })
+        Ok(Staged {
+            tmp,
+            dest: dest.into(),
+        })
     }
 
     /// [`Staged::write_with`] for bytes at hand.
@@ -66,7 +72,10 @@ impl Staged {
         self.tmp
             .persist(&dest)
             .map(drop)
-            .map_err(|e| AtomicWriteError { path: dest, source: e.error })
+            .map_err(|e| AtomicWriteError {
+                path: dest,
+                source: e.error,
+            })
     }
 }
 

@@ -20,11 +20,16 @@ pub const DT: f64 = 0.02;
 pub const DT_TOLERANCE: f64 = 1e-5;
 
 /// The 12 state names in file and model order.
-pub const STATE_NAMES: [&str; 12] =
-    ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"];
+pub const STATE_NAMES: [&str; 12] = [
+    "u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd",
+];
 /// The control column names, in model order.
-pub const CONTROL_NAMES: [&str; 4] =
-    ["ctrl_elevator", "ctrl_aileron", "ctrl_rudder", "ctrl_throttle"];
+pub const CONTROL_NAMES: [&str; 4] = [
+    "ctrl_elevator",
+    "ctrl_aileron",
+    "ctrl_rudder",
+    "ctrl_throttle",
+];
 /// The wind column names (NED, m/s), in model order.
 pub const WIND_NAMES: [&str; 3] = ["wind_n", "wind_e", "wind_d"];
 /// The observation column names (`y_` + state name).
@@ -34,10 +39,41 @@ pub const OBS_NAMES: [&str; 12] = [
 
 /// Every column a reader requires, in the order writers put them.
 pub const REQUIRED_COLUMNS: [&str; 35] = [
-    "episode_id", "t", "split", "ctrl_elevator", "ctrl_aileron", "ctrl_rudder", "ctrl_throttle",
-    "wind_n", "wind_e", "wind_d", "obs_mask", "u", "v", "w", "p", "q", "r", "phi", "theta", "psi",
-    "pn", "pe", "pd", "y_u", "y_v", "y_w", "y_p", "y_q", "y_r", "y_phi", "y_theta", "y_psi",
-    "y_pn", "y_pe", "y_pd",
+    "episode_id",
+    "t",
+    "split",
+    "ctrl_elevator",
+    "ctrl_aileron",
+    "ctrl_rudder",
+    "ctrl_throttle",
+    "wind_n",
+    "wind_e",
+    "wind_d",
+    "obs_mask",
+    "u",
+    "v",
+    "w",
+    "p",
+    "q",
+    "r",
+    "phi",
+    "theta",
+    "psi",
+    "pn",
+    "pe",
+    "pd",
+    "y_u",
+    "y_v",
+    "y_w",
+    "y_p",
+    "y_q",
+    "y_r",
+    "y_phi",
+    "y_theta",
+    "y_psi",
+    "y_pn",
+    "y_pe",
+    "y_pd",
 ];
 
 /// One contiguous, uniformly sampled flight record.
@@ -118,7 +154,10 @@ impl Episode {
 pub enum EpisodeError {
     /// The file could not be opened, read, written or renamed.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// The CSV layer failed (bad quoting, ragged row, not UTF-8).
     #[error("{path}: not a valid episode CSV: {message}")]
     Csv { path: PathBuf, message: String },
@@ -127,10 +166,21 @@ pub enum EpisodeError {
     MissingColumns { path: PathBuf, columns: Vec<String> },
     /// A cell does not parse as a number.
     #[error("{path}: row {row}, column `{column}`: cannot parse {value:?} as a number")]
-    BadNumber { path: PathBuf, row: usize, column: String, value: String },
+    BadNumber {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        value: String,
+    },
     /// `t` goes backwards or repeats inside one episode.
     #[error("{path}: row {row}: time {t} does not increase (previous {prev}) in episode {id}")]
-    NonIncreasingTime { path: PathBuf, row: usize, id: i64, t: f64, prev: f64 },
+    NonIncreasingTime {
+        path: PathBuf,
+        row: usize,
+        id: i64,
+        t: f64,
+        prev: f64,
+    },
     /// The rows of one episode are not contiguous.
     #[error("{path}: row {row}: episode {id} appears again after other episodes")]
     InterleavedEpisode { path: PathBuf, row: usize, id: i64 },
@@ -139,18 +189,36 @@ pub enum EpisodeError {
     Empty { path: PathBuf, reason: String },
     /// Writing was asked for inconsistent data.
     #[error("{path}: episode {id}: {message}")]
-    Inconsistent { path: PathBuf, id: i64, message: String },
+    Inconsistent {
+        path: PathBuf,
+        id: i64,
+        message: String,
+    },
 }
 
 /// A non-fatal finding while reading: the data were split or rows were dropped.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ReadWarning {
     /// The time step between two rows was not [`DT`]; the episode was split.
-    TimeGap { episode: i64, row: usize, t_before: f64, t_after: f64 },
+    TimeGap {
+        episode: i64,
+        row: usize,
+        t_before: f64,
+        t_after: f64,
+    },
     /// Rows with non-finite required values were dropped and the episode was split.
-    NonFinite { episode: i64, first_row: usize, rows: usize, column: String },
+    NonFinite {
+        episode: i64,
+        first_row: usize,
+        rows: usize,
+        column: String,
+    },
     /// A segment shorter than [`ReadOptions::min_samples`] was dropped.
-    ShortSegment { episode: i64, first_row: usize, samples: usize },
+    ShortSegment {
+        episode: i64,
+        first_row: usize,
+        samples: usize,
+    },
 }
 
 impl fmt::Display for ReadWarning {
@@ -209,19 +277,29 @@ struct Cols {
 }
 
 fn parse_num(path: &Path, row: usize, col: &str, s: &str) -> Result<f64, EpisodeError> {
-    s.trim().parse::<f64>().map_err(|_| EpisodeError::BadNumber {
-        path: path.to_path_buf(),
-        row,
-        column: col.to_string(),
-        value: s.to_string(),
-    })
+    s.trim()
+        .parse::<f64>()
+        .map_err(|_| EpisodeError::BadNumber {
+            path: path.to_path_buf(),
+            row,
+            column: col.to_string(),
+            value: s.to_string(),
+        })
 }
 
 /// Reads every episode of one CSV file (see the module docs for what is split or dropped).
 pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, EpisodeError> {
-    let data = fs::read(path).map_err(|e| EpisodeError::Io { path: path.into(), source: e })?;
-    let mut rdr = csv::ReaderBuilder::new().has_headers(true).from_reader(&data[..]);
-    let csv_err = |e: csv::Error| EpisodeError::Csv { path: path.into(), message: e.to_string() };
+    let data = fs::read(path).map_err(|e| EpisodeError::Io {
+        path: path.into(),
+        source: e,
+    })?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .from_reader(&data[..]);
+    let csv_err = |e: csv::Error| EpisodeError::Csv {
+        path: path.into(),
+        message: e.to_string(),
+    };
     let headers = rdr.headers().map_err(csv_err)?.clone();
     let index: HashMap<&str, usize> = headers.iter().enumerate().map(|(i, h)| (h, i)).collect();
     let missing: Vec<String> = REQUIRED_COLUMNS
@@ -230,7 +308,10 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         .map(|c| c.to_string())
         .collect();
     if !missing.is_empty() {
-        return Err(EpisodeError::MissingColumns { path: path.into(), columns: missing });
+        return Err(EpisodeError::MissingColumns {
+            path: path.into(),
+            columns: missing,
+        });
     }
     let col = |n: &str| index[n];
     let cols = Cols {
@@ -249,7 +330,10 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
             .map(|(i, h)| (i, h.to_string()))
             .collect(),
     };
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut report = ReadReport::default();
     let mut finished: std::collections::HashSet<i64> = Default::default();
     let mut cur_id: Option<i64> = None;
@@ -269,7 +353,11 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
                 ep.obs = Vec::new();
             }
             if ep.len() < opts.min_samples {
-                report.warnings.push(ReadWarning::ShortSegment { episode: ep.id, first_row, samples: ep.len() });
+                report.warnings.push(ReadWarning::ShortSegment {
+                    episode: ep.id,
+                    first_row,
+                    samples: ep.len(),
+                });
             } else {
                 report.episodes.push(ep);
             }
@@ -277,7 +365,12 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
     };
     let flush_bad = |bad: &mut Option<(usize, usize, String)>, id: i64, report: &mut ReadReport| {
         if let Some((first_row, rows, column)) = bad.take() {
-            report.warnings.push(ReadWarning::NonFinite { episode: id, first_row, rows, column });
+            report.warnings.push(ReadWarning::NonFinite {
+                episode: id,
+                first_row,
+                rows,
+                column,
+            });
         }
     };
 
@@ -289,12 +382,15 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         }
         row += 1;
         let id_s = &rec[cols.id];
-        let id = id_s.trim().parse::<i64>().map_err(|_| EpisodeError::BadNumber {
-            path: path.into(),
-            row,
-            column: "episode_id".into(),
-            value: id_s.to_string(),
-        })?;
+        let id = id_s
+            .trim()
+            .parse::<i64>()
+            .map_err(|_| EpisodeError::BadNumber {
+                path: path.into(),
+                row,
+                column: "episode_id".into(),
+                value: id_s.to_string(),
+            })?;
         let t = parse_num(path, row, "t", &rec[cols.t])?;
         let mut ctrl = [0.0; 4];
         for (k, &c) in cols.ctrl.iter().enumerate() {
@@ -326,7 +422,11 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
                 finished.insert(prev);
             }
             if finished.contains(&id) {
-                return Err(EpisodeError::InterleavedEpisode { path: path.into(), row, id });
+                return Err(EpisodeError::InterleavedEpisode {
+                    path: path.into(),
+                    row,
+                    id,
+                });
             }
             cur_id = Some(id);
             segment = 0;
@@ -363,10 +463,21 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         if let Some(e) = cur.as_ref() {
             let prev = *e.t.last().expect("segments are never empty");
             if t <= prev {
-                return Err(EpisodeError::NonIncreasingTime { path: path.into(), row, id, t, prev });
+                return Err(EpisodeError::NonIncreasingTime {
+                    path: path.into(),
+                    row,
+                    id,
+                    t,
+                    prev,
+                });
             }
             if (t - prev - DT).abs() > DT_TOLERANCE {
-                report.warnings.push(ReadWarning::TimeGap { episode: id, row, t_before: prev, t_after: t });
+                report.warnings.push(ReadWarning::TimeGap {
+                    episode: id,
+                    row,
+                    t_before: prev,
+                    t_after: t,
+                });
                 close(cur.take(), seg_first_row, &mut report);
                 segment += 1;
             }
@@ -376,7 +487,11 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
             Episode {
                 id,
                 split: rec[cols.split].to_string(),
-                name: if segment == 0 { format!("{stem}#{id}") } else { format!("{stem}#{id}.{segment}") },
+                name: if segment == 0 {
+                    format!("{stem}#{id}")
+                } else {
+                    format!("{stem}#{id}.{segment}")
+                },
                 extra_names: cols.extra.iter().map(|(_, n)| n.clone()).collect(),
                 ..Default::default()
             }
@@ -398,9 +513,21 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         let reason = if row == 0 {
             "no data rows".to_string()
         } else {
-            format!("{} row(s), none usable: {}", row, report.warnings.iter().map(|w| w.to_string()).collect::<Vec<_>>().join("; "))
+            format!(
+                "{} row(s), none usable: {}",
+                row,
+                report
+                    .warnings
+                    .iter()
+                    .map(|w| w.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
         };
-        return Err(EpisodeError::Empty { path: path.into(), reason });
+        return Err(EpisodeError::Empty {
+            path: path.into(),
+            reason,
+        });
     }
     Ok(report)
 }
@@ -534,7 +661,11 @@ pub fn write_episodes_threads(
             });
         }
         if e.split.contains(',') || e.split.contains('\n') {
-            return Err(EpisodeError::Inconsistent { path: path.into(), id: e.id, message: "split label contains a comma or newline".into() });
+            return Err(EpisodeError::Inconsistent {
+                path: path.into(),
+                id: e.id,
+                message: "split label contains a comma or newline".into(),
+            });
         }
     }
     let mut line = REQUIRED_COLUMNS.join(",");
@@ -578,7 +709,10 @@ pub fn write_episodes_threads(
         }
         Ok(())
     })
-    .map_err(|e| EpisodeError::Io { path: e.path, source: e.source })
+    .map_err(|e| EpisodeError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 #[cfg(test)]
@@ -591,16 +725,20 @@ mod tests {
             split: "id_test".into(),
             name: String::new(),
             t: (0..n).map(|k| t0 + k as f64 * DT).collect(),
-            controls: (0..n).map(|k| [0.1, -0.2, 0.0, 0.6 + k as f64 * 1e-3]).collect(),
+            controls: (0..n)
+                .map(|k| [0.1, -0.2, 0.0, 0.6 + k as f64 * 1e-3])
+                .collect(),
             wind: vec![[0.5, -0.25, 0.0]; n],
             obs_mask: vec![1; n],
-            state: (0..n).map(|k| {
-                let mut s = [0.0; 12];
-                for (j, v) in s.iter_mut().enumerate() {
-                    *v = (j as f64 + 1.0) * 0.1 + k as f64 * 1e-2 + 1.0 / 3.0;
-                }
-                s
-            }).collect(),
+            state: (0..n)
+                .map(|k| {
+                    let mut s = [0.0; 12];
+                    for (j, v) in s.iter_mut().enumerate() {
+                        *v = (j as f64 + 1.0) * 0.1 + k as f64 * 1e-2 + 1.0 / 3.0;
+                    }
+                    s
+                })
+                .collect(),
             obs: vec![[f64::NAN; 12]; n],
             extra_names: vec!["pn_direct".into()],
             extra: (0..n).map(|k| k as f64).collect(),
@@ -633,7 +771,25 @@ mod tests {
     fn fast_number_text_equals_rust_display() {
         // The writer's formatter must give exactly the bytes of `{}` (the documented format).
         let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-        let mut vals = vec![0.0, -0.0, 1.0, -1.0, 0.1, 1e-7, 1.5e-300, 1e21, 1e22, 123456789.0, 5e-324, f64::MAX, f64::MIN_POSITIVE, 0.02, 12.74, 405.456_008_911_132_87, -27.251];
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.1,
+            1e-7,
+            1.5e-300,
+            1e21,
+            1e22,
+            123456789.0,
+            5e-324,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            0.02,
+            12.74,
+            405.456_008_911_132_87,
+            -27.251,
+        ];
         for _ in 0..200_000 {
             x ^= x << 13;
             x ^= x >> 7;
@@ -650,10 +806,18 @@ mod tests {
             // Same value back, same (shortest) length, same layout; only an exact tie in
             // the last digit may round the other way (Python's repr rounds such ties to
             // even, as zmij does; Rust's `{}` rounds them up).
-            assert_eq!(fast.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{fast} for {std}");
+            assert_eq!(
+                fast.parse::<f64>().unwrap().to_bits(),
+                v.to_bits(),
+                "{fast} for {std}"
+            );
             assert_eq!(fast.len(), std.len(), "{fast} vs {std}");
             if fast != std {
-                assert_eq!(fast[..fast.len() - 1], std[..std.len() - 1], "{fast} vs {std}");
+                assert_eq!(
+                    fast[..fast.len() - 1],
+                    std[..std.len() - 1],
+                    "{fast} vs {std}"
+                );
                 ties += 1;
             }
         }
@@ -692,7 +856,11 @@ mod tests {
         e.obs_mask = vec![0; 12];
         write_episodes(&path, std::slice::from_ref(&e)).unwrap();
         let text = fs::read_to_string(&path).unwrap();
-        assert!(text.lines().nth(1).unwrap().contains(",nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,0"));
+        assert!(text
+            .lines()
+            .nth(1)
+            .unwrap()
+            .contains(",nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,nan,0"));
         let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
         let mut back = rep.episodes[0].clone();
         back.name.clear();
@@ -700,7 +868,10 @@ mod tests {
         assert!(back.obs_row(3).iter().all(|v| v.is_nan()));
         assert_eq!(back.extra_row(3), &[3.0]);
         e.obs_mask[5] = 1;
-        assert!(matches!(write_episodes(&path, &[e]), Err(EpisodeError::Inconsistent { .. })));
+        assert!(matches!(
+            write_episodes(&path, &[e]),
+            Err(EpisodeError::Inconsistent { .. })
+        ));
     }
 
     #[test]
@@ -708,8 +879,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("bad.csv");
         std::fs::write(&path, "episode_id,t,split\n0,0,id_test\n").unwrap();
-        let err = read_episodes(&path, &ReadOptions::default()).unwrap_err().to_string();
-        assert!(err.contains("bad.csv") && err.contains("ctrl_elevator"), "{err}");
+        let err = read_episodes(&path, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("bad.csv") && err.contains("ctrl_elevator"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -724,7 +900,10 @@ mod tests {
         let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
         assert_eq!(rep.episodes.len(), 2);
         assert_eq!(rep.episodes[1].name, "gap#1.1");
-        assert!(matches!(rep.warnings[0], ReadWarning::TimeGap { row: 11, .. }));
+        assert!(matches!(
+            rep.warnings[0],
+            ReadWarning::TimeGap { row: 11, .. }
+        ));
     }
 
     #[test]
@@ -740,8 +919,14 @@ mod tests {
         assert_eq!(rep.episodes.len(), 2);
         assert_eq!(rep.episodes[0].len(), 10);
         assert_eq!(rep.episodes[1].len(), 18);
-        assert!(rep.warnings.iter().any(|w| matches!(w, ReadWarning::NonFinite { rows: 2, column, .. } if column == "q")));
-        assert!(rep.warnings.iter().any(|w| matches!(w, ReadWarning::ShortSegment { episode: 5, .. })));
+        assert!(rep
+            .warnings
+            .iter()
+            .any(|w| matches!(w, ReadWarning::NonFinite { rows: 2, column, .. } if column == "q")));
+        assert!(rep
+            .warnings
+            .iter()
+            .any(|w| matches!(w, ReadWarning::ShortSegment { episode: 5, .. })));
     }
 
     #[test]
@@ -749,13 +934,21 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("e.csv");
         write_episodes(&path, &[episode(1, 3, 0.0)]).unwrap();
-        let text = std::fs::read_to_string(&path).unwrap().replacen("0.02,id_test", "abc,id_test", 1);
+        let text =
+            std::fs::read_to_string(&path)
+                .unwrap()
+                .replacen("0.02,id_test", "abc,id_test", 1);
         std::fs::write(&path, text).unwrap();
-        let err = read_episodes(&path, &ReadOptions::default()).unwrap_err().to_string();
+        let err = read_episodes(&path, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("row 2") && err.contains("`t`"), "{err}");
         let mut e = episode(1, 3, 0.0);
         e.t[2] = 0.0;
         write_episodes(&path, &[e]).unwrap();
-        assert!(matches!(read_episodes(&path, &ReadOptions::default()), Err(EpisodeError::NonIncreasingTime { .. })));
+        assert!(matches!(
+            read_episodes(&path, &ReadOptions::default()),
+            Err(EpisodeError::NonIncreasingTime { .. })
+        ));
     }
 }

@@ -118,7 +118,10 @@ mod tests {
         for e in [[0.1, -0.2, 2.9], [-1.0, 0.5, -3.0], [0.0, 0.0, 0.0]] {
             let back = quat_to_euler(euler_to_quat(e));
             for i in 0..3 {
-                assert!((wrap_angle(back[i] - e[i])).abs() < 1e-12, "{e:?} -> {back:?}");
+                assert!(
+                    (wrap_angle(back[i] - e[i])).abs() < 1e-12,
+                    "{e:?} -> {back:?}"
+                );
             }
         }
     }

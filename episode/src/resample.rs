@@ -90,7 +90,11 @@ impl<'a> LinearCursor<'a> {
         }
         self.last = t;
         if ts.len() == 1 {
-            return (t == ts[0]).then_some(Interp { k0: 0, k1: 0, s: 1.0 });
+            return (t == ts[0]).then_some(Interp {
+                k0: 0,
+                k1: 0,
+                s: 1.0,
+            });
         }
         if ts.len() < 2 || t < ts[0] || t > ts[ts.len() - 1] {
             return None;
@@ -104,7 +108,11 @@ impl<'a> LinearCursor<'a> {
             return None;
         }
         let s = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
-        Some(Interp { k0: k, k1: k + 1, s })
+        Some(Interp {
+            k0: k,
+            k1: k + 1,
+            s,
+        })
     }
 }
 
@@ -167,7 +175,9 @@ pub fn hold(ts: &[f64], vs: &[f64], grid: &[f64], max_age: f64) -> Vec<Option<f6
 pub fn slerp(ts: &[f64], qs: &[[f64; 4]], grid: &[f64], max_gap: f64) -> Vec<Option<[f64; 4]>> {
     debug_assert_eq!(ts.len(), qs.len());
     let mut c = LinearCursor::new(ts, max_gap);
-    grid.iter().map(|&t| c.at(t).map(|p| p.slerp(|k| qs[k]))).collect()
+    grid.iter()
+        .map(|&t| c.at(t).map(|p| p.slerp(|k| qs[k])))
+        .collect()
 }
 
 #[cfg(test)]

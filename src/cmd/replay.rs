@@ -90,16 +90,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("--threads: cannot start the worker pool")?;
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("--threads: cannot start the worker pool")?;
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}: cannot create the folder", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("--out {}: cannot create the folder", args.out.display()))?;
     let probe = args.out.join(".ustar-write-test.tmp");
-    std::fs::write(&probe, b"").with_context(|| format!("--out {}: folder is not writable", args.out.display()))?;
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("--out {}: folder is not writable", args.out.display()))?;
     let _ = std::fs::remove_file(&probe);
 
     let model = Model::load(&model_dir).context("loading the checkpoint")?;
     let inputs_read = read_inputs(&inputs, model.history() + 1).context("reading the flights")?;
-    let opts = ReplayOptions { rollout: !args.no_rollout, keep_traces: true };
+    let opts = ReplayOptions {
+        rollout: !args.no_rollout,
+        keep_traces: true,
+    };
 
     let n = inputs_read.flights.len();
     let samples: usize = inputs_read.flights.iter().map(|f| f.episode.len()).sum();
@@ -107,12 +115,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "ustar replay: {} ({}) on {n} flight(s), {samples} samples{}",
         model.card().name,
         model.card().variant.as_str(),
-        if opts.rollout { ", one-step and recursive rollout" } else { ", one-step only" }
+        if opts.rollout {
+            ", one-step and recursive rollout"
+        } else {
+            ", one-step only"
+        }
     );
     let bar = indicatif::ProgressBar::new(n as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("  {bar:40} {pos}/{len} flights  {elapsed_precise}  {msg}")
-            .expect("valid progress template"),
+        indicatif::ProgressStyle::with_template(
+            "  {bar:40} {pos}/{len} flights  {elapsed_precise}  {msg}",
+        )
+        .expect("valid progress template"),
     );
     let started = Instant::now();
     let result = replay(&model, &inputs_read, &opts, &|f| {

@@ -64,8 +64,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.realtime && !args.connect.starts_with("file:") {
         bail!("--realtime only applies to file: recordings");
     }
-    let airframe = args.airframe.as_deref().map(super::read_airframe).transpose()?;
-    let model = Model::load(&args.model).with_context(|| format!("loading the model from {}", args.model.display()))?;
+    let airframe = args
+        .airframe
+        .as_deref()
+        .map(super::read_airframe)
+        .transpose()?;
+    let model = Model::load(&args.model)
+        .with_context(|| format!("loading the model from {}", args.model.display()))?;
     let cfg = Config {
         connect: args.connect.clone(),
         record: args.record,
@@ -84,7 +89,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // a second Ctrl-C while finishing is left to the default handler's successor: ignore errors
     let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
     let mut stdout = std::io::stdout();
-    let summary = shadow::run(&cfg, &model, &mut stdout, stop).with_context(|| format!("shadow on {}", args.connect))?;
+    let summary = shadow::run(&cfg, &model, &mut stdout, stop)
+        .with_context(|| format!("shadow on {}", args.connect))?;
     shadow::print_summary(&summary, &mut stdout)?;
     Ok(ExitCode::SUCCESS)
 }

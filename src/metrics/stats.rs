@@ -189,7 +189,10 @@ fn invert(cdf: impl Fn(f64) -> f64, p: f64) -> f64 {
 /// Quantile of the Student t distribution: `t_cdf(t_quantile(p, nu), nu) = p`.
 /// `p` in (0, 1), `nu` > 0.
 pub fn t_quantile(p: f64, nu: f64) -> f64 {
-    assert!(p > 0.0 && p < 1.0 && nu > 0.0, "t_quantile({p}, {nu}) out of domain");
+    assert!(
+        p > 0.0 && p < 1.0 && nu > 0.0,
+        "t_quantile({p}, {nu}) out of domain"
+    );
     if p == 0.5 {
         return 0.0;
     }
@@ -205,7 +208,13 @@ pub fn t_quantile(p: f64, nu: f64) -> f64 {
 /// The t > 0 with two-sided tail probability `q = I_{ν/(ν+t²)}(ν/2, 1/2)`.
 fn invert_tail(q: f64, nu: f64) -> f64 {
     // tail(t) decreases in t; bisect on -tail to reuse `invert`.
-    let f = |t: f64| if t <= 0.0 { -1.0 } else { -beta_inc(nu / 2.0, 0.5, nu / (nu + t * t)) };
+    let f = |t: f64| {
+        if t <= 0.0 {
+            -1.0
+        } else {
+            -beta_inc(nu / 2.0, 0.5, nu / (nu + t * t))
+        }
+    };
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
     while f(hi) < -q {
         hi *= 2.0;
@@ -248,7 +257,10 @@ mod tests {
         ];
         for (p, nu, want) in cases {
             let got = t_quantile(p, nu);
-            assert!((got - want).abs() < 1e-9 * want.abs(), "t({p}, {nu}) = {got}, want {want}");
+            assert!(
+                (got - want).abs() < 1e-9 * want.abs(),
+                "t({p}, {nu}) = {got}, want {want}"
+            );
         }
         assert!((t_quantile(0.975, 9.0) - 2.2621571628).abs() < 1e-10);
     }

@@ -14,10 +14,46 @@ pub const FORMAT_VERSION: u64 = 1;
 pub const SCALE_NAMES: [&str; 7] = ["lift", "drag", "side", "thrust", "roll", "pitch", "yaw"];
 /// Every key `physics.nominal` must hold (SI units).
 pub const NOMINAL_KEYS: [&str; 40] = [
-    "mass", "Ixx", "Iyy", "Izz", "Ixz", "S", "b", "c", "rho", "g", "CL0", "CLa", "CLq", "CLde",
-    "CD0", "CDk", "CYb", "CYdr", "Clb", "Clp", "Clr", "Clda", "Cldr", "Cm0", "Cma", "Cmq", "Cmde",
-    "Cnb", "Cnp", "Cnr", "Cnda", "Cndr", "T0", "T1", "de_max_pos", "de_max_neg", "da_max_pos",
-    "da_max_neg", "dr_max_pos", "dr_max_neg",
+    "mass",
+    "Ixx",
+    "Iyy",
+    "Izz",
+    "Ixz",
+    "S",
+    "b",
+    "c",
+    "rho",
+    "g",
+    "CL0",
+    "CLa",
+    "CLq",
+    "CLde",
+    "CD0",
+    "CDk",
+    "CYb",
+    "CYdr",
+    "Clb",
+    "Clp",
+    "Clr",
+    "Clda",
+    "Cldr",
+    "Cm0",
+    "Cma",
+    "Cmq",
+    "Cmde",
+    "Cnb",
+    "Cnp",
+    "Cnr",
+    "Cnda",
+    "Cndr",
+    "T0",
+    "T1",
+    "de_max_pos",
+    "de_max_neg",
+    "da_max_pos",
+    "da_max_neg",
+    "dr_max_pos",
+    "dr_max_neg",
 ];
 
 /// Which parts a checkpoint has (`architecture.components`).
@@ -181,7 +217,11 @@ pub struct ModelCard {
 }
 
 fn card_err(path: &Path, field: &str, message: impl Into<String>) -> ModelError {
-    ModelError::Card { path: path.to_path_buf(), field: field.to_string(), message: message.into() }
+    ModelError::Card {
+        path: path.to_path_buf(),
+        field: field.to_string(),
+        message: message.into(),
+    }
 }
 
 impl ModelCard {
@@ -189,24 +229,42 @@ impl ModelCard {
     pub fn parse(path: &Path, text: &str) -> Result<ModelCard, ModelError> {
         // Check the format fields first, so an unknown version is reported as such and
         // not as whatever field a future version renamed.
-        let raw: serde_json::Value = serde_json::from_str(text)
-            .map_err(|e| ModelError::Json { path: path.to_path_buf(), message: e.to_string() })?;
+        let raw: serde_json::Value = serde_json::from_str(text).map_err(|e| ModelError::Json {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         match raw.get("format").and_then(|v| v.as_str()) {
             Some("ustar-checkpoint") => {}
             Some(other) => {
-                return Err(card_err(path, "format", format!("expected \"ustar-checkpoint\", found {other:?}")))
+                return Err(card_err(
+                    path,
+                    "format",
+                    format!("expected \"ustar-checkpoint\", found {other:?}"),
+                ))
             }
             None => return Err(card_err(path, "format", "missing or not a string")),
         }
         match raw.get("format_version").and_then(|v| v.as_u64()) {
             Some(FORMAT_VERSION) => {}
             Some(v) => {
-                return Err(ModelError::UnknownVersion { path: path.to_path_buf(), found: v, supported: FORMAT_VERSION })
+                return Err(ModelError::UnknownVersion {
+                    path: path.to_path_buf(),
+                    found: v,
+                    supported: FORMAT_VERSION,
+                })
             }
-            None => return Err(card_err(path, "format_version", "missing or not an unsigned integer")),
+            None => {
+                return Err(card_err(
+                    path,
+                    "format_version",
+                    "missing or not an unsigned integer",
+                ))
+            }
         }
-        let card: ModelCard = serde_json::from_value(raw)
-            .map_err(|e| ModelError::Json { path: path.to_path_buf(), message: e.to_string() })?;
+        let card: ModelCard = serde_json::from_value(raw).map_err(|e| ModelError::Json {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         card.check(path)?;
         Ok(card)
     }
@@ -219,24 +277,50 @@ impl ModelCard {
             ("architecture.wind_dim", a.wind_dim, 3),
         ] {
             if got != want {
-                return Err(card_err(path, field, format!("must be {want}, found {got}")));
+                return Err(card_err(
+                    path,
+                    field,
+                    format!("must be {want}, found {got}"),
+                ));
             }
         }
         if a.history < 1 {
             return Err(card_err(path, "architecture.history", "must be at least 1"));
         }
         if !(a.dt.is_finite() && a.dt > 0.0) {
-            return Err(card_err(path, "architecture.dt", format!("must be finite and > 0, found {}", a.dt)));
+            return Err(card_err(
+                path,
+                "architecture.dt",
+                format!("must be finite and > 0, found {}", a.dt),
+            ));
         }
         if !a.gate_floor.is_finite() || a.gate_floor < 0.0 || a.gate_floor >= 1.0 {
-            return Err(card_err(path, "architecture.gate_floor", format!("must be in [0, 1), found {}", a.gate_floor)));
+            return Err(card_err(
+                path,
+                "architecture.gate_floor",
+                format!("must be in [0, 1), found {}", a.gate_floor),
+            ));
         }
-        if !(a.logvar_clip[0].is_finite() && a.logvar_clip[1].is_finite() && a.logvar_clip[0] <= a.logvar_clip[1]) {
-            return Err(card_err(path, "architecture.logvar_clip", format!("must be finite [lo, hi] with lo <= hi, found {:?}", a.logvar_clip)));
+        if !(a.logvar_clip[0].is_finite()
+            && a.logvar_clip[1].is_finite()
+            && a.logvar_clip[0] <= a.logvar_clip[1])
+        {
+            return Err(card_err(
+                path,
+                "architecture.logvar_clip",
+                format!(
+                    "must be finite [lo, hi] with lo <= hi, found {:?}",
+                    a.logvar_clip
+                ),
+            ));
         }
         let c = a.components;
         if c.residual && (a.hidden_size == 0 || a.head_hidden == 0) {
-            return Err(card_err(path, "architecture.hidden_size", "hidden_size and head_hidden must be > 0"));
+            return Err(card_err(
+                path,
+                "architecture.hidden_size",
+                "hidden_size and head_hidden must be > 0",
+            ));
         }
         // Variant against components (docs/checkpoint-format.md §7).
         let need = |ok: bool, what: &str| -> Result<(), ModelError> {
@@ -246,19 +330,36 @@ impl ModelCard {
                 Err(card_err(
                     path,
                     "architecture.components",
-                    format!("variant {} {what} (components {:?})", self.variant.as_str(), c),
+                    format!(
+                        "variant {} {what} (components {:?})",
+                        self.variant.as_str(),
+                        c
+                    ),
                 ))
             }
         };
         match self.variant {
-            Variant::E1 => need(c.physics && !c.residual && !c.gate && !c.tau, "needs physics and no residual, gate or tau")?,
-            Variant::E2 => need(c.residual && !c.gate && !c.tau, "needs residual and no gate or tau")?,
-            Variant::E3 => need(c.physics && c.residual && c.tau && !c.gate, "needs physics, residual and tau and no gate")?,
-            Variant::E4 | Variant::E5 => {
-                need(c.physics && c.residual && c.tau && c.gate, "needs physics, residual, tau and gate")?
-            }
+            Variant::E1 => need(
+                c.physics && !c.residual && !c.gate && !c.tau,
+                "needs physics and no residual, gate or tau",
+            )?,
+            Variant::E2 => need(
+                c.residual && !c.gate && !c.tau,
+                "needs residual and no gate or tau",
+            )?,
+            Variant::E3 => need(
+                c.physics && c.residual && c.tau && !c.gate,
+                "needs physics, residual and tau and no gate",
+            )?,
+            Variant::E4 | Variant::E5 => need(
+                c.physics && c.residual && c.tau && c.gate,
+                "needs physics, residual, tau and gate",
+            )?,
         }
-        need(!c.logvar || c.residual, "has a logvar head, which needs the encoder (residual)")?;
+        need(
+            !c.logvar || c.residual,
+            "has a logvar head, which needs the encoder (residual)",
+        )?;
         // Scalers.
         for (name, ms, n) in [
             ("scalers.x", &self.scalers.x, 12),
@@ -267,48 +368,99 @@ impl ModelCard {
             ("scalers.xdot", &self.scalers.xdot, 12),
         ] {
             if ms.mean.len() != n || ms.scale.len() != n {
-                return Err(card_err(path, name, format!("mean and scale must have {n} values, found {} and {}", ms.mean.len(), ms.scale.len())));
+                return Err(card_err(
+                    path,
+                    name,
+                    format!(
+                        "mean and scale must have {n} values, found {} and {}",
+                        ms.mean.len(),
+                        ms.scale.len()
+                    ),
+                ));
             }
             if let Some(k) = ms.mean.iter().position(|v| !v.is_finite()) {
                 return Err(card_err(path, &format!("{name}.mean[{k}]"), "not finite"));
             }
             if let Some(k) = ms.scale.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(card_err(path, &format!("{name}.scale[{k}]"), format!("must be finite and > 0, found {}", ms.scale[k])));
+                return Err(card_err(
+                    path,
+                    &format!("{name}.scale[{k}]"),
+                    format!("must be finite and > 0, found {}", ms.scale[k]),
+                ));
             }
         }
         if c.tau {
             match self.tau {
                 Some(t) if t.is_finite() && t > 0.0 && t < 1.0 => {}
-                Some(t) => return Err(card_err(path, "tau", format!("must be in (0, 1), found {t}"))),
+                Some(t) => {
+                    return Err(card_err(
+                        path,
+                        "tau",
+                        format!("must be in (0, 1), found {t}"),
+                    ))
+                }
                 None => return Err(card_err(path, "tau", "missing (components.tau is true)")),
             }
         }
         if c.physics {
-            let p = self.physics.as_ref().ok_or_else(|| card_err(path, "physics", "missing (components.physics is true)"))?;
+            let p = self
+                .physics
+                .as_ref()
+                .ok_or_else(|| card_err(path, "physics", "missing (components.physics is true)"))?;
             for k in NOMINAL_KEYS {
                 match p.nominal.get(k) {
                     Some(v) if v.is_finite() => {}
-                    Some(v) => return Err(card_err(path, &format!("physics.nominal.{k}"), format!("not finite ({v})"))),
+                    Some(v) => {
+                        return Err(card_err(
+                            path,
+                            &format!("physics.nominal.{k}"),
+                            format!("not finite ({v})"),
+                        ))
+                    }
                     None => return Err(card_err(path, &format!("physics.nominal.{k}"), "missing")),
                 }
             }
             for k in ["mass", "Ixx", "Iyy", "Izz", "S", "b", "c", "rho"] {
                 if p.nominal[k] <= 0.0 {
-                    return Err(card_err(path, &format!("physics.nominal.{k}"), format!("must be > 0, found {}", p.nominal[k])));
+                    return Err(card_err(
+                        path,
+                        &format!("physics.nominal.{k}"),
+                        format!("must be > 0, found {}", p.nominal[k]),
+                    ));
                 }
             }
             let det = p.nominal["Ixx"] * p.nominal["Izz"] - p.nominal["Ixz"].powi(2);
             if det <= 0.0 {
-                return Err(card_err(path, "physics.nominal.Ixz", "inertia matrix is not positive definite"));
+                return Err(card_err(
+                    path,
+                    "physics.nominal.Ixz",
+                    "inertia matrix is not positive definite",
+                ));
             }
-            if p.scale_names.iter().map(String::as_str).ne(SCALE_NAMES.iter().copied()) {
-                return Err(card_err(path, "physics.scale_names", format!("must be {SCALE_NAMES:?}, found {:?}", p.scale_names)));
+            if p.scale_names
+                .iter()
+                .map(String::as_str)
+                .ne(SCALE_NAMES.iter().copied())
+            {
+                return Err(card_err(
+                    path,
+                    "physics.scale_names",
+                    format!("must be {SCALE_NAMES:?}, found {:?}", p.scale_names),
+                ));
             }
             if p.scales.len() != 7 {
-                return Err(card_err(path, "physics.scales", format!("must have 7 values, found {}", p.scales.len())));
+                return Err(card_err(
+                    path,
+                    "physics.scales",
+                    format!("must have 7 values, found {}", p.scales.len()),
+                ));
             }
             if let Some(k) = p.scales.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
-                return Err(card_err(path, &format!("physics.scales[{k}]"), "must be finite and > 0"));
+                return Err(card_err(
+                    path,
+                    &format!("physics.scales[{k}]"),
+                    "must be finite and > 0",
+                ));
             }
         }
         Ok(())

@@ -33,7 +33,15 @@ pub struct FixtureSpec {
 
 impl Default for FixtureSpec {
     fn default() -> Self {
-        FixtureSpec { variant: "e5".into(), integrator: "euler".into(), hidden: 16, head: 16, history: 50, seed: 1, logvar: true }
+        FixtureSpec {
+            variant: "e5".into(),
+            integrator: "euler".into(),
+            hidden: 16,
+            head: 16,
+            history: 50,
+            seed: 1,
+            logvar: true,
+        }
     }
 }
 
@@ -58,13 +66,45 @@ impl SplitMix {
 /// C172-like nominal parameters (SI), every key of `physics.nominal`.
 pub fn nominal_c172() -> BTreeMap<String, f64> {
     [
-        ("mass", 1043.3), ("Ixx", 1285.3), ("Iyy", 1824.9), ("Izz", 2666.9), ("Ixz", 0.0), ("S", 16.17),
-        ("b", 10.91), ("c", 1.494), ("rho", 1.225), ("g", 9.80665), ("CL0", 0.31), ("CLa", 5.143),
-        ("CLq", 3.9), ("CLde", -0.43), ("CD0", 0.031), ("CDk", 0.054), ("CYb", -0.31), ("CYdr", -0.187),
-        ("Clb", -0.089), ("Clp", -0.47), ("Clr", 0.096), ("Clda", 0.178), ("Cldr", -0.0147), ("Cm0", -0.015),
-        ("Cma", -0.89), ("Cmq", -12.4), ("Cmde", 1.28), ("Cnb", 0.065), ("Cnp", -0.03), ("Cnr", -0.099),
-        ("Cnda", -0.053), ("Cndr", 0.0657), ("T0", 2400.0), ("T1", -12.0), ("de_max_pos", 0.4887),
-        ("de_max_neg", 0.4887), ("da_max_pos", 0.2618), ("da_max_neg", 0.2618), ("dr_max_pos", 0.2793),
+        ("mass", 1043.3),
+        ("Ixx", 1285.3),
+        ("Iyy", 1824.9),
+        ("Izz", 2666.9),
+        ("Ixz", 0.0),
+        ("S", 16.17),
+        ("b", 10.91),
+        ("c", 1.494),
+        ("rho", 1.225),
+        ("g", 9.80665),
+        ("CL0", 0.31),
+        ("CLa", 5.143),
+        ("CLq", 3.9),
+        ("CLde", -0.43),
+        ("CD0", 0.031),
+        ("CDk", 0.054),
+        ("CYb", -0.31),
+        ("CYdr", -0.187),
+        ("Clb", -0.089),
+        ("Clp", -0.47),
+        ("Clr", 0.096),
+        ("Clda", 0.178),
+        ("Cldr", -0.0147),
+        ("Cm0", -0.015),
+        ("Cma", -0.89),
+        ("Cmq", -12.4),
+        ("Cmde", 1.28),
+        ("Cnb", 0.065),
+        ("Cnp", -0.03),
+        ("Cnr", -0.099),
+        ("Cnda", -0.053),
+        ("Cndr", 0.0657),
+        ("T0", 2400.0),
+        ("T1", -12.0),
+        ("de_max_pos", 0.4887),
+        ("de_max_neg", 0.4887),
+        ("da_max_pos", 0.2618),
+        ("da_max_neg", 0.2618),
+        ("dr_max_pos", 0.2793),
         ("dr_max_neg", 0.2793),
     ]
     .into_iter()
@@ -80,7 +120,13 @@ pub fn components_for(variant: &str, logvar: bool) -> Components {
         "e3" => (true, true, false, true),
         _ => (true, true, true, true),
     };
-    Components { physics, residual, gate, tau, logvar: logvar && residual }
+    Components {
+        physics,
+        residual,
+        gate,
+        tau,
+        logvar: logvar && residual,
+    }
 }
 
 /// Scalers of the fixture: `(mean, scale)` for x, u, w, xdot (the order of the
@@ -89,11 +135,18 @@ pub fn fixture_scalers() -> [(Vec<f64>, Vec<f64>); 4] {
     [
         (
             vec![52.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.03, 0.0, 0.0, 0.0, 0.0],
-            vec![4.0, 1.5, 1.5, 0.1, 0.08, 0.06, 0.15, 0.06, 1.8, 1.0, 1.0, 0.3],
+            vec![
+                4.0, 1.5, 1.5, 0.1, 0.08, 0.06, 0.15, 0.06, 1.8, 1.0, 1.0, 0.3,
+            ],
         ),
         (vec![0.0, 0.0, 0.0, 0.6], vec![0.1, 0.1, 0.1, 0.15]),
         (vec![0.0, 0.0, 0.0], vec![3.0, 3.0, 0.5]),
-        (vec![0.0; 12], vec![0.8, 0.6, 0.9, 0.2, 0.15, 0.1, 0.1, 0.06, 0.06, 50.0, 50.0, 3.0]),
+        (
+            vec![0.0; 12],
+            vec![
+                0.8, 0.6, 0.9, 0.2, 0.15, 0.1, 0.1, 0.06, 0.06, 50.0, 50.0, 3.0,
+            ],
+        ),
     ]
 }
 
@@ -130,13 +183,25 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     }
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()
-        .map(|(n, s, v)| (n.clone(), s.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .map(|(n, s, v)| {
+            (
+                n.clone(),
+                s.clone(),
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )
+        })
         .collect();
     let views: Vec<(String, TensorView)> = bytes
         .iter()
-        .map(|(n, s, b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("consistent tensor")))
+        .map(|(n, s, b)| {
+            (
+                n.clone(),
+                TensorView::new(Dtype::F32, s.clone(), b).expect("consistent tensor"),
+            )
+        })
         .collect();
-    let st = safetensors::tensor::serialize(views, &None).map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+    let st = safetensors::tensor::serialize(views, &None)
+        .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
     std::fs::write(dir.join("model.safetensors"), st)?;
 
     let ms = |k: usize| {
@@ -212,13 +277,31 @@ pub fn synthetic_flight(n: usize, seed: u64) -> Flight {
         let phi = 0.2 * (0.3 * t + ph[1]).sin();
         let theta = 0.04 + 0.02 * (0.2 * t + ph[2]).sin();
         let uu = 50.0 + 2.0 * (0.1 * t).sin();
-        let s = [uu, 0.3 * (0.5 * t).sin(), 2.0 + 0.5 * (0.4 * t).cos(), 0.02 * (0.3 * t).cos(), 0.01 * (0.2 * t).sin(), 0.05, phi, theta, psi, pn, pe, pd];
+        let s = [
+            uu,
+            0.3 * (0.5 * t).sin(),
+            2.0 + 0.5 * (0.4 * t).cos(),
+            0.02 * (0.3 * t).cos(),
+            0.01 * (0.2 * t).sin(),
+            0.05,
+            phi,
+            theta,
+            psi,
+            pn,
+            pe,
+            pd,
+        ];
         let r = ustar_episode::frames::body_to_ned([s[0], s[1], s[2]], [phi, theta, psi]);
         pn += r[0] * 0.02;
         pe += r[1] * 0.02;
         pd += r[2] * 0.02;
         x.push(s);
-        u.push([0.05 * (0.7 * t).sin(), 0.03 * (0.5 * t).cos(), 0.01 * (0.3 * t).sin(), 0.6 + 0.1 * (0.1 * t).sin()]);
+        u.push([
+            0.05 * (0.7 * t).sin(),
+            0.03 * (0.5 * t).cos(),
+            0.01 * (0.3 * t).sin(),
+            0.6 + 0.1 * (0.1 * t).sin(),
+        ]);
         w.push([2.0 + 0.5 * (0.05 * t).sin(), -1.0, 0.1 * (0.3 * t).sin()]);
     }
     (x, u, w)

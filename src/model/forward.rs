@@ -103,7 +103,14 @@ enum Dyn {
 impl Model {
     /// `z` of one sample with positions taken relative to `pref` (19 values).
     #[inline]
-    pub(crate) fn z_rel(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], pref: &[f64; 3], z: &mut [f64]) {
+    pub(crate) fn z_rel(
+        &self,
+        x: &[f64; 12],
+        u: &[f64; 4],
+        w: &[f64; 3],
+        pref: &[f64; 3],
+        z: &mut [f64],
+    ) {
         let n = &self.norm;
         for j in 0..9 {
             z[j] = (x[j] - n.x_mean[j]) / n.x_scale[j];
@@ -122,7 +129,16 @@ impl Model {
     /// `dz` between two consecutive samples (19 values), angles wrapped.
     #[inline]
     #[allow(clippy::too_many_arguments)] // two samples of three parts each, and the output
-    pub(crate) fn dz(&self, xp: &[f64; 12], up: &[f64; 4], wp: &[f64; 3], x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: &mut [f64]) {
+    pub(crate) fn dz(
+        &self,
+        xp: &[f64; 12],
+        up: &[f64; 4],
+        wp: &[f64; 3],
+        x: &[f64; 12],
+        u: &[f64; 4],
+        w: &[f64; 3],
+        d: &mut [f64],
+    ) {
         let n = &self.norm;
         for j in 0..12 {
             d[j] = if (6..9).contains(&j) {
@@ -145,10 +161,18 @@ impl Model {
     #[inline]
     fn deriv(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: Dyn) -> [f64; 12] {
         let dynp: [f64; 6] = match d {
-            Dyn::Physics => self.physics.as_ref().expect("physics variant").f6dof(x, u, w),
+            Dyn::Physics => self
+                .physics
+                .as_ref()
+                .expect("physics variant")
+                .f6dof(x, u, w),
             Dyn::Learned(r) => r,
             Dyn::Fused(tau, add) => {
-                let f = self.physics.as_ref().expect("fused variant has physics").f6dof(x, u, w);
+                let f = self
+                    .physics
+                    .as_ref()
+                    .expect("fused variant has physics")
+                    .f6dof(x, u, w);
                 std::array::from_fn(|j| tau * f[j] + add[j])
             }
         };
@@ -160,12 +184,20 @@ impl Model {
     }
 
     /// One integration step: `(μ, ẋ)`.
-    fn integrate(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], d: Dyn) -> ([f64; 12], [f64; 12]) {
+    fn integrate(
+        &self,
+        x: &[f64; 12],
+        u: &[f64; 4],
+        w: &[f64; 3],
+        d: Dyn,
+    ) -> ([f64; 12], [f64; 12]) {
         let dt = self.dt;
         let xdot = match self.integrator {
             Integrator::Euler => self.deriv(x, u, w, d),
             Integrator::Rk4 => {
-                let stage = |k: &[f64; 12], h: f64| -> [f64; 12] { std::array::from_fn(|j| x[j] + h * k[j]) };
+                let stage = |k: &[f64; 12], h: f64| -> [f64; 12] {
+                    std::array::from_fn(|j| x[j] + h * k[j])
+                };
                 let k1 = self.deriv(x, u, w, d);
                 let k2 = self.deriv(&stage(&k1, dt / 2.0), u, w, d);
                 let k3 = self.deriv(&stage(&k2, dt / 2.0), u, w, d);
@@ -186,7 +218,14 @@ impl Model {
     }
 
     /// Heads, physics and integration from the embedding `e` (None without encoder).
-    pub(super) fn finish(&self, e: Option<&[f64]>, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], hs: &mut HeadScratch) -> StepOutput {
+    pub(super) fn finish(
+        &self,
+        e: Option<&[f64]>,
+        x: &[f64; 12],
+        u: &[f64; 4],
+        w: &[f64; 3],
+        hs: &mut HeadScratch,
+    ) -> StepOutput {
         let mut res = [0.0; 6];
         let mut gate = None;
         let mut logvar = None;
@@ -228,17 +267,31 @@ impl Model {
             Variant::E3 => Dyn::Fused(self.tau.expect("e3 has tau"), res),
             Variant::E4 | Variant::E5 => {
                 let a = gate.expect("gated variant has a gate");
-                Dyn::Fused(self.tau.expect("gated variant has tau"), std::array::from_fn(|j| a[j] * res[j]))
+                Dyn::Fused(
+                    self.tau.expect("gated variant has tau"),
+                    std::array::from_fn(|j| a[j] * res[j]),
+                )
             }
         };
         let (mean, xdot) = self.integrate(x, u, w, d);
         let physics_mean = self.physics_step(x, u, w);
-        StepOutput { mean, xdot, logvar, gate, physics_mean }
+        StepOutput {
+            mean,
+            xdot,
+            logvar,
+            gate,
+            physics_mean,
+        }
     }
 }
 
 /// [`Model::predict_one`] (slice lengths checked by the caller), in per-thread scratch.
-pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> StepOutput {
+pub(crate) fn predict_one(
+    m: &Model,
+    x: &[[f64; 12]],
+    u: &[[f64; 4]],
+    w: &[[f64; 3]],
+) -> StepOutput {
     let hlen = x.len();
     let t = hlen - 1;
     SCRATCH.with(|cell| {
@@ -255,25 +308,51 @@ pub(crate) fn predict_one(m: &Model, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64;
         let pref = [x[t][9], x[t][10], x[t][11]];
         let mut g = [0.0; GRU_IN];
         let (gi, gh, hh) = (&mut s.gi, &mut s.gh, &mut s.h);
-        dispatch(#[inline(always)] || {
-            // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
-            gru.run_windows(Hidden::One, hlen, gi, gh, hh, #[inline(always)] |k, _, gi| {
-                m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
-                if k == 0 {
-                    g[FEAT..].fill(0.0);
-                } else {
-                    m.dz(&x[k - 1], &u[k - 1], &w[k - 1], &x[k], &u[k], &w[k], &mut g[FEAT..]);
-                }
-                gru.project(0, &g, gi, true);
-            });
-        });
+        dispatch(
+            #[inline(always)]
+            || {
+                // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
+                gru.run_windows(
+                    Hidden::One,
+                    hlen,
+                    gi,
+                    gh,
+                    hh,
+                    #[inline(always)]
+                    |k, _, gi| {
+                        m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
+                        if k == 0 {
+                            g[FEAT..].fill(0.0);
+                        } else {
+                            m.dz(
+                                &x[k - 1],
+                                &u[k - 1],
+                                &w[k - 1],
+                                &x[k],
+                                &u[k],
+                                &w[k],
+                                &mut g[FEAT..],
+                            );
+                        }
+                        gru.project(0, &g, gi, true);
+                    },
+                );
+            },
+        );
         m.finish(Some(&s.h), &x[t], &u[t], &w[t], &mut s.heads)
     })
 }
 
 /// Per-sample input projections of a sequence: `P_i = W_z z_i + b_ih` (positions
 /// relative to `pref`) and `Q_i = W_dz dz_i` (row-major, `3 nh` per sample).
-fn project_samples(m: &Model, gru: &Gru, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]], pref: &[f64; 3]) -> (Vec<f64>, Vec<f64>) {
+fn project_samples(
+    m: &Model,
+    gru: &Gru,
+    x: &[[f64; 12]],
+    u: &[[f64; 4]],
+    w: &[[f64; 3]],
+    pref: &[f64; 3],
+) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
     let g3 = 3 * gru.nh;
     let mut za = vec![0.0; n * FEAT];
@@ -281,7 +360,15 @@ fn project_samples(m: &Model, gru: &Gru, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[
     for i in 0..n {
         m.z_rel(&x[i], &u[i], &w[i], pref, &mut za[i * FEAT..(i + 1) * FEAT]);
         if i > 0 {
-            m.dz(&x[i - 1], &u[i - 1], &w[i - 1], &x[i], &u[i], &w[i], &mut dz[i * FEAT..(i + 1) * FEAT]);
+            m.dz(
+                &x[i - 1],
+                &u[i - 1],
+                &w[i - 1],
+                &x[i],
+                &u[i],
+                &w[i],
+                &mut dz[i * FEAT..(i + 1) * FEAT],
+            );
         }
     }
     let mut p = vec![0.0; n * g3];
@@ -292,16 +379,36 @@ fn project_samples(m: &Model, gru: &Gru, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[
     // P (n × g3) += ZA (n × 19) · W_z^T, with W_z^T = w_ih_t rows 0..19.
     unsafe {
         matrixmultiply::dgemm(
-            n, FEAT, g3, 1.0,
-            za.as_ptr(), FEAT as isize, 1,
-            gru.w_ih_t.as_ptr(), g3 as isize, 1,
-            1.0, p.as_mut_ptr(), g3 as isize, 1,
+            n,
+            FEAT,
+            g3,
+            1.0,
+            za.as_ptr(),
+            FEAT as isize,
+            1,
+            gru.w_ih_t.as_ptr(),
+            g3 as isize,
+            1,
+            1.0,
+            p.as_mut_ptr(),
+            g3 as isize,
+            1,
         );
         matrixmultiply::dgemm(
-            n, FEAT, g3, 1.0,
-            dz.as_ptr(), FEAT as isize, 1,
-            gru.w_ih_t.as_ptr().add(FEAT * g3), g3 as isize, 1,
-            0.0, q.as_mut_ptr(), g3 as isize, 1,
+            n,
+            FEAT,
+            g3,
+            1.0,
+            dz.as_ptr(),
+            FEAT as isize,
+            1,
+            gru.w_ih_t.as_ptr().add(FEAT * g3),
+            g3 as isize,
+            1,
+            0.0,
+            q.as_mut_ptr(),
+            g3 as isize,
+            1,
         );
     }
     (p, q)
@@ -341,7 +448,12 @@ fn position_shift(m: &Model, gru: &Gru, x: &[f64; 12], pref: &[f64; 3], c: &mut 
 impl Model {
     /// Every one-step window of one flight (`x`, `u`, `w` of equal length N): windows end
     /// at t = H-1 .. N-2 (N - H of them; none when N <= H). Batched and parallel.
-    pub fn one_step_flight(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]]) -> FlightOneStep {
+    pub fn one_step_flight(
+        &self,
+        x: &[[f64; 12]],
+        u: &[[f64; 4]],
+        w: &[[f64; 3]],
+    ) -> FlightOneStep {
         let n = x.len().min(u.len()).min(w.len());
         let hlen = self.history;
         if n <= hlen {
@@ -382,13 +494,21 @@ impl Model {
             ..Default::default()
         };
         if self.has_logvar() {
-            o.logvar = Some(outs.iter().map(|s| s.logvar.expect("logvar head")).collect());
+            o.logvar = Some(
+                outs.iter()
+                    .map(|s| s.logvar.expect("logvar head"))
+                    .collect(),
+            );
         }
         if self.has_gate() {
             o.gate = Some(outs.iter().map(|s| s.gate.expect("gate head")).collect());
         }
         if self.has_physics() {
-            o.physics_mean = Some(outs.iter().map(|s| s.physics_mean.expect("physics")).collect());
+            o.physics_mean = Some(
+                outs.iter()
+                    .map(|s| s.physics_mean.expect("physics"))
+                    .collect(),
+            );
         }
         o
     }
@@ -417,18 +537,35 @@ impl Model {
         let mut hs = vec![0.0; b * nh];
         let mut gh = vec![0.0; b * g3];
         let mut gi = vec![0.0; g3];
-        dispatch(#[inline(always)] || {
-            gru.run_windows(Hidden::Batch(b), hlen, &mut gi, &mut gh, &mut hs, #[inline(always)] |k, bi, gi| {
-                let i = w0 + bi + k;
-                let qi = (k > 0).then(|| &q[i * g3..(i + 1) * g3]);
-                shifted_input(gi, &p[i * g3..(i + 1) * g3], &c[bi * g3..(bi + 1) * g3], qi);
-            });
-        });
+        dispatch(
+            #[inline(always)]
+            || {
+                gru.run_windows(
+                    Hidden::Batch(b),
+                    hlen,
+                    &mut gi,
+                    &mut gh,
+                    &mut hs,
+                    #[inline(always)]
+                    |k, bi, gi| {
+                        let i = w0 + bi + k;
+                        let qi = (k > 0).then(|| &q[i * g3..(i + 1) * g3]);
+                        shifted_input(gi, &p[i * g3..(i + 1) * g3], &c[bi * g3..(bi + 1) * g3], qi);
+                    },
+                );
+            },
+        );
         let mut heads = HeadScratch::default();
         (0..b)
             .map(|bi| {
                 let t = w0 + bi + hlen - 1;
-                self.finish(Some(&hs[bi * nh..(bi + 1) * nh]), &x[t], &u[t], &w[t], &mut heads)
+                self.finish(
+                    Some(&hs[bi * nh..(bi + 1) * nh]),
+                    &x[t],
+                    &u[t],
+                    &w[t],
+                    &mut heads,
+                )
             })
             .collect()
     }
@@ -436,11 +573,20 @@ impl Model {
     /// Recursive rollout over one flight (docs/metrics.md "Recursive rollout"): warm start
     /// from the first H recorded states, then K = N - H steps with the predicted means fed
     /// back and the recorded controls and wind. `steps` caps K (None: the whole flight).
-    pub fn rollout(&self, x: &[[f64; 12]], u: &[[f64; 4]], w: &[[f64; 3]], steps: Option<usize>) -> RolloutOutput {
+    pub fn rollout(
+        &self,
+        x: &[[f64; 12]],
+        u: &[[f64; 4]],
+        w: &[[f64; 3]],
+        steps: Option<usize>,
+    ) -> RolloutOutput {
         let n = x.len().min(u.len()).min(w.len());
         let hlen = self.history;
         if n <= hlen {
-            return RolloutOutput { mean: Vec::new(), physics_mean: self.has_physics().then(Vec::new) };
+            return RolloutOutput {
+                mean: Vec::new(),
+                physics_mean: self.has_physics().then(Vec::new),
+            };
         }
         let kmax = steps.map_or(n - hlen, |s| s.min(n - hlen));
         let mut buf: Vec<[f64; 12]> = Vec::with_capacity(hlen + kmax);
@@ -459,7 +605,8 @@ impl Model {
                 let (nh, g3) = (gru.nh, 3 * gru.nh);
                 let pref = [x[0][9], x[0][10], x[0][11]];
                 // Ring of the window's projections: slot i % H holds sample i.
-                let (mut p, mut q) = project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
+                let (mut p, mut q) =
+                    project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
                 let mut c = vec![0.0; g3];
                 let mut gi = vec![0.0; g3];
                 let mut gh = vec![0.0; g3];
@@ -469,13 +616,24 @@ impl Model {
                 for k in 0..kmax {
                     let t = hlen - 1 + k;
                     position_shift(self, gru, &buf[t], &pref, &mut c);
-                    dispatch(#[inline(always)] || {
-                        gru.run_windows(Hidden::One, hlen, &mut gi, &mut gh, &mut h, #[inline(always)] |kk, _, gi| {
-                            let slot = (k + kk) % hlen;
-                            let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
-                            shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
-                        });
-                    });
+                    dispatch(
+                        #[inline(always)]
+                        || {
+                            gru.run_windows(
+                                Hidden::One,
+                                hlen,
+                                &mut gi,
+                                &mut gh,
+                                &mut h,
+                                #[inline(always)]
+                                |kk, _, gi| {
+                                    let slot = (k + kk) % hlen;
+                                    let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
+                                    shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
+                                },
+                            );
+                        },
+                    );
                     let o = self.finish(Some(&h), &buf[t], &u[t], &w[t], &mut hs);
                     buf.push(o.mean);
                     // Project the new sample into the slot of the one leaving the window.
@@ -483,11 +641,22 @@ impl Model {
                     if k + 1 < kmax {
                         let slot = i % hlen;
                         self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
-                        self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], &mut d);
-                        dispatch(#[inline(always)] || {
-                            gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
-                            gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
-                        });
+                        self.dz(
+                            &buf[i - 1],
+                            &u[i - 1],
+                            &w[i - 1],
+                            &buf[i],
+                            &u[i],
+                            &w[i],
+                            &mut d,
+                        );
+                        dispatch(
+                            #[inline(always)]
+                            || {
+                                gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
+                                gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
+                            },
+                        );
                     }
                 }
             }

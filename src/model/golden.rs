@@ -40,15 +40,24 @@ pub struct Golden {
 }
 
 fn rows<const D: usize>(v: &[f64]) -> Vec<[f64; D]> {
-    v.chunks_exact(D).map(|c| std::array::from_fn(|j| c[j])).collect()
+    v.chunks_exact(D)
+        .map(|c| std::array::from_fn(|j| c[j]))
+        .collect()
 }
 
 /// The leading dimension of tensor `name`, checked to have shape `[_, rest..]`.
 fn leading(tf: &TensorFile, name: &str, rest: &[usize]) -> Result<usize, ModelError> {
     let (s, _) = tf.get_any(name)?;
     if s.len() != rest.len() + 1 || s[1..] != *rest {
-        let expected = std::iter::once(s.first().copied().unwrap_or(0)).chain(rest.iter().copied()).collect();
-        return Err(ModelError::Shape { path: tf.path.clone(), tensor: name.into(), expected, found: s.to_vec() });
+        let expected = std::iter::once(s.first().copied().unwrap_or(0))
+            .chain(rest.iter().copied())
+            .collect();
+        return Err(ModelError::Shape {
+            path: tf.path.clone(),
+            tensor: name.into(),
+            expected,
+            found: s.to_vec(),
+        });
     }
     Ok(s[0])
 }
@@ -59,11 +68,24 @@ impl Golden {
         let tf = TensorFile::read(path, &[Dtype::F64])?;
         // Windows `[N, H, d]` and per-window outputs `[N, d]`.
         let n = leading(&tf, "windows.x", &[history, 12])?;
-        let win = |name: &str, d: usize| -> Result<Vec<f64>, ModelError> { Ok(tf.get(name, &[n, history, d])?.to_vec()) };
-        let split = |v: Vec<f64>, d: usize| -> Vec<Vec<f64>> { v.chunks_exact(history * d).map(|c| c.to_vec()).collect() };
-        let x = split(win("windows.x", 12)?, 12).iter().map(|c| rows::<12>(c)).collect();
-        let u = split(win("windows.u", 4)?, 4).iter().map(|c| rows::<4>(c)).collect();
-        let w = split(win("windows.w", 3)?, 3).iter().map(|c| rows::<3>(c)).collect();
+        let win = |name: &str, d: usize| -> Result<Vec<f64>, ModelError> {
+            Ok(tf.get(name, &[n, history, d])?.to_vec())
+        };
+        let split = |v: Vec<f64>, d: usize| -> Vec<Vec<f64>> {
+            v.chunks_exact(history * d).map(|c| c.to_vec()).collect()
+        };
+        let x = split(win("windows.x", 12)?, 12)
+            .iter()
+            .map(|c| rows::<12>(c))
+            .collect();
+        let u = split(win("windows.u", 4)?, 4)
+            .iter()
+            .map(|c| rows::<4>(c))
+            .collect();
+        let w = split(win("windows.w", 3)?, 3)
+            .iter()
+            .map(|c| rows::<3>(c))
+            .collect();
         let opt = |name: &str, d: usize| -> Result<Option<Vec<f64>>, ModelError> {
             if tf.tensors.contains_key(name) {
                 Ok(Some(tf.get(name, &[n, d])?.to_vec()))
@@ -113,7 +135,11 @@ pub fn rel_err(a: f64, b: f64, floor: f64) -> f64 {
 
 /// [`rel_err`] with the difference wrapped for an angle; NaN counts as infinitely wrong.
 fn error(a: f64, b: f64, floor: f64, angle: bool) -> f64 {
-    let e = if angle { ustar_episode::frames::wrap_angle(a - b).abs() / b.abs().max(floor) } else { rel_err(a, b, floor) };
+    let e = if angle {
+        ustar_episode::frames::wrap_angle(a - b).abs() / b.abs().max(floor)
+    } else {
+        rel_err(a, b, floor)
+    };
     if e.is_nan() {
         f64::INFINITY
     } else {
@@ -124,14 +150,35 @@ fn error(a: f64, b: f64, floor: f64, angle: bool) -> f64 {
 /// Compares the model with the golden outputs; returns the worst case per output. Angles
 /// (states 6..9 of `mean` and `rollout`) are compared as wrapped differences.
 pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
-    let outs: Vec<_> = g.x.iter().zip(&g.u).zip(&g.w).map(|((x, u), w)| model.predict_one(x, u, w)).collect();
+    let outs: Vec<_> =
+        g.x.iter()
+            .zip(&g.u)
+            .zip(&g.w)
+            .map(|((x, u), w)| model.predict_one(x, u, w))
+            .collect();
     let mut worst: Vec<Worst> = Vec::new();
     let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
         let e = error(a, b, floor, angle);
         match worst.iter_mut().find(|w| w.output == name) {
             Some(w) if w.error >= e => {}
-            Some(w) => *w = Worst { output: name.into(), index: idx, component: comp, rust: a, torch: b, error: e },
-            None => worst.push(Worst { output: name.into(), index: idx, component: comp, rust: a, torch: b, error: e }),
+            Some(w) => {
+                *w = Worst {
+                    output: name.into(),
+                    index: idx,
+                    component: comp,
+                    rust: a,
+                    torch: b,
+                    error: e,
+                }
+            }
+            None => worst.push(Worst {
+                output: name.into(),
+                index: idx,
+                component: comp,
+                rust: a,
+                torch: b,
+                error: e,
+            }),
         }
     };
     for (i, o) in outs.iter().enumerate() {
@@ -158,12 +205,24 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
     // Missing/extra outputs are disagreements too.
     let missing = |name: &str, model_has: bool, golden_has: bool, worst: &mut Vec<Worst>| {
         if model_has != golden_has {
-            worst.push(Worst { output: format!("{name} (present in only one side)"), index: 0, component: 0, rust: f64::NAN, torch: f64::NAN, error: f64::INFINITY });
+            worst.push(Worst {
+                output: format!("{name} (present in only one side)"),
+                index: 0,
+                component: 0,
+                rust: f64::NAN,
+                torch: f64::NAN,
+                error: f64::INFINITY,
+            });
         }
     };
     missing("logvar", model.has_logvar(), g.logvar.is_some(), &mut worst);
     missing("gate", model.has_gate(), g.gate.is_some(), &mut worst);
-    missing("physics_mean", model.has_physics(), g.physics_mean.is_some(), &mut worst);
+    missing(
+        "physics_mean",
+        model.has_physics(),
+        g.physics_mean.is_some(),
+        &mut worst,
+    );
 
     let k = g.rollout_mean.len();
     let mut x = g.rollout_x.clone();
@@ -174,12 +233,26 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
         for j in 0..12 {
             let e = error(a[j], b[j], floor, (6..9).contains(&j));
             if rw.as_ref().is_none_or(|w| e > w.error) {
-                rw = Some(Worst { output: "rollout".into(), index: i, component: j, rust: a[j], torch: b[j], error: e });
+                rw = Some(Worst {
+                    output: "rollout".into(),
+                    index: i,
+                    component: j,
+                    rust: a[j],
+                    torch: b[j],
+                    error: e,
+                });
             }
         }
     }
     if r.mean.len() != k {
-        rw = Some(Worst { output: "rollout (length)".into(), index: r.mean.len(), component: 0, rust: f64::NAN, torch: f64::NAN, error: f64::INFINITY });
+        rw = Some(Worst {
+            output: "rollout (length)".into(),
+            index: r.mean.len(),
+            component: 0,
+            rust: f64::NAN,
+            torch: f64::NAN,
+            error: f64::INFINITY,
+        });
     }
     worst.extend(rw);
     worst

@@ -25,9 +25,14 @@ pub(crate) struct TensorFile {
 impl TensorFile {
     /// Reads every tensor, widening F32 to F64. `allowed` lists the dtypes accepted.
     pub fn read(path: &Path, allowed: &[Dtype]) -> Result<TensorFile, ModelError> {
-        let bytes = std::fs::read(path).map_err(|e| ModelError::Io { path: path.into(), source: e })?;
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| ModelError::Container { path: path.into(), message: format!("{e:?}") })?;
+        let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
+            path: path.into(),
+            source: e,
+        })?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| ModelError::Container {
+            path: path.into(),
+            message: format!("{e:?}"),
+        })?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             let dtype = view.dtype();
@@ -36,12 +41,19 @@ impl TensorFile {
                     path: path.into(),
                     tensor: name,
                     found: format!("{dtype:?}"),
-                    expected: allowed.iter().map(|d| format!("{d:?}")).collect::<Vec<_>>().join(" or "),
+                    expected: allowed
+                        .iter()
+                        .map(|d| format!("{d:?}"))
+                        .collect::<Vec<_>>()
+                        .join(" or "),
                 });
             }
             let data = view.data();
             let values: Vec<f64> = match dtype {
-                Dtype::F32 => data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+                Dtype::F32 => data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                    .collect(),
                 Dtype::F64 => data
                     .chunks_exact(8)
                     .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
@@ -49,11 +61,19 @@ impl TensorFile {
                 _ => unreachable!("dtype checked above"),
             };
             if let Some(index) = values.iter().position(|v| !v.is_finite()) {
-                return Err(ModelError::NonFinite { path: path.into(), tensor: name, index, value: values[index] });
+                return Err(ModelError::NonFinite {
+                    path: path.into(),
+                    tensor: name,
+                    index,
+                    value: values[index],
+                });
             }
             tensors.insert(name, (view.shape().to_vec(), values));
         }
-        Ok(TensorFile { path: path.into(), tensors })
+        Ok(TensorFile {
+            path: path.into(),
+            tensors,
+        })
     }
 
     /// The values of `name`, checked to have `shape`.
@@ -61,7 +81,10 @@ impl TensorFile {
         let (s, v) = self
             .tensors
             .get(name)
-            .ok_or_else(|| ModelError::MissingTensor { path: self.path.clone(), tensor: name.into() })?;
+            .ok_or_else(|| ModelError::MissingTensor {
+                path: self.path.clone(),
+                tensor: name.into(),
+            })?;
         if s != shape {
             return Err(ModelError::Shape {
                 path: self.path.clone(),
@@ -78,7 +101,10 @@ impl TensorFile {
         let (s, v) = self
             .tensors
             .get(name)
-            .ok_or_else(|| ModelError::MissingTensor { path: self.path.clone(), tensor: name.into() })?;
+            .ok_or_else(|| ModelError::MissingTensor {
+                path: self.path.clone(),
+                tensor: name.into(),
+            })?;
         Ok((s, v))
     }
 }
@@ -101,7 +127,12 @@ impl TensorFile {
 
     /// The values of a layer's four tensors.
     fn layer(&self, t: &[Tensor; 4]) -> Result<[&[f64]; 4], ModelError> {
-        Ok([self.tensor(&t[0])?, self.tensor(&t[1])?, self.tensor(&t[2])?, self.tensor(&t[3])?])
+        Ok([
+            self.tensor(&t[0])?,
+            self.tensor(&t[1])?,
+            self.tensor(&t[2])?,
+            self.tensor(&t[3])?,
+        ])
     }
 }
 
@@ -127,11 +158,19 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     }
     let card_path = dir.join("model.json");
     let st_path = dir.join("model.safetensors");
-    let card_bytes = std::fs::read(&card_path).map_err(|e| ModelError::Io { path: card_path.clone(), source: e })?;
-    let card_text = std::str::from_utf8(&card_bytes)
-        .map_err(|e| ModelError::Json { path: card_path.clone(), message: format!("not UTF-8: {e}") })?;
+    let card_bytes = std::fs::read(&card_path).map_err(|e| ModelError::Io {
+        path: card_path.clone(),
+        source: e,
+    })?;
+    let card_text = std::str::from_utf8(&card_bytes).map_err(|e| ModelError::Json {
+        path: card_path.clone(),
+        message: format!("not UTF-8: {e}"),
+    })?;
     let card = ModelCard::parse(&card_path, card_text)?;
-    let card_sha256 = Sha256::digest(&card_bytes).iter().map(|b| format!("{b:02x}")).collect::<String>();
+    let card_sha256 = Sha256::digest(&card_bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect::<String>();
     let tf = TensorFile::read(&st_path, &[Dtype::F32, Dtype::F64])?;
 
     let a = &card.architecture;
@@ -141,7 +180,11 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     let names: BTreeSet<&str> = layout.all().map(|t| t.name.as_str()).collect();
     for name in tf.tensors.keys() {
         if !names.contains(name.as_str()) {
-            return Err(ModelError::UnexpectedTensor { path: st_path, tensor: name.clone(), components: format!("{c:?}") });
+            return Err(ModelError::UnexpectedTensor {
+                path: st_path,
+                tensor: name.clone(),
+                components: format!("{c:?}"),
+            });
         }
     }
     for t in layout.all() {
@@ -150,12 +193,20 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
 
     // Scalers: tensors are the truth; the card must agree.
     let mut norm_parts: BTreeMap<&str, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
-    let card_scalers = [&card.scalers.x, &card.scalers.u, &card.scalers.w, &card.scalers.xdot];
+    let card_scalers = [
+        &card.scalers.x,
+        &card.scalers.u,
+        &card.scalers.w,
+        &card.scalers.xdot,
+    ];
     for (((n, _), ms), [tm, ts]) in SCALERS.iter().zip(card_scalers).zip(&layout.scalers) {
         let d = ms.mean.len();
         let mean = tf.tensor(tm)?.to_vec();
         let scale = tf.tensor(ts)?.to_vec();
-        for (what, card_v, tens, tname) in [("mean", &ms.mean, &mean, &tm.name), ("scale", &ms.scale, &scale, &ts.name)] {
+        for (what, card_v, tens, tname) in [
+            ("mean", &ms.mean, &mean, &tm.name),
+            ("scale", &ms.scale, &scale, &ts.name),
+        ] {
             for k in 0..d {
                 if !rel_close(card_v[k], tens[k], 1e-6) {
                     return Err(ModelError::Mismatch {
@@ -188,7 +239,10 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     };
 
     let encoder = match (&layout.encoder, &layout.residual_head) {
-        (Some(g), Some(r)) => Some(Encoder { gru: gru(&tf, g)?, residual_head: mlp(&tf, r)? }),
+        (Some(g), Some(r)) => Some(Encoder {
+            gru: gru(&tf, g)?,
+            residual_head: mlp(&tf, r)?,
+        }),
         _ => None,
     };
     let gate_head = layout.gate_head.as_ref().map(|t| mlp(&tf, t)).transpose()?;
@@ -221,7 +275,11 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
                     path: card_path.clone(),
                     field: format!("physics.scales[{k}]"),
                     tensor: t.name.clone(),
-                    message: format!("card {} but exp(log_scales[{k}]) = {}", pc.scales[k], l.exp()),
+                    message: format!(
+                        "card {} but exp(log_scales[{k}]) = {}",
+                        pc.scales[k],
+                        l.exp()
+                    ),
                 });
             }
         }

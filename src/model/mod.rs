@@ -51,16 +51,27 @@ use physics::Physics;
 pub enum ModelError {
     /// A file could not be read.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// `model.json` is not valid JSON or a field has the wrong type or is missing.
     #[error("{path}: invalid model card: {message}")]
     Json { path: PathBuf, message: String },
     /// A card field has an invalid value.
     #[error("{path}: field `{field}`: {message}")]
-    Card { path: PathBuf, field: String, message: String },
+    Card {
+        path: PathBuf,
+        field: String,
+        message: String,
+    },
     /// `format_version` is not one this reader knows.
     #[error("{path}: field `format_version`: unknown format version {found} (this ustar reads version {supported})")]
-    UnknownVersion { path: PathBuf, found: u64, supported: u64 },
+    UnknownVersion {
+        path: PathBuf,
+        found: u64,
+        supported: u64,
+    },
     /// The safetensors container is truncated or corrupt.
     #[error("{path}: truncated or corrupt safetensors file: {message}")]
     Container { path: PathBuf, message: String },
@@ -69,19 +80,43 @@ pub enum ModelError {
     MissingTensor { path: PathBuf, tensor: String },
     /// A tensor is present that the card's components do not use.
     #[error("{path}: tensor `{tensor}` is not used by the card's components ({components})")]
-    UnexpectedTensor { path: PathBuf, tensor: String, components: String },
+    UnexpectedTensor {
+        path: PathBuf,
+        tensor: String,
+        components: String,
+    },
     /// A tensor has the wrong shape.
     #[error("{path}: tensor `{tensor}` has shape {found:?}, expected {expected:?}")]
-    Shape { path: PathBuf, tensor: String, expected: Vec<usize>, found: Vec<usize> },
+    Shape {
+        path: PathBuf,
+        tensor: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
     /// A tensor has a dtype other than F32/F64.
     #[error("{path}: tensor `{tensor}` has dtype {found}, expected {expected}")]
-    Dtype { path: PathBuf, tensor: String, found: String, expected: String },
+    Dtype {
+        path: PathBuf,
+        tensor: String,
+        found: String,
+        expected: String,
+    },
     /// A tensor holds NaN or infinity.
     #[error("{path}: tensor `{tensor}` has a non-finite value {value} at flat index {index}")]
-    NonFinite { path: PathBuf, tensor: String, index: usize, value: f64 },
+    NonFinite {
+        path: PathBuf,
+        tensor: String,
+        index: usize,
+        value: f64,
+    },
     /// The card and the tensors disagree.
     #[error("{path}: field `{field}` does not match tensor `{tensor}`: {message}")]
-    Mismatch { path: PathBuf, field: String, tensor: String, message: String },
+    Mismatch {
+        path: PathBuf,
+        field: String,
+        tensor: String,
+        message: String,
+    },
     /// The checkpoint folder does not exist or is not a folder.
     #[error("{path}: not a checkpoint folder (expected model.safetensors and model.json in it)")]
     NotADir { path: PathBuf },

@@ -54,7 +54,11 @@ impl Physics {
         let (ixx, iyy, izz, ixz) = (n("Ixx"), n("Iyy"), n("Izz"), n("Ixz"));
         let det = ixx * izz - ixz * ixz;
         let j = [[ixx, 0.0, -ixz], [0.0, iyy, 0.0], [-ixz, 0.0, izz]];
-        let jinv = [[izz / det, 0.0, ixz / det], [0.0, 1.0 / iyy, 0.0], [ixz / det, 0.0, ixx / det]];
+        let jinv = [
+            [izz / det, 0.0, ixz / det],
+            [0.0, 1.0 / iyy, 0.0],
+            [ixz / det, 0.0, ixx / det],
+        ];
         Physics {
             mass: n("mass"),
             j,
@@ -102,7 +106,13 @@ impl Physics {
 
     /// The 6DoF prior: `[u̇, v̇, ẇ, ṗ, q̇, ṙ]` at state `x`, controls `u`, NED wind `w`.
     pub fn f6dof(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) -> [f64; 6] {
-        let surf = |cmd: f64, lim: [f64; 2]| if cmd >= 0.0 { cmd * lim[0] } else { cmd * lim[1] };
+        let surf = |cmd: f64, lim: [f64; 2]| {
+            if cmd >= 0.0 {
+                cmd * lim[0]
+            } else {
+                cmd * lim[1]
+            }
+        };
         let de = surf(u[0], self.de);
         let da = surf(u[1], self.da);
         let dr = surf(u[2], self.dr);
@@ -129,9 +139,11 @@ impl Physics {
         let cl = l[0] * cln;
         let cd = l[1] * (self.cd0 + self.cdk * cln * cln);
         let cy = l[2] * (self.cyb * beta + self.cydr * dr);
-        let croll = l[4] * (self.clb * beta + self.clp * ph + self.clr * rh + self.clda * da + self.cldr * dr);
+        let croll = l[4]
+            * (self.clb * beta + self.clp * ph + self.clr * rh + self.clda * da + self.cldr * dr);
         let cm = l[5] * (self.cm0 + self.cma * alpha + self.cmq * qh + self.cmde * de);
-        let cn = l[6] * (self.cnb * beta + self.cnp * ph + self.cnr * rh + self.cnda * da + self.cndr * dr);
+        let cn = l[6]
+            * (self.cnb * beta + self.cnp * ph + self.cnr * rh + self.cnda * da + self.cndr * dr);
         let thrust = l[3] * dt * (self.t0 + self.t1 * va);
         let (sa, ca) = alpha.sin_cos();
         let qs = qbar * self.s;
@@ -145,14 +157,22 @@ impl Physics {
         let g = self.g;
         // omega x v
         let wxv = [q * ww - r * vv, r * uu - p * ww, p * vv - q * uu];
-        let vdot = [fx / m - wxv[0] - g * st, fy / m - wxv[1] + g * ct * sf, fz / m - wxv[2] + g * ct * cf];
+        let vdot = [
+            fx / m - wxv[0] - g * st,
+            fy / m - wxv[1] + g * ct * sf,
+            fz / m - wxv[2] + g * ct * cf,
+        ];
         let j = &self.j;
         let jw = [
             j[0][0] * p + j[0][1] * q + j[0][2] * r,
             j[1][0] * p + j[1][1] * q + j[1][2] * r,
             j[2][0] * p + j[2][1] * q + j[2][2] * r,
         ];
-        let wxjw = [q * jw[2] - r * jw[1], r * jw[0] - p * jw[2], p * jw[1] - q * jw[0]];
+        let wxjw = [
+            q * jw[2] - r * jw[1],
+            r * jw[0] - p * jw[2],
+            p * jw[1] - q * jw[0],
+        ];
         let rhs = [mom[0] - wxjw[0], mom[1] - wxjw[1], mom[2] - wxjw[2]];
         let ji = &self.jinv;
         let wdot = [
@@ -177,7 +197,15 @@ pub fn h_kin(x: &[f64; 12]) -> [f64; 6] {
     let (sf, cf) = phi.sin_cos();
     let ct_raw = theta.cos();
     // |cos θ| floored at 1e-4 with its sign kept.
-    let ct = if ct_raw.abs() < 1e-4 { if ct_raw < 0.0 { -1e-4 } else { 1e-4 } } else { ct_raw };
+    let ct = if ct_raw.abs() < 1e-4 {
+        if ct_raw < 0.0 {
+            -1e-4
+        } else {
+            1e-4
+        }
+    } else {
+        ct_raw
+    };
     let qr = q * sf + r * cf;
     let phid = p + theta.tan() * qr;
     let thetad = q * cf - r * sf;

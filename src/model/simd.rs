@@ -60,7 +60,8 @@ pub fn avx2() -> bool {
             1 => false,
             2 => true,
             _ => {
-                let yes = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+                let yes =
+                    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
                 S.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
                 yes
             }
@@ -115,7 +116,10 @@ mod tests {
         assert_eq!(tanh_fast(-1e6), -1.0);
         for x in [-3.0, -0.5, -1e-9, 0.0, 1e-9, 0.3, 2.0] {
             assert!((tanh_fast(x) - f64::tanh(x)).abs() < 4e-16, "tanh {x}");
-            assert!((sigmoid_fast(x) - 1.0 / (1.0 + (-x).exp())).abs() < 4e-16, "sigmoid {x}");
+            assert!(
+                (sigmoid_fast(x) - 1.0 / (1.0 + (-x).exp())).abs() < 4e-16,
+                "sigmoid {x}"
+            );
         }
     }
 }

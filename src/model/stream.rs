@@ -101,13 +101,19 @@ impl StreamPredictor<'_> {
                 let ps = (self.n - 1) % hl;
                 m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, &mut d);
             }
-            let (p, q) = (&mut self.p[slot * g3..(slot + 1) * g3], &mut self.q[slot * g3..(slot + 1) * g3]);
-            dispatch(#[inline(always)] || {
-                gru.project(0, &z, p, true);
-                if has_prev {
-                    gru.project(FEAT, &d, q, false);
-                }
-            });
+            let (p, q) = (
+                &mut self.p[slot * g3..(slot + 1) * g3],
+                &mut self.q[slot * g3..(slot + 1) * g3],
+            );
+            dispatch(
+                #[inline(always)]
+                || {
+                    gru.project(0, &z, p, true);
+                    if has_prev {
+                        gru.project(FEAT, &d, q, false);
+                    }
+                },
+            );
         }
         self.n += 1;
     }
@@ -132,30 +138,42 @@ impl StreamPredictor<'_> {
         let wpos = &gru.w_ih_t[9 * g3..12 * g3];
         let (p, q, xs) = (&self.p, &self.q, &self.x);
         let (gi, gh, h) = (&mut self.gi, &mut self.gh, &mut self.h);
-        dispatch(#[inline(always)] || {
-            gru.run_windows(Hidden::One, hl, gi, gh, h, #[inline(always)] |k, _, gi| {
-                let slot = (first + k) % hl;
-                let pi = &p[slot * g3..(slot + 1) * g3];
-                if k == 0 {
-                    gi.copy_from_slice(pi);
-                } else {
-                    let qi = &q[slot * g3..(slot + 1) * g3];
-                    for g in 0..g3 {
-                        gi[g] = pi[g] + qi[g];
-                    }
-                }
-                if slot != t {
-                    // (p_k - p_t) / scale, as step 1 forms it; zero for the current row.
-                    let xk = &xs[slot];
-                    let v: [f64; 3] = std::array::from_fn(|j| (xk[9 + j] - xt[9 + j]) / scale[j]);
-                    let (w0, rest) = wpos.split_at(g3);
-                    let (w1, w2) = rest.split_at(g3);
-                    for g in 0..g3 {
-                        gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
-                    }
-                }
-            });
-        });
+        dispatch(
+            #[inline(always)]
+            || {
+                gru.run_windows(
+                    Hidden::One,
+                    hl,
+                    gi,
+                    gh,
+                    h,
+                    #[inline(always)]
+                    |k, _, gi| {
+                        let slot = (first + k) % hl;
+                        let pi = &p[slot * g3..(slot + 1) * g3];
+                        if k == 0 {
+                            gi.copy_from_slice(pi);
+                        } else {
+                            let qi = &q[slot * g3..(slot + 1) * g3];
+                            for g in 0..g3 {
+                                gi[g] = pi[g] + qi[g];
+                            }
+                        }
+                        if slot != t {
+                            // (p_k - p_t) / scale, as step 1 forms it; zero for the current row.
+                            let xk = &xs[slot];
+                            let v: [f64; 3] =
+                                std::array::from_fn(|j| (xk[9 + j] - xt[9 + j]) / scale[j]);
+                            let (w0, rest) = wpos.split_at(g3);
+                            let (w1, w2) = rest.split_at(g3);
+                            for g in 0..g3 {
+                                gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
+                            }
+                        }
+                    },
+                );
+            },
+        );
         Some(m.finish(Some(&self.h), &xt, &ut, &wt, &mut self.heads))
     }
 }

@@ -51,15 +51,23 @@ pub enum InputError {
     #[error("ULog import failed: {message}")]
     Ulog { path: PathBuf, message: String },
     /// The file is neither `.csv` nor `.ulg`.
-    #[error("{path}: unknown input type (expected an episode .csv, a folder of them, or a PX4 .ulg)")]
+    #[error(
+        "{path}: unknown input type (expected an episode .csv, a folder of them, or a PX4 .ulg)"
+    )]
     UnknownType { path: PathBuf },
     /// Nothing usable remained.
-    #[error("no flight with at least {needed} consecutive valid samples (H + 1) in the inputs{detail}")]
+    #[error(
+        "no flight with at least {needed} consecutive valid samples (H + 1) in the inputs{detail}"
+    )]
     NoFlights { needed: usize, detail: String },
 }
 
 fn kind(p: &Path) -> Option<&'static str> {
-    match p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()) {
+    match p
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+    {
         Some(e) if e == "csv" => Some("csv"),
         Some(e) if e == "ulg" => Some("ulg"),
         _ => None,
@@ -70,11 +78,20 @@ fn kind(p: &Path) -> Option<&'static str> {
 pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
     let mut out = Vec::new();
     for p in paths {
-        let md = std::fs::metadata(p).map_err(|e| InputError::Unreadable { path: p.clone(), message: e.to_string() })?;
+        let md = std::fs::metadata(p).map_err(|e| InputError::Unreadable {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
         if md.is_dir() {
-            let rd = std::fs::read_dir(p).map_err(|e| InputError::Unreadable { path: p.clone(), message: e.to_string() })?;
-            let mut files: Vec<PathBuf> =
-                rd.flatten().map(|e| e.path()).filter(|f| f.is_file() && kind(f).is_some()).collect();
+            let rd = std::fs::read_dir(p).map_err(|e| InputError::Unreadable {
+                path: p.clone(),
+                message: e.to_string(),
+            })?;
+            let mut files: Vec<PathBuf> = rd
+                .flatten()
+                .map(|e| e.path())
+                .filter(|f| f.is_file() && kind(f).is_some())
+                .collect();
             files.sort();
             if files.is_empty() {
                 return Err(InputError::EmptyFolder { path: p.clone() });
@@ -111,7 +128,11 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
             }
             Err(e) if several => {
                 inputs.warnings.extend(one.warnings);
-                inputs.warnings.push(InputWarning { source: f.clone(), episode: None, message: format!("file skipped: {e}") });
+                inputs.warnings.push(InputWarning {
+                    source: f.clone(),
+                    episode: None,
+                    message: format!("file skipped: {e}"),
+                });
             }
             Err(e) => return Err(e),
         }
@@ -120,9 +141,20 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
         let detail = if inputs.warnings.is_empty() {
             String::new()
         } else {
-            format!(": {}", inputs.warnings.iter().map(|w| format!("{}: {}", w.source.display(), w.message)).collect::<Vec<_>>().join("; "))
+            format!(
+                ": {}",
+                inputs
+                    .warnings
+                    .iter()
+                    .map(|w| format!("{}: {}", w.source.display(), w.message))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
         };
-        return Err(InputError::NoFlights { needed: min_samples, detail });
+        return Err(InputError::NoFlights {
+            needed: min_samples,
+            detail,
+        });
     }
     Ok(inputs)
 }
@@ -132,7 +164,11 @@ fn read_csv(f: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), Inp
         Ok(r) => r,
         // A file whose every segment is too short is a skip, not a failure of the run.
         Err(ustar_episode::EpisodeError::Empty { path, reason }) => {
-            inputs.warnings.push(InputWarning { source: path, episode: None, message: format!("no usable flight: {reason}") });
+            inputs.warnings.push(InputWarning {
+                source: path,
+                episode: None,
+                message: format!("no usable flight: {reason}"),
+            });
             return Ok(());
         }
         Err(e) => return Err(e.into()),
@@ -143,29 +179,52 @@ fn read_csv(f: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), Inp
             | ustar_episode::ReadWarning::NonFinite { episode, .. }
             | ustar_episode::ReadWarning::ShortSegment { episode, .. } => Some(*episode),
         };
-        inputs.warnings.push(InputWarning { source: f.to_path_buf(), episode, message: w.to_string() });
+        inputs.warnings.push(InputWarning {
+            source: f.to_path_buf(),
+            episode,
+            message: w.to_string(),
+        });
     }
     for e in rep.episodes {
-        inputs.flights.push(InputFlight { source: f.to_path_buf(), episode: e });
+        inputs.flights.push(InputFlight {
+            source: f.to_path_buf(),
+            episode: e,
+        });
     }
     Ok(())
 }
 
 fn read_ulog(path: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), InputError> {
-    let imported = ulog_import::import_path(path, &ulog_import::ImportOptions::default())
-        .map_err(|e| InputError::Ulog { path: path.to_path_buf(), message: e.to_string() })?;
+    let imported =
+        ulog_import::import_path(path, &ulog_import::ImportOptions::default()).map_err(|e| {
+            InputError::Ulog {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            }
+        })?;
     for w in imported.summary.warnings.iter() {
-        inputs.warnings.push(InputWarning { source: path.to_path_buf(), episode: None, message: w.to_string() });
+        inputs.warnings.push(InputWarning {
+            source: path.to_path_buf(),
+            episode: None,
+            message: w.to_string(),
+        });
     }
     for e in imported.episodes {
         if e.len() < min_samples {
             inputs.warnings.push(InputWarning {
                 source: path.to_path_buf(),
                 episode: None,
-                message: format!("segment {} has only {} samples (< {min_samples}); skipped", e.name, e.len()),
+                message: format!(
+                    "segment {} has only {} samples (< {min_samples}); skipped",
+                    e.name,
+                    e.len()
+                ),
             });
         } else {
-            inputs.flights.push(InputFlight { source: path.to_path_buf(), episode: e });
+            inputs.flights.push(InputFlight {
+                source: path.to_path_buf(),
+                episode: e,
+            });
         }
     }
     Ok(())

@@ -29,7 +29,10 @@ pub struct ReplayOptions {
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        ReplayOptions { rollout: true, keep_traces: true }
+        ReplayOptions {
+            rollout: true,
+            keep_traces: true,
+        }
     }
 }
 
@@ -138,7 +141,10 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         let accs = RolloutAccs {
             model: RolloutAcc::from_flight(&ep.state, h, dt, &scale, &r.mean),
             persistence: RolloutAcc::from_flight(&ep.state, h, dt, &scale, &pers),
-            physics: r.physics_mean.as_ref().map(|p| RolloutAcc::from_flight(&ep.state, h, dt, &scale, p)),
+            physics: r
+                .physics_mean
+                .as_ref()
+                .map(|p| RolloutAcc::from_flight(&ep.state, h, dt, &scale, p)),
         };
         (Some(accs), Some(r))
     } else {
@@ -154,12 +160,22 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         one_step: acc,
         rollout,
         gate_mean,
-        traces: opts.keep_traces.then(|| Traces { t: ep.t.clone(), recorded: ep.state.clone(), one_step: os, rollout: ro }),
+        traces: opts.keep_traces.then(|| Traces {
+            t: ep.t.clone(),
+            recorded: ep.state.clone(),
+            one_step: os,
+            rollout: ro,
+        }),
     }
 }
 
 /// Replays every flight in parallel; `on_done` is called after each flight.
-pub fn replay(model: &Model, inputs: &Inputs, opts: &ReplayOptions, on_done: &(dyn Fn(&FlightResult) + Sync)) -> ReplayResult {
+pub fn replay(
+    model: &Model,
+    inputs: &Inputs,
+    opts: &ReplayOptions,
+    on_done: &(dyn Fn(&FlightResult) + Sync),
+) -> ReplayResult {
     let flights: Vec<FlightResult> = inputs
         .flights
         .par_iter()
@@ -169,7 +185,12 @@ pub fn replay(model: &Model, inputs: &Inputs, opts: &ReplayOptions, on_done: &(d
             r
         })
         .collect();
-    ReplayResult { flights, warnings: inputs.warnings.clone(), history: model.history(), dt: model.dt() }
+    ReplayResult {
+        flights,
+        warnings: inputs.warnings.clone(),
+        history: model.history(),
+        dt: model.dt(),
+    }
 }
 
 /// One-step RMSE of the three predictors.
@@ -252,13 +273,20 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
         name: name.to_string(),
         samples,
         windows: os.model.n as usize,
-        one_step: OneStepSummary { model: m, persistence: p, physics: os.physics.as_ref().map(SqAcc::groups) },
+        one_step: OneStepSummary {
+            model: m,
+            persistence: p,
+            physics: os.physics.as_ref().map(SqAcc::groups),
+        },
         one_step_per_state: PerState {
             model: per_state(&os.model),
             persistence: per_state(&os.persistence),
             physics: os.physics.as_ref().map(per_state),
         },
-        derivative: DerivativeSummary { groups: os.derivative.groups(), per_state: per_state(&os.derivative) },
+        derivative: DerivativeSummary {
+            groups: os.derivative.groups(),
+            per_state: per_state(&os.derivative),
+        },
         rollout: ro.map(|r| RolloutReport {
             model: r.model.summary(),
             persistence: r.persistence.summary(),
@@ -275,7 +303,10 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
 impl ReplayResult {
     /// Per-flight summaries.
     pub fn flight_summaries(&self) -> Vec<Summary> {
-        self.flights.iter().map(|f| summarize(&f.name, f.samples, &f.one_step, f.rollout.as_ref())).collect()
+        self.flights
+            .iter()
+            .map(|f| summarize(&f.name, f.samples, &f.one_step, f.rollout.as_ref()))
+            .collect()
     }
     /// The pooled summary (sums over all flights).
     pub fn pooled(&self) -> Summary {
@@ -299,7 +330,9 @@ impl ReplayResult {
         let d: Vec<f64> = self
             .flights
             .iter()
-            .filter_map(|f| Some(f.one_step.persistence.rmse(0..12)? - f.one_step.model.rmse(0..12)?))
+            .filter_map(|f| {
+                Some(f.one_step.persistence.rmse(0..12)? - f.one_step.model.rmse(0..12)?)
+            })
             .collect();
         paired(&d)
     }

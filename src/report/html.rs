@@ -16,7 +16,9 @@ const C_PHYS: &str = "#2ca02c";
 const C_REC: &str = "#111111";
 const C_ROLL: &str = "#ff7f0e";
 
-const UNITS: [&str; 12] = ["m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad", "rad", "rad", "m", "m", "m"];
+const UNITS: [&str; 12] = [
+    "m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad", "rad", "rad", "m", "m", "m",
+];
 
 /// Renders the page.
 pub fn render(r: &Report, result: &ReplayResult) -> String {
@@ -46,16 +48,38 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         esc(&r.model.integrator)
     );
     // Warnings first: they qualify every number below.
-    let mut warns: Vec<String> = r.warnings.iter().map(|w| format!("<code>{}</code>: {}", esc(&w.source.display().to_string()), esc(&w.message))).collect();
+    let mut warns: Vec<String> = r
+        .warnings
+        .iter()
+        .map(|w| {
+            format!(
+                "<code>{}</code>: {}",
+                esc(&w.source.display().to_string()),
+                esc(&w.message)
+            )
+        })
+        .collect();
     for f in &r.flights {
-        if let Some(k) = f.summary.rollout.as_ref().and_then(|ro| ro.model.diverged_at_step) {
-            warns.push(format!("{}: the model's rollout became non-finite at step {k}; later horizons are blank", esc(&f.summary.name)));
+        if let Some(k) = f
+            .summary
+            .rollout
+            .as_ref()
+            .and_then(|ro| ro.model.diverged_at_step)
+        {
+            warns.push(format!(
+                "{}: the model's rollout became non-finite at step {k}; later horizons are blank",
+                esc(&f.summary.name)
+            ));
         }
     }
     if warns.is_empty() {
         o.push_str("<p class=\"note\">Input warnings: none (every input row was used).</p>");
     } else {
-        let _ = write!(o, "<div class=\"warn\"><b>Input warnings ({})</b><ul>", warns.len());
+        let _ = write!(
+            o,
+            "<div class=\"warn\"><b>Input warnings ({})</b><ul>",
+            warns.len()
+        );
         for w in &warns {
             let _ = write!(o, "<li>{w}</li>");
         }
@@ -91,17 +115,44 @@ fn bar_chart(r: &Report) -> String {
     let vals: Vec<(f64, f64)> = r
         .flights
         .iter()
-        .map(|f| (f.summary.one_step.model.all.unwrap_or(f64::NAN), f.summary.one_step.persistence.all.unwrap_or(f64::NAN)))
+        .map(|f| {
+            (
+                f.summary.one_step.model.all.unwrap_or(f64::NAN),
+                f.summary.one_step.persistence.all.unwrap_or(f64::NAN),
+            )
+        })
         .collect();
-    let fin: Vec<f64> = vals.iter().flat_map(|(a, b)| [*a, *b]).filter(|v| v.is_finite() && *v > 0.0).collect();
+    let fin: Vec<f64> = vals
+        .iter()
+        .flat_map(|(a, b)| [*a, *b])
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
     let ymax = fin.iter().cloned().fold(0.0f64, f64::max).max(1e-12);
     let ymin = fin.iter().cloned().fold(f64::INFINITY, f64::min).min(ymax);
     // Log scale when the bars differ by more than 20x (else the small ones vanish).
     let log_y = ymax / ymin > 20.0;
-    let y = if log_y { (10f64.powf(ymin.log10().floor()), 10f64.powf(ymax.log10().ceil())) } else { (0.0, ymax * 1.1) };
+    let y = if log_y {
+        (
+            10f64.powf(ymin.log10().floor()),
+            10f64.powf(ymax.log10().ceil()),
+        )
+    } else {
+        (0.0, ymax * 1.1)
+    };
     let w = (160.0 + 48.0 * n as f64).clamp(480.0, 1300.0);
-    let ax = Axes { x: (0.0, n as f64), y, log_y, size: (w, 300.0), margin: (60.0, 10.0, 24.0, 70.0), x_ticks: false };
-    let title = if log_y { "One-step all-state RMSE per flight (mixed units, log scale)" } else { "One-step all-state RMSE per flight (mixed units)" };
+    let ax = Axes {
+        x: (0.0, n as f64),
+        y,
+        log_y,
+        size: (w, 300.0),
+        margin: (60.0, 10.0, 24.0, 70.0),
+        x_ticks: false,
+    };
+    let title = if log_y {
+        "One-step all-state RMSE per flight (mixed units, log scale)"
+    } else {
+        "One-step all-state RMSE per flight (mixed units)"
+    };
     let mut s = ax.open("bar", title, "", "RMSE");
     let base = ax.py(y.0);
     let slot = (ax.px(1.0) - ax.px(0.0)).max(1.0);
@@ -112,14 +163,44 @@ fn bar_chart(r: &Report) -> String {
             if v.is_finite() && (!log_y || *v > 0.0) {
                 let x = cx - bw + k as f64 * bw;
                 let y = ax.py(*v);
-                let _ = write!(s, r#"<rect x="{x:.1}" y="{y:.1}" width="{bw:.1}" height="{:.1}" fill="{c}"><title>{}</title></rect>"#, base - y, sig(Some(*v)));
+                let _ = write!(
+                    s,
+                    r#"<rect x="{x:.1}" y="{y:.1}" width="{bw:.1}" height="{:.1}" fill="{c}"><title>{}</title></rect>"#,
+                    base - y,
+                    sig(Some(*v))
+                );
             }
         }
         let name = &r.flights[i].summary.name;
-        let short: String = if name.chars().count() > 18 { format!("…{}", name.chars().rev().take(17).collect::<Vec<_>>().into_iter().rev().collect::<String>()) } else { name.clone() };
-        let _ = write!(s, r#"<text transform="translate({cx:.1} {:.1}) rotate(-35)" text-anchor="end" font-size="10">{}</text>"#, base + 12.0, esc(&short));
+        let short: String = if name.chars().count() > 18 {
+            format!(
+                "…{}",
+                name.chars()
+                    .rev()
+                    .take(17)
+                    .collect::<Vec<_>>()
+                    .into_iter()
+                    .rev()
+                    .collect::<String>()
+            )
+        } else {
+            name.clone()
+        };
+        let _ = write!(
+            s,
+            r#"<text transform="translate({cx:.1} {:.1}) rotate(-35)" text-anchor="end" font-size="10">{}</text>"#,
+            base + 12.0,
+            esc(&short)
+        );
     }
-    s.push_str(&legend(70.0, 40.0, &[(&r.model.variant.to_uppercase(), C_MODEL), ("Persistence", C_PERS)]));
+    s.push_str(&legend(
+        70.0,
+        40.0,
+        &[
+            (&r.model.variant.to_uppercase(), C_MODEL),
+            ("Persistence", C_PERS),
+        ],
+    ));
     s.push_str("</svg>");
     s
 }
@@ -127,7 +208,11 @@ fn bar_chart(r: &Report) -> String {
 fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
-    let sd = if v.len() > 1 { (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() } else { 0.0 };
+    let sd = if v.len() > 1 {
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
     (m, sd)
 }
 
@@ -161,26 +246,58 @@ fn horizon_chart(r: &Report) -> String {
     let hi = all.iter().cloned().fold(0.0f64, f64::max);
     let ylo = 10f64.powf(lo.log10().floor());
     let yhi = 10f64.powf(hi.log10().ceil()).max(ylo * 10.0);
-    let ax = Axes { x: (0.0, tmax), y: (ylo, yhi), log_y: true, size: (760.0, 360.0), margin: (60.0, 12.0, 24.0, 36.0), x_ticks: true };
-    let mut s = ax.open("hz", "Normalised rollout RMSE (log scale)", "horizon (s)", "normalised RMSE");
+    let ax = Axes {
+        x: (0.0, tmax),
+        y: (ylo, yhi),
+        log_y: true,
+        size: (760.0, 360.0),
+        margin: (60.0, 12.0, 24.0, 36.0),
+        x_ticks: true,
+    };
+    let mut s = ax.open(
+        "hz",
+        "Normalised rollout RMSE (log scale)",
+        "horizon (s)",
+        "normalised RMSE",
+    );
     let mut leg: Vec<(String, &str)> = Vec::new();
     for (label, color, pick) in &preds {
-        let curves: Vec<&Vec<[f64; 2]>> = r.flights.iter().filter_map(|f| f.summary.rollout.as_ref().and_then(|ro| pick(ro)).map(|s| &s.normalised_curve)).collect();
+        let curves: Vec<&Vec<[f64; 2]>> = r
+            .flights
+            .iter()
+            .filter_map(|f| {
+                f.summary
+                    .rollout
+                    .as_ref()
+                    .and_then(|ro| pick(ro))
+                    .map(|s| &s.normalised_curve)
+            })
+            .collect();
         if curves.is_empty() {
             continue;
         }
         for c in &curves {
             let pts: Vec<(f64, f64)> = c.iter().map(|p| (p[0], p[1])).collect();
-            s.push_str(&ax.line("hz", &pts, color, 0.6, None).replace("<path ", "<path stroke-opacity=\"0.35\" "));
+            s.push_str(
+                &ax.line("hz", &pts, color, 0.6, None)
+                    .replace("<path ", "<path stroke-opacity=\"0.35\" "),
+            );
         }
         let longest = curves.iter().map(|c| c.len()).max().unwrap_or(0);
         let (mut xs, mut ms, mut lo, mut hi) = (vec![], vec![], vec![], vec![]);
         for i in 0..longest {
-            let v: Vec<f64> = curves.iter().filter_map(|c| c.get(i).map(|p| p[1])).filter(|v| v.is_finite()).collect();
+            let v: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.get(i).map(|p| p[1]))
+                .filter(|v| v.is_finite())
+                .collect();
             if v.is_empty() {
                 continue;
             }
-            let t = curves.iter().find_map(|c| c.get(i).map(|p| p[0])).unwrap_or(0.0);
+            let t = curves
+                .iter()
+                .find_map(|c| c.get(i).map(|p| p[0]))
+                .unwrap_or(0.0);
             let (m, sd) = mean_sd(&v);
             // On the log axis a lower end at or below zero is clipped to the smallest flight.
             let vmin = v.iter().cloned().fold(f64::INFINITY, f64::min);
@@ -192,7 +309,14 @@ fn horizon_chart(r: &Report) -> String {
         s.push_str(&ax.band("hz", &xs, &lo, &hi, color, 0.15));
         let pts: Vec<(f64, f64)> = xs.iter().cloned().zip(ms.iter().cloned()).collect();
         s.push_str(&ax.line("hz", &pts, color, 2.2, None));
-        leg.push((if *label == "model" { r.model.variant.to_uppercase() } else { label.to_string() }, color));
+        leg.push((
+            if *label == "model" {
+                r.model.variant.to_uppercase()
+            } else {
+                label.to_string()
+            },
+            color,
+        ));
     }
     let items: Vec<(&str, &str)> = leg.iter().map(|(a, b)| (a.as_str(), *b)).collect();
     s.push_str(&legend(70.0, 40.0, &items));
@@ -201,23 +325,48 @@ fn horizon_chart(r: &Report) -> String {
 }
 
 fn coverage_chart(r: &Report) -> String {
-    let ax = Axes { x: (0.0, 1.0), y: (0.0, 1.0), log_y: false, size: (420.0, 400.0), margin: (56.0, 12.0, 24.0, 40.0), x_ticks: true };
-    let mut s = ax.open("cov", "Nominal vs observed coverage (one-step)", "nominal coverage", "observed coverage (PICP)");
+    let ax = Axes {
+        x: (0.0, 1.0),
+        y: (0.0, 1.0),
+        log_y: false,
+        size: (420.0, 400.0),
+        margin: (56.0, 12.0, 24.0, 40.0),
+        x_ticks: true,
+    };
+    let mut s = ax.open(
+        "cov",
+        "Nominal vs observed coverage (one-step)",
+        "nominal coverage",
+        "observed coverage (PICP)",
+    );
     s.push_str(&ax.line("cov", &[(0.0, 0.0), (1.0, 1.0)], "#444", 1.0, Some("5 4")));
     for f in &r.flights {
         if let Some(u) = &f.summary.uncertainty {
             let pts: Vec<(f64, f64)> = u.calibration_curve.iter().map(|p| (p[0], p[1])).collect();
-            s.push_str(&ax.line("cov", &pts, C_MODEL, 0.6, None).replace("<path ", "<path stroke-opacity=\"0.35\" "));
+            s.push_str(
+                &ax.line("cov", &pts, C_MODEL, 0.6, None)
+                    .replace("<path ", "<path stroke-opacity=\"0.35\" "),
+            );
         }
     }
     if let Some(u) = &r.pooled.uncertainty {
         let pts: Vec<(f64, f64)> = u.calibration_curve.iter().map(|p| (p[0], p[1])).collect();
         s.push_str(&ax.line("cov", &pts, C_MODEL, 2.2, None));
         for (x, y) in &pts {
-            let _ = write!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{C_MODEL}"><title>nominal {x}: observed {}</title></circle>"#, ax.px(*x), ax.py(*y), sig(Some(*y)));
+            let _ = write!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{C_MODEL}"><title>nominal {x}: observed {}</title></circle>"#,
+                ax.px(*x),
+                ax.py(*y),
+                sig(Some(*y))
+            );
         }
     }
-    s.push_str(&legend(66.0, 40.0, &[("pooled", C_MODEL), ("ideal", "#444")]));
+    s.push_str(&legend(
+        66.0,
+        40.0,
+        &[("pooled", C_MODEL), ("ideal", "#444")],
+    ));
     s.push_str("</svg>");
     s
 }
@@ -228,21 +377,50 @@ fn state_panel(id: &str, j: usize, tr: &crate::replay::Traces, h: usize) -> Stri
     let rec: Vec<(f64, f64)> = idx.iter().map(|&i| (tr.t[i], tr.recorded[i][j])).collect();
     let k = tr.one_step.mean.len();
     let oidx = decimate(k, 300);
-    let one: Vec<(f64, f64)> = oidx.iter().map(|&i| (tr.t[h + i], tr.one_step.mean[i][j])).collect();
+    let one: Vec<(f64, f64)> = oidx
+        .iter()
+        .map(|&i| (tr.t[h + i], tr.one_step.mean[i][j]))
+        .collect();
     let roll: Vec<(f64, f64)> = tr
         .rollout
         .as_ref()
-        .map(|ro| decimate(ro.mean.len(), 300).iter().map(|&i| (tr.t[h + i], ro.mean[i][j])).collect())
+        .map(|ro| {
+            decimate(ro.mean.len(), 300)
+                .iter()
+                .map(|&i| (tr.t[h + i], ro.mean[i][j]))
+                .collect()
+        })
         .unwrap_or_default();
-    let ys: Vec<f64> = rec.iter().chain(one.iter()).map(|p| p.1).filter(|v| v.is_finite()).collect();
-    let (mut lo, mut hi) = ys.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    let ys: Vec<f64> = rec
+        .iter()
+        .chain(one.iter())
+        .map(|p| p.1)
+        .filter(|v| v.is_finite())
+        .collect();
+    let (mut lo, mut hi) = ys
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
     if !(lo.is_finite() && hi.is_finite()) {
         lo = -1.0;
         hi = 1.0;
     }
     let pad = ((hi - lo) * 0.15).max(1e-6 * hi.abs().max(1.0));
-    let ax = Axes { x: (tr.t[0], tr.t[n - 1].max(tr.t[0] + 1e-9)), y: (lo - pad, hi + pad), log_y: false, size: (340.0, 190.0), margin: (58.0, 8.0, 20.0, 30.0), x_ticks: true };
-    let mut s = ax.open(id, &format!("{} ({})", STATE_NAMES[j], UNITS[j]), "t (s)", "");
+    let ax = Axes {
+        x: (tr.t[0], tr.t[n - 1].max(tr.t[0] + 1e-9)),
+        y: (lo - pad, hi + pad),
+        log_y: false,
+        size: (340.0, 190.0),
+        margin: (58.0, 8.0, 20.0, 30.0),
+        x_ticks: true,
+    };
+    let mut s = ax.open(
+        id,
+        &format!("{} ({})", STATE_NAMES[j], UNITS[j]),
+        "t (s)",
+        "",
+    );
     s.push_str(&ax.line(id, &rec, C_REC, 1.2, None));
     s.push_str(&ax.line(id, &one, C_MODEL, 1.0, Some("4 2")));
     s.push_str(&ax.line(id, &roll, C_ROLL, 1.2, None));

@@ -11,10 +11,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use ustar_episode::atomic::Staged;
 use crate::metrics::{Groups, Paired, HORIZONS};
 use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
+use ustar_episode::atomic::Staged;
 
 /// Version of the report.json layout.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -24,7 +24,10 @@ pub const SCHEMA_VERSION: u32 = 1;
 pub enum ReportError {
     /// The folder or a file could not be written.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// JSON serialisation failed.
     #[error("report.json: {0}")]
     Json(#[from] serde_json::Error),
@@ -138,7 +141,11 @@ impl Report {
                 has_physics: model.has_physics(),
                 has_logvar: model.has_logvar(),
                 tau: card.tau,
-                training_profile: card.training.get("profile").and_then(|v| v.as_str()).map(str::to_string),
+                training_profile: card
+                    .training
+                    .get("profile")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_string),
             },
             inputs: inputs.iter().map(|p| p.display().to_string()).collect(),
             rollout,
@@ -185,15 +192,37 @@ fn num(v: Option<f64>) -> String {
 }
 
 fn group_cells(g: &Groups) -> [Option<f64>; 5] {
-    [g.all, g.body_velocity, g.angular_rate, g.attitude, g.position]
+    [
+        g.all,
+        g.body_velocity,
+        g.angular_rate,
+        g.attitude,
+        g.position,
+    ]
 }
 
-const GROUP_COLS: [&str; 5] = ["all", "body_velocity", "angular_rate", "attitude", "position"];
+const GROUP_COLS: [&str; 5] = [
+    "all",
+    "body_velocity",
+    "angular_rate",
+    "attitude",
+    "position",
+];
 
 /// flights.csv: one row per flight; the last column lists the read warnings of the
 /// flight's file and episode (splits, dropped rows, skipped segments).
 pub fn flights_csv(r: &Report) -> String {
-    let mut head: Vec<String> = ["name", "source", "split", "episode_id", "samples", "windows"].iter().map(|s| s.to_string()).collect();
+    let mut head: Vec<String> = [
+        "name",
+        "source",
+        "split",
+        "episode_id",
+        "samples",
+        "windows",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     for p in ["model", "persistence", "physics"] {
         for g in GROUP_COLS {
             head.push(format!("one_step_{p}_{g}"));
@@ -208,7 +237,14 @@ pub fn flights_csv(r: &Report) -> String {
         head.push(format!("rollout_{h}s"));
     }
     head.push("rollout_persistence_position_rmse".into());
-    for k in ["picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95"] {
+    for k in [
+        "picp90",
+        "picp95",
+        "mpiw90",
+        "mpiw95",
+        "nll",
+        "calibration_error95",
+    ] {
         head.push(k.into());
     }
     head.push("warnings".into());
@@ -224,14 +260,22 @@ pub fn flights_csv(r: &Report) -> String {
             s.samples.to_string(),
             s.windows.to_string(),
         ];
-        for g in [Some(&s.one_step.model), Some(&s.one_step.persistence), s.one_step.physics.as_ref()] {
+        for g in [
+            Some(&s.one_step.model),
+            Some(&s.one_step.persistence),
+            s.one_step.physics.as_ref(),
+        ] {
             match g {
                 Some(g) => row.extend(group_cells(g).map(num)),
                 None => row.extend(std::iter::repeat(String::new()).take(5)),
             }
         }
         row.push(num(s.diff_vs_persistence));
-        row.push(f.beats_persistence.map(|b| b.to_string()).unwrap_or_default());
+        row.push(
+            f.beats_persistence
+                .map(|b| b.to_string())
+                .unwrap_or_default(),
+        );
         row.push(num(s.derivative.groups.all));
         match &s.rollout {
             Some(ro) => {
@@ -244,14 +288,27 @@ pub fn flights_csv(r: &Report) -> String {
         }
         match &s.uncertainty {
             Some(u) => {
-                row.extend([u.picp90, u.picp95, u.mpiw90, u.mpiw95, u.nll, u.calibration_error95].map(num));
+                row.extend(
+                    [
+                        u.picp90,
+                        u.picp95,
+                        u.mpiw90,
+                        u.mpiw95,
+                        u.nll,
+                        u.calibration_error95,
+                    ]
+                    .map(num),
+                );
             }
             None => row.extend(std::iter::repeat(String::new()).take(6)),
         }
         let w: Vec<&str> = r
             .warnings
             .iter()
-            .filter(|w| w.source.display().to_string() == f.source && w.episode.map_or(true, |e| e == f.episode_id))
+            .filter(|w| {
+                w.source.display().to_string() == f.source
+                    && w.episode.map_or(true, |e| e == f.episode_id)
+            })
             .map(|w| w.message.as_str())
             .collect();
         row.push(csv_cell(&w.join(" | ")));
@@ -280,13 +337,27 @@ pub fn tables(r: &Report) -> Vec<Table> {
     let v = r.model.variant.to_uppercase();
     let mut out = Vec::new();
     let phys = p.one_step.physics.is_some();
-    let mut header = vec!["State group".to_string(), format!("{v} RMSE"), "Persistence RMSE".into()];
+    let mut header = vec![
+        "State group".to_string(),
+        format!("{v} RMSE"),
+        "Persistence RMSE".into(),
+    ];
     if phys {
         header.push("Physics-only RMSE".into());
     }
     let mut rows = Vec::new();
-    for (label, idx) in [("Body velocity", 1usize), ("Angular rate", 2), ("Attitude", 3), ("Position", 4), ("All-state", 0)] {
-        let mut row = vec![label.to_string(), sig(group_cells(&p.one_step.model)[idx]), sig(group_cells(&p.one_step.persistence)[idx])];
+    for (label, idx) in [
+        ("Body velocity", 1usize),
+        ("Angular rate", 2),
+        ("Attitude", 3),
+        ("Position", 4),
+        ("All-state", 0),
+    ] {
+        let mut row = vec![
+            label.to_string(),
+            sig(group_cells(&p.one_step.model)[idx]),
+            sig(group_cells(&p.one_step.persistence)[idx]),
+        ];
         if let Some(g) = &p.one_step.physics {
             row.push(sig(group_cells(g)[idx]));
         }
@@ -328,21 +399,53 @@ pub fn tables(r: &Report) -> Vec<Table> {
     if let Some(u) = &p.uncertainty {
         out.push(Table {
             title: "One-step uncertainty, pooled".into(),
-            header: ["PICP90", "PICP95", "MPIW90", "MPIW95", "NLL", "Calibration error (95 %)"].iter().map(|s| s.to_string()).collect(),
-            rows: vec![[u.picp90, u.picp95, u.mpiw90, u.mpiw95, u.nll, u.calibration_error95].iter().map(|x| sig(*x)).collect()],
+            header: [
+                "PICP90",
+                "PICP95",
+                "MPIW90",
+                "MPIW95",
+                "NLL",
+                "Calibration error (95 %)",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+            rows: vec![[
+                u.picp90,
+                u.picp95,
+                u.mpiw90,
+                u.mpiw95,
+                u.nll,
+                u.calibration_error95,
+            ]
+            .iter()
+            .map(|x| sig(*x))
+            .collect()],
             note: String::new(),
         });
     }
-    let header: Vec<String> = ["Flight", "Samples", &format!("{v} all"), "Persistence all", "Δ (P − M)", "Better", "Rollout pos. RMSE (m)", "Rollout 20 s", "PICP95"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let header: Vec<String> = [
+        "Flight",
+        "Samples",
+        &format!("{v} all"),
+        "Persistence all",
+        "Δ (P − M)",
+        "Better",
+        "Rollout pos. RMSE (m)",
+        "Rollout 20 s",
+        "PICP95",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     let rows = r
         .flights
         .iter()
         .map(|f| {
             let s = &f.summary;
-            let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| (ro.model.position_rmse, ro.model.horizons.0[5]));
+            let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| {
+                (ro.model.position_rmse, ro.model.horizons.0[5])
+            });
             vec![
                 s.name.clone(),
                 s.samples.to_string(),
@@ -360,7 +463,12 @@ pub fn tables(r: &Report) -> Vec<Table> {
             ]
         })
         .collect();
-    out.push(Table { title: "Per flight (one-step all-state RMSE)".into(), header, rows, note: String::new() });
+    out.push(Table {
+        title: "Per flight (one-step all-state RMSE)".into(),
+        header,
+        rows,
+        note: String::new(),
+    });
     out
 }
 
@@ -377,7 +485,13 @@ fn diverged_notes(r: &Report) -> Vec<String> {
 /// report.md: the summary tables, then the warnings.
 pub fn markdown(r: &Report) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "# ustar replay: {} ({}) on {} flight(s)\n", r.model.name, r.model.variant, r.flights.len());
+    let _ = writeln!(
+        o,
+        "# ustar replay: {} ({}) on {} flight(s)\n",
+        r.model.name,
+        r.model.variant,
+        r.flights.len()
+    );
     let _ = writeln!(
         o,
         "Checkpoint `{}` (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}{}.\n",
@@ -386,7 +500,11 @@ pub fn markdown(r: &Report) -> String {
         r.model.history,
         r.model.dt,
         r.model.integrator,
-        if r.rollout { "" } else { "; rollout not run (--no-rollout)" }
+        if r.rollout {
+            ""
+        } else {
+            "; rollout not run (--no-rollout)"
+        }
     );
     let _ = writeln!(o, "## Input warnings\n");
     if r.warnings.is_empty() {
@@ -446,7 +564,11 @@ pub(crate) fn markdown_tables_html(r: &Report) -> String {
 pub fn console_summary(r: &Report) -> String {
     let mut o = String::new();
     let ts = tables(r);
-    for t in ts.iter().filter(|t| t.title.starts_with("One-step RMSE") || t.title.starts_with("Per flight") || t.title.starts_with("Recursive")) {
+    for t in ts.iter().filter(|t| {
+        t.title.starts_with("One-step RMSE")
+            || t.title.starts_with("Per flight")
+            || t.title.starts_with("Recursive")
+    }) {
         let _ = writeln!(o, "{}", t.title);
         let mut w: Vec<usize> = t.header.iter().map(|h| h.chars().count()).collect();
         for row in &t.rows {
@@ -455,7 +577,12 @@ pub fn console_summary(r: &Report) -> String {
             }
         }
         let fmt_row = |cells: &Vec<String>| -> String {
-            cells.iter().enumerate().map(|(k, c)| format!("{:<width$}", c, width = w[k])).collect::<Vec<_>>().join("  ")
+            cells
+                .iter()
+                .enumerate()
+                .map(|(k, c)| format!("{:<width$}", c, width = w[k]))
+                .collect::<Vec<_>>()
+                .join("  ")
         };
         let _ = writeln!(o, "  {}", fmt_row(&t.header));
         for row in &t.rows {
@@ -486,8 +613,15 @@ pub fn report_paths(out: &Path) -> [PathBuf; 4] {
 }
 
 /// Writes the four reports into `out` (created if missing). Returns their paths.
-pub fn write_all(out: &Path, report: &Report, result: &ReplayResult) -> Result<[PathBuf; 4], ReportError> {
-    std::fs::create_dir_all(out).map_err(|e| ReportError::Io { path: out.into(), source: e })?;
+pub fn write_all(
+    out: &Path,
+    report: &Report,
+    result: &ReplayResult,
+) -> Result<[PathBuf; 4], ReportError> {
+    std::fs::create_dir_all(out).map_err(|e| ReportError::Io {
+        path: out.into(),
+        source: e,
+    })?;
     let paths = report_paths(out);
     let json = serde_json::to_string_pretty(report)?;
     let contents: [Vec<u8>; 4] = [
@@ -503,9 +637,15 @@ pub fn write_all(out: &Path, report: &Report, result: &ReplayResult) -> Result<[
         .zip(contents.iter())
         .map(|(p, c)| Staged::write(p, c))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ReportError::Io { path: e.path, source: e.source })?;
+        .map_err(|e| ReportError::Io {
+            path: e.path,
+            source: e.source,
+        })?;
     for s in staged {
-        s.commit().map_err(|e| ReportError::Io { path: e.path, source: e.source })?;
+        s.commit().map_err(|e| ReportError::Io {
+            path: e.path,
+            source: e.source,
+        })?;
     }
     Ok(paths)
 }

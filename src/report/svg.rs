@@ -5,7 +5,10 @@ use std::fmt::Write as _;
 
 /// XML-escapes text.
 pub fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// A plot area mapping data to pixels.
@@ -32,7 +35,11 @@ pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     }
     let raw = (hi - lo) / n.max(1) as f64;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 2.5, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi + step * 1e-9 {
@@ -87,30 +94,81 @@ impl Axes {
             w - l - r,
             h - t - b
         );
-        let _ = write!(s, r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="#fcfcfc" stroke="#999"/>"##, w - l - r, h - t - b);
-        let xt = if self.x_ticks { nice_ticks(self.x.0, self.x.1, 6) } else { Vec::new() };
+        let _ = write!(
+            s,
+            r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="#fcfcfc" stroke="#999"/>"##,
+            w - l - r,
+            h - t - b
+        );
+        let xt = if self.x_ticks {
+            nice_ticks(self.x.0, self.x.1, 6)
+        } else {
+            Vec::new()
+        };
         for xv in xt {
             let x = self.px(xv);
-            let _ = write!(s, r##"<line x1="{x:.1}" y1="{t}" x2="{x:.1}" y2="{:.1}" stroke="#e4e4e4"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##, h - b, h - b + 13.0, tick_label(xv));
+            let _ = write!(
+                s,
+                r##"<line x1="{x:.1}" y1="{t}" x2="{x:.1}" y2="{:.1}" stroke="#e4e4e4"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+                h - b,
+                h - b + 13.0,
+                tick_label(xv)
+            );
         }
         let yt: Vec<f64> = if self.log_y {
-            let (a, bb) = (self.y.0.log10().floor() as i32, self.y.1.log10().ceil() as i32);
-            (a..=bb).map(|e| 10f64.powi(e)).filter(|v| *v >= self.y.0 * 0.999 && *v <= self.y.1 * 1.001).collect()
+            let (a, bb) = (
+                self.y.0.log10().floor() as i32,
+                self.y.1.log10().ceil() as i32,
+            );
+            (a..=bb)
+                .map(|e| 10f64.powi(e))
+                .filter(|v| *v >= self.y.0 * 0.999 && *v <= self.y.1 * 1.001)
+                .collect()
         } else {
             nice_ticks(self.y.0, self.y.1, 5)
         };
         for yv in yt {
             let y = self.py(yv);
-            let _ = write!(s, r##"<line x1="{l}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e4e4e4"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##, w - r, l - 4.0, y + 4.0, tick_label(yv));
+            let _ = write!(
+                s,
+                r##"<line x1="{l}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e4e4e4"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
+                w - r,
+                l - 4.0,
+                y + 4.0,
+                tick_label(yv)
+            );
         }
-        let _ = write!(s, r#"<text x="{:.1}" y="14" text-anchor="middle" font-weight="bold">{}</text>"#, w / 2.0, esc(title));
-        let _ = write!(s, r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#, l + (w - l - r) / 2.0, h - 4.0, esc(xlabel));
-        let _ = write!(s, r#"<text transform="translate(12 {:.1}) rotate(-90)" text-anchor="middle">{}</text>"#, t + (h - t - b) / 2.0, esc(ylabel));
+        let _ = write!(
+            s,
+            r#"<text x="{:.1}" y="14" text-anchor="middle" font-weight="bold">{}</text>"#,
+            w / 2.0,
+            esc(title)
+        );
+        let _ = write!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+            l + (w - l - r) / 2.0,
+            h - 4.0,
+            esc(xlabel)
+        );
+        let _ = write!(
+            s,
+            r#"<text transform="translate(12 {:.1}) rotate(-90)" text-anchor="middle">{}</text>"#,
+            t + (h - t - b) / 2.0,
+            esc(ylabel)
+        );
         s
     }
 
     /// A polyline through finite points, clipped to the plot area.
-    pub fn line(&self, clip: &str, pts: &[(f64, f64)], color: &str, width: f64, dash: Option<&str>) -> String {
+    pub fn line(
+        &self,
+        clip: &str,
+        pts: &[(f64, f64)],
+        color: &str,
+        width: f64,
+        dash: Option<&str>,
+    ) -> String {
         let mut d = String::new();
         let mut pen = false;
         for &(x, y) in pts {
@@ -125,16 +183,31 @@ impl Axes {
         if d.is_empty() {
             return String::new();
         }
-        let dash = dash.map(|v| format!(r#" stroke-dasharray="{v}""#)).unwrap_or_default();
-        format!(r#"<path clip-path="url(#{clip})" d="{}" fill="none" stroke="{color}" stroke-width="{width}"{dash}/>"#, d.trim_start())
+        let dash = dash
+            .map(|v| format!(r#" stroke-dasharray="{v}""#))
+            .unwrap_or_default();
+        format!(
+            r#"<path clip-path="url(#{clip})" d="{}" fill="none" stroke="{color}" stroke-width="{width}"{dash}/>"#,
+            d.trim_start()
+        )
     }
 
     /// A filled band between `lo` and `hi` at the `xs`.
-    pub fn band(&self, clip: &str, xs: &[f64], lo: &[f64], hi: &[f64], color: &str, opacity: f64) -> String {
+    pub fn band(
+        &self,
+        clip: &str,
+        xs: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        color: &str,
+        opacity: f64,
+    ) -> String {
         let pts: Vec<(f64, f64, f64)> = xs
             .iter()
             .zip(lo.iter().zip(hi))
-            .filter(|(x, (a, b))| x.is_finite() && a.is_finite() && b.is_finite() && (!self.log_y || **a > 0.0))
+            .filter(|(x, (a, b))| {
+                x.is_finite() && a.is_finite() && b.is_finite() && (!self.log_y || **a > 0.0)
+            })
             .map(|(x, (a, b))| (*x, *a, *b))
             .collect();
         if pts.len() < 2 {
@@ -142,12 +215,20 @@ impl Axes {
         }
         let mut d = String::new();
         for (i, (x, _, b)) in pts.iter().enumerate() {
-            let _ = write!(d, "{}{:.1} {:.1}", if i == 0 { "M" } else { " L" }, self.px(*x), self.py(*b));
+            let _ = write!(
+                d,
+                "{}{:.1} {:.1}",
+                if i == 0 { "M" } else { " L" },
+                self.px(*x),
+                self.py(*b)
+            );
         }
         for (x, a, _) in pts.iter().rev() {
             let _ = write!(d, " L{:.1} {:.1}", self.px(*x), self.py(*a));
         }
-        format!(r#"<path clip-path="url(#{clip})" d="{d} Z" fill="{color}" fill-opacity="{opacity}" stroke="none"/>"#)
+        format!(
+            r#"<path clip-path="url(#{clip})" d="{d} Z" fill="{color}" fill-opacity="{opacity}" stroke="none"/>"#
+        )
     }
 }
 
@@ -156,7 +237,14 @@ pub fn legend(x: f64, y: f64, items: &[(&str, &str)]) -> String {
     let mut s = String::new();
     let mut cx = x;
     for (label, color) in items {
-        let _ = write!(s, r#"<rect x="{cx:.1}" y="{:.1}" width="12" height="4" fill="{color}"/><text x="{:.1}" y="{:.1}">{}</text>"#, y - 4.0, cx + 16.0, y, esc(label));
+        let _ = write!(
+            s,
+            r#"<rect x="{cx:.1}" y="{:.1}" width="12" height="4" fill="{color}"/><text x="{:.1}" y="{:.1}">{}</text>"#,
+            y - 4.0,
+            cx + 16.0,
+            y,
+            esc(label)
+        );
         cx += 24.0 + 6.5 * label.chars().count() as f64;
     }
     s

@@ -5,7 +5,9 @@
 //! actuator values ([`ustar_airframe::OutputChannel::actuator_value`]: servo in [-1, 1]
 //! about the channel's centre, motor in [0, 1]) and the disarmed test.
 
-use ustar_airframe::{Actuator, AirframeFile, Allocation, Outputs, Unmix, MAX_MOTORS, MAX_SERVOS, PWM_DEFAULTS};
+use ustar_airframe::{
+    Actuator, AirframeFile, Allocation, Outputs, Unmix, MAX_MOTORS, MAX_SERVOS, PWM_DEFAULTS,
+};
 
 /// Parameter values by PX4 name (integers stored as f64).
 #[derive(Debug, Clone, Default)]
@@ -55,7 +57,8 @@ impl Params {
     /// airframe file gave the values or the link's parameter list is in (`list_settled`:
     /// all indices received, or no new value for a while).
     pub fn complete(&self) -> bool {
-        self.missing().is_empty() && (!self.fixed.is_empty() || self.list_settled || self.list_received())
+        self.missing().is_empty()
+            && (!self.fixed.is_empty() || self.list_settled || self.list_received())
     }
 
     /// True when every index the vehicle announced has arrived.
@@ -75,14 +78,14 @@ impl Params {
         match self.get("CA_SV_CS_COUNT") {
             None => m.push("CA_SV_CS_COUNT".to_string()),
             Some(c) => {
-            for k in 0..(c.max(0.0) as usize).min(MAX_SERVOS) {
-                for s in ["TRQ_R", "TRQ_P", "TRQ_Y"] {
-                    let n = format!("CA_SV_CS{k}_{s}");
-                    if self.get(&n).is_none() {
-                        m.push(n);
+                for k in 0..(c.max(0.0) as usize).min(MAX_SERVOS) {
+                    for s in ["TRQ_R", "TRQ_P", "TRQ_Y"] {
+                        let n = format!("CA_SV_CS{k}_{s}");
+                        if self.get(&n).is_none() {
+                            m.push(n);
+                        }
                     }
                 }
-            }
             }
         }
         m
@@ -139,20 +142,41 @@ impl Mixer {
             })
             .collect();
         for d in &alloc.servos {
-            let ty = p.get(&format!("CA_SV_CS{}_TYPE", d.slot)).map(|t| t.to_string()).unwrap_or_else(|| "?".into());
-            desc.push(format!("CS{} type {ty} trq [{}, {}, {}] trim {}", d.slot, d.torque[0], d.torque[1], d.torque[2], d.trim));
+            let ty = p
+                .get(&format!("CA_SV_CS{}_TYPE", d.slot))
+                .map(|t| t.to_string())
+                .unwrap_or_else(|| "?".into());
+            desc.push(format!(
+                "CS{} type {ty} trq [{}, {}, {}] trim {}",
+                d.slot, d.torque[0], d.torque[1], d.torque[2], d.trim
+            ));
         }
         let drives = |a: Actuator| outputs.channels.iter().any(|c| c.actuator == a);
-        let unwired: Vec<usize> = unmix.used.iter().copied().filter(|&k| !drives(Actuator::Servo(k))).collect();
+        let unwired: Vec<usize> = unmix
+            .used
+            .iter()
+            .copied()
+            .filter(|&k| !drives(Actuator::Servo(k)))
+            .collect();
         if !unwired.is_empty() {
-            desc.push(format!("servo slot(s) {unwired:?} drive no output channel: their torque share is left out"));
+            desc.push(format!(
+                "servo slot(s) {unwired:?} drive no output channel: their torque share is left out"
+            ));
         }
-        let (wired, idle): (Vec<usize>, Vec<usize>) = unmix.motors.iter().partition(|&&m| drives(Actuator::Motor(m)));
+        let (wired, idle): (Vec<usize>, Vec<usize>) = unmix
+            .motors
+            .iter()
+            .partition(|&&m| drives(Actuator::Motor(m)));
         if !idle.is_empty() {
-            desc.push(format!("throttle motor(s) {idle:?} drive no output channel: left out of the mean"));
+            desc.push(format!(
+                "throttle motor(s) {idle:?} drive no output channel: left out of the mean"
+            ));
         }
         unmix.motors = wired;
-        desc.push(format!("throttle = mean of motor slot(s) {:?}", unmix.motors));
+        desc.push(format!(
+            "throttle = mean of motor slot(s) {:?}",
+            unmix.motors
+        ));
         let mut description = desc.join(", ");
         if !outputs.defaulted.is_empty() {
             description.push_str(&format!(
@@ -163,7 +187,11 @@ impl Mixer {
                 PWM_DEFAULTS[2]
             ));
         }
-        Some(Mixer { outputs, unmix, description })
+        Some(Mixer {
+            outputs,
+            unmix,
+            description,
+        })
     }
 
     /// Controls `[elevator, aileron, rudder, throttle]` (JSBSim convention) from output
@@ -242,15 +270,24 @@ mod tests {
         let c = m.controls(&[1600.0, 1750.0, 1300.0, 1250.0]).unwrap();
         assert!((c[0] + 0.5).abs() < 1e-12, "{c:?}");
         assert!((c[1] - 0.2).abs() < 1e-12);
-        assert!((c[2] - 0.4).abs() < 1e-12, "yaw -0.4 (nose left) -> rudder +0.4");
+        assert!(
+            (c[2] - 0.4).abs() < 1e-12,
+            "yaw -0.4 (nose left) -> rudder +0.4"
+        );
         assert!((c[3] - 0.25).abs() < 1e-12);
     }
 
     #[test]
     fn disarmed_outputs_give_no_controls() {
         let m = Mixer::new(&sih()).unwrap();
-        assert_eq!(m.controls(&[900.0, 900.0, 900.0, 900.0]), Err(MixError::Disarmed));
-        assert_eq!(m.controls(&[1500.0, 1500.0, 1500.0]), Err(MixError::ChannelMissing));
+        assert_eq!(
+            m.controls(&[900.0, 900.0, 900.0, 900.0]),
+            Err(MixError::Disarmed)
+        );
+        assert_eq!(
+            m.controls(&[1500.0, 1500.0, 1500.0]),
+            Err(MixError::ChannelMissing)
+        );
     }
 
     #[test]
@@ -258,12 +295,19 @@ mod tests {
         let mut p = sih();
         p.set_from_link("CA_SV_CS_COUNT", 4.0, 0, 1);
         p.set_from_link("PWM_MAIN_FUNC5", 204.0, 0, 1);
-        for (k, v) in [("CA_SV_CS0_TRQ_R", -0.5), ("CA_SV_CS3_TRQ_R", 0.5), ("CA_SV_CS3_TRQ_P", 0.0), ("CA_SV_CS3_TRQ_Y", 0.0)] {
+        for (k, v) in [
+            ("CA_SV_CS0_TRQ_R", -0.5),
+            ("CA_SV_CS3_TRQ_R", 0.5),
+            ("CA_SV_CS3_TRQ_P", 0.0),
+            ("CA_SV_CS3_TRQ_Y", 0.0),
+        ] {
             p.set_from_link(k, v, 0, 1);
         }
         let m = Mixer::new(&p).unwrap();
         // allocation for roll 0.3: left -0.3, right +0.3
-        let c = m.controls(&[1350.0, 1500.0, 1500.0, 1000.0, 1650.0]).unwrap();
+        let c = m
+            .controls(&[1350.0, 1500.0, 1500.0, 1000.0, 1650.0])
+            .unwrap();
         assert!((c[1] - 0.3).abs() < 1e-12, "{c:?}");
     }
 }

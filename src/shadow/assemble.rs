@@ -33,7 +33,14 @@ pub struct AssembleConfig {
 
 impl Default for AssembleConfig {
     fn default() -> Self {
-        AssembleConfig { dt: 0.02, state_max_gap: 0.1, control_max_age: 0.25, wind_max_age: 3.0, wait: 0.25, reboot_step: 1.0 }
+        AssembleConfig {
+            dt: 0.02,
+            state_max_gap: 0.1,
+            control_max_age: 0.25,
+            wind_max_age: 3.0,
+            wait: 0.25,
+            reboot_step: 1.0,
+        }
     }
 }
 
@@ -58,7 +65,11 @@ pub enum Event {
     /// A complete row.
     Row(Row),
     /// `rows` rows from `t_from` were missing (reason: the first one's).
-    Gap { t_from: f64, rows: u64, reason: &'static str },
+    Gap {
+        t_from: f64,
+        rows: u64,
+        reason: &'static str,
+    },
     /// The vehicle clock went back from `t_from` to `t_to`: the vehicle rebooted.
     Reboot { t_from: f64, t_to: f64 },
 }
@@ -114,7 +125,13 @@ pub struct Assembler {
 
 /// Inserts `item` (time `time(&item)`) in time order; returns false for a duplicate or a
 /// sample older than `floor`.
-fn insert<T>(buf: &mut VecDeque<T>, item: T, time: fn(&T) -> f64, floor: f64, stats: &mut AssembleStats) -> bool {
+fn insert<T>(
+    buf: &mut VecDeque<T>,
+    item: T,
+    time: fn(&T) -> f64,
+    floor: f64,
+    stats: &mut AssembleStats,
+) -> bool {
     let t = time(&item);
     if t < floor {
         stats.late += 1;
@@ -168,7 +185,11 @@ impl Assembler {
     /// Samples older than this are of no more use.
     fn floor(&self) -> f64 {
         match self.next_tick {
-            Some(k) => k as f64 * self.cfg.dt - self.cfg.state_max_gap - self.cfg.wind_max_age.max(self.cfg.control_max_age),
+            Some(k) => {
+                k as f64 * self.cfg.dt
+                    - self.cfg.state_max_gap
+                    - self.cfg.wind_max_age.max(self.cfg.control_max_age)
+            }
             None => f64::NEG_INFINITY,
         }
     }
@@ -187,7 +208,10 @@ impl Assembler {
         }
         if self.newest.is_finite() && t < self.newest - self.cfg.reboot_step {
             self.flush_gap();
-            self.pending.push(Event::Reboot { t_from: self.newest, t_to: t });
+            self.pending.push(Event::Reboot {
+                t_from: self.newest,
+                t_to: t,
+            });
             self.stats.reboots += 1;
             self.att.clear();
             self.pos.clear();
@@ -210,7 +234,13 @@ impl Assembler {
             return;
         }
         let floor = self.state_floor();
-        insert(&mut self.att, (t, q, rates), |a| a.0, floor, &mut self.stats);
+        insert(
+            &mut self.att,
+            (t, q, rates),
+            |a| a.0,
+            floor,
+            &mut self.stats,
+        );
     }
 
     /// NED position and velocity at vehicle time `t`.
@@ -234,7 +264,10 @@ impl Assembler {
 
     /// Wind NED at vehicle time `t`.
     pub fn add_wind(&mut self, t: f64, w: [f64; 3]) {
-        if !t.is_finite() || !w.iter().all(|x| x.is_finite()) || (self.newest.is_finite() && t < self.newest - self.cfg.reboot_step) {
+        if !t.is_finite()
+            || !w.iter().all(|x| x.is_finite())
+            || (self.newest.is_finite() && t < self.newest - self.cfg.reboot_step)
+        {
             self.stats.late += 1;
             return;
         }
@@ -245,7 +278,11 @@ impl Assembler {
     fn flush_gap(&mut self) {
         if let Some((t_from, rows, reason)) = self.gap.take() {
             self.stats.gaps += 1;
-            self.pending.push(Event::Gap { t_from, rows, reason });
+            self.pending.push(Event::Gap {
+                t_from,
+                rows,
+                reason,
+            });
         }
     }
 
@@ -271,14 +308,20 @@ impl Assembler {
             let k = match self.next_tick {
                 Some(k) => k,
                 None => {
-                    let (Some(a), Some(p)) = (self.att.front(), self.pos.front()) else { break };
+                    let (Some(a), Some(p)) = (self.att.front(), self.pos.front()) else {
+                        break;
+                    };
                     let k = (a.0.max(p.0) / dt - 1e-9).ceil() as i64;
                     self.next_tick = Some(k);
                     k
                 }
             };
             let t = k as f64 * dt;
-            let (Some(a_last), Some(p_last)) = (self.att.back().map(|a| a.0), self.pos.back().map(|p| p.0)) else { break };
+            let (Some(a_last), Some(p_last)) =
+                (self.att.back().map(|a| a.0), self.pos.back().map(|p| p.0))
+            else {
+                break;
+            };
             let ctl_last = self.ctl.back().map(|c| c.0).unwrap_or(f64::NEG_INFINITY);
             let state_ready = a_last >= t && p_last >= t;
             let ctl_ready = ctl_last >= t || self.newest >= t + self.cfg.wait;
@@ -337,7 +380,8 @@ impl Assembler {
         let (a0, a1) = (&self.att[ia], &self.att[ia + 1]);
         let (p0, p1) = (&self.pos[ip], &self.pos[ip + 1]);
         let q = resample::slerp(&[a0.0, a1.0], &[a0.1, a1.1], &[t], g)[0].ok_or("state")?;
-        let lin = |t0: f64, t1: f64, v0: f64, v1: f64| resample::linear(&[t0, t1], &[v0, v1], &[t], g)[0];
+        let lin =
+            |t0: f64, t1: f64, v0: f64, v1: f64| resample::linear(&[t0, t1], &[v0, v1], &[t], g)[0];
         let mut rates = [0.0; 3];
         let mut pn = [0.0; 3];
         let mut vn = [0.0; 3];
@@ -359,7 +403,10 @@ impl Assembler {
         Ok(Row {
             tick,
             t,
-            x: [vb[0], vb[1], vb[2], rates[0], rates[1], rates[2], e[0], e[1], e[2], pn[0], pn[1], pn[2]],
+            x: [
+                vb[0], vb[1], vb[2], rates[0], rates[1], rates[2], e[0], e[1], e[2], pn[0], pn[1],
+                pn[2],
+            ],
             u,
             w,
         })
@@ -388,7 +435,9 @@ mod tests {
     }
 
     fn rows(ev: &[Event]) -> Vec<&Row> {
-        ev.iter().filter_map(|e| if let Event::Row(r) = e { Some(r) } else { None }).collect()
+        ev.iter()
+            .filter_map(|e| if let Event::Row(r) = e { Some(r) } else { None })
+            .collect()
     }
 
     #[test]
@@ -407,7 +456,13 @@ mod tests {
         assert!((x[2] - 15.0 * 0.05f64.sin()).abs() < 1e-9, "w {x:?}");
         assert!((x[9] - 15.0 * r[10].t).abs() < 1e-6);
         let gaps: Vec<&Event> = ev.iter().filter(|e| !matches!(e, Event::Row(_))).collect();
-        assert_eq!(a.stats.missing_rows, 0, "{gaps:?} {:?} {:?}", a.gap, r.last().map(|r| r.t));
+        assert_eq!(
+            a.stats.missing_rows,
+            0,
+            "{gaps:?} {:?} {:?}",
+            a.gap,
+            r.last().map(|r| r.t)
+        );
     }
 
     #[test]
@@ -416,7 +471,10 @@ mod tests {
         feed(&mut a, 10.0, 600, |i| (100..350).contains(&i));
         let mut ev = Vec::new();
         a.drain(&mut ev);
-        let gaps: Vec<&Event> = ev.iter().filter(|e| matches!(e, Event::Gap { .. })).collect();
+        let gaps: Vec<&Event> = ev
+            .iter()
+            .filter(|e| matches!(e, Event::Gap { .. }))
+            .collect();
         assert_eq!(gaps.len(), 1, "{gaps:?}");
         if let Event::Gap { rows, .. } = gaps[0] {
             assert!((249..=252).contains(rows), "{rows}");
@@ -445,7 +503,12 @@ mod tests {
         }
         let mut ev1 = Vec::new();
         messy.drain(&mut ev1);
-        assert!(rows(&ev0) == rows(&ev1), "{} vs {} rows", rows(&ev0).len(), rows(&ev1).len());
+        assert!(
+            rows(&ev0) == rows(&ev1),
+            "{} vs {} rows",
+            rows(&ev0).len(),
+            rows(&ev1).len()
+        );
         assert!(messy.stats.duplicates > 0 && messy.stats.reordered > 0);
     }
 

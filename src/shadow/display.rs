@@ -41,7 +41,14 @@ pub struct Status<'s> {
 impl<'o> Display<'o> {
     /// A console on `out`; `tty` selects the refreshing block.
     pub fn new(out: &'o mut dyn Write, tty: bool, quiet: bool) -> Display<'o> {
-        Display { out, tty, quiet, height: 0, last: None, warnings: Vec::new() }
+        Display {
+            out,
+            tty,
+            quiet,
+            height: 0,
+            last: None,
+            warnings: Vec::new(),
+        }
     }
 
     /// Prints one event line (above the status block).
@@ -65,7 +72,11 @@ impl<'o> Display<'o> {
 
     /// True when the status block is due again.
     pub fn due(&self) -> bool {
-        let every = if self.tty { Duration::from_millis(250) } else { Duration::from_secs(10) };
+        let every = if self.tty {
+            Duration::from_millis(250)
+        } else {
+            Duration::from_secs(10)
+        };
         !self.quiet && self.last.is_none_or(|l| l.elapsed() >= every)
     }
 
@@ -88,7 +99,10 @@ impl<'o> Display<'o> {
     }
 
     fn status_lines(&self, s: &Status) -> Vec<String> {
-        let fmt = |v: Option<f64>| v.map(|x| format!("{x:9.4}")).unwrap_or_else(|| "        -".into());
+        let fmt = |v: Option<f64>| {
+            v.map(|x| format!("{x:9.4}"))
+                .unwrap_or_else(|| "        -".into())
+        };
         let (a, sc) = (s.assembly, s.scorer);
         let mut lines = vec![format!(
             "t={} s  rows {}  scored {}  warm {}/{}  gaps {} ({} rows)  reboots {}  lost {}  malformed {}",
@@ -104,11 +118,25 @@ impl<'o> Display<'o> {
             s.malformed,
         )];
         if self.tty {
-            lines.push(format!("{:<14} {:>9} {:>9}", "one-step RMSE", "model", "persist."));
+            lines.push(format!(
+                "{:<14} {:>9} {:>9}",
+                "one-step RMSE", "model", "persist."
+            ));
             for (name, r) in GROUPS {
-                lines.push(format!("{:<14} {} {}", name, fmt(sc.model.group_rmse(r.clone())), fmt(sc.persistence.group_rmse(r))));
+                lines.push(format!(
+                    "{:<14} {} {}",
+                    name,
+                    fmt(sc.model.group_rmse(r.clone())),
+                    fmt(sc.persistence.group_rmse(r))
+                ));
             }
-            lines.push(format!("PICP95 {}  alerts {}", sc.picp95().map(|p| format!("{p:.3}")).unwrap_or_else(|| "-".into()), sc.alerts.len()));
+            lines.push(format!(
+                "PICP95 {}  alerts {}",
+                sc.picp95()
+                    .map(|p| format!("{p:.3}"))
+                    .unwrap_or_else(|| "-".into()),
+                sc.alerts.len()
+            ));
         } else {
             lines.push(format!(
                 "RMSE all: model {} persistence {}",
@@ -128,13 +156,35 @@ pub fn print_summary(s: &Summary, out: &mut dyn Write) -> std::io::Result<()> {
         "rows {} over {:.1} s of vehicle time, {} one-step predictions scored, wall {:.1} s",
         s.rows, s.vehicle_span_s, s.scored_steps, s.wall_s
     )?;
-    writeln!(out, "{:<14} {:>10} {:>12}", "one-step RMSE", "model", "persistence")?;
+    writeln!(
+        out,
+        "{:<14} {:>10} {:>12}",
+        "one-step RMSE", "model", "persistence"
+    )?;
     for (name, _) in GROUPS {
-        let f = |m: &BTreeMap<&str, Option<f64>>| m.get(name).copied().flatten().map(|v| format!("{v:.5}")).unwrap_or_else(|| "-".into());
-        writeln!(out, "{:<14} {:>10} {:>12}", name, f(&s.model_rmse), f(&s.persistence_rmse))?;
+        let f = |m: &BTreeMap<&str, Option<f64>>| {
+            m.get(name)
+                .copied()
+                .flatten()
+                .map(|v| format!("{v:.5}"))
+                .unwrap_or_else(|| "-".into())
+        };
+        writeln!(
+            out,
+            "{:<14} {:>10} {:>12}",
+            name,
+            f(&s.model_rmse),
+            f(&s.persistence_rmse)
+        )?;
     }
     let o = |v: Option<f64>, d: usize| v.map(|x| format!("{x:.d$}")).unwrap_or_else(|| "-".into());
-    writeln!(out, "PICP95 {}  alerts {}  warm-up restarts {}", o(s.picp95, 3), s.alert_count, s.history_restarts)?;
+    writeln!(
+        out,
+        "PICP95 {}  alerts {}  warm-up restarts {}",
+        o(s.picp95, 3),
+        s.alert_count,
+        s.history_restarts
+    )?;
     writeln!(
         out,
         "latency µs: p50 {} p99 {} max {}",

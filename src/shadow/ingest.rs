@@ -58,7 +58,9 @@ impl Ingest {
             if silence > silence_s {
                 self.health.outages += 1;
                 self.health.longest_outage_s = self.health.longest_outage_s.max(silence);
-                display.event(&format!("link: {silence:.1} s without data, now receiving again"));
+                display.event(&format!(
+                    "link: {silence:.1} s without data, now receiving again"
+                ));
             }
         }
         self.silent_reported = false;
@@ -102,38 +104,86 @@ impl Ingest {
 
     /// Adds what `msg` (received at `rx`) measures to the assembler. Controls need the
     /// mapping `mixer`; without one, outputs are dropped. Other messages are ignored.
-    pub fn measure(&mut self, msg: &MavMessage, rx: f64, asm: &mut Assembler, mixer: Option<&Mixer>) {
+    pub fn measure(
+        &mut self,
+        msg: &MavMessage,
+        rx: f64,
+        asm: &mut Assembler,
+        mixer: Option<&Mixer>,
+    ) {
         let t_ref = asm.vehicle_time().unwrap_or(0.0);
         match msg {
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 let t = a.time_boot_ms as f64 * 1e-3;
                 self.prefer_quat_until = rx + 1.0;
-                asm.add_attitude(t, [a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64], [a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64]);
+                asm.add_attitude(
+                    t,
+                    [a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64],
+                    [a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64],
+                );
             }
             MavMessage::ATTITUDE(a) if rx > self.prefer_quat_until => {
                 let t = a.time_boot_ms as f64 * 1e-3;
-                let q = ustar_episode::frames::euler_to_quat([a.roll as f64, a.pitch as f64, a.yaw as f64]);
-                asm.add_attitude(t, q, [a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64]);
+                let q = ustar_episode::frames::euler_to_quat([
+                    a.roll as f64,
+                    a.pitch as f64,
+                    a.yaw as f64,
+                ]);
+                asm.add_attitude(
+                    t,
+                    q,
+                    [a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64],
+                );
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 let t = p.time_boot_ms as f64 * 1e-3;
-                asm.add_position(t, [p.x as f64, p.y as f64, p.z as f64], [p.vx as f64, p.vy as f64, p.vz as f64]);
+                asm.add_position(
+                    t,
+                    [p.x as f64, p.y as f64, p.z as f64],
+                    [p.vx as f64, p.vy as f64, p.vz as f64],
+                );
             }
-            MavMessage::SERVO_OUTPUT_RAW(s) if s.port == 0 && self.use_controls(SERVO_OUTPUT_RAW_DATA::ID, rx) => {
+            MavMessage::SERVO_OUTPUT_RAW(s)
+                if s.port == 0 && self.use_controls(SERVO_OUTPUT_RAW_DATA::ID, rx) =>
+            {
                 // time_usec is a u32 of µs since boot: unwrap it next to the state clock
                 let wrap = 4294.967296;
                 let mut t = s.time_usec as f64 * 1e-6;
                 t += ((t_ref - t) / wrap).round() * wrap;
                 let pwm = [
-                    s.servo1_raw, s.servo2_raw, s.servo3_raw, s.servo4_raw, s.servo5_raw, s.servo6_raw, s.servo7_raw, s.servo8_raw,
-                    s.servo9_raw, s.servo10_raw, s.servo11_raw, s.servo12_raw, s.servo13_raw, s.servo14_raw, s.servo15_raw, s.servo16_raw,
+                    s.servo1_raw,
+                    s.servo2_raw,
+                    s.servo3_raw,
+                    s.servo4_raw,
+                    s.servo5_raw,
+                    s.servo6_raw,
+                    s.servo7_raw,
+                    s.servo8_raw,
+                    s.servo9_raw,
+                    s.servo10_raw,
+                    s.servo11_raw,
+                    s.servo12_raw,
+                    s.servo13_raw,
+                    s.servo14_raw,
+                    s.servo15_raw,
+                    s.servo16_raw,
                 ]
                 .map(|v| v as f64);
                 controls(asm, mixer, t, &pwm);
             }
-            MavMessage::ACTUATOR_OUTPUT_STATUS(a) if self.use_controls(ACTUATOR_OUTPUT_STATUS_DATA::ID, rx) => {
+            MavMessage::ACTUATOR_OUTPUT_STATUS(a)
+                if self.use_controls(ACTUATOR_OUTPUT_STATUS_DATA::ID, rx) =>
+            {
                 let t = a.time_usec as f64 * 1e-6;
-                let pwm: Vec<f64> = (0..32).map(|i| if a.active & (1 << i) != 0 || a.active == 0 { a.actuator[i] as f64 } else { 0.0 }).collect();
+                let pwm: Vec<f64> = (0..32)
+                    .map(|i| {
+                        if a.active & (1 << i) != 0 || a.active == 0 {
+                            a.actuator[i] as f64
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
                 controls(asm, mixer, t, &pwm);
             }
             MavMessage::WIND_COV(w) => {

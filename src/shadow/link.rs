@@ -28,10 +28,16 @@ pub enum LinkError {
     BadAddress { address: String, reason: String },
     /// The socket, device or file could not be opened.
     #[error("{address}: cannot open: {err}")]
-    Open { address: String, err: std::io::Error },
+    Open {
+        address: String,
+        err: std::io::Error,
+    },
     /// Reading or writing failed in a way that cannot be retried.
     #[error("{address}: {err}")]
-    Io { address: String, err: std::io::Error },
+    Io {
+        address: String,
+        err: std::io::Error,
+    },
 }
 
 /// Counts kept by the decoder: what arrived and what could not be used.
@@ -64,10 +70,18 @@ pub struct Incoming {
 }
 
 enum Frame {
-    Ok { header: MavHeader, msg: Box<MavMessage>, len: usize },
+    Ok {
+        header: MavHeader,
+        msg: Box<MavMessage>,
+        len: usize,
+    },
     NeedMore,
     /// Not a usable frame: skip `skip` bytes; `unknown` when it was a well-formed frame of an unknown id.
-    Bad { skip: usize, unknown: bool, unparsable: Option<MavHeader> },
+    Bad {
+        skip: usize,
+        unknown: bool,
+        unparsable: Option<MavHeader>,
+    },
 }
 
 const V2_HEADER: usize = 10; // magic + 9
@@ -85,7 +99,11 @@ fn decode_frame(buf: &[u8]) -> Frame {
         // any incompatibility flag but signing (such as 32-bit system ids) is refused,
         // so an accepted frame's system id fits a u8
         if buf[2] & !0x01 != 0 {
-            return Frame::Bad { skip: 1, unknown: false, unparsable: None };
+            return Frame::Bad {
+                skip: 1,
+                unknown: false,
+                unparsable: None,
+            };
         }
         let len = V2_HEADER + plen + 2 + if signed { 13 } else { 0 };
         if buf.len() < len {
@@ -96,7 +114,11 @@ fn decode_frame(buf: &[u8]) -> Frame {
         let id = raw.message_id();
         if !raw.has_valid_crc::<MavMessage>() {
             let unknown = MavMessage::default_message_from_id(id).is_none();
-            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: None };
+            return Frame::Bad {
+                skip: if unknown { len } else { 1 },
+                unknown,
+                unparsable: None,
+            };
         }
         let header = MavHeader {
             system_id: raw.system_id(),
@@ -104,8 +126,16 @@ fn decode_frame(buf: &[u8]) -> Frame {
             sequence: raw.sequence(),
         };
         match MavMessage::parse(MavlinkVersion::V2, id, raw.payload()) {
-            Ok(msg) => Frame::Ok { header, msg: Box::new(msg), len },
-            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: Some(header) },
+            Ok(msg) => Frame::Ok {
+                header,
+                msg: Box::new(msg),
+                len,
+            },
+            Err(_) => Frame::Bad {
+                skip: len,
+                unknown: false,
+                unparsable: Some(header),
+            },
         }
     } else {
         if buf.len() < V1_HEADER {
@@ -121,7 +151,11 @@ fn decode_frame(buf: &[u8]) -> Frame {
         let id = raw.message_id() as u32;
         if !raw.has_valid_crc::<MavMessage>() {
             let unknown = MavMessage::default_message_from_id(id).is_none();
-            return Frame::Bad { skip: if unknown { len } else { 1 }, unknown, unparsable: None };
+            return Frame::Bad {
+                skip: if unknown { len } else { 1 },
+                unknown,
+                unparsable: None,
+            };
         }
         let header = MavHeader {
             system_id: raw.system_id().into(),
@@ -129,8 +163,16 @@ fn decode_frame(buf: &[u8]) -> Frame {
             sequence: raw.sequence(),
         };
         match MavMessage::parse(MavlinkVersion::V1, id, raw.payload()) {
-            Ok(msg) => Frame::Ok { header, msg: Box::new(msg), len },
-            Err(_) => Frame::Bad { skip: len, unknown: false, unparsable: Some(header) },
+            Ok(msg) => Frame::Ok {
+                header,
+                msg: Box::new(msg),
+                len,
+            },
+            Err(_) => Frame::Bad {
+                skip: len,
+                unknown: false,
+                unparsable: Some(header),
+            },
         }
     }
 }
@@ -180,7 +222,11 @@ impl Decoder {
                     return Some((header, Some(*msg)));
                 }
                 Frame::NeedMore => return None,
-                Frame::Bad { skip, unknown, unparsable } => {
+                Frame::Bad {
+                    skip,
+                    unknown,
+                    unparsable,
+                } => {
                     if unknown {
                         self.stats.unknown_id += 1;
                     } else if let Some(header) = unparsable {
@@ -249,11 +295,19 @@ pub enum Address {
 impl Address {
     /// Parses an address in the `mavlink` crate's forms.
     pub fn parse(address: &str) -> Result<Address, LinkError> {
-        let bad = |reason: &str| LinkError::BadAddress { address: address.into(), reason: reason.into() };
-        let (kind, rest) = address.split_once(':').ok_or_else(|| bad("no `kind:` prefix"))?;
+        let bad = |reason: &str| LinkError::BadAddress {
+            address: address.into(),
+            reason: reason.into(),
+        };
+        let (kind, rest) = address
+            .split_once(':')
+            .ok_or_else(|| bad("no `kind:` prefix"))?;
         let hostport = |r: &str| -> Result<String, LinkError> {
-            let (h, p) = r.rsplit_once(':').ok_or_else(|| bad("expected HOST:PORT"))?;
-            p.parse::<u16>().map_err(|_| bad("port is not a number 0-65535"))?;
+            let (h, p) = r
+                .rsplit_once(':')
+                .ok_or_else(|| bad("expected HOST:PORT"))?;
+            p.parse::<u16>()
+                .map_err(|_| bad("port is not a number 0-65535"))?;
             if h.is_empty() {
                 return Err(bad("empty host"));
             }
@@ -265,8 +319,12 @@ impl Address {
             "tcpin" => Address::TcpIn(hostport(rest)?),
             "tcpout" | "tcp" => Address::TcpOut(hostport(rest)?),
             "serial" => {
-                let (dev, baud) = rest.rsplit_once(':').ok_or_else(|| bad("expected DEVICE:BAUD"))?;
-                let baud = baud.parse::<u32>().map_err(|_| bad("baud rate is not a number"))?;
+                let (dev, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| bad("expected DEVICE:BAUD"))?;
+                let baud = baud
+                    .parse::<u32>()
+                    .map_err(|_| bad("baud rate is not a number"))?;
                 Address::Serial(dev.to_string(), baud)
             }
             "file" => {
@@ -281,12 +339,37 @@ impl Address {
 }
 
 enum Transport {
-    UdpIn { sock: UdpSocket, peer: Option<SocketAddr>, rx: Receiver<(Vec<u8>, SocketAddr)> },
-    UdpOut { sock: UdpSocket, peer: Option<SocketAddr>, rx: Receiver<(Vec<u8>, SocketAddr)> },
-    TcpIn { listener: TcpListener, client: Option<TcpStream> },
-    TcpOut { target: String, stream: Option<TcpStream>, next_try: Instant },
-    Serial { dev: String, baud: u32, port: Option<Box<dyn serialport::SerialPort>>, next_try: Instant },
-    File { data: Vec<u8>, pos: usize, last_ts: Option<u64>, realtime: Option<(Instant, u64)> },
+    UdpIn {
+        sock: UdpSocket,
+        peer: Option<SocketAddr>,
+        rx: Receiver<(Vec<u8>, SocketAddr)>,
+    },
+    UdpOut {
+        sock: UdpSocket,
+        peer: Option<SocketAddr>,
+        rx: Receiver<(Vec<u8>, SocketAddr)>,
+    },
+    TcpIn {
+        listener: TcpListener,
+        client: Option<TcpStream>,
+    },
+    TcpOut {
+        target: String,
+        stream: Option<TcpStream>,
+        next_try: Instant,
+    },
+    Serial {
+        dev: String,
+        baud: u32,
+        port: Option<Box<dyn serialport::SerialPort>>,
+        next_try: Instant,
+    },
+    File {
+        data: Vec<u8>,
+        pos: usize,
+        last_ts: Option<u64>,
+        realtime: Option<(Instant, u64)>,
+    },
 }
 
 /// An open link. Every read has a timeout; `send` never blocks for long.
@@ -310,43 +393,78 @@ pub struct Link {
 pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
     let stop = Arc::new(AtomicBool::new(false));
     let fixed_peer = address.starts_with("udpout:") || address.starts_with("udp:");
-    let open = |e: std::io::Error| LinkError::Open { address: address.into(), err: e };
+    let open = |e: std::io::Error| LinkError::Open {
+        address: address.into(),
+        err: e,
+    };
     let resolve = |hp: &str| -> Result<SocketAddr, LinkError> {
         hp.to_socket_addrs()
             .map_err(open)?
             .next()
-            .ok_or_else(|| LinkError::BadAddress { address: address.into(), reason: "host does not resolve".into() })
+            .ok_or_else(|| LinkError::BadAddress {
+                address: address.into(),
+                reason: "host does not resolve".into(),
+            })
     };
     let transport = match Address::parse(address)? {
         Address::UdpIn(hp) => {
             let sock = UdpSocket::bind(resolve(&hp)?).map_err(open)?;
             let rx = udp_reader(&sock, stop.clone()).map_err(open)?;
-            Transport::UdpIn { sock, peer: None, rx }
+            Transport::UdpIn {
+                sock,
+                peer: None,
+                rx,
+            }
         }
         Address::UdpOut(hp) => {
             let peer = resolve(&hp)?;
-            let local: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
+            let local: SocketAddr = if peer.is_ipv4() {
+                "0.0.0.0:0".parse().unwrap()
+            } else {
+                "[::]:0".parse().unwrap()
+            };
             let sock = UdpSocket::bind(local).map_err(open)?;
             let rx = udp_reader(&sock, stop.clone()).map_err(open)?;
-            Transport::UdpOut { sock, peer: Some(peer), rx }
+            Transport::UdpOut {
+                sock,
+                peer: Some(peer),
+                rx,
+            }
         }
         Address::TcpIn(hp) => {
             let listener = TcpListener::bind(resolve(&hp)?).map_err(open)?;
             listener.set_nonblocking(true).map_err(open)?;
-            Transport::TcpIn { listener, client: None }
+            Transport::TcpIn {
+                listener,
+                client: None,
+            }
         }
         Address::TcpOut(hp) => {
             resolve(&hp)?;
-            Transport::TcpOut { target: hp, stream: None, next_try: Instant::now() }
+            Transport::TcpOut {
+                target: hp,
+                stream: None,
+                next_try: Instant::now(),
+            }
         }
         Address::Serial(dev, baud) => {
             // The first open must succeed: a wrong device name is an error, not a wait.
             let port = open_serial(&dev, baud).map_err(open)?;
-            Transport::Serial { dev, baud, port: Some(port), next_try: Instant::now() }
+            Transport::Serial {
+                dev,
+                baud,
+                port: Some(port),
+                next_try: Instant::now(),
+            }
         }
         Address::File(path) => {
             let data = std::fs::read(&path).map_err(open)?;
-            Transport::File { data, pos: 0, last_ts: None, realtime: realtime.then(|| (Instant::now(), 0)) }
+            Transport::File {
+                data,
+                pos: 0,
+                last_ts: None,
+                realtime: realtime.then(|| (Instant::now(), 0)),
+            }
         }
     };
     Ok(Link {
@@ -380,7 +498,10 @@ impl Link {
         let now_s = self.started.elapsed().as_secs_f64();
         let mut buf = [0u8; 65536];
         let address = self.address.clone();
-        let io = |e: std::io::Error| LinkError::Io { address: address.clone(), err: e };
+        let io = |e: std::io::Error| LinkError::Io {
+            address: address.clone(),
+            err: e,
+        };
         let timeout = timeout.max(Duration::from_millis(1));
         match &mut self.transport {
             Transport::UdpIn { rx, peer, .. } | Transport::UdpOut { rx, peer, .. } => {
@@ -400,11 +521,19 @@ impl Link {
                     }
                     self.decoder.push(&data);
                     while let Some((header, msg)) = self.decoder.next_message() {
-                        self.ready.push_back(Incoming { header, msg, rx_time: now_s });
+                        self.ready.push_back(Incoming {
+                            header,
+                            msg,
+                            rx_time: now_s,
+                        });
                     }
                     self.decoder.end_datagram();
                     n += 1;
-                    next = if n < MAX_BATCH { rx.try_recv().ok() } else { None };
+                    next = if n < MAX_BATCH {
+                        rx.try_recv().ok()
+                    } else {
+                        None
+                    };
                 }
             }
             Transport::TcpIn { listener, client } => {
@@ -422,16 +551,28 @@ impl Link {
                     }
                 }
                 if let Some(s) = client {
-                    if !read_stream(s, timeout, &mut buf, &mut self.decoder, &mut self.ready, now_s) {
+                    if !read_stream(
+                        s,
+                        timeout,
+                        &mut buf,
+                        &mut self.decoder,
+                        &mut self.ready,
+                        now_s,
+                    ) {
                         *client = None;
                     }
                 }
             }
-            Transport::TcpOut { target, stream, next_try } => {
+            Transport::TcpOut {
+                target,
+                stream,
+                next_try,
+            } => {
                 if stream.is_none() && Instant::now() >= *next_try {
                     *next_try = Instant::now() + Duration::from_secs(1);
                     if let Ok(addr) = resolve_one(target) {
-                        if let Ok(s) = TcpStream::connect_timeout(&addr, Duration::from_millis(500)) {
+                        if let Ok(s) = TcpStream::connect_timeout(&addr, Duration::from_millis(500))
+                        {
                             s.set_nodelay(true).ok();
                             *stream = Some(s);
                             self.reconnects += 1;
@@ -440,14 +581,26 @@ impl Link {
                 }
                 match stream {
                     Some(s) => {
-                        if !read_stream(s, timeout, &mut buf, &mut self.decoder, &mut self.ready, now_s) {
+                        if !read_stream(
+                            s,
+                            timeout,
+                            &mut buf,
+                            &mut self.decoder,
+                            &mut self.ready,
+                            now_s,
+                        ) {
                             *stream = None;
                         }
                     }
                     None => std::thread::sleep(timeout.min(Duration::from_millis(50))),
                 }
             }
-            Transport::Serial { dev, baud, port, next_try } => {
+            Transport::Serial {
+                dev,
+                baud,
+                port,
+                next_try,
+            } => {
                 if port.is_none() && Instant::now() >= *next_try {
                     *next_try = Instant::now() + Duration::from_secs(1);
                     if let Ok(p) = open_serial(dev, *baud) {
@@ -462,7 +615,11 @@ impl Link {
                             Ok(n) => {
                                 self.decoder.push(&buf[..n]);
                                 while let Some((header, msg)) = self.decoder.next_message() {
-                                    self.ready.push_back(Incoming { header, msg, rx_time: now_s });
+                                    self.ready.push_back(Incoming {
+                                        header,
+                                        msg,
+                                        rx_time: now_s,
+                                    });
                                 }
                                 if n == 0 {
                                     // end of file: the other side hung up
@@ -477,9 +634,21 @@ impl Link {
                     None => std::thread::sleep(timeout.min(Duration::from_millis(50))),
                 }
             }
-            Transport::File { data, pos, last_ts, realtime } => {
+            Transport::File {
+                data,
+                pos,
+                last_ts,
+                realtime,
+            } => {
                 let n = if self.ready.len() < MAX_BATCH {
-                    read_tlog(data, pos, last_ts, &mut self.decoder, &mut self.ready, MAX_BATCH)
+                    read_tlog(
+                        data,
+                        pos,
+                        last_ts,
+                        &mut self.decoder,
+                        &mut self.ready,
+                        MAX_BATCH,
+                    )
                 } else {
                     1
                 };
@@ -528,7 +697,12 @@ impl Link {
                 Some(p) => sock.send_to(&bytes, *p).is_ok(),
                 None => false,
             },
-            Transport::TcpIn { client: Some(s), .. } | Transport::TcpOut { stream: Some(s), .. } => {
+            Transport::TcpIn {
+                client: Some(s), ..
+            }
+            | Transport::TcpOut {
+                stream: Some(s), ..
+            } => {
                 s.set_write_timeout(Some(Duration::from_millis(100))).ok();
                 s.write_all(&bytes).is_ok()
             }
@@ -553,26 +727,29 @@ impl Drop for Link {
 
 /// Starts a thread that reads datagrams from a clone of `sock` (100 ms timeout) until `stop`
 /// (set when the [`Link`] is dropped).
-fn udp_reader(sock: &UdpSocket, stop: Arc<AtomicBool>) -> std::io::Result<Receiver<(Vec<u8>, SocketAddr)>> {
+fn udp_reader(
+    sock: &UdpSocket,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<Receiver<(Vec<u8>, SocketAddr)>> {
     let s = sock.try_clone()?;
     s.set_read_timeout(Some(Duration::from_millis(100)))?;
     // bounded: a shadow that falls far behind drops datagrams (seen as lost frames) instead of growing without limit
     let (tx, rx) = std::sync::mpsc::sync_channel(1 << 16);
-    std::thread::Builder::new().name("ustar-udp-reader".into()).spawn(move || {
-        let mut buf = vec![0u8; 65536];
-        while !stop.load(Ordering::Relaxed) {
-            match s.recv_from(&mut buf) {
-                Ok((n, from)) => {
-                    match tx.try_send((buf[..n].to_vec(), from)) {
+    std::thread::Builder::new()
+        .name("ustar-udp-reader".into())
+        .spawn(move || {
+            let mut buf = vec![0u8; 65536];
+            while !stop.load(Ordering::Relaxed) {
+                match s.recv_from(&mut buf) {
+                    Ok((n, from)) => match tx.try_send((buf[..n].to_vec(), from)) {
                         Ok(()) | Err(std::sync::mpsc::TrySendError::Full(_)) => {}
                         Err(std::sync::mpsc::TrySendError::Disconnected(_)) => break,
-                    }
+                    },
+                    Err(e) if is_timeout(&e) || e.kind() == ErrorKind::ConnectionRefused => {}
+                    Err(_) => std::thread::sleep(Duration::from_millis(10)),
                 }
-                Err(e) if is_timeout(&e) || e.kind() == ErrorKind::ConnectionRefused => {}
-                Err(_) => std::thread::sleep(Duration::from_millis(10)),
             }
-        }
-    })?;
+        })?;
     Ok(rx)
 }
 
@@ -585,11 +762,16 @@ fn open_serial(dev: &str, baud: u32) -> std::io::Result<Box<dyn serialport::Seri
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {
-    matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted)
+    matches!(
+        e.kind(),
+        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+    )
 }
 
 fn resolve_one(hp: &str) -> std::io::Result<SocketAddr> {
-    hp.to_socket_addrs()?.next().ok_or_else(|| std::io::Error::other("no address"))
+    hp.to_socket_addrs()?
+        .next()
+        .ok_or_else(|| std::io::Error::other("no address"))
 }
 
 /// Reads what a TCP stream has; false when the peer closed or the connection broke.
@@ -609,7 +791,11 @@ fn read_stream(
         Ok(n) => {
             dec.push(&buf[..n]);
             while let Some((header, msg)) = dec.next_message() {
-                ready.push_back(Incoming { header, msg, rx_time: now_s });
+                ready.push_back(Incoming {
+                    header,
+                    msg,
+                    rx_time: now_s,
+                });
             }
             true
         }
@@ -643,11 +829,20 @@ fn read_tlog(
                 dec.stats.frames += 1;
                 *pos = p + 8 + len;
                 *last_ts = Some(ts);
-                ready.push_back(Incoming { header, msg: Some(*msg), rx_time: ts as f64 * 1e-6 });
+                ready.push_back(Incoming {
+                    header,
+                    msg: Some(*msg),
+                    rx_time: ts as f64 * 1e-6,
+                });
                 n += 1;
                 continue;
             }
-            if let Frame::Bad { skip, unknown: true, .. } = decode_frame(frame) {
+            if let Frame::Bad {
+                skip,
+                unknown: true,
+                ..
+            } = decode_frame(frame)
+            {
                 dec.stats.bytes += (8 + skip) as u64;
                 dec.stats.unknown_id += 1;
                 *pos = p + 8 + skip;
@@ -655,12 +850,21 @@ fn read_tlog(
                 n += 1;
                 continue;
             }
-            if let Frame::Bad { skip, unparsable: Some(header), .. } = decode_frame(frame) {
+            if let Frame::Bad {
+                skip,
+                unparsable: Some(header),
+                ..
+            } = decode_frame(frame)
+            {
                 dec.stats.bytes += (8 + skip) as u64;
                 dec.stats.unparsable += 1;
                 *pos = p + 8 + skip;
                 *last_ts = Some(ts);
-                ready.push_back(Incoming { header, msg: None, rx_time: ts as f64 * 1e-6 });
+                ready.push_back(Incoming {
+                    header,
+                    msg: None,
+                    rx_time: ts as f64 * 1e-6,
+                });
                 n += 1;
                 continue;
             }
@@ -706,10 +910,18 @@ mod tests {
     use mavlink::dialects::common::{ATTITUDE_DATA, HEARTBEAT_DATA};
 
     fn att(t: u32) -> MavMessage {
-        MavMessage::ATTITUDE(ATTITUDE_DATA { time_boot_ms: t, roll: 0.1, ..Default::default() })
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: t,
+            roll: 0.1,
+            ..Default::default()
+        })
     }
     fn hdr(seq: u8) -> MavHeader {
-        MavHeader { system_id: 1, component_id: 1, sequence: seq }
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: seq,
+        }
     }
 
     #[test]
@@ -761,7 +973,8 @@ mod tests {
             }
             data.extend(f);
         }
-        let (mut pos, mut last, mut dec, mut ready) = (0, None, Decoder::default(), VecDeque::new());
+        let (mut pos, mut last, mut dec, mut ready) =
+            (0, None, Decoder::default(), VecDeque::new());
         while read_tlog(&data, &mut pos, &mut last, &mut dec, &mut ready, 10) > 0 {}
         let ts: Vec<f64> = ready.iter().map(|m| m.rx_time).collect();
         assert_eq!(ts, vec![1.0, 1.04]);
@@ -770,10 +983,19 @@ mod tests {
 
     #[test]
     fn address_forms() {
-        assert_eq!(Address::parse("udpin:127.0.0.1:14550").unwrap(), Address::UdpIn("127.0.0.1:14550".into()));
-        assert_eq!(Address::parse("serial:/dev/ttyACM0:57600").unwrap(), Address::Serial("/dev/ttyACM0".into(), 57600));
+        assert_eq!(
+            Address::parse("udpin:127.0.0.1:14550").unwrap(),
+            Address::UdpIn("127.0.0.1:14550".into())
+        );
+        assert_eq!(
+            Address::parse("serial:/dev/ttyACM0:57600").unwrap(),
+            Address::Serial("/dev/ttyACM0".into(), 57600)
+        );
         assert!(Address::parse("udpin:127.0.0.1").is_err());
         assert!(Address::parse("bogus:1:2").is_err());
-        assert!(matches!(Address::parse("file:x.tlog").unwrap(), Address::File(_)));
+        assert!(matches!(
+            Address::parse("file:x.tlog").unwrap(),
+            Address::File(_)
+        ));
     }
 }

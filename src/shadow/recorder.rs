@@ -39,17 +39,37 @@ impl Recorder {
         parts.push(".parts");
         let parts = PathBuf::from(parts);
         if parts.exists() {
-            std::fs::remove_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), err: e })?;
+            std::fs::remove_dir_all(&parts).map_err(|e| ShadowError::Io {
+                path: parts.clone(),
+                err: e,
+            })?;
         }
-        std::fs::create_dir_all(&parts).map_err(|e| ShadowError::Io { path: parts.clone(), err: e })?;
-        Ok(Recorder { path: path.into(), parts, episodes: Vec::new(), last_tick: None, flushed: (0, 0), part_no: 0, flush_rows: flush_rows.max(1), rows_since_flush: 0 })
+        std::fs::create_dir_all(&parts).map_err(|e| ShadowError::Io {
+            path: parts.clone(),
+            err: e,
+        })?;
+        Ok(Recorder {
+            path: path.into(),
+            parts,
+            episodes: Vec::new(),
+            last_tick: None,
+            flushed: (0, 0),
+            part_no: 0,
+            flush_rows: flush_rows.max(1),
+            rows_since_flush: 0,
+        })
     }
 
     /// Adds a row and the prediction made for it.
     pub fn push(&mut self, row: &Row, pred: Option<&Prediction>) -> Result<(), ShadowError> {
         if self.last_tick.is_none_or(|k| row.tick != k + 1) || self.episodes.is_empty() {
             let id = self.episodes.len() as i64;
-            self.episodes.push(Episode { id, split: "shadow".into(), extra_names: extra_names(), ..Default::default() });
+            self.episodes.push(Episode {
+                id,
+                split: "shadow".into(),
+                extra_names: extra_names(),
+                ..Default::default()
+            });
         }
         self.last_tick = Some(row.tick);
         let e = self.episodes.last_mut().unwrap();
@@ -87,7 +107,10 @@ impl Recorder {
         }
         if !chunk.is_empty() {
             self.part_no += 1;
-            write_episodes(&self.parts.join(format!("part-{:06}.csv", self.part_no)), &chunk)?;
+            write_episodes(
+                &self.parts.join(format!("part-{:06}.csv", self.part_no)),
+                &chunk,
+            )?;
         }
         let last = self.episodes.len().saturating_sub(1);
         self.flushed = (last, self.episodes.last().map(|e| e.len()).unwrap_or(0));
@@ -98,7 +121,10 @@ impl Recorder {
     /// Writes the recording and removes the part files; returns the rows written.
     pub fn finish(self) -> Result<usize, ShadowError> {
         write_episodes(&self.path, &self.episodes)?;
-        std::fs::remove_dir_all(&self.parts).map_err(|e| ShadowError::Io { path: self.parts.clone(), err: e })?;
+        std::fs::remove_dir_all(&self.parts).map_err(|e| ShadowError::Io {
+            path: self.parts.clone(),
+            err: e,
+        })?;
         Ok(self.episodes.iter().map(|e| e.len()).sum())
     }
 }

@@ -25,14 +25,27 @@ pub struct Republisher {
 impl Republisher {
     /// Opens the republish link at `address`.
     pub fn open(address: &str) -> Result<Republisher, LinkError> {
-        Ok(Republisher { link: connect(address, false)?, seq: 0, last_values: None, last_statustext: None, last_error: None })
+        Ok(Republisher {
+            link: connect(address, false)?,
+            seq: 0,
+            last_values: None,
+            last_statustext: None,
+            last_error: None,
+        })
     }
 
     /// Sends one message, as the vehicle `vehicle` when known, else as ourselves.
     pub fn send(&mut self, vehicle: Option<(u8, u8)>, m: &MavMessage) {
         self.seq = self.seq.wrapping_add(1);
         let sys = vehicle.map(|v| v.0).unwrap_or(OWN_SYSID);
-        self.link.send(MavHeader { system_id: sys.into(), component_id: OWN_COMPID, sequence: self.seq }, m);
+        self.link.send(
+            MavHeader {
+                system_id: sys.into(),
+                component_id: OWN_COMPID,
+                sequence: self.seq,
+            },
+            m,
+        );
     }
 
     /// Keeps the latest one-step error, sent with the next prediction.
@@ -49,13 +62,24 @@ impl Republisher {
         }
         self.last_statustext = Some(t);
         let text = format!("ustar: {} out of 95% for {} steps", a.state, a.steps);
-        let m = MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity: MavSeverity::MAV_SEVERITY_WARNING, text: text.as_str().into(), id: 0, chunk_seq: 0 });
+        let m = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: text.as_str().into(),
+            id: 0,
+            chunk_seq: 0,
+        });
         self.send(vehicle, &m);
     }
 
     /// The prediction `p` for vehicle time `t_next`: means, 95 % half-widths and the last
     /// one-step errors per state, then the model's and Persistence's RMSE over all states.
-    pub fn prediction(&mut self, vehicle: Option<(u8, u8)>, p: &Prediction, t_next: f64, scorer: &Scorer) {
+    pub fn prediction(
+        &mut self,
+        vehicle: Option<(u8, u8)>,
+        p: &Prediction,
+        t_next: f64,
+        scorer: &Scorer,
+    ) {
         let mut data = [f32::NAN; 58];
         for j in 0..12 {
             data[j] = p.mean[j] as f32;
@@ -68,20 +92,35 @@ impl Republisher {
         }
         data[36] = scorer.model.group_rmse(0..12).unwrap_or(f64::NAN) as f32;
         data[37] = scorer.persistence.group_rmse(0..12).unwrap_or(f64::NAN) as f32;
-        let m = MavMessage::DEBUG_FLOAT_ARRAY(DEBUG_FLOAT_ARRAY_DATA { time_usec: (t_next * 1e6) as u64, array_id: 0, name: "ustar_pred".into(), data });
+        let m = MavMessage::DEBUG_FLOAT_ARRAY(DEBUG_FLOAT_ARRAY_DATA {
+            time_usec: (t_next * 1e6) as u64,
+            array_id: 0,
+            name: "ustar_pred".into(),
+            data,
+        });
         self.send(vehicle, &m);
     }
 
     /// The running RMSE, once a second (wall clock), stamped with the last row's time.
     pub fn scores(&mut self, vehicle: Option<(u8, u8)>, last_row_t: Option<f64>, scorer: &Scorer) {
-        if self.last_values.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+        if self
+            .last_values
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
             return;
         }
         self.last_values = Some(Instant::now());
         let tb = (last_row_t.unwrap_or(0.0) * 1e3) as u32;
-        for (name, sums) in [("rmse_mdl", &scorer.model), ("rmse_pers", &scorer.persistence)] {
+        for (name, sums) in [
+            ("rmse_mdl", &scorer.model),
+            ("rmse_pers", &scorer.persistence),
+        ] {
             if let Some(v) = sums.group_rmse(0..12) {
-                let m = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA { time_boot_ms: tb, value: v as f32, name: name.into() });
+                let m = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                    time_boot_ms: tb,
+                    value: v as f32,
+                    name: name.into(),
+                });
                 self.send(vehicle, &m);
             }
         }

@@ -52,7 +52,10 @@ pub trait PredictorStream {
 }
 
 fn prediction_of(out: crate::model::StepOutput) -> Prediction {
-    Prediction { mean: out.mean, std: out.logvar.map(|s| s.map(|v| (v / 2.0).exp())) }
+    Prediction {
+        mean: out.mean,
+        std: out.logvar.map(|s| s.map(|v| (v / 2.0).exp())),
+    }
 }
 
 impl Predictor for crate::model::Model {
@@ -176,7 +179,11 @@ struct Stream<'p>(Option<Box<dyn PredictorStream + 'p>>);
 
 impl std::fmt::Debug for Stream<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(if self.0.is_some() { "Stream(incremental)" } else { "Stream(per window)" })
+        f.write_str(if self.0.is_some() {
+            "Stream(incremental)"
+        } else {
+            "Stream(per window)"
+        })
     }
 }
 
@@ -255,7 +262,13 @@ impl<'p> Scorer<'p> {
                         } else {
                             self.run_out[j] += 1;
                             if self.alert_steps > 0 && self.run_out[j] == self.alert_steps {
-                                let a = Alert { t: row.t, state: STATE_NAMES[j], steps: self.alert_steps, error: e[j], half_width: hw };
+                                let a = Alert {
+                                    t: row.t,
+                                    state: STATE_NAMES[j],
+                                    steps: self.alert_steps,
+                                    error: e[j],
+                                    half_width: hw,
+                                };
                                 self.alerts.push(a.clone());
                                 step.alerts.push(a);
                             }
@@ -287,10 +300,17 @@ impl<'p> Scorer<'p> {
         if self.x.len() == self.h {
             // The stream is reset and fed with the history, so it is warm exactly when the
             // history is full; the window call is the fallback for a stream that is not.
-            debug_assert!(streamed.is_none() || streamed.flatten().is_some(), "stream out of step with the history");
+            debug_assert!(
+                streamed.is_none() || streamed.flatten().is_some(),
+                "stream out of step with the history"
+            );
             let pred = match streamed.flatten() {
                 Some(p) => p,
-                None => predictor.predict(self.x.make_contiguous(), self.u.make_contiguous(), self.w.make_contiguous()),
+                None => predictor.predict(
+                    self.x.make_contiguous(),
+                    self.u.make_contiguous(),
+                    self.w.make_contiguous(),
+                ),
             };
             self.latencies_us.push(t0.elapsed().as_secs_f64() * 1e6);
             if pred.mean.iter().all(|v| v.is_finite()) {
@@ -303,7 +323,8 @@ impl<'p> Scorer<'p> {
 
     /// PICP(0.95) over all states and steps with an interval.
     pub fn picp95(&self) -> Option<f64> {
-        (self.with_interval > 0).then(|| self.inside95.iter().sum::<u64>() as f64 / (12 * self.with_interval) as f64)
+        (self.with_interval > 0)
+            .then(|| self.inside95.iter().sum::<u64>() as f64 / (12 * self.with_interval) as f64)
     }
 }
 
@@ -334,7 +355,10 @@ mod tests {
         fn predict(&self, x: &[[f64; 12]], _u: &[[f64; 4]], _w: &[[f64; 3]]) -> Prediction {
             let mut m = *x.last().unwrap();
             m[9] += 0.02 * m[0];
-            Prediction { mean: m, std: Some([0.01; 12]) }
+            Prediction {
+                mean: m,
+                std: Some([0.01; 12]),
+            }
         }
     }
 
@@ -342,7 +366,13 @@ mod tests {
         let mut x = [0.0; 12];
         x[0] = 10.0;
         x[9] = pn;
-        Row { tick, t: tick as f64 * 0.02, x, u: [0.0; 4], w: [0.0; 3] }
+        Row {
+            tick,
+            t: tick as f64 * 0.02,
+            x,
+            u: [0.0; 4],
+            w: [0.0; 3],
+        }
     }
 
     #[test]
@@ -387,13 +417,22 @@ mod tests {
         for i in 0..x.len() {
             // rows 120.. arrive after a 7-tick gap: both scorers restart the warm-up
             let tick = if i < 120 { i as i64 } else { i as i64 + 7 };
-            let r = Row { tick, t: tick as f64 * 0.02, x: x[i], u: u[i], w: w[i] };
+            let r = Row {
+                tick,
+                t: tick as f64 * 0.02,
+                x: x[i],
+                u: u[i],
+                w: w[i],
+            };
             let (a, b) = (streamed.push(&r, &m), windowed.push(&r, &m));
             assert_eq!(a.next.is_some(), b.next.is_some(), "row {i}");
             if let (Some(a), Some(b)) = (a.next, b.next) {
                 predictions += 1;
                 for j in 0..12 {
-                    assert!((a.mean[j] - b.mean[j]).abs() <= 1e-12 * b.mean[j].abs().max(1e-3), "row {i} mean[{j}]");
+                    assert!(
+                        (a.mean[j] - b.mean[j]).abs() <= 1e-12 * b.mean[j].abs().max(1e-3),
+                        "row {i} mean[{j}]"
+                    );
                     let (sa, sb) = (a.std.unwrap()[j], b.std.unwrap()[j]);
                     assert!((sa - sb).abs() <= 1e-12 * sb, "row {i} std[{j}]");
                 }

@@ -112,7 +112,12 @@ struct Session<'a, P: Predictor + ?Sized> {
 }
 
 /// Runs a session to its end (file end, `duration`, or `stop` set) and returns the summary.
-pub fn run<P: Predictor + ?Sized>(cfg: &Config, predictor: &P, out: &mut dyn Write, stop: Arc<AtomicBool>) -> Result<Summary, ShadowError> {
+pub fn run<P: Predictor + ?Sized>(
+    cfg: &Config,
+    predictor: &P,
+    out: &mut dyn Write,
+    stop: Arc<AtomicBool>,
+) -> Result<Summary, ShadowError> {
     let dt = predictor.dt();
     if !(dt > 0.0 && dt <= 1.0) {
         return Err(ShadowError::BadDt(dt));
@@ -137,7 +142,10 @@ pub fn run<P: Predictor + ?Sized>(cfg: &Config, predictor: &P, out: &mut dyn Wri
         link,
         vehicle: Vehicle::new(params, &cfg.rates),
         ingest: Ingest::default(),
-        asm: Assembler::new(AssembleConfig { dt, ..Default::default() }),
+        asm: Assembler::new(AssembleConfig {
+            dt,
+            ..Default::default()
+        }),
         scorer: Scorer::new(predictor.history(), cfg.alert_steps).with_stream(predictor.stream()),
         republish,
         recorder,
@@ -155,7 +163,11 @@ pub fn run<P: Predictor + ?Sized>(cfg: &Config, predictor: &P, out: &mut dyn Wri
         cfg.connect,
         predictor.history(),
         dt,
-        if cfg.alert_steps > 0 { format!("on, alert after {} steps", cfg.alert_steps) } else { "alerts off".into() }
+        if cfg.alert_steps > 0 {
+            format!("on, alert after {} steps", cfg.alert_steps)
+        } else {
+            "alerts off".into()
+        }
     );
     s.display.event(&line);
     s.main_loop(&stop)?;
@@ -184,9 +196,14 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     break;
                 }
             }
-            if let (Some(limit), Some(l), false) = (self.cfg.exit_after_silence, self.ingest.last_rx(), self.link.is_file()) {
+            if let (Some(limit), Some(l), false) = (
+                self.cfg.exit_after_silence,
+                self.ingest.last_rx(),
+                self.link.is_file(),
+            ) {
                 if self.rx_now() - l > limit {
-                    self.display.event(&format!("link silent for {limit} s: ending the session"));
+                    self.display
+                        .event(&format!("link silent for {limit} s: ending the session"));
                     break;
                 }
             }
@@ -223,14 +240,16 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
 
     fn handle(&mut self, m: Incoming) {
         let rx = m.rx_time;
-        self.ingest.arrival(rx, self.cfg.silence_s, &mut self.display);
+        self.ingest
+            .arrival(rx, self.cfg.silence_s, &mut self.display);
         if !self.vehicle.accept(&m, &mut self.link, &mut self.display) {
             return;
         }
         self.ingest.sequence(m.header.sequence);
         let Some(msg) = m.msg else { return };
         self.vehicle.count(&msg, rx);
-        self.ingest.measure(&msg, rx, &mut self.asm, self.vehicle.mixer());
+        self.ingest
+            .measure(&msg, rx, &mut self.asm, self.vehicle.mixer());
         self.vehicle.answer(&msg, rx, &mut self.display);
     }
 
@@ -251,7 +270,11 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     // print the first 20 alerts, then every 50th
                     let n = self.scorer.alerts.len();
                     if n <= 20 || n.is_multiple_of(50) {
-                        let more = if n == 20 { " (further alerts: every 50th shown)" } else { "" };
+                        let more = if n == 20 {
+                            " (further alerts: every 50th shown)"
+                        } else {
+                            ""
+                        };
                         self.display.event(&format!("{a} [alert {n}]{more}"));
                     }
                     if let Some(r) = &mut self.republish {
@@ -262,8 +285,14 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     r.prediction(vehicle, p, row.t + self.predictor.dt(), &self.scorer);
                 }
             }
-            Event::Gap { t_from, rows, reason } => {
-                self.display.event(&format!("gap: {rows} row(s) from t={t_from:.2} s missing ({reason}); warm-up restarts"));
+            Event::Gap {
+                t_from,
+                rows,
+                reason,
+            } => {
+                self.display.event(&format!(
+                    "gap: {rows} row(s) from t={t_from:.2} s missing ({reason}); warm-up restarts"
+                ));
                 self.scorer.break_history();
             }
             Event::Reboot { t_from, t_to } => {
@@ -285,11 +314,14 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 r.send(self.vehicle.id(), &hb);
             }
         }
-        self.vehicle.requests(&mut self.link, now, &mut self.display);
+        self.vehicle
+            .requests(&mut self.link, now, &mut self.display);
         if live {
-            self.ingest.silence(now, self.cfg.silence_s, &mut self.display);
+            self.ingest
+                .silence(now, self.cfg.silence_s, &mut self.display);
         }
-        self.vehicle.rate_window(now, !live, self.ingest.controls_source(), &mut self.display);
+        self.vehicle
+            .rate_window(now, !live, self.ingest.controls_source(), &mut self.display);
         if self.display.due() {
             let status = Status {
                 last_row_t: self.last_row_t,
@@ -308,13 +340,19 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
 
     fn finish(mut self) -> Result<Summary, ShadowError> {
         let file = self.link.is_file();
-        self.vehicle.report_session_rates(file, self.ingest.controls_source(), &mut self.display);
+        self.vehicle
+            .report_session_rates(file, self.ingest.controls_source(), &mut self.display);
         if self.vehicle.mixer().is_none() {
-            let w = format!("no controls mapping: parameters {:?} missing (pass --airframe FILE.toml)", self.vehicle.params_missing());
+            let w = format!(
+                "no controls mapping: parameters {:?} missing (pass --airframe FILE.toml)",
+                self.vehicle.params_missing()
+            );
             self.display.warnings.push(w);
         }
         if self.scorer.model.n > 0 && self.scorer.with_interval == 0 {
-            self.display.warnings.push("the model has no log-variance head: no intervals, no alerts".into());
+            self.display
+                .warnings
+                .push("the model has no log-variance head: no intervals, no alerts".into());
         }
         let link_stats = LinkSummary {
             decode: self.link.stats().clone(),
@@ -347,7 +385,11 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             assembly: self.asm.stats.clone(),
             link_stats,
             rates: self.vehicle.rates(),
-            rate_requests: if file { Vec::new() } else { self.vehicle.rate_requests().to_vec() },
+            rate_requests: if file {
+                Vec::new()
+            } else {
+                self.vehicle.rate_requests().to_vec()
+            },
             controls_mapping: self.vehicle.controls_mapping(),
             params_known: self.vehicle.params_known(),
             controls_source: self.ingest.controls_source().map(msg_name),

@@ -110,7 +110,10 @@ impl Summary {
     /// Writes the summary as pretty JSON to `path`, atomically (`ustar_episode::atomic`).
     pub fn write_json(&self, path: &Path) -> Result<(), ShadowError> {
         let text = serde_json::to_string_pretty(self).expect("summary serialises");
-        ustar_episode::atomic::write_atomic(path, text.as_bytes()).map_err(|e| ShadowError::Io { path: e.path, err: e.source })
+        ustar_episode::atomic::write_atomic(path, text.as_bytes()).map_err(|e| ShadowError::Io {
+            path: e.path,
+            err: e.source,
+        })
     }
 }
 

@@ -28,7 +28,10 @@ pub const TRACKED: [(u32, &str); 6] = [
     (ATTITUDE_QUATERNION_DATA::ID, ATTITUDE_QUATERNION_DATA::NAME),
     (LOCAL_POSITION_NED_DATA::ID, LOCAL_POSITION_NED_DATA::NAME),
     (SERVO_OUTPUT_RAW_DATA::ID, SERVO_OUTPUT_RAW_DATA::NAME),
-    (ACTUATOR_OUTPUT_STATUS_DATA::ID, ACTUATOR_OUTPUT_STATUS_DATA::NAME),
+    (
+        ACTUATOR_OUTPUT_STATUS_DATA::ID,
+        ACTUATOR_OUTPUT_STATUS_DATA::NAME,
+    ),
     (WIND_COV_DATA::ID, WIND_COV_DATA::NAME),
 ];
 
@@ -56,13 +59,19 @@ fn needed_rate(id: u32) -> f64 {
 
 /// The name of a tracked message, `?` for others.
 pub fn msg_name(id: u32) -> &'static str {
-    TRACKED.iter().find(|(i, _)| *i == id).map(|(_, n)| *n).unwrap_or("?")
+    TRACKED
+        .iter()
+        .find(|(i, _)| *i == id)
+        .map(|(_, n)| *n)
+        .unwrap_or("?")
 }
 
 /// Decodes a PARAM_VALUE value: PX4 sends integer types bytewise (the float's bits are the integer).
 pub fn param_value(msg: &PARAM_VALUE_DATA) -> (String, f64) {
     use MavParamType as T;
-    let name = String::from_utf8_lossy(&msg.param_id[..]).trim_end_matches('\0').to_string();
+    let name = String::from_utf8_lossy(&msg.param_id[..])
+        .trim_end_matches('\0')
+        .to_string();
     let bits = msg.param_value.to_bits();
     let v = match msg.param_type {
         T::MAV_PARAM_TYPE_INT32 => bits as i32 as f64,
@@ -116,7 +125,11 @@ impl Parameters {
     fn try_mixer(&mut self, display: &mut Display) {
         if self.mixer.is_none() && self.known.complete() {
             if let Some(m) = Mixer::new(&self.known) {
-                display.event(&format!("controls mapping ({} parameters): {}", self.known.len(), m.description));
+                display.event(&format!(
+                    "controls mapping ({} parameters): {}",
+                    self.known.len(),
+                    m.description
+                ));
                 self.mixer = Some(m);
             }
         }
@@ -141,15 +154,33 @@ impl Vehicle {
         let mixer = Mixer::new(&params);
         let requests = rates
             .iter()
-            .map(|(id, hz)| RateRequest { message: msg_name(*id), interval_us: (1e6 / hz) as f32, tries: 0, result: None })
+            .map(|(id, hz)| RateRequest {
+                message: msg_name(*id),
+                interval_us: (1e6 / hz) as f32,
+                tries: 0,
+                result: None,
+            })
             .collect();
         Vehicle {
             id: None,
             announced: false,
             own_seq: 0,
             last_heartbeat: None,
-            streams: Streams { requests, next: 0, sent_at: None, meters: BTreeMap::new(), window_start: None, reported: false },
-            params: Parameters { known: params, mixer, requested_at: None, last_rx: None, read_rounds: 0 },
+            streams: Streams {
+                requests,
+                next: 0,
+                sent_at: None,
+                meters: BTreeMap::new(),
+                window_start: None,
+                reported: false,
+            },
+            params: Parameters {
+                known: params,
+                mixer,
+                requested_at: None,
+                last_rx: None,
+                read_rounds: 0,
+            },
         }
     }
 
@@ -185,24 +216,42 @@ impl Vehicle {
 
     fn header(&mut self) -> MavHeader {
         self.own_seq = self.own_seq.wrapping_add(1);
-        MavHeader { system_id: OWN_SYSID.into(), component_id: OWN_COMPID, sequence: self.own_seq }
+        MavHeader {
+            system_id: OWN_SYSID.into(),
+            component_id: OWN_COMPID,
+            sequence: self.own_seq,
+        }
     }
 
     /// Takes note of the sender of `m`: the first autopilot heartbeat names the vehicle (and,
     /// live, asks it for its parameters); before one, the first sender of attitude or
     /// position stands in. Returns whether `m` came from the vehicle.
     pub fn accept(&mut self, m: &Incoming, link: &mut Link, display: &mut Display) -> bool {
-        let Some(from) = sender(&m.header) else { return false };
+        let Some(from) = sender(&m.header) else {
+            return false;
+        };
         if let Some(MavMessage::HEARTBEAT(hb)) = &m.msg {
             let same = self.id.is_none_or(|v| v == from);
             if !self.announced && same && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
                 self.announced = true;
                 self.id = Some(from);
-                display.event(&format!("vehicle: system {} component {} ({:?}, {:?})", from.0, from.1, hb.mavtype, hb.autopilot));
+                display.event(&format!(
+                    "vehicle: system {} component {} ({:?}, {:?})",
+                    from.0, from.1, hb.mavtype, hb.autopilot
+                ));
                 self.request_params(link, display);
             }
         }
-        if self.id.is_none() && matches!(m.msg, Some(MavMessage::ATTITUDE(_) | MavMessage::ATTITUDE_QUATERNION(_) | MavMessage::LOCAL_POSITION_NED(_))) {
+        if self.id.is_none()
+            && matches!(
+                m.msg,
+                Some(
+                    MavMessage::ATTITUDE(_)
+                        | MavMessage::ATTITUDE_QUATERNION(_)
+                        | MavMessage::LOCAL_POSITION_NED(_)
+                )
+            )
+        {
             self.id = Some(from);
         }
         self.id == Some(from)
@@ -214,7 +263,13 @@ impl Vehicle {
         }
         let Some((sys, comp)) = self.id else { return };
         let h = self.header();
-        link.send(h, &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: sys, target_component: comp }));
+        link.send(
+            h,
+            &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: sys,
+                target_component: comp,
+            }),
+        );
         self.params.requested_at = Some(Instant::now());
         display.event("requested the parameter list and message intervals");
     }
@@ -223,7 +278,13 @@ impl Vehicle {
     pub fn count(&mut self, msg: &MavMessage, rx: f64) {
         let id = msg.message_id();
         if TRACKED.iter().any(|(i, _)| *i == id) {
-            let r = self.streams.meters.entry(id).or_insert(RateMeter { count: 0, window_count: 0, first: None, last: rx, last_window_hz: None });
+            let r = self.streams.meters.entry(id).or_insert(RateMeter {
+                count: 0,
+                window_count: 0,
+                first: None,
+                last: rx,
+                last_window_hz: None,
+            });
             r.count += 1;
             r.window_count += 1;
             r.first.get_or_insert(rx);
@@ -237,7 +298,9 @@ impl Vehicle {
         match msg {
             MavMessage::PARAM_VALUE(p) => {
                 let (name, v) = param_value(p);
-                self.params.known.set_from_link(&name, v, p.param_index, p.param_count);
+                self.params
+                    .known
+                    .set_from_link(&name, v, p.param_index, p.param_count);
                 self.params.last_rx = Some(rx);
                 self.params.try_mixer(display);
             }
@@ -265,7 +328,11 @@ impl Vehicle {
     /// Our heartbeat, at 1 Hz on a live link: sends it and returns it (to be sent on the
     /// republish link too).
     pub fn heartbeat(&mut self, link: &mut Link) -> Option<MavMessage> {
-        if link.is_file() || self.last_heartbeat.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+        if link.is_file()
+            || self
+                .last_heartbeat
+                .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
             return None;
         }
         self.last_heartbeat = Some(Instant::now());
@@ -309,19 +376,30 @@ impl Vehicle {
 
     fn request_rate(&mut self, link: &mut Link, sys: u8, comp: u8, display: &mut Display) {
         let s = &mut self.streams;
-        let Some(r) = s.requests.get_mut(s.next) else { return };
-        if s.sent_at.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+        let Some(r) = s.requests.get_mut(s.next) else {
+            return;
+        };
+        if s.sent_at
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
             return;
         }
         if r.tries >= 3 {
-            let line = format!("rate request for {} got no COMMAND_ACK after 3 tries", r.message);
+            let line = format!(
+                "rate request for {} got no COMMAND_ACK after 3 tries",
+                r.message
+            );
             s.next += 1;
             s.sent_at = None;
             display.warn(&line);
             return;
         }
         r.tries += 1;
-        let id = TRACKED.iter().find(|(_, n)| *n == r.message).map(|(i, _)| *i).unwrap_or(0);
+        let id = TRACKED
+            .iter()
+            .find(|(_, n)| *n == r.message)
+            .map(|(i, _)| *i)
+            .unwrap_or(0);
         let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: id as f32,
             param2: r.interval_us,
@@ -340,9 +418,19 @@ impl Vehicle {
         link.send(h, &cmd);
     }
 
-    fn read_missing_params(&mut self, link: &mut Link, sys: u8, comp: u8, now: f64, display: &mut Display) {
-        let Some(t0) = self.params.requested_at else { return };
-        let stalled = t0.elapsed() >= Duration::from_secs(2) && self.params.last_rx.is_none_or(|t| now - t >= 2.0);
+    fn read_missing_params(
+        &mut self,
+        link: &mut Link,
+        sys: u8,
+        comp: u8,
+        now: f64,
+        display: &mut Display,
+    ) {
+        let Some(t0) = self.params.requested_at else {
+            return;
+        };
+        let stalled = t0.elapsed() >= Duration::from_secs(2)
+            && self.params.last_rx.is_none_or(|t| now - t >= 2.0);
         if !stalled {
             return;
         }
@@ -376,14 +464,25 @@ impl Vehicle {
 
     fn read_param(&mut self, link: &mut Link, sys: u8, comp: u8, name: &str) {
         let h = self.header();
-        let m = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA { param_index: -1, target_system: sys, target_component: comp, param_id: name.into() });
+        let m = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: sys,
+            target_component: comp,
+            param_id: name.into(),
+        });
         link.send(h, &m);
     }
 
     /// Closes a 5 s rate window at `now` (receive clock); live, the first window after all
     /// rate requests are answered is reported. `controls_source` is the message id the
     /// controls come from (the other output stream is then optional).
-    pub fn rate_window(&mut self, now: f64, file: bool, controls_source: Option<u32>, display: &mut Display) {
+    pub fn rate_window(
+        &mut self,
+        now: f64,
+        file: bool,
+        controls_source: Option<u32>,
+        display: &mut Display,
+    ) {
         let s = &mut self.streams;
         let ws = *s.window_start.get_or_insert(now);
         if now - ws >= 5.0 {
@@ -401,13 +500,22 @@ impl Vehicle {
 
     /// At the end of a recording or of a short session: reports the mean rates over the
     /// session, when no window was reported.
-    pub fn report_session_rates(&mut self, file: bool, controls_source: Option<u32>, display: &mut Display) {
+    pub fn report_session_rates(
+        &mut self,
+        file: bool,
+        controls_source: Option<u32>,
+        display: &mut Display,
+    ) {
         if self.streams.reported || self.streams.meters.is_empty() {
             return;
         }
         for r in self.streams.meters.values_mut() {
             let span = r.last - r.first.unwrap_or(r.last);
-            r.last_window_hz = Some(if span > 0.0 { (r.count.saturating_sub(1)) as f64 / span } else { 0.0 });
+            r.last_window_hz = Some(if span > 0.0 {
+                (r.count.saturating_sub(1)) as f64 / span
+            } else {
+                0.0
+            });
         }
         self.report_rates(file, controls_source, display);
     }
@@ -416,20 +524,32 @@ impl Vehicle {
         let s = &mut self.streams;
         let mut parts = Vec::new();
         let mut slow = Vec::new();
-        let label = if s.reported || file { "session mean" } else { "last 5 s" };
+        let label = if s.reported || file {
+            "session mean"
+        } else {
+            "last 5 s"
+        };
         s.reported = true;
         let (servo, actuator) = (SERVO_OUTPUT_RAW_DATA::ID, ACTUATOR_OUTPUT_STATUS_DATA::ID);
         for (id, name) in TRACKED {
-            let hz = s.meters.get(&id).and_then(|r| r.last_window_hz).unwrap_or(0.0);
+            let hz = s
+                .meters
+                .get(&id)
+                .and_then(|r| r.last_window_hz)
+                .unwrap_or(0.0);
             parts.push(format!("{name} {hz:.1}"));
             let optional = (id == actuator && controls_source != Some(actuator))
                 || (id == servo && controls_source == Some(actuator))
-                || (id == ATTITUDE_DATA::ID && s.meters.contains_key(&ATTITUDE_QUATERNION_DATA::ID));
+                || (id == ATTITUDE_DATA::ID
+                    && s.meters.contains_key(&ATTITUDE_QUATERNION_DATA::ID));
             if !optional && hz < 0.9 * needed_rate(id) {
                 slow.push(format!("{name} {hz:.1} Hz (needs {} Hz)", needed_rate(id)));
             }
         }
-        display.event(&format!("rates received ({label}, Hz): {}", parts.join(", ")));
+        display.event(&format!(
+            "rates received ({label}, Hz): {}",
+            parts.join(", ")
+        ));
         if !slow.is_empty() {
             display.warn(&format!(
                 "streams too slow for a 50 Hz shadow: {}. PX4's defaults on a ground-station (NORMAL) link are ATTITUDE 15, LOCAL_POSITION_NED 1, SERVO_OUTPUT_RAW 1, WIND_COV 0.5 Hz; WIND_COV starts only once PX4's wind estimator runs (after arming). If the rate requests were not honoured, use an ONBOARD link or raise the rates on the vehicle (`mavlink stream -r 50 -s LOCAL_POSITION_NED ...`)",
@@ -456,7 +576,18 @@ impl Vehicle {
             .filter_map(|(id, name)| {
                 let r = self.streams.meters.get(id)?;
                 let span = r.last - r.first.unwrap_or(r.last);
-                Some((*name, Rate { count: r.count, mean_hz: if span > 0.0 { (r.count - 1) as f64 / span } else { 0.0 }, last_window_hz: r.last_window_hz.unwrap_or(0.0) }))
+                Some((
+                    *name,
+                    Rate {
+                        count: r.count,
+                        mean_hz: if span > 0.0 {
+                            (r.count - 1) as f64 / span
+                        } else {
+                            0.0
+                        },
+                        last_window_hz: r.last_window_hz.unwrap_or(0.0),
+                    },
+                ))
             })
             .collect()
     }
@@ -483,6 +614,9 @@ mod tests {
         let ids: Vec<u32> = TRACKED.iter().map(|(i, _)| *i).collect();
         assert_eq!(ids, [30, 31, 32, 36, 375, 231]);
         assert_eq!(msg_name(375), "ACTUATOR_OUTPUT_STATUS");
-        assert_eq!(default_rates().iter().map(|(i, _)| *i).collect::<Vec<_>>(), [30, 31, 32, 36, 231]);
+        assert_eq!(
+            default_rates().iter().map(|(i, _)| *i).collect::<Vec<_>>(),
+            [30, 31, 32, 36, 231]
+        );
     }
 }

@@ -27,9 +27,9 @@
 
 use std::path::Path;
 
-use ustar_airframe::AirframeFile;
 use crate::source::{Log, TopicRequest};
 use crate::{ImportError, ImportOptions, Imported};
+use ustar_airframe::AirframeFile;
 
 mod controls;
 mod resets;
