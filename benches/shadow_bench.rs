@@ -125,7 +125,9 @@ fn main() {
 
     // 2. replay through file: as fast as possible
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
-    let airframe = root().join("airframes/px4_sih_airplane.toml");
+    let airframe =
+        ustar_airframe::AirframeFile::read(&root().join("airframes/px4_sih_airplane.toml"))
+            .expect("bundled airframe file");
     let base = Config {
         airframe: Some(airframe),
         quiet: true,

@@ -57,7 +57,7 @@ fn missing_column_is_an_error_naming_file_and_column() {
         r.remove(col);
         Some(r)
     });
-    let e = read_inputs(&[p.clone()], 51).unwrap_err();
+    let e = read_inputs(std::slice::from_ref(&p), 51).unwrap_err();
     let msg = e.to_string();
     assert!(matches!(e, InputError::Episode(_)), "{msg}");
     assert!(msg.contains("f.csv") && msg.contains("\"pd\""), "{msg}");

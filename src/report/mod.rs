@@ -267,7 +267,7 @@ pub fn flights_csv(r: &Report) -> String {
         ] {
             match g {
                 Some(g) => row.extend(group_cells(g).map(num)),
-                None => row.extend(std::iter::repeat(String::new()).take(5)),
+                None => row.extend(std::iter::repeat_n(String::new(), 5)),
             }
         }
         row.push(num(s.diff_vs_persistence));
@@ -284,7 +284,7 @@ pub fn flights_csv(r: &Report) -> String {
                 row.extend(ro.model.horizons.0.map(num));
                 row.push(num(ro.persistence.position_rmse));
             }
-            None => row.extend(std::iter::repeat(String::new()).take(9)),
+            None => row.extend(std::iter::repeat_n(String::new(), 9)),
         }
         match &s.uncertainty {
             Some(u) => {
@@ -300,14 +300,14 @@ pub fn flights_csv(r: &Report) -> String {
                     .map(num),
                 );
             }
-            None => row.extend(std::iter::repeat(String::new()).take(6)),
+            None => row.extend(std::iter::repeat_n(String::new(), 6)),
         }
         let w: Vec<&str> = r
             .warnings
             .iter()
             .filter(|w| {
                 w.source.display().to_string() == f.source
-                    && w.episode.map_or(true, |e| e == f.episode_id)
+                    && w.episode.is_none_or(|e| e == f.episode_id)
             })
             .map(|w| w.message.as_str())
             .collect();

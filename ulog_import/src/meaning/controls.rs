@@ -106,7 +106,7 @@ pub(super) struct Controls<'a> {
 /// How raw control samples become `[elevator, aileron, rudder]` and throttle.
 enum Mix {
     /// The shared unmixing; column j of `surf` is slot `used[j]`, of `thr` motor `motors[j]`.
-    Servo(Unmix),
+    Servo(Box<Unmix>),
     /// actuator_controls: elevator = -control[1], aileron = control[0],
     /// rudder = -control[2], throttle = control[3].
     Legacy,
@@ -212,7 +212,7 @@ pub(super) fn controls<'a>(
         return Ok(Controls {
             surf,
             thr,
-            mix: Mix::Servo(unmix),
+            mix: Mix::Servo(Box::new(unmix)),
             surf_topic: format!("actuator_servos {}", servos.instance),
             thr_topic: format!("actuator_motors {}", motors.instance),
             summary,
