@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import torch
 from safetensors.torch import load_file
@@ -37,6 +38,11 @@ def test_stages_5_6_leave_mean_predictor_unchanged():
 
 def test_ci_train_exports_and_reload_gives_identical_outputs(ci_model):
     card = json.loads((ci_model / "model.json").read_text())
+    # `ustar-train train` writes a MODEL_CARD.md generated from the card
+    from ustar_train.export import GENERATED_MARK, model_card_markdown
+
+    md = (ci_model / "MODEL_CARD.md").read_text()
+    assert md.startswith(GENERATED_MARK) and md == model_card_markdown(card)
     assert card["format"] == "ustar-checkpoint" and card["format_version"] == 1
     assert card["variant"] == "e5" and card["training"]["profile"] == "ci"
     assert abs(card["architecture"]["tau_init"] - 0.35) < 1e-12
@@ -75,19 +81,73 @@ def test_load_rejects_a_tampered_card(ci_model, tmp_path):
         raise AssertionError("tampered scaler accepted")
 
 
-def test_evaluate_cli_writes_metrics(ci_model, ci_data, tmp_path):
+# report.json keys (docs/report-schema.md, src/report/mod.rs): `ustar-train evaluate` writes the same
+REPORT_KEYS = {"schema", "schema_version", "tool_version", "model", "inputs", "rollout", "warnings", "flights",
+               "pooled", "paired"}
+MODEL_KEYS = {"name", "variant", "card_sha256", "dir", "history", "dt", "integrator", "has_physics", "has_logvar",
+              "tau", "training_profile"}
+SUMMARY_KEYS = {"name", "samples", "windows", "one_step", "one_step_per_state", "derivative", "rollout",
+                "uncertainty", "diff_vs_persistence"}
+FLIGHT_KEYS = SUMMARY_KEYS | {"source", "split", "episode_id", "t_start", "t_end", "gate_mean", "beats_persistence"}
+GROUPS = {"all", "body_velocity", "angular_rate", "attitude", "position"}
+STATES = {"u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"}
+ROLLOUT = {"horizons", "whole_flight", "position_rmse", "normalised_curve", "diverged_at_step"}
+UNCERTAINTY = {"picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95", "calibration_curve", "groups"}
+PAIRED = {"mean_diff", "sd", "ci95_low", "ci95_high", "t_crit", "n", "model_wins"}
+
+
+def _check_summary(s: dict, keys: set) -> None:
+    assert set(s) == keys
+    assert set(s["one_step"]) == {"model", "persistence", "physics"}
+    for k in ("model", "persistence", "physics"):
+        assert set(s["one_step"][k]) == GROUPS and set(s["one_step_per_state"][k]) == STATES
+    assert set(s["derivative"]) == GROUPS | {"per_state"} and set(s["derivative"]["per_state"]) == STATES
+    r = s["rollout"]
+    assert set(r) == ROLLOUT | {"persistence", "physics"}
+    for part in (r, r["persistence"], r["physics"]):
+        assert set(part) == ROLLOUT and set(part["horizons"]) == {"0.2", "1", "3", "5", "10", "20"}
+        assert set(part["whole_flight"]) == GROUPS
+        assert all(len(p) == 2 for p in part["normalised_curve"])
+    u = s["uncertainty"]
+    assert set(u) == UNCERTAINTY and set(u["groups"]) == GROUPS - {"all"}
+    assert all(len(p) == 2 for p in u["calibration_curve"])
+
+
+def test_evaluate_cli_writes_the_report_json_keys(ci_model, ci_data, tmp_path, capsys):
     from ustar_train.cli import main
 
     out = tmp_path / "ev.json"
-    argv = ["evaluate", "--model", str(ci_model), "--data", str(ci_data), "--preset", "id_test", "--out", str(out)]
+    argv = ["evaluate", "--model", str(ci_model), "--data", str(ci_data), "--preset", "id_test", "--out", str(out),
+            "--json", "--threads", "1"]
     assert main(argv) == 0
     d = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == d  # --json: the same document on stdout
+    assert set(d) == REPORT_KEYS | {"preset"} and d["schema"] == "ustar-evaluate-report"
+    assert set(d["model"]) == MODEL_KEYS and set(d["paired"]) == PAIRED
+    _check_summary(d["pooled"], SUMMARY_KEYS)
+    for f in d["flights"]:
+        _check_summary(f, FLIGHT_KEYS)
+        assert f["name"] == f"{Path(f['source']).stem}#{f['episode_id']}" and f["split"] == "id_test"
     p = d["pooled"]
-    assert p["one_step"]["model"]["groups"]["all"] > 0
+    assert p["name"] == "pooled" and p["one_step"]["model"]["all"] > 0
     assert 0 <= p["uncertainty"]["picp95"] <= 1
-    assert p["rollout"]["model"]["position_rmse"] >= 0
+    assert p["rollout"]["position_rmse"] >= 0
     # pooled = sqrt(summed squared errors / counts) over the flights
-    eps = d["episodes"]
-    num = sum(e["one_step"]["model"]["groups"]["all"] ** 2 * e["windows"] * 12 for e in eps)
+    eps = d["flights"]
+    num = sum(e["one_step"]["model"]["all"] ** 2 * e["windows"] * 12 for e in eps)
     den = sum(e["windows"] * 12 for e in eps)
-    assert abs((num / den) ** 0.5 - p["one_step"]["model"]["groups"]["all"]) < 1e-12
+    assert abs((num / den) ** 0.5 - p["one_step"]["model"]["all"]) < 1e-12
+    assert p["windows"] == sum(e["windows"] for e in eps) and d["paired"]["n"] == len(eps)
+
+
+def test_model_card_markdown_from_the_card(ci_model):
+    from ustar_train.export import GENERATED_MARK, model_card_markdown
+
+    card = json.loads((ci_model / "model.json").read_text())
+    md = model_card_markdown(card)
+    assert md.startswith(GENERATED_MARK)
+    for s in (card["name"], "`ci` profile", "Seed 42", str(card["training"]["epochs"]), "| id_test |",
+              card["training"].get("data_manifest_sha256", "no manifest")):
+        assert s in md, s
+    card["metrics"] = {}
+    assert "--no-eval" in model_card_markdown(card)

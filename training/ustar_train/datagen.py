@@ -28,6 +28,7 @@ from . import presets as P
 from .angles import wrap_pi
 from .c172x import C172x, body_to_ned, derived_aircraft_dir, jsbsim_version
 from .episodes import Episode, write_episodes
+from .errors import out_dir, positive_int
 
 EXTRA_COLUMNS = ["pn_direct", "pe_direct", "pd_direct",
                  "applied_elevator", "applied_aileron", "applied_rudder", "applied_throttle"]
@@ -338,42 +339,53 @@ def generate(preset_names: list[str], out_dir: str | os.PathLike, seed: int = 42
     return paths
 
 
+EXAMPLES = [
+    "ustar-train datagen --preset all --out data/                  # the paper's Table 3 set (98 episodes)",
+    "ustar-train datagen --preset id_val --out data/ --threads 2   # add one preset to a folder",
+    "ustar-train datagen --preset all --episodes 2 --out ci-data/ --no-progress --json",
+]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `ustar-train datagen`."""
     parser.add_argument("--preset", default="all",
                         help=f"preset to generate: one of {', '.join(P.PRESET_ORDER)}, or `all` (default: all)")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
     parser.add_argument("--seed", type=int, default=42, help="split seed driving every random draw (default: 42)")
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--threads", type=positive_int, default=None,
                         help="worker processes (default: CPU count); the output does not depend on it")
-    parser.add_argument("--episodes", type=int, default=None,
+    # the old name of --threads, kept so existing scripts run
+    parser.add_argument("--workers", type=positive_int, dest="threads", help=argparse.SUPPRESS)
+    parser.add_argument("--episodes", type=positive_int, default=None,
                         help="keep only the first N episodes of each preset (default: all, as in Table 3)")
     parser.add_argument("--config", default=None,
                         help="JSON file {preset: {setting: value}} overriding preset settings (default: none)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--json", action="store_true",
+                        help="print {preset: {csv, manifest}} as JSON on stdout (instead of one line per preset)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of `ustar-train datagen`."""
+    """Entry point of `ustar-train datagen`; errors are raised (UserError: exit 2, see cli.py)."""
+    if args.preset != "all" and args.preset not in P.PRESET_ORDER:
+        raise P.PresetError(f"--preset: unknown preset `{args.preset}` (known: {', '.join(P.PRESET_ORDER)} or `all`)")
     names = list(P.PRESET_ORDER) if args.preset == "all" else [args.preset]
+    out = out_dir(args.out)
     overrides = None
-    try:
-        if args.config:
-            try:
-                with open(args.config, encoding="utf-8") as f:
-                    overrides = json.load(f)
-            except (OSError, json.JSONDecodeError) as e:
-                raise P.PresetError(f"{args.config}: cannot read the override JSON: {e}") from None
-            if not isinstance(overrides, dict) or not all(isinstance(v, dict) for v in overrides.values()):
-                raise P.PresetError(f"{args.config}: must be an object {{preset: {{setting: value}}}}")
-        paths = generate(names, args.out, seed=args.seed, overrides=overrides, max_episodes=args.episodes,
-                         workers=args.workers, progress=not args.no_progress)
-    except P.PresetError as e:
-        print(f"ustar-train datagen: {e}", file=sys.stderr)
-        return 2
-    except RuntimeError as e:
-        print(f"ustar-train datagen: {e}", file=sys.stderr)
-        return 1
-    for n, p in paths.items():
-        print(f"{n}: {p} and {p.with_suffix('.json')}")
+    if args.config:
+        try:
+            with open(args.config, encoding="utf-8") as f:
+                overrides = json.load(f)
+        except (OSError, json.JSONDecodeError) as e:
+            raise P.PresetError(f"{args.config}: cannot read the override JSON: {e}") from None
+        if not isinstance(overrides, dict) or not all(isinstance(v, dict) for v in overrides.values()):
+            raise P.PresetError(f"{args.config}: must be an object {{preset: {{setting: value}}}}")
+    paths = generate(names, out, seed=args.seed, overrides=overrides, max_episodes=args.episodes,
+                     workers=args.threads, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps({n: {"csv": str(p), "manifest": str(p.with_suffix(".json"))} for n, p in paths.items()},
+                         indent=1))
+    else:
+        for n, p in paths.items():
+            print(f"{n}: {p} and {p.with_suffix('.json')}")
     return 0

@@ -4,7 +4,9 @@ Predictions run in float64 (the F32 weights widened), then docs/metrics.md is ap
 `metrics.py`: one-step RMSE per state and group for the model, Persistence and (with a
 physics branch) the physics-only baseline; derivative RMSE; one-step uncertainty (PICP,
 MPIW, NLL, calibration); recursive rollout (horizons, whole flight, position, normalised
-curve); and the flight-level paired comparison with Persistence. Per episode and pooled.
+curve, also for Persistence and the physics-only rollout); and the flight-level paired
+comparison with Persistence. Per flight and pooled. The JSON document has the keys of the
+Rust `ustar replay` report.json (docs/report-schema.md), so the two need no translation.
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .episodes import Episode, read_dir
+from . import errors
+from .episodes import Episode, read_episodes
+from .errors import UserError, positive_int
+from .export import sha256_file
 from .metrics import SSE, Rollout, Uncertainty, paired_comparison, state_error
 from .model import UStarModel, reference_derivative
 
@@ -52,10 +57,15 @@ def one_step_predictions(model: UStarModel, ep: Episode, batch: int = 512) -> di
 
 
 @torch.no_grad()
-def rollout_predictions(model: UStarModel, episodes: list[Episode]) -> list[np.ndarray]:
-    """Recursive rollout of every flight (warm start: first H recorded states), batched by length."""
+def rollout_predictions(model: UStarModel, episodes: list[Episode],
+                        physics: bool = False) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """Recursive rollout of every flight (warm start: first H recorded states), batched by length.
+
+    With `physics` (and a physics branch), also the physics-only rollout from x_{H-1}:
+    x_{t+1} = physics_step(x_t, u_t, w_t) (checkpoint-format.md §9), as the Rust replay does.
+    """
     H = model.cfg.history
-    res: list[np.ndarray | None] = [None] * len(episodes)
+    res: list[tuple[np.ndarray, np.ndarray | None] | None] = [None] * len(episodes)
     by_len: dict[int, list[int]] = {}
     for i, ep in enumerate(episodes):
         by_len.setdefault(len(ep), []).append(i)
@@ -64,94 +74,194 @@ def rollout_predictions(model: UStarModel, episodes: list[Episode]) -> list[np.n
         u = torch.as_tensor(np.stack([episodes[i].u for i in idx]), dtype=torch.float64)
         w = torch.as_tensor(np.stack([episodes[i].w for i in idx]), dtype=torch.float64)
         pred, _ = model.rollout(x0, u, w, n - H)
+        phys = None
+        if physics and model.comp["physics"]:
+            xs, steps = x0[:, -1], []
+            for t in range(H - 1, n - 1):
+                xs = model.physics_step(xs, u[:, t], w[:, t])
+                steps.append(xs)
+            phys = torch.stack(steps, 1).numpy()
         for j, i in enumerate(idx):
-            res[i] = pred[j].numpy()
+            res[i] = (pred[j].numpy(), None if phys is None else phys[j])
     return res  # type: ignore[return-value]
 
 
-def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True) -> dict:
-    """All metrics of docs/metrics.md for one preset's flights: {'pooled', 'episodes', 'skipped'}."""
+def _diff(pers: float | None, model: float | None) -> float | None:
+    return None if pers is None or model is None else pers - model
+
+
+def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Uncertainty | None,
+             roll: dict[str, Rollout | None] | None) -> dict:
+    """SUMMARY of docs/report-schema.md from the accumulators of one flight or the pool."""
+    ph = acc.get("physics")
+    one = {"model": acc["model"].groups(), "persistence": acc["persistence"].groups(),
+           "physics": ph.groups() if ph is not None else None}
+    out: dict = {
+        "name": name, "samples": samples, "windows": windows, "one_step": one,
+        "one_step_per_state": {"model": acc["model"].per_state(), "persistence": acc["persistence"].per_state(),
+                               "physics": ph.per_state() if ph is not None else None},
+        "derivative": {**acc["derivative"].groups(), "per_state": acc["derivative"].per_state()},
+        "rollout": None, "uncertainty": uncertainty.report() if uncertainty is not None else None,
+        "diff_vs_persistence": _diff(one["persistence"]["all"], one["model"]["all"]),
+    }
+    if roll is not None:
+        out["rollout"] = {**roll["model"].report(), "persistence": roll["persistence"].report(),
+                          "physics": roll["physics"].report() if roll.get("physics") is not None else None}
+    return out
+
+
+def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True,
+                      sources: list[str] | None = None) -> dict:
+    """All metrics of docs/metrics.md for some flights, in the layout of the Rust report.json
+    (docs/report-schema.md): {'warnings', 'flights', 'pooled', 'paired'}.
+
+    `sources[i]` is the file episode i was read from (flight name `<file stem>#<episode_id>`,
+    as `ustar replay` names it); without it the split label stands in for the stem.
+    """
     m = copy.deepcopy(model).double().eval().cpu()
     H, dt = m.cfg.history, m.cfg.dt
     x_scale = m.scaler.x_scale.double().numpy()
-    usable = [ep for ep in episodes if len(ep) >= H + 1]
-    skipped = [{"episode_id": int(ep.id), "samples": len(ep), "reason": f"fewer than H + 1 = {H + 1} samples"}
-               for ep in episodes if len(ep) < H + 1]
-    pooled = {"model": SSE(), "persistence": SSE(), "physics": SSE(), "derivative": SSE()}
-    unc = Uncertainty()
-    roll_m, roll_p = Rollout(dt, x_scale), Rollout(dt, x_scale)
-    gate_sum, gate_n = np.zeros(6), 0
-    per_ep = []
-    rolls = rollout_predictions(m, usable) if rollout else [None] * len(usable)
+    sources = sources if sources is not None else [""] * len(episodes)
+    keep = [i for i, ep in enumerate(episodes) if len(ep) >= H + 1]
+    warnings = [{"source": sources[i], "episode": int(ep.id),
+                 "message": f"episode {ep.id}: {len(ep)} samples, fewer than H + 1 = {H + 1}: skipped"}
+                for i, ep in enumerate(episodes) if len(ep) < H + 1]
+    usable = [episodes[i] for i in keep]
+    has_phys, has_unc = bool(m.comp["physics"]), bool(m.comp["logvar"])
+
+    def accs() -> dict:
+        return {"model": SSE(), "persistence": SSE(), "physics": SSE() if has_phys else None, "derivative": SSE()}
+
+    def rolls() -> dict:
+        return {"model": Rollout(dt, x_scale), "persistence": Rollout(dt, x_scale),
+                "physics": Rollout(dt, x_scale) if has_phys else None}
+
+    pooled, pooled_unc = accs(), (Uncertainty() if has_unc else None)
+    pooled_roll = rolls() if rollout else None
+    flights = []
+    rp_all = rollout_predictions(m, usable, physics=True) if rollout else [None] * len(usable)
     pers_all, model_all = [], []
-    for ep, rp in zip(usable, rolls, strict=True):
+    samples = windows = 0
+    for i, ep, rp in zip(keep, usable, rp_all, strict=True):
         pr = one_step_predictions(m, ep)
         tgt = ep.x[H:]
         cur = ep.x[H - 1:-1]
         e_m = state_error(pr["mean"], tgt)
-        e_p = state_error(cur, tgt)
-        ref_d = reference_derivative(ep.x, dt)[H - 1:-1]
-        e_d = pr["xdot"] - ref_d
-        s_m, s_p, s_d = SSE().add(e_m), SSE().add(e_p), SSE().add(e_d)
-        pooled["model"].merge(s_m)
-        pooled["persistence"].merge(s_p)
-        pooled["derivative"].merge(s_d)
-        rec: dict = {"episode_id": int(ep.id), "split": ep.split, "samples": len(ep), "windows": len(tgt),
-                     "one_step": {"model": s_m.report(), "persistence": s_p.report()},
-                     "derivative": s_d.report()}
-        if "physics_mean" in pr:
-            s_ph = SSE().add(state_error(pr["physics_mean"], tgt))
-            pooled["physics"].merge(s_ph)
-            rec["one_step"]["physics"] = s_ph.report()
-        if "logvar" in pr:
-            u1 = Uncertainty().add(e_m, pr["logvar"])
-            unc.merge(u1)
-            rec["uncertainty"] = u1.report()
-        if "gate" in pr:
-            gate_sum += pr["gate"].sum(0)
-            gate_n += len(pr["gate"])
-            rec["gate_mean"] = [float(v) for v in pr["gate"].mean(0)]
+        acc = accs()
+        acc["model"].add(e_m)
+        acc["persistence"].add(state_error(cur, tgt))
+        acc["derivative"].add(pr["xdot"] - reference_derivative(ep.x, dt)[H - 1:-1])
+        if has_phys:
+            acc["physics"].add(state_error(pr["physics_mean"], tgt))
+        for k, a in acc.items():
+            if a is not None:
+                pooled[k].merge(a)
+        unc = None
+        if has_unc:
+            unc = Uncertainty().add(e_m, pr["logvar"])
+            pooled_unc.merge(unc)
+        roll = None
         if rp is not None:
-            r1 = Rollout(dt, x_scale).add(state_error(rp, tgt))
-            rpers = Rollout(dt, x_scale).add(state_error(np.repeat(ep.x[H - 1:H], len(tgt), 0), tgt))
-            roll_m.merge(r1)
-            roll_p.merge(rpers)
-            rec["rollout"] = {"model": r1.report(), "persistence": rpers.report()}
-        pers_all.append(s_p.groups()["all"])
-        model_all.append(s_m.groups()["all"])
-        per_ep.append(rec)
-    out_pooled: dict = {"one_step": {"model": pooled["model"].report(), "persistence": pooled["persistence"].report()},
-                        "derivative": pooled["derivative"].report(),
-                        "paired_vs_persistence": paired_comparison(pers_all, model_all)}
-    if m.comp["physics"]:
-        out_pooled["one_step"]["physics"] = pooled["physics"].report()
-    if m.comp["logvar"]:
-        out_pooled["uncertainty"] = unc.report()
-    if gate_n:
-        out_pooled["gate_mean"] = [float(v) for v in gate_sum / gate_n]
-    if m.comp["tau"]:
-        out_pooled["tau"] = float(m.tau().detach())
-    if rollout:
-        out_pooled["rollout"] = {"model": roll_m.report(), "persistence": roll_p.report()}
-    return {"n_flights": len(usable), "skipped": skipped, "pooled": out_pooled, "episodes": per_ep}
+            roll = rolls()
+            roll["model"].add(state_error(rp[0], tgt))
+            roll["persistence"].add(state_error(np.repeat(ep.x[H - 1:H], len(tgt), 0), tgt))
+            if has_phys:
+                roll["physics"].add(state_error(rp[1], tgt))
+            for k, r in roll.items():
+                if r is not None:
+                    pooled_roll[k].merge(r)
+        stem = Path(sources[i]).stem if sources[i] else ep.split
+        rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll)
+        d = rec["diff_vs_persistence"]
+        rec.update({"source": sources[i], "split": ep.split, "episode_id": int(ep.id),
+                    "t_start": float(ep.t[0]), "t_end": float(ep.t[-1]),
+                    "gate_mean": [float(v) for v in pr["gate"].mean(0)] if "gate" in pr else None,
+                    "beats_persistence": None if d is None else bool(d > 0)})
+        flights.append(rec)
+        samples += len(ep)
+        windows += len(tgt)
+        pers_all.append(acc["persistence"].groups()["all"])
+        model_all.append(acc["model"].groups()["all"])
+    paired = paired_comparison([p for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None],
+                               [q for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None])
+    return {"warnings": warnings, "flights": flights,
+            "pooled": _summary("pooled", samples, windows, pooled, pooled_unc, pooled_roll), "paired": paired}
 
 
 def summary(result: dict) -> dict:
-    """The headline numbers (Tables 5, 8, 9) of an `evaluate_episodes` result."""
+    """The headline numbers (Tables 5, 8, 9) of an `evaluate_episodes` result (model.json `metrics`)."""
     p = result["pooled"]
-    g = p["one_step"]["model"]["groups"]
+    g = p["one_step"]["model"]
     s = {"one_step_rmse_all": g["all"], "body_velocity": g["body_velocity"], "angular_rate": g["angular_rate"],
          "attitude": g["attitude"], "position": g["position"],
-         "persistence_rmse_all": p["one_step"]["persistence"]["groups"]["all"]}
-    if "rollout" in p:
-        r = p["rollout"]["model"]
+         "persistence_rmse_all": p["one_step"]["persistence"]["all"]}
+    if p["rollout"] is not None:
+        r = p["rollout"]
         s["rollout_position_rmse"] = r["position_rmse"]
-        s["rollout_rmse_20s"] = r["horizon_rmse"].get("20")
-    if "uncertainty" in p:
+        s["rollout_rmse_20s"] = r["horizons"].get("20")
+    if p["uncertainty"] is not None:
         u = p["uncertainty"]
         s.update(picp95=u["picp95"], picp90=u["picp90"], nll=u["nll"], mpiw95=u["mpiw95"],
                  calibration_error95=u["calibration_error95"])
     return s
+
+
+def read_flights(data: Path, preset: str) -> tuple[list[Episode], list[str], list[str]]:
+    """Episodes of split `preset` from every *.csv of `data` (sorted names, as `ustar replay`
+    reads a folder), their source files, and every split label found."""
+    eps, srcs, found = [], [], set()
+    for f in sorted(Path(data).glob("*.csv")):
+        for ep in read_episodes(f):
+            found.add(ep.split)
+            if ep.split == preset:
+                eps.append(ep)
+                srcs.append(str(f))
+    return eps, srcs, sorted(found)
+
+
+def model_info(model: UStarModel, card: dict, model_dir: Path) -> dict:
+    """The `model` block of report.json."""
+    arch = card.get("architecture", {})
+    return {"name": card.get("name"), "variant": card.get("variant"),
+            "card_sha256": sha256_file(Path(model_dir) / "model.json"), "dir": str(model_dir),
+            "history": model.cfg.history, "dt": model.cfg.dt, "integrator": str(arch.get("integrator")).lower(),
+            "has_physics": bool(model.comp["physics"]), "has_logvar": bool(model.comp["logvar"]),
+            "tau": card.get("tau"), "training_profile": (card.get("training") or {}).get("profile")}
+
+
+def print_table(doc: dict, file=sys.stdout) -> None:
+    """A few human-readable lines of an evaluate document."""
+    p, pa = doc["pooled"], doc["paired"]
+    print(f"{doc['model']['name']} ({doc['model']['variant']}) on {doc['preset']}: {len(doc['flights'])} flights, "
+          f"{p['windows']} windows", file=file)
+    for k in ("model", "persistence", "physics"):
+        g = p["one_step"][k]
+        if g is not None:
+            print(f"  one-step {k:<12}" + " ".join(f"{n} {_fmt(g[n])}" for n in g), file=file)
+    if p["rollout"] is not None:
+        r = p["rollout"]
+        print("  rollout horizons     " + " ".join(f"{h}s {_fmt(v)}" for h, v in r["horizons"].items())
+              + f"  position {_fmt(r['position_rmse'])} m", file=file)
+    if p["uncertainty"] is not None:
+        u = p["uncertainty"]
+        print("  uncertainty          " + " ".join(f"{k} {_fmt(u[k])}" for k in
+                                                   ("picp90", "picp95", "mpiw95", "nll", "calibration_error95")),
+              file=file)
+    print(f"  vs Persistence       mean_diff {_fmt(pa['mean_diff'])} 95% [{_fmt(pa['ci95_low'])}, "
+          f"{_fmt(pa['ci95_high'])}], model wins {pa['model_wins']}/{pa['n']}", file=file)
+    for w in doc["warnings"]:
+        print(f"  warning: {w['source']}: {w['message']}", file=file)
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+EXAMPLES = [
+    "ustar-train evaluate --model models/e5-default --data data/ --preset id_test",
+    "ustar-train evaluate --model models/e5-default --data data/ --preset ood_wind --out ood_wind.json",
+    "ustar-train evaluate --model models/e2-gru --data data/ --preset id_test --no-rollout --json | jq .pooled",
+]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -159,34 +269,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="checkpoint folder (model.json + model.safetensors)")
     p.add_argument("--data", required=True, help="episode folder (all *.csv; episodes selected by split label)")
     p.add_argument("--preset", required=True, help="split label to evaluate, e.g. id_test, ood_wind")
-    p.add_argument("--out", default=None, help="write the JSON here (default: stdout)")
+    p.add_argument("--out", default=None,
+                   help="also write the JSON document (the keys of `ustar replay`'s report.json) to this file")
+    p.add_argument("--json", action="store_true",
+                   help="print the JSON document on stdout instead of the summary lines")
     p.add_argument("--no-rollout", action="store_true", help="skip the recursive rollout (default: run it)")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """`ustar-train evaluate`: metrics of a checkpoint on one preset as JSON (to --out or stdout); exit status."""
+    """`ustar-train evaluate`: metrics of a checkpoint on one preset (summary or --json on stdout, --out FILE)."""
+    from . import __version__
     from .export import load_checkpoint
 
-    torch.set_num_threads(max(1, args.threads))
-    model, card = load_checkpoint(args.model)
-    groups = read_dir(args.data)
-    eps = groups.get(args.preset)
+    mdir = errors.model_dir(args.model)
+    data = errors.data_dir(args.data)
+    out = errors.out_file(args.out) if args.out is not None else None
+    torch.set_num_threads(args.threads)
+    model, card = load_checkpoint(mdir)
+    eps, sources, found = read_flights(data, args.preset)
     if not eps:
-        print(f"ustar-train evaluate: {args.data}: no episodes with split {args.preset!r} (found {sorted(groups)})",
-              file=sys.stderr)
-        return 2
-    res = evaluate_episodes(model, eps, rollout=not args.no_rollout)
-    doc = {"checkpoint": card.get("name"), "variant": card.get("variant"), "preset": args.preset,
-           "data": str(args.data), "summary": summary(res), **res}
-    text = json.dumps(doc, indent=1)
-    if args.out:
-        out = Path(args.out)
+        raise UserError(f"{data}: --preset: no episodes with split {args.preset!r} (found {found})")
+    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources)
+    doc = {"schema": "ustar-evaluate-report", "schema_version": 1, "tool_version": __version__,
+           "model": model_info(model, card, Path(args.model)), "inputs": [str(args.data)], "preset": args.preset,
+           "rollout": not args.no_rollout, **res}
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
         tmp.write_text(text + "\n", encoding="utf-8")
         os.replace(tmp, out)
-        print(json.dumps(doc["summary"], indent=1))
-    else:
+    if args.json:
         print(text)
+    else:
+        print_table(doc)
+        if out is not None:
+            print(f"wrote {out}")
     return 0

@@ -2,7 +2,9 @@
 
 Everything here is float64 NumPy on predictions already computed by `evaluate.py`; the Rust
 replay implements the same page and must agree to 1e-6 relative. Pooled values are built
-from summed squared errors and counts, never from means of per-flight RMSEs.
+from summed squared errors and counts, never from means of per-flight RMSEs. The `report`
+dicts have the keys of the Rust report.json (docs/report-schema.md): GROUPS maps, STATES
+maps keyed by state name, `[x, y]` pairs for curves, null where a value does not exist.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from statistics import NormalDist
 import numpy as np
 
 from .angles import wrap_np
-from .episodes import GROUPS
+from .episodes import GROUPS, STATE_NAMES
 
 HORIZONS_S = (0.2, 1.0, 3.0, 5.0, 10.0, 20.0)
 CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
@@ -22,6 +24,15 @@ CALIBRATION_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
 def z_value(p: float) -> float:
     """z_p = Phi^-1((1 + p) / 2)."""
     return NormalDist().inv_cdf((1.0 + p) / 2.0)
+
+
+# report.json group order (docs/report-schema.md GROUPS)
+GROUP_ORDER = ("all", "body_velocity", "angular_rate", "attitude", "position")
+
+
+def finite(v: float | None) -> float | None:
+    """v, or None when it is missing or not finite (JSON null)."""
+    return float(v) if v is not None and math.isfinite(v) else None
 
 
 def state_error(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -49,18 +60,19 @@ class SSE:
         self.n += other.n
         return self
 
-    def per_state(self) -> list[float | None]:
-        return [float(math.sqrt(s / n)) if n > 0 else None for s, n in zip(self.sse, self.n, strict=True)]
+    def per_state(self) -> dict[str, float | None]:
+        """STATES: RMSE per state, keyed by state name (null: no samples, or not finite)."""
+        return {name: finite(math.sqrt(s / n)) if n > 0 else None
+                for name, s, n in zip(STATE_NAMES, self.sse, self.n, strict=True)}
 
     def groups(self) -> dict[str, float | None]:
+        """GROUPS: RMSE of all, body_velocity, angular_rate, attitude, position."""
         out = {}
-        for g, idx in GROUPS.items():
+        for g in GROUP_ORDER:
+            idx = GROUPS[g]
             n = self.n[idx].sum()
-            out[g] = float(math.sqrt(self.sse[idx].sum() / n)) if n > 0 else None
+            out[g] = finite(math.sqrt(self.sse[idx].sum() / n)) if n > 0 else None
         return out
-
-    def report(self) -> dict:
-        return {"per_state": self.per_state(), "groups": self.groups()}
 
 
 class Uncertainty:
@@ -108,9 +120,9 @@ class Uncertainty:
             "picp95": self._picp(0.95, al), "mpiw95": self._mpiw(0.95, al),
             "nll": float(self.nll.sum() / self.n.sum()),
             "calibration_error95": abs(self._picp(0.95, al) - 0.95),
-            "calibration_curve": [{"p": p, "picp": self._picp(p, al)} for p in CALIBRATION_LEVELS],
-            "groups": {g: {"picp90": self._picp(0.9, idx), "picp95": self._picp(0.95, idx),
-                           "mpiw95": self._mpiw(0.95, idx)} for g, idx in GROUPS.items()},
+            "calibration_curve": [[p, self._picp(p, al)] for p in CALIBRATION_LEVELS],
+            "groups": {g: {"picp90": self._picp(0.9, GROUPS[g]), "picp95": self._picp(0.95, GROUPS[g]),
+                           "mpiw95": self._mpiw(0.95, GROUPS[g])} for g in GROUP_ORDER if g != "all"},
         }
 
 
@@ -125,11 +137,16 @@ class Rollout:
         self.h_n: dict[float, float] = {h: 0.0 for h in HORIZONS_S}
         self.curve_sse: dict[int, float] = {}
         self.curve_n: dict[int, float] = {}
+        self.diverged_at: int | None = None
 
     def add(self, err: np.ndarray) -> "Rollout":
-        """err [K, 12] of one flight (rollout steps k = 0..K-1)."""
+        """err [K, 12] of one flight (rollout steps k = 0..K-1). A non-finite error marks the
+        rollout as diverged at its first step; every value it touches reports null."""
         err = np.asarray(err, dtype=np.float64)
         K = err.shape[0]
+        bad = ~np.isfinite(err).all(1)
+        if self.diverged_at is None and bad.any():
+            self.diverged_at = int(np.argmax(bad))
         self.whole.add(err)
         sq = err * err
         cum = np.cumsum(sq.sum(1))
@@ -154,19 +171,26 @@ class Rollout:
         for k, v in other.curve_sse.items():
             self.curve_sse[k] = self.curve_sse.get(k, 0.0) + v
             self.curve_n[k] = self.curve_n.get(k, 0.0) + other.curve_n[k]
+        if self.diverged_at is None:
+            self.diverged_at = other.diverged_at
         return self
 
     def report(self) -> dict:
+        """ROLLOUT of docs/report-schema.md: horizons, whole_flight, position_rmse,
+        normalised_curve ([[h_s, v], ...]), diverged_at_step."""
         g = self.whole.groups()
+        curve = []
+        for k in sorted(self.curve_sse):
+            v = finite(math.sqrt(self.curve_sse[k] / self.curve_n[k]))
+            if v is not None:
+                curve.append([math.floor(k * self.dt * 1e9 + 0.5) / 1e9, v])
         return {
-            "horizon_rmse": {f"{h:g}": (float(math.sqrt(self.h_sse[h] / self.h_n[h])) if self.h_n[h] > 0 else None)
-                             for h in HORIZONS_S},
-            "whole_rmse": g["all"],
-            "groups": g,
+            "horizons": {f"{h:g}": (finite(math.sqrt(self.h_sse[h] / self.h_n[h])) if self.h_n[h] > 0 else None)
+                         for h in HORIZONS_S},
+            "whole_flight": g,
             "position_rmse": g["position"],
-            "normalised_curve": [{"t": round(k * self.dt, 10),
-                                  "rmse": float(math.sqrt(self.curve_sse[k] / self.curve_n[k]))}
-                                 for k in sorted(self.curve_sse)],
+            "normalised_curve": curve,
+            "diverged_at_step": self.diverged_at,
         }
 
 
@@ -230,13 +254,15 @@ def t_quantile(p: float, df: float) -> float:
 
 
 def paired_comparison(persistence_rmse: list[float], model_rmse: list[float]) -> dict:
-    """Flight-level d_i = RMSE_all(Persistence) - RMSE_all(model): mean, sd, 95 % t interval."""
+    """Flight-level d_i = RMSE_all(Persistence) - RMSE_all(model): PAIRED of docs/report-schema.md
+    (mean_diff, sd, ci95_low, ci95_high, t_crit, n, model_wins)."""
     d = np.asarray(persistence_rmse, dtype=np.float64) - np.asarray(model_rmse, dtype=np.float64)
     n = len(d)
-    out: dict = {"n": n, "mean_diff": float(d.mean()) if n else None, "sd": None, "half_width": None,
-                 "ci95": None}
+    out: dict = {"mean_diff": float(d.mean()) if n else None, "sd": None, "ci95_low": None, "ci95_high": None,
+                 "t_crit": None, "n": n, "model_wins": int((d > 0).sum())}
     if n >= 2:
         sd = float(d.std(ddof=1))
-        hw = t_quantile(0.975, n - 1) * sd / math.sqrt(n)
-        out.update(sd=sd, half_width=hw, ci95=[float(d.mean()) - hw, float(d.mean()) + hw])
+        t = t_quantile(0.975, n - 1)
+        hw = t * sd / math.sqrt(n)
+        out.update(sd=sd, t_crit=t, ci95_low=float(d.mean()) - hw, ci95_high=float(d.mean()) + hw)
     return out

@@ -12,6 +12,8 @@ import copy
 import math
 from typing import Any
 
+from .errors import UserError
+
 # Order fixes the global episode ids (docs/data-format.md) and the RNG spawn keys.
 PRESET_ORDER = ["id_train", "id_val", "id_test", "ood_wind", "ood_param", "ood_noise", "ood_delay"]
 
@@ -91,7 +93,7 @@ _EXC_RANGES = {"start_s": None, "doublet_half_s": True, "chirp_start_s": None,
 KNOWN_PROFILES = {"elevator_doublet", "aileron_doublet", "rudder_doublet", "throttle_step", "chirp"}
 
 
-class PresetError(ValueError):
+class PresetError(UserError, ValueError):
     """An unknown preset name or an impossible setting."""
 
 

@@ -20,13 +20,14 @@ import math
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from . import errors
 from .angles import wrap, wrap_np
 from .episodes import Episode, read_dir
+from .errors import UserError, positive_int
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
 from .model import UStarModel, build_model, fit_scalers, reference_derivative
 
@@ -88,7 +89,7 @@ PROFILES: dict[str, dict] = {
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
 
 
-class TrainError(RuntimeError):
+class TrainError(UserError, RuntimeError):
     """Training data or options are unusable."""
 
 
@@ -219,13 +220,37 @@ def _init_uncertainty(model: UStarModel, tset: WindowSet, device, rng, n: int = 
     return [float(v) for v in torch.log(mse)]
 
 
+def _batches_per_epoch(n_windows: int, prof: dict) -> int:
+    nb = math.ceil(math.ceil(n_windows / prof["window_stride"]) / prof["batch"])
+    return min(nb, prof["max_batches"]) if prof["max_batches"] else nb
+
+
+def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, weights: dict, stage_key: str,
+                   consts: dict) -> float:
+    """Seconds of one training batch (forward, backward) on a copy of the model.
+
+    The copy and the fixed first windows draw no random numbers and change nothing, so the
+    schedule (and the checkpoint bytes) stay those of the seed.
+    """
+    m = copy.deepcopy(model)
+    idx = np.arange(min(prof["batch"], len(tset)))
+    t = time.perf_counter()
+    b = tset.batch(idx, device, prof["rollout_batch"])
+    loss, _ = _losses(m, b, weights, stage_key, consts, prof["rollout_K"])
+    loss.backward()
+    return time.perf_counter() - t
+
+
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, log=print,
-                on_stage_end=None) -> tuple[UStarModel, dict]:
+                on_stage_end=None, progress: bool = False) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
-    `on_stage_end(stage_name, model)`, when given, is called after each stage's best epoch
-    has been restored (the tests use it to check that stages 5-6 leave the mean predictor alone).
+    `log` gets the start-up line (data, threads, device, profile and its expected cost) and
+    one line per epoch; `progress` shows a tqdm bar per epoch on stderr (it draws no random
+    numbers). `on_stage_end(stage_name, model)`, when given, is called after each stage's best
+    epoch has been restored (the tests use it to check that stages 5-6 leave the mean
+    predictor alone).
     """
     if profile not in PROFILES:
         raise TrainError(f"unknown profile {profile!r}; expected one of {sorted(PROFILES)}")
@@ -247,6 +272,17 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     consts = {"s_delta_H": torch.as_tensor(np.maximum(d.std(0), 1e-12), dtype=torch.float32, device=device)}
     epochs = prof["epochs"][variant]
     stages = SCHEDULES[variant]
+    per_batch = _measure_batch(model, tset, device, prof, _stage_weights(stages[0], model), stages[0].weights,
+                               consts)
+    nb_epoch = _batches_per_epoch(len(tset), prof)
+    n_batches = nb_epoch * sum(epochs)
+    # validation: forward only over len(vidx) windows per epoch, about a third of a training window's cost
+    est = per_batch * (n_batches + sum(epochs) * len(vidx) / prof["batch"] / 3)
+    log(f"[{variant} {profile}] id_train {len(groups['id_train'])} episodes, {len(tset)} windows; id_val "
+        f"{len(groups['id_val'])} episodes, {len(vidx)} validation windows; threads {torch.get_num_threads()}, "
+        f"device {device}; profile {profile}: {len(stages)} stage(s), epochs {list(epochs)} = {sum(epochs)}, "
+        f"{nb_epoch} batches of {prof['batch']} per epoch; one batch {per_batch:.2f} s (measured now), "
+        f"expected about {_duration(est)}")
     record: dict = {"profile": profile, "seed": seed, "epochs": list(epochs), "device": str(device),
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
@@ -281,6 +317,12 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
             if prof["max_batches"]:
                 nb = min(nb, prof["max_batches"])
             sums: dict[str, float] = {}
+            bar = None
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=nb, desc=f"{stage.name} epoch {ep + 1}/{n_ep}", unit="batch", leave=False,
+                           file=sys.stderr, dynamic_ncols=True)
             for bi in range(nb):
                 b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
                 loss, terms = _losses(model, b, weights, stage.weights, consts, K)
@@ -291,6 +333,11 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v
                 sums["total"] = sums.get("total", 0.0) + float(loss.detach())
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{sums['total'] / (bi + 1):.4g}", refresh=False)
+            if bar is not None:
+                bar.close()
             val = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512, 128 if rollout_n else 0)
             avg = {k: v / nb for k, v in sums.items()}
             hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
@@ -314,6 +361,18 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     return model, record
 
 
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else (f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h")
+
+
+EXAMPLES = [
+    "ustar-train train --variant e5 --profile cpu --data data/ --out models/ --name my-e5",
+    "ustar-train train --variant e2 --profile ci --data ci-data/ --out /tmp/models --no-eval --threads 1",
+    "ustar-train datagen --preset id_train --out data/ && ustar-train datagen --preset id_val --out data/  "
+    "# the two presets training needs",
+]
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `ustar-train train`."""
     p.add_argument("--variant", required=True, choices=sorted(SCHEDULES), help="E1..E5")
@@ -322,41 +381,81 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="models", help="parent folder of the exported checkpoint (default: models)")
     p.add_argument("--name", default=None, help="checkpoint name (default: <variant>-<profile>)")
     p.add_argument("--seed", type=int, default=42, help="seed of every random draw (default: 42)")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
-    p.add_argument("--hidden", type=int, default=64, help="GRU and head hidden size (default: 64)")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
+    p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--no-eval", action="store_true",
+                   help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="hide the per-epoch progress bar (shown only when stderr is a terminal)")
+    p.add_argument("--json", action="store_true",
+                   help="print the result (folder, metrics) as JSON on stdout; progress and log lines go to stderr")
 
 
 def run(args: argparse.Namespace) -> int:
     """`ustar-train train`: train a variant, evaluate it on id_val and id_test, export it; exit status."""
     from .evaluate import evaluate_episodes, summary
-    from .export import build_card, code_commit, code_dirty, data_manifest, golden_split, write_checkpoint
+    from .export import (
+        build_card,
+        code_commit,
+        code_dirty,
+        data_manifest,
+        golden_split,
+        model_card_markdown,
+        write_checkpoint,
+    )
     from .physics_params import nominal_parameters
 
-    torch.set_num_threads(max(1, args.threads))
+    out_stream = sys.stderr if args.json else sys.stdout
+
+    def say(text: str) -> None:
+        print(text, file=out_stream, flush=True)
+
+    data = errors.data_dir(args.data)
+    parent = errors.out_dir(args.out)
     name = args.name or f"{args.variant}-{args.profile}"
-    manifest = data_manifest(args.data)  # hashed before reading, so it names the data trained on
-    groups = read_dir(args.data)
-    device = torch.device(args.device) if args.device else None
-    try:
-        model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
-                                    hidden_size=args.hidden, log=lambda s: print(s, flush=True))
-    except TrainError as e:
-        print(f"ustar-train train: {args.data}: {e}", file=sys.stderr)
-        return 2
+    if not name or "/" in name or name in (".", ".."):
+        raise UserError(f"--name: {name!r} is not a folder name")
+    errors.out_dir(parent / name, "--out/--name")
+    device = None
+    if args.device:
+        try:
+            device = torch.device(args.device)
+        except RuntimeError:
+            raise UserError(f"--device: {args.device!r} is not a device (cpu, cuda, cuda:N)") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise UserError(f"--device: {args.device} requested but no CUDA device is available")
+    torch.set_num_threads(args.threads)
+    manifest = data_manifest(data)  # hashed before reading, so it names the data trained on
+    groups = read_dir(data)
+    for split in ("id_train", "id_val"):
+        if not groups.get(split):
+            raise TrainError(
+                f"{data}: no {split} episodes (found {sorted(groups)}); training fits on id_train and chooses "
+                f"checkpoints on id_val, so it needs both: `ustar-train datagen --preset {split} --out {data}`")
+    model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
+                                hidden_size=args.hidden, log=say,
+                                progress=not args.no_progress and sys.stderr.isatty())
     record.update(manifest)
     record["data_dir"] = str(args.data)
     record["code_commit"] = code_commit()
     record["code_dirty"] = code_dirty()
     metrics = {}
+    if args.no_eval:
+        say(f"[{name}] --no-eval: card metrics skipped")
     for split in ("id_val", "id_test"):
-        if groups.get(split):
+        if groups.get(split) and not args.no_eval:
             t = time.time()
+            say(f"[{name}] evaluating on {split} ({len(groups[split])} flights: one-step, rollout, uncertainty) ...")
             metrics[split] = summary(evaluate_episodes(model, groups[split]))
-            print(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)", flush=True)
+            say(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)")
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     card = build_card(model, name, record, metrics, src)
     golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
-    out = write_checkpoint(model, Path(args.out) / name, card, golden)
-    print(f"exported {out} (training {record['wall_time_s']:.0f}s)")
+    out = write_checkpoint(model, parent / name, card, golden, model_card=model_card_markdown(card))
+    if args.json:
+        print(json.dumps({"exported": str(out), "name": name, "variant": args.variant, "profile": args.profile,
+                          "seed": args.seed, "wall_time_s": record["wall_time_s"], "metrics": metrics}, indent=1))
+    else:
+        print(f"exported {out} with MODEL_CARD.md (training {record['wall_time_s']:.0f}s)")
     return 0
