@@ -5,7 +5,6 @@ Fast: each test generates only a few episodes through the Python API.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
@@ -17,6 +16,7 @@ from ustar_train import datagen as D
 from ustar_train import presets as P
 from ustar_train.angles import wrap_pi
 from ustar_train.c172x import C172x
+from ustar_train.cli import main
 from ustar_train.episodes import read_episodes
 
 
@@ -222,9 +222,9 @@ def test_unknown_preset_gives_clear_error_and_writes_nothing(tmp_path):
     with pytest.raises(P.PresetError, match="unknown preset `id_trian`"):
         D.generate(["id_trian"], out, progress=False)
     assert not out.exists()
-    args = argparse.Namespace(preset="bogus", out=str(out), seed=42, workers=1, episodes=1, config=None,
-                              no_progress=True)
-    assert D.run(args) == 2
+    # through the command line: one UserError, exit status 2 (cli.main)
+    assert main(["datagen", "--preset", "bogus", "--out", str(out), "--threads", "1", "--episodes", "1",
+                 "--no-progress"]) == 2
     assert not out.exists()
 
 
@@ -244,9 +244,8 @@ def test_impossible_range_gives_clear_error_and_writes_nothing(tmp_path, overrid
     assert not out.exists()
     cfg_file = tmp_path / "bad.json"
     cfg_file.write_text(json.dumps(override))
-    args = argparse.Namespace(preset="all", out=str(out), seed=42, workers=1, episodes=1,
-                              config=str(cfg_file), no_progress=True)
-    assert D.run(args) == 2
+    assert main(["datagen", "--preset", "all", "--out", str(out), "--threads", "1", "--episodes", "1",
+                 "--config", str(cfg_file), "--no-progress"]) == 2
     assert not out.exists()
 
 

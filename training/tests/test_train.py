@@ -104,7 +104,7 @@ def _check_summary(s: dict, keys: set) -> None:
     assert set(s["derivative"]) == GROUPS | {"per_state"} and set(s["derivative"]["per_state"]) == STATES
     r = s["rollout"]
     assert set(r) == ROLLOUT | {"persistence", "physics"}
-    for part in (r, r["persistence"], r["physics"]):
+    for part in ({k: r[k] for k in ROLLOUT}, r["persistence"], r["physics"]):
         assert set(part) == ROLLOUT and set(part["horizons"]) == {"0.2", "1", "3", "5", "10", "20"}
         assert set(part["whole_flight"]) == GROUPS
         assert all(len(p) == 2 for p in part["normalised_curve"])

@@ -111,12 +111,14 @@ def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Unce
 
 
 def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True,
-                      sources: list[str] | None = None) -> dict:
+                      sources: list[str] | None = None, physics_rollout: bool = True) -> dict:
     """All metrics of docs/metrics.md for some flights, in the layout of the Rust report.json
     (docs/report-schema.md): {'warnings', 'flights', 'pooled', 'paired'}.
 
     `sources[i]` is the file episode i was read from (flight name `<file stem>#<episode_id>`,
     as `ustar replay` names it); without it the split label stands in for the stem.
+    `physics_rollout=False` leaves out the physics-only rollout (`rollout.physics` null), which
+    the training-time card metrics do not use.
     """
     m = copy.deepcopy(model).double().eval().cpu()
     H, dt = m.cfg.history, m.cfg.dt
@@ -139,7 +141,7 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     pooled, pooled_unc = accs(), (Uncertainty() if has_unc else None)
     pooled_roll = rolls() if rollout else None
     flights = []
-    rp_all = rollout_predictions(m, usable, physics=True) if rollout else [None] * len(usable)
+    rp_all = rollout_predictions(m, usable, physics=physics_rollout) if rollout else [None] * len(usable)
     pers_all, model_all = [], []
     samples = windows = 0
     for i, ep, rp in zip(keep, usable, rp_all, strict=True):
@@ -165,11 +167,15 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
             roll = rolls()
             roll["model"].add(state_error(rp[0], tgt))
             roll["persistence"].add(state_error(np.repeat(ep.x[H - 1:H], len(tgt), 0), tgt))
-            if has_phys:
+            if rp[1] is None:
+                roll["physics"] = None
+            else:
                 roll["physics"].add(state_error(rp[1], tgt))
             for k, r in roll.items():
                 if r is not None:
                     pooled_roll[k].merge(r)
+                elif k == "physics":
+                    pooled_roll[k] = None
         stem = Path(sources[i]).stem if sources[i] else ep.split
         rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll)
         d = rec["diff_vs_persistence"]

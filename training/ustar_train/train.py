@@ -447,7 +447,7 @@ def run(args: argparse.Namespace) -> int:
         if groups.get(split) and not args.no_eval:
             t = time.time()
             say(f"[{name}] evaluating on {split} ({len(groups[split])} flights: one-step, rollout, uncertainty) ...")
-            metrics[split] = summary(evaluate_episodes(model, groups[split]))
+            metrics[split] = summary(evaluate_episodes(model, groups[split], physics_rollout=False))
             say(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)")
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     card = build_card(model, name, record, metrics, src)
