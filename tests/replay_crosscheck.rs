@@ -64,7 +64,7 @@ impl Checker {
 
     fn per_state(&mut self, what: &str, m: &ustar::metrics::StateValues, py: &Value) {
         for (j, name) in ustar_episode::STATE_NAMES.iter().enumerate() {
-            self.num(&format!("{what}.per_state[{name}]"), m.0[j], &py[j]);
+            self.num(&format!("{what}.per_state[{name}]"), m.0[j], &py[*name]);
         }
     }
 
@@ -73,15 +73,15 @@ impl Checker {
             self.num(
                 &format!("{what}.horizon[{label}]"),
                 r.horizons.0[k],
-                &py["horizon_rmse"][label],
+                &py["horizons"][label],
             );
         }
         self.num(
             &format!("{what}.whole"),
             r.whole_flight.all,
-            &py["whole_rmse"],
+            &py["whole_flight"]["all"],
         );
-        self.groups(&format!("{what}.groups"), &r.whole_flight, &py["groups"]);
+        self.groups(&format!("{what}.groups"), &r.whole_flight, &py["whole_flight"]);
         self.num(
             &format!("{what}.position_rmse"),
             r.position_rmse,
@@ -99,8 +99,8 @@ impl Checker {
             ));
         }
         for (i, (a, b)) in r.normalised_curve.iter().zip(&pc).enumerate() {
-            self.num(&format!("{what}.curve[{i}].t"), Some(a[0]), &b["t"]);
-            self.num(&format!("{what}.curve[{i}].rmse"), Some(a[1]), &b["rmse"]);
+            self.num(&format!("{what}.curve[{i}].t"), Some(a[0]), &b[0]);
+            self.num(&format!("{what}.curve[{i}].rmse"), Some(a[1]), &b[1]);
         }
     }
 
@@ -109,34 +109,34 @@ impl Checker {
         self.groups(
             &format!("{what}.one_step.model"),
             &s.one_step.model,
-            &os["model"]["groups"],
+            &os["model"],
         );
         self.per_state(
             &format!("{what}.one_step.model"),
             &s.one_step_per_state.model,
-            &os["model"]["per_state"],
+            &py["one_step_per_state"]["model"],
         );
         self.groups(
             &format!("{what}.one_step.persistence"),
             &s.one_step.persistence,
-            &os["persistence"]["groups"],
+            &os["persistence"],
         );
         self.per_state(
             &format!("{what}.one_step.persistence"),
             &s.one_step_per_state.persistence,
-            &os["persistence"]["per_state"],
+            &py["one_step_per_state"]["persistence"],
         );
         if let Some(ph) = &s.one_step.physics {
             self.groups(
                 &format!("{what}.one_step.physics"),
                 ph,
-                &os["physics"]["groups"],
+                &os["physics"],
             );
         }
         self.groups(
             &format!("{what}.derivative"),
             &s.derivative.groups,
-            &py["derivative"]["groups"],
+            &py["derivative"],
         );
         self.per_state(
             &format!("{what}.derivative"),
@@ -159,7 +159,7 @@ impl Checker {
                 self.num(
                     &format!("{what}.calibration_curve[{i}]"),
                     Some(c[1]),
-                    &pu["calibration_curve"][i]["picp"],
+                    &pu["calibration_curve"][i][1],
                 );
             }
             for g in &u.groups {
@@ -188,7 +188,7 @@ impl Checker {
             self.rollout(
                 &format!("{what}.rollout.model"),
                 &ro.model,
-                &py["rollout"]["model"],
+                &py["rollout"],
             );
             self.rollout(
                 &format!("{what}.rollout.persistence"),
@@ -266,7 +266,7 @@ fn replay_matches_ustar_train_evaluate() {
         worst: (0.0, String::new()),
         failures: Vec::new(),
     };
-    let eps = py["episodes"].as_array().expect("episodes list");
+    let eps = py["flights"].as_array().expect("flights list");
     assert_eq!(
         eps.len(),
         res.flights.len(),
@@ -288,12 +288,12 @@ fn replay_matches_ustar_train_evaluate() {
         c.summary(&f.name, &s, pe);
     }
     c.summary("pooled", &res.pooled(), &py["pooled"]);
-    let pp = &py["pooled"]["paired_vs_persistence"];
+    let pp = &py["paired"];
     let pr = res.paired();
     c.num("paired.mean_diff", pr.mean_diff, &pp["mean_diff"]);
     c.num("paired.sd", pr.sd, &pp["sd"]);
-    c.num("paired.ci95_low", pr.ci95_low, &pp["ci95"][0]);
-    c.num("paired.ci95_high", pr.ci95_high, &pp["ci95"][1]);
+    c.num("paired.ci95_low", pr.ci95_low, &pp["ci95_low"]);
+    c.num("paired.ci95_high", pr.ci95_high, &pp["ci95_high"]);
     println!("replay_crosscheck: {} values compared on {} {preset} flights; worst relative difference {:.3e} ({})", c.compared, res.flights.len(), c.worst.0, c.worst.1);
     assert!(c.compared > 100, "too few values compared ({})", c.compared);
     assert!(
