@@ -2,6 +2,7 @@
 //! `.tlog` on the same path. Checks the flags, loads the model, then hands over to
 //! [`ustar::shadow::run`]; Ctrl-C ends the session cleanly (recording and summary written).
 
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,6 +53,48 @@ pub struct Args {
     /// Plain output even on a terminal (no refreshing lines).
     #[arg(long)]
     pub plain: bool,
+    /// Write the CA_* / PWM_MAIN_* parameters the capture's PARAM_VALUE messages hold as an
+    /// airframe file (docs/airframe-format.md), for `--airframe` on captures without them.
+    #[arg(long, value_name = "FILE.toml")]
+    pub write_airframe: Option<PathBuf>,
+    /// Print the summary as JSON on stdout (the --summary layout) instead of the text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Exit status when the session scored nothing (the reason is printed first).
+pub const EXIT_NOTHING_SCORED: u8 = 3;
+
+/// Checks that a `file:` recording is a MAVLink telemetry log: a PX4 ULog or anything
+/// whose first record is not an 8-byte timestamp followed by a MAVLink frame is refused,
+/// with what it is instead.
+fn check_tlog(path: &std::path::Path) -> Result<(), String> {
+    use std::io::Read;
+    let mut head = [0u8; 16];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map_err(|e| format!("{}: cannot read it ({e})", path.display()))?;
+    if n == 0 {
+        return Err(format!("{}: the file is empty, not a tlog", path.display()));
+    }
+    if head.starts_with(b"ULog") {
+        return Err(format!(
+            "{} is a PX4 ULog (.ulg), not a MAVLink telemetry log (.tlog): `ustar replay {0}` or `ustar import {0}` read it",
+            path.display()
+        ));
+    }
+    if n < 9 || !matches!(head[8], 0xFE | 0xFD) {
+        return Err(format!(
+            "{} is not a tlog: a .tlog is 8-byte timestamps each followed by a MAVLink frame (0xFE or 0xFD), this file starts {:02x?}",
+            path.display(),
+            &head[..n.min(12)]
+        ));
+    }
+    Ok(())
+}
+
+fn nothing_scored(reason: &str) {
+    eprintln!("ustar shadow: scored nothing: {reason}");
 }
 
 /// Runs `ustar shadow`.
@@ -63,6 +106,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     if args.realtime && !args.connect.starts_with("file:") {
         bail!("--realtime only applies to file: recordings");
+    }
+    if let Some(p) = args.connect.strip_prefix("file:") {
+        if let Err(reason) = check_tlog(std::path::Path::new(p)) {
+            nothing_scored(&reason);
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"link": args.connect, "scored_steps": 0, "failure": reason})
+                );
+            }
+            return Ok(ExitCode::from(EXIT_NOTHING_SCORED));
+        }
     }
     let airframe = args
         .airframe
@@ -81,7 +136,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         alert_steps: args.alert_steps,
         summary: args.summary,
         exit_after_silence: args.exit_after_silence,
-        tty: if args.plain { Some(false) } else { None },
+        tty: if args.plain || args.json {
+            Some(false)
+        } else {
+            None
+        },
+        quiet: args.json,
+        write_airframe: args.write_airframe.clone(),
         ..Config::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -89,8 +150,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // a second Ctrl-C while finishing is left to the default handler's successor: ignore errors
     let _ = ctrlc::set_handler(move || s2.store(true, Ordering::Relaxed));
     let mut stdout = std::io::stdout();
-    let summary = shadow::run(&cfg, &model, &mut stdout, stop)
-        .with_context(|| format!("shadow on {}", args.connect))?;
-    shadow::print_summary(&summary, &mut stdout)?;
-    Ok(ExitCode::SUCCESS)
+    // A recording replayed as fast as possible is buffered, so that a failure's reason can
+    // come first; live sessions and --realtime show their lines as they happen.
+    let buffered = cfg.connect.starts_with("file:") && !cfg.realtime;
+    let mut buf: Vec<u8> = Vec::new();
+    let summary = if buffered {
+        shadow::run(&cfg, &model, &mut buf, stop)
+    } else {
+        shadow::run(&cfg, &model, &mut stdout, stop)
+    }
+    .with_context(|| format!("shadow on {}", args.connect))?;
+    if let Some(reason) = &summary.failure {
+        nothing_scored(reason);
+        if !args.json {
+            writeln!(stdout, "ustar shadow: scored nothing: {reason}")?;
+        }
+    }
+    stdout.write_all(&buf)?;
+    if args.json {
+        writeln!(
+            stdout,
+            "{}",
+            serde_json::to_string_pretty(&summary).context("summary as JSON")?
+        )?;
+    } else {
+        shadow::print_summary(&summary, &mut stdout)?;
+    }
+    if let Some(p) = &summary.airframe_written {
+        eprintln!("ustar shadow: airframe file written: {}", p.display());
+    }
+    Ok(if summary.failure.is_some() {
+        ExitCode::from(EXIT_NOTHING_SCORED)
+    } else {
+        ExitCode::SUCCESS
+    })
 }

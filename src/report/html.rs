@@ -21,6 +21,21 @@ const UNITS: [&str; 12] = [
 ];
 
 /// Renders the page.
+/// The verdict block at the top of the page (verdict.rs decides, this renders).
+fn verdict_html(r: &Report) -> String {
+    let (head, per_flight) = super::verdict_lines(r);
+    let mut o = String::from("<div class=\"verdict\"><h2>Verdict</h2><p>");
+    for l in &head {
+        let _ = write!(o, "{}<br>", esc(l.trim_start()));
+    }
+    o.push_str("</p><ul>");
+    for l in &per_flight {
+        let _ = write!(o, "<li>{}</li>", esc(l));
+    }
+    o.push_str("</ul></div>");
+    o
+}
+
 pub fn render(r: &Report, result: &ReplayResult) -> String {
     let mut o = String::new();
     let _ = write!(
@@ -32,6 +47,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
 .warn{{background:#fff6e0;border:1px solid #e0b040;padding:8px 12px}}
 .grid{{display:flex;flex-wrap:wrap;gap:6px}} details{{margin:8px 0}} summary{{cursor:pointer;font-weight:bold}}
 .note{{color:#555;font-size:90%}}
+.verdict{{background:#eef4ff;border:1px solid #7090d0;padding:4px 12px;margin:8px 0}}
 </style></head><body>"#,
         esc(&r.model.name)
     );
@@ -47,6 +63,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         r.model.dt,
         esc(&r.model.integrator)
     );
+    o.push_str(&verdict_html(r));
     // Warnings first: they qualify every number below.
     let mut warns: Vec<String> = r
         .warnings

@@ -5,6 +5,7 @@
 
 mod html;
 mod svg;
+pub mod verdict;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -17,7 +18,7 @@ use crate::replay::{InputWarning, ReplayResult, Summary};
 use ustar_episode::atomic::Staged;
 
 /// Version of the report.json layout.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Errors writing reports.
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +106,8 @@ pub struct Report {
     pub pooled: Summary,
     /// Flight-level paired comparison against Persistence.
     pub paired: Paired,
+    /// Per state group, one-step and rollout, per flight and pooled (verdict.rs).
+    pub verdict: verdict::Verdicts,
 }
 
 impl Report {
@@ -125,7 +128,21 @@ impl Report {
                 t_end: f.t_range.1,
                 gate_mean: f.gate_mean,
             })
+            .collect::<Vec<FlightEntry>>();
+        let pooled = result.pooled();
+        let metas: Vec<(&Summary, verdict::FlightMeta<'_>)> = flights
+            .iter()
+            .map(|f| {
+                (
+                    &f.summary,
+                    verdict::FlightMeta {
+                        split: &f.split,
+                        source: &f.source,
+                    },
+                )
+            })
             .collect();
+        let verdict = verdict::verdicts(&metas, &pooled, &card.training);
         Report {
             schema: "ustar-replay-report",
             schema_version: SCHEMA_VERSION,
@@ -151,8 +168,9 @@ impl Report {
             rollout,
             warnings: result.warnings.clone(),
             flights,
-            pooled: result.pooled(),
+            pooled,
             paired: result.paired(),
+            verdict,
         }
     }
 }
@@ -432,6 +450,9 @@ pub fn tables(r: &Report) -> Vec<Table> {
         "Δ (P − M)",
         "Better",
         "Rollout pos. RMSE (m)",
+        "Persistence rollout pos. RMSE (m)",
+        "Rollout whole flight",
+        "Persistence rollout whole flight",
         "Rollout 20 s",
         "PICP95",
     ]
@@ -446,6 +467,13 @@ pub fn tables(r: &Report) -> Vec<Table> {
             let (pos, h20) = s.rollout.as_ref().map_or((None, None), |ro| {
                 (ro.model.position_rmse, ro.model.horizons.0[5])
             });
+            let (ppos, wf, pwf) = s.rollout.as_ref().map_or((None, None, None), |ro| {
+                (
+                    ro.persistence.position_rmse,
+                    ro.model.whole_flight.all,
+                    ro.persistence.whole_flight.all,
+                )
+            });
             vec![
                 s.name.clone(),
                 s.samples.to_string(),
@@ -458,18 +486,33 @@ pub fn tables(r: &Report) -> Vec<Table> {
                     None => "–".into(),
                 },
                 sig(pos),
+                sig(ppos),
+                sig(wf),
+                sig(pwf),
                 sig(h20),
                 sig(s.uncertainty.as_ref().and_then(|u| u.picp95)),
             ]
         })
         .collect();
     out.push(Table {
-        title: "Per flight (one-step all-state RMSE)".into(),
+        title: "Per flight (one-step all-state RMSE; rollout beside Persistence's, which holds the warm-start state)".into(),
         header,
         rows,
         note: String::new(),
     });
     out
+}
+
+/// The verdict as plain lines: the headline, then one line per flight. Shared by the
+/// console summary, report.md and report.html.
+pub fn verdict_lines(r: &Report) -> (Vec<String>, Vec<String>) {
+    let v = &r.verdict;
+    let per_flight = v
+        .flights
+        .iter()
+        .map(|f| format!("{}: {}", f.name, f.headline))
+        .collect();
+    (v.headline.clone(), per_flight)
 }
 
 fn diverged_notes(r: &Report) -> Vec<String> {
@@ -506,6 +549,16 @@ pub fn markdown(r: &Report) -> String {
             "; rollout not run (--no-rollout)"
         }
     );
+    let (head, per_flight) = verdict_lines(r);
+    let _ = writeln!(o, "## Verdict\n");
+    for l in &head {
+        let _ = writeln!(o, "{}  ", l.trim_start());
+    }
+    o.push('\n');
+    for l in &per_flight {
+        let _ = writeln!(o, "- {l}");
+    }
+    o.push('\n');
     let _ = writeln!(o, "## Input warnings\n");
     if r.warnings.is_empty() {
         let _ = writeln!(o, "None: every input row was used.");
@@ -563,6 +616,15 @@ pub(crate) fn markdown_tables_html(r: &Report) -> String {
 /// the per-flight table, as plain text.
 pub fn console_summary(r: &Report) -> String {
     let mut o = String::new();
+    let (head, per_flight) = verdict_lines(r);
+    for l in &head {
+        let _ = writeln!(o, "{l}");
+    }
+    let _ = writeln!(o, "Per flight:");
+    for l in &per_flight {
+        let _ = writeln!(o, "  {l}");
+    }
+    o.push('\n');
     let ts = tables(r);
     for t in ts.iter().filter(|t| {
         t.title.starts_with("One-step RMSE")

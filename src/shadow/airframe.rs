@@ -91,6 +91,11 @@ impl Params {
         m
     }
 
+    /// Every known value by PX4 name (file and link), for `--write-airframe`.
+    pub fn values(&self) -> &ustar_airframe::Params {
+        &self.values
+    }
+
     /// Number of known values.
     pub fn len(&self) -> usize {
         self.values.len()

@@ -72,6 +72,8 @@ pub struct Config {
     pub quiet: bool,
     /// End a live session once the link has been silent this long after data, seconds. Default none.
     pub exit_after_silence: Option<f64>,
+    /// Write the collected CA_* / PWM_MAIN_* parameters as an airframe file here. Default none.
+    pub write_airframe: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -91,6 +93,7 @@ impl Default for Config {
             rates: default_rates(),
             quiet: false,
             exit_after_silence: None,
+            write_airframe: None,
         }
     }
 }
@@ -396,7 +399,28 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             recorded: self.cfg.record.clone(),
             recorded_rows,
             warnings: std::mem::take(&mut self.display.warnings),
+            failure: None,
+            airframe_written: None,
         };
+        let mut summary = summary;
+        summary.failure = super::summary::failure_reason(&summary, &self.vehicle.params_missing());
+        if let Some(p) = &self.cfg.write_airframe {
+            match super::summary::airframe_toml(self.vehicle.params().values(), &self.cfg.connect) {
+                Some(text) => {
+                    ustar_episode::atomic::write_atomic(p, text.as_bytes()).map_err(|e| {
+                        ShadowError::Io {
+                            path: e.path,
+                            err: e.source,
+                        }
+                    })?;
+                    summary.airframe_written = Some(p.clone());
+                }
+                None => summary.warnings.push(format!(
+                    "--write-airframe {}: not written, the capture holds no CA_*/PWM_MAIN_* PARAM_VALUE messages",
+                    p.display()
+                )),
+            }
+        }
         if let Some(p) = &self.cfg.summary {
             summary.write_json(p)?;
         }

@@ -104,6 +104,10 @@ pub struct Summary {
     pub recorded_rows: usize,
     /// Everything worth a warning.
     pub warnings: Vec<String>,
+    /// Why nothing was scored (null when something was): see [`failure_reason`].
+    pub failure: Option<String>,
+    /// The airframe file written with `--write-airframe`, if any.
+    pub airframe_written: Option<PathBuf>,
 }
 
 impl Summary {
@@ -136,4 +140,91 @@ pub fn picp95_by_group(scorer: &Scorer) -> BTreeMap<&'static str, Option<f64>> {
         picp_g.insert(name, (n > 0).then(|| inside as f64 / n as f64));
     }
     picp_g
+}
+
+/// Why a session scored nothing, in the order a user would check: no frames, no rows,
+/// no controls mapping (which parameters are missing and which airframe file would do),
+/// the vehicle stayed disarmed. `None` when something was scored.
+pub fn failure_reason(s: &Summary, params_missing: &[String]) -> Option<String> {
+    if s.scored_steps > 0 {
+        return None;
+    }
+    if s.link_stats.decode.frames == 0 {
+        return Some(format!(
+            "no MAVLink frames arrived on {} ({} bytes read, {} skipped as non-MAVLink)",
+            s.link, s.link_stats.decode.bytes, s.link_stats.decode.skipped_bytes
+        ));
+    }
+    if s.controls_mapping.is_none() {
+        let presets = bundled_airframes();
+        return Some(format!(
+            "no controls mapping: the parameters {} are missing ({} known; the capture has no usable PARAM_VALUE list). Pass --airframe FILE.toml (docs/airframe-format.md) or a preset from airframes/ ({}), e.g. --airframe px4_sih_airplane for the PX4 SIH airplane; or write one from a capture that holds PARAM_VALUE messages with --write-airframe FILE.toml",
+            params_missing.join(", "),
+            s.params_known,
+            if presets.is_empty() { "none found".to_string() } else { presets.join(", ") }
+        ));
+    }
+    if s.assembly.missing_disarmed > 0 && s.assembly.missing_disarmed >= s.assembly.missing_rows / 2 {
+        return Some(format!(
+            "the vehicle stayed disarmed: {} row(s) had every output at its disarmed value, so there were no controls to predict from",
+            s.assembly.missing_disarmed
+        ));
+    }
+    if s.rows == 0 {
+        return Some(format!(
+            "{} frames arrived but no complete 50 Hz row was assembled ({} rows missing: state {}, controls {}, wind {})",
+            s.link_stats.decode.frames,
+            s.assembly.missing_rows,
+            s.assembly.missing_state,
+            s.assembly.missing_controls,
+            s.assembly.missing_wind
+        ));
+    }
+    Some(format!(
+        "{} rows assembled but none scored (fewer than the model's warm-up of consecutive rows)",
+        s.rows
+    ))
+}
+
+/// Names of the airframe files shipped in `airframes/` (without `.toml`).
+pub fn bundled_airframes() -> Vec<String> {
+    let mut v: Vec<String> = [std::path::PathBuf::from("airframes"), ustar_airframe::bundled_dir()]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .filter_map(|e| {
+            let p = e.ok()?.path();
+            if p.extension()? != "toml" {
+                return None;
+            }
+            Some(p.file_stem()?.to_string_lossy().into_owned())
+        })
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}
+
+/// The airframe file (docs/airframe-format.md) for the parameters a session collected: the
+/// `CA_*` and `PWM_MAIN_*` values the controls mapping uses. `None` when there are none.
+pub fn airframe_toml(params: &ustar_airframe::Params, link: &str) -> Option<String> {
+    let keep: Vec<(&String, &f64)> = params
+        .iter()
+        .filter(|(k, _)| k.starts_with("CA_") || k.starts_with("PWM_MAIN_"))
+        .collect();
+    if keep.is_empty() {
+        return None;
+    }
+    let mut o = String::new();
+    o.push_str("# Written by `ustar shadow --write-airframe` from the PARAM_VALUE messages of\n");
+    o.push_str(&format!("# {link}. Format: docs/airframe-format.md.\n"));
+    o.push_str(&format!("name = {:?}\n[params]\n", format!("from {link}")));
+    for (k, v) in keep {
+        if v.fract() == 0.0 && v.abs() < 1e15 {
+            o.push_str(&format!("{k} = {}\n", *v as i64));
+        } else {
+            o.push_str(&format!("{k} = {v:?}\n"));
+        }
+    }
+    Some(o)
 }

@@ -204,6 +204,11 @@ impl Vehicle {
         self.params.known.len()
     }
 
+    /// The collected parameter values (read access for `--write-airframe`).
+    pub fn params(&self) -> &Params {
+        &self.params.known
+    }
+
     /// Essential parameters still missing (empty once a mapping can be built).
     pub fn params_missing(&self) -> Vec<String> {
         self.params.known.missing()
