@@ -20,10 +20,28 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Replay flights one-step and recursively against Persistence and write reports.
+    #[command(after_help = "Examples:
+  ustar replay                                   # models/e5-default on data/samples
+  ustar replay --model models/e2-gru flights/    # a folder of episode CSVs
+  ustar replay --no-rollout --json log.ulg       # a PX4 log, one-step only, report.json on stdout
+
+Exit status: 0 replayed; 2 error (nothing written); 4 an INPUT named on the command line gave no flight (reports written for the rest).")]
     Replay(cmd::replay::Args),
     /// Import PX4 ULog files or ulog2csv folders into 50 Hz episodes.
+    #[command(after_help = "Examples:
+  ustar import logs/*.ulg --out episodes/
+  ustar import logs/*.ulg --airframe px4_sih_airplane --out episodes/
+  ustar import flight.ulg --out episodes/ --threads 2 --json
+
+Exit status: 0 every input imported; 1 some were refused (their summary.json says why); 2 error.")]
     Import(cmd::import::Args),
     /// Run the model live beside a vehicle over MAVLink (or a recorded .tlog).
+    #[command(after_help = "Examples:
+  ustar shadow --connect udpin:127.0.0.1:14550 --model models/e5-default --record live.csv
+  ustar shadow --connect file:capture.tlog --airframe px4_sih_airplane --model models/e5-default
+  ustar shadow --connect file:mission.tlog --model models/e5-default --write-airframe my_plane.toml
+
+Exit status: 0 something scored; 2 error; 3 nothing scored (the reason is printed first: no frames, not a tlog, no controls mapping, vehicle disarmed).")]
     Shadow(cmd::shadow::Args),
 }
 

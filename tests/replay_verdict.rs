@@ -98,3 +98,27 @@ fn headline_says_the_model_loses_on_body_velocity() {
     assert_eq!(g["one_step"]["winner"], "persistence");
     assert_eq!(json["verdict"]["flights"][0]["intervals_trustworthy"], false);
 }
+
+#[test]
+fn a_named_input_that_gives_no_flight_exits_4() {
+    let dir = tempfile::tempdir().unwrap();
+    let short = dir.path().join("short.csv");
+    let text = std::fs::read_to_string(root().join("data/samples/sim_id_test_48.csv")).unwrap();
+    let head: Vec<&str> = text.lines().take(11).collect();
+    std::fs::write(&short, head.join("\n") + "\n").unwrap();
+    let out = dir.path().join("r");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .current_dir(root())
+        .args(["replay", "--model", "models/e5-default", "--no-rollout", "--out"])
+        .arg(&out)
+        .arg("data/samples/sim_id_test_48.csv")
+        .arg(&short)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("1 input(s) skipped"), "{err}");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("skipped input:"), "{stdout}");
+    assert!(out.join("report.json").is_file());
+}

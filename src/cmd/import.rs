@@ -53,9 +53,12 @@ pub struct Args {
         allow_negative_numbers = true
     )]
     pub trim: f64,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
+    /// Worker threads (default: all cores; the old name jobs still works).
+    #[arg(long = "threads", alias = "jobs", value_name = "N")]
     pub jobs: Option<usize>,
+    /// Print the batch summary (the import-manifest.json content) as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 fn parse_wind(s: &str) -> Result<WindSource, String> {
@@ -78,7 +81,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 enum Outcome {
-    Done(Box<ImportSummary>, Vec<PathBuf>),
+    Done(Box<ImportSummary>, Vec<PathBuf>, Vec<Option<[f64; 3]>>),
     Failed(String),
 }
 
@@ -95,7 +98,8 @@ fn import_one(input: &Path, out: &Path, opts: &ImportOptions) -> anyhow::Result<
             }
             let json = serde_json::to_vec_pretty(&imp.summary)?;
             write_atomic(&summary_path, &json)?;
-            Ok(Outcome::Done(Box::new(imp.summary), written))
+            let winds = imp.episodes.iter().map(mean_wind).collect();
+            Ok(Outcome::Done(Box::new(imp.summary), written, winds))
         }
         Err(e) => {
             let msg = e.to_string();
@@ -127,7 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         bail!("--trim must be zero or more seconds, got {}", args.trim);
     }
     if args.jobs == Some(0) {
-        bail!("--jobs must be at least 1");
+        bail!("--threads must be at least 1");
     }
     let mut stems = std::collections::HashMap::new();
     for p in &args.inputs {
@@ -179,10 +183,54 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect()
     });
     bar.finish_and_clear();
+    let (_ok, failed) = report_batch(&results, &args.out, args.json)?;
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// Mean wind (north, east, down) of one episode, m/s.
+fn mean_wind(ep: &ustar_episode::Episode) -> Option<[f64; 3]> {
+    let n = ep.wind.len();
+    (n > 0).then(|| {
+        let mut m = [0.0; 3];
+        for w in &ep.wind {
+            for k in 0..3 {
+                m[k] += w[k] / n as f64;
+            }
+        }
+        m
+    })
+}
+
+/// Topics that publish slowly by design (state changes, not streams): their long
+/// intervals are not gaps in the flight data.
+const SLOW_TOPICS: [&str; 5] = [
+    "vehicle_land_detected",
+    "vehicle_status",
+    "commander_state",
+    "vehicle_control_mode",
+    "actuator_armed",
+];
+
+/// The console report and `<out>/import-manifest.json` of a batch: per input its status,
+/// per segment its times, how it ended, mean wind and its source, warnings inline.
+/// Returns (imported, refused).
+fn report_batch(
+    results: &[(PathBuf, anyhow::Result<Outcome>)],
+    out: &Path,
+    json: bool,
+) -> anyhow::Result<(usize, usize)> {
     let (mut ok, mut failed) = (0, 0);
-    for (p, r) in &results {
+    let mut entries = Vec::new();
+    let mut text = String::new();
+    use std::fmt::Write as _;
+    for (p, r) in results {
+        let summary_path = out.join(format!("{}.summary.json", stem(p)));
         match r {
-            Ok(Outcome::Done(s, files)) => {
+            Ok(Outcome::Done(s, files, winds)) => {
                 ok += 1;
                 let secs: f64 = s
                     .segments
@@ -192,37 +240,93 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let trunc = match &s.completeness {
                     ulog_import::Completeness::Complete => String::new(),
                     ulog_import::Completeness::Truncated { at_byte, .. } => {
-                        format!(", truncated at byte {at_byte}")
+                        format!(", TRUNCATED at byte {at_byte}")
                     }
                 };
-                println!(
-                    "ok       {}: {} segment(s), {:.1} s; controls {}; wind {}{}; {} warning(s)",
+                let gaps: Vec<String> = s
+                    .topics
+                    .iter()
+                    .filter(|t| t.gaps > 0 && !SLOW_TOPICS.contains(&t.topic.as_str()))
+                    .map(|t| format!("{} {} (max {:.2} s)", t.topic, t.gaps, t.max_gap_s))
+                    .collect();
+                let _ = writeln!(
+                    text,
+                    "ok       {}: {} segment(s), {:.1} s; controls {}; wind {} ({}){}; {} warning(s); summary {}",
                     p.display(),
                     files.len(),
                     secs,
                     s.control_mapping.schema,
                     s.wind.topic,
+                    s.wind.reason,
                     trunc,
-                    s.warnings.len()
+                    s.warnings.len(),
+                    summary_path.display()
                 );
+                if !gaps.is_empty() {
+                    let _ = writeln!(text, "         topic gaps: {}", gaps.join(", "));
+                }
+                let mut segs = Vec::new();
+                for (k, g) in s.segments.iter().enumerate() {
+                    let w = winds.get(k).copied().flatten();
+                    let ws = w.map_or("–".to_string(), |w| {
+                        format!("({:.1}, {:.1}, {:.1}) m/s", w[0], w[1], w[2])
+                    });
+                    let _ = writeln!(
+                        text,
+                        "         segment {k}: t {:.2} .. {:.2} s ({:.1} s), ended by {}, mean wind NED {ws} from {}{}",
+                        g.t_start,
+                        g.t_end,
+                        g.t_end - g.t_start,
+                        g.ended_by,
+                        s.wind.topic,
+                        files.get(k).map_or(String::new(), |f| format!(" -> {}", f.display()))
+                    );
+                    segs.push(serde_json::json!({
+                        "t_start": g.t_start, "t_end": g.t_end, "ended_by": g.ended_by,
+                        "mean_wind_ned": w, "wind_source": s.wind.topic,
+                        "file": files.get(k),
+                    }));
+                }
+                for w in &s.warnings {
+                    let _ = writeln!(text, "         warning: {w}");
+                }
+                entries.push(serde_json::json!({
+                    "input": p, "status": if trunc.is_empty() { "imported" } else { "imported_truncated" },
+                    "summary": summary_path, "segments": segs, "warnings": s.warnings,
+                    "topic_gaps": gaps,
+                }));
             }
             Ok(Outcome::Failed(msg)) => {
                 failed += 1;
-                println!("refused  {msg}");
+                let _ = writeln!(text, "refused  {msg}; summary {}", summary_path.display());
+                entries.push(serde_json::json!({
+                    "input": p, "status": "refused", "error": msg, "summary": summary_path,
+                }));
             }
             Err(e) => {
                 failed += 1;
-                println!("error    {}: {e:#}", p.display());
+                let _ = writeln!(text, "error    {}: {e:#}", p.display());
+                entries.push(serde_json::json!({
+                    "input": p, "status": "error", "error": format!("{e:#}"),
+                }));
             }
         }
     }
-    println!(
-        "{ok} imported, {failed} refused; output in {}",
-        args.out.display()
-    );
-    Ok(if failed == 0 {
-        ExitCode::SUCCESS
+    let manifest = serde_json::json!({
+        "schema": "ustar-import-manifest", "schema_version": 1,
+        "out": out, "imported": ok, "refused": failed, "inputs": entries,
+    });
+    let manifest_path = out.join("import-manifest.json");
+    write_atomic(&manifest_path, &serde_json::to_vec_pretty(&manifest)?)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&manifest)?);
     } else {
-        ExitCode::from(1)
-    })
+        print!("{text}");
+        println!(
+            "{ok} imported, {failed} refused; output in {}; manifest {}",
+            out.display(),
+            manifest_path.display()
+        );
+    }
+    Ok((ok, failed))
 }

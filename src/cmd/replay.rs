@@ -39,6 +39,22 @@ pub struct Args {
     /// logs. Default: the bundled sample flights in data/samples/.
     #[arg(value_name = "INPUT")]
     pub inputs: Vec<PathBuf>,
+    /// Print report.json on stdout (the text summary goes to stderr).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Exit status when an explicitly named INPUT gave no flight (reports still written).
+pub const EXIT_INPUT_SKIPPED: u8 = 4;
+
+/// The explicitly named inputs that gave no flight (a file skipped whole, a folder with
+/// nothing usable in it).
+fn skipped_inputs(named: &[PathBuf], flights: &[ustar::replay::InputFlight]) -> Vec<PathBuf> {
+    named
+        .iter()
+        .filter(|p| !flights.iter().any(|f| f.source.starts_with(p.as_path())))
+        .cloned()
+        .collect()
 }
 
 /// A default path relative to the working directory, else to the source checkout this
@@ -109,12 +125,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         keep_traces: true,
     };
 
+    let skipped = if args.inputs.is_empty() {
+        Vec::new()
+    } else {
+        skipped_inputs(&args.inputs, &inputs_read.flights)
+    };
     let n = inputs_read.flights.len();
     let samples: usize = inputs_read.flights.iter().map(|f| f.episode.len()).sum();
     eprintln!(
-        "ustar replay: {} ({}) on {n} flight(s), {samples} samples{}",
+        "ustar replay: {} ({}) on {n} flight(s), {samples} samples, {} input(s) skipped{}",
         model.card().name,
         model.card().variant.as_str(),
+        skipped.len(),
         if opts.rollout {
             ", one-step and recursive rollout"
         } else {
@@ -138,10 +160,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let report = Report::new(&model, &inputs, &result, opts.rollout);
     let paths = write_all(&args.out, &report, &result).context("writing the reports")?;
-    print!("{}", console_summary(&report));
-    println!("Replayed in {secs:.2} s. Reports:");
+    let mut text = console_summary(&report);
+    text.push_str(&format!("Replayed in {secs:.2} s. Reports:\n"));
     for p in &paths {
-        println!("  {}", p.display());
+        text.push_str(&format!("  {}\n", p.display()));
+    }
+    for p in &skipped {
+        text.push_str(&format!(
+            "skipped input: {} gave no flight (see the input warnings); exit status {EXIT_INPUT_SKIPPED}\n",
+            p.display()
+        ));
+    }
+    if args.json {
+        eprint!("{text}");
+        println!(
+            "{}",
+            std::fs::read_to_string(&paths[1]).context("reading back report.json")?.trim_end()
+        );
+    } else {
+        print!("{text}");
+    }
+    if !skipped.is_empty() {
+        return Ok(ExitCode::from(EXIT_INPUT_SKIPPED));
     }
     Ok(ExitCode::SUCCESS)
 }

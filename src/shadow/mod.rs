@@ -10,6 +10,7 @@
 //! CSV recording (`recorder`) and the end-of-session [`Summary`].
 
 pub mod airframe;
+mod alerts;
 pub mod assemble;
 mod display;
 mod ingest;

@@ -112,6 +112,7 @@ struct Session<'a, P: Predictor + ?Sized> {
     first_row_t: Option<f64>,
     last_row_t: Option<f64>,
     started: Instant,
+    alert_lines: super::alerts::AlertLines,
 }
 
 /// Runs a session to its end (file end, `duration`, or `stop` set) and returns the summary.
@@ -156,6 +157,7 @@ pub fn run<P: Predictor + ?Sized>(
         first_row_t: None,
         last_row_t: None,
         started: Instant::now(),
+        alert_lines: Default::default(),
     };
     if let Some(m) = s.vehicle.mixer() {
         let line = format!("controls mapping (airframe file): {}", m.description);
@@ -270,15 +272,10 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     r.push(&row, step.predicted.as_ref())?;
                 }
                 for a in &step.alerts {
-                    // print the first 20 alerts, then every 50th
+                    // at most one console line per state per ALERT_LINE_S, with a count
                     let n = self.scorer.alerts.len();
-                    if n <= 20 || n.is_multiple_of(50) {
-                        let more = if n == 20 {
-                            " (further alerts: every 50th shown)"
-                        } else {
-                            ""
-                        };
-                        self.display.event(&format!("{a} [alert {n}]{more}"));
+                    if let Some(line) = self.alert_lines.line(a, n) {
+                        self.display.event(&line);
                     }
                     if let Some(r) = &mut self.republish {
                         r.alert(vehicle, a, row.t);
