@@ -26,7 +26,8 @@ fn flags(text: &str) -> BTreeSet<String> {
 }
 
 fn readme_section(cmd: &str) -> String {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
     let head = format!("### `ustar {cmd}`");
     let start = readme
         .find(&head)
@@ -57,9 +58,18 @@ fn readme_and_help_agree() {
         let rf: BTreeSet<String> = rf.into_iter().filter(|f| f != "--jobs").collect();
         let missing: Vec<_> = hf.difference(&rf).collect();
         let extra: Vec<_> = rf.difference(&hf).collect();
-        assert!(missing.is_empty(), "ustar {cmd}: in --help, not in the README: {missing:?}");
-        assert!(extra.is_empty(), "ustar {cmd}: in the README, not in --help: {extra:?}");
-        assert!(h.contains("Examples:"), "ustar {cmd} --help has no examples");
+        assert!(
+            missing.is_empty(),
+            "ustar {cmd}: in --help, not in the README: {missing:?}"
+        );
+        assert!(
+            extra.is_empty(),
+            "ustar {cmd}: in the README, not in --help: {extra:?}"
+        );
+        assert!(
+            h.contains("Examples:"),
+            "ustar {cmd} --help has no examples"
+        );
         let status = h
             .lines()
             .find(|l| l.starts_with("Exit status:"))
@@ -72,7 +82,10 @@ fn readme_and_help_agree() {
                 );
             }
         }
-        assert!(sec.contains("Exit status"), "ustar {cmd}: README has no exit status");
+        assert!(
+            sec.contains("Exit status"),
+            "ustar {cmd}: README has no exit status"
+        );
     }
 }
 
@@ -82,6 +95,9 @@ fn every_command_has_threads_or_json() {
         assert!(help(cmd).contains("--json"), "ustar {cmd} has no --json");
     }
     for cmd in ["replay", "import"] {
-        assert!(help(cmd).contains("--threads"), "ustar {cmd} has no --threads");
+        assert!(
+            help(cmd).contains("--threads"),
+            "ustar {cmd} has no --threads"
+        );
     }
 }

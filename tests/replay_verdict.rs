@@ -13,7 +13,14 @@ fn root() -> PathBuf {
 fn replay(out: &Path, inputs: &[&str]) -> (String, std::process::ExitStatus) {
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
         .current_dir(root())
-        .args(["replay", "--model", "models/e5-default", "--threads", "2", "--out"])
+        .args([
+            "replay",
+            "--model",
+            "models/e5-default",
+            "--threads",
+            "2",
+            "--out",
+        ])
         .arg(out)
         .args(inputs)
         .output()
@@ -67,7 +74,10 @@ fn golden_console_and_markdown_on_samples() {
     let (stdout, status) = replay(&out, &["data/samples"]);
     assert!(status.success(), "{stdout}");
     // The verdict comes first, per group, one-step and rollout.
-    assert!(stdout.starts_with("Verdict against Persistence"), "{stdout}");
+    assert!(
+        stdout.starts_with("Verdict against Persistence"),
+        "{stdout}"
+    );
     assert!(stdout.contains("whole-flight rollout:"), "{stdout}");
     golden("replay_samples_console.txt", &mask(&stdout, &out));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -86,9 +96,15 @@ fn headline_says_the_model_loses_on_body_velocity() {
     assert!(status.success(), "{stdout}");
     let head: Vec<&str> = stdout.lines().take(8).collect();
     let head = head.join("\n");
-    assert!(head.contains("one-step:             body velocity 0/1"), "{head}");
+    assert!(
+        head.contains("one-step:             body velocity 0/1"),
+        "{head}"
+    );
     assert!(head.contains("worse on body velocity ("), "{head}");
-    assert!(head.contains("whole-flight rollout worse than Persistence"), "{head}");
+    assert!(
+        head.contains("whole-flight rollout worse than Persistence"),
+        "{head}"
+    );
     assert!(head.contains("intervals not trustworthy"), "{head}");
     assert!(head.contains("another vehicle type"), "{head}");
     let json: serde_json::Value =
@@ -96,7 +112,10 @@ fn headline_says_the_model_loses_on_body_velocity() {
     let g = &json["verdict"]["flights"][0]["groups"][0];
     assert_eq!(g["group"], "body_velocity");
     assert_eq!(g["one_step"]["winner"], "persistence");
-    assert_eq!(json["verdict"]["flights"][0]["intervals_trustworthy"], false);
+    assert_eq!(
+        json["verdict"]["flights"][0]["intervals_trustworthy"],
+        false
+    );
 }
 
 #[test]
@@ -109,13 +128,24 @@ fn a_named_input_that_gives_no_flight_exits_4() {
     let out = dir.path().join("r");
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
         .current_dir(root())
-        .args(["replay", "--model", "models/e5-default", "--no-rollout", "--out"])
+        .args([
+            "replay",
+            "--model",
+            "models/e5-default",
+            "--no-rollout",
+            "--out",
+        ])
         .arg(&out)
         .arg("data/samples/sim_id_test_48.csv")
         .arg(&short)
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("1 input(s) skipped"), "{err}");
     let stdout = String::from_utf8_lossy(&o.stdout);

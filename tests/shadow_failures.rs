@@ -26,7 +26,10 @@ fn no_airframe_exits_non_zero_with_the_reason_first() {
     assert_eq!(o.status.code(), Some(3));
     let out = String::from_utf8_lossy(&o.stdout);
     let first = out.lines().next().unwrap_or("");
-    assert!(first.starts_with("ustar shadow: scored nothing: no controls mapping"), "{first}");
+    assert!(
+        first.starts_with("ustar shadow: scored nothing: no controls mapping"),
+        "{first}"
+    );
     assert!(first.contains("PWM_MAIN_FUNCn"), "{first}");
     assert!(first.contains("--airframe px4_sih_airplane"), "{first}");
     let err = String::from_utf8_lossy(&o.stderr);
@@ -37,7 +40,11 @@ fn no_airframe_exits_non_zero_with_the_reason_first() {
 fn a_ulog_or_junk_given_to_file_is_not_a_tlog() {
     let dir = tempfile::tempdir().unwrap();
     let ulg = dir.path().join("x.ulg");
-    std::fs::write(&ulg, b"ULog\x01\x12\x35\x01\x00\x00\x00\x00\x00\x00\x00\x00").unwrap();
+    std::fs::write(
+        &ulg,
+        b"ULog\x01\x12\x35\x01\x00\x00\x00\x00\x00\x00\x00\x00",
+    )
+    .unwrap();
     let junk = dir.path().join("junk.tlog");
     std::fs::write(&junk, b"hello, this is not mavlink at all").unwrap();
     for (p, what) in [(&ulg, "is a PX4 ULog"), (&junk, "is not a tlog")] {
@@ -70,7 +77,10 @@ fn write_airframe_then_airframe_records_rows() {
     ]);
     let text = std::fs::read_to_string(&af)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stderr)));
-    assert!(text.contains("[params]") && text.contains("PWM_MAIN_FUNC1 = 201"), "{text}");
+    assert!(
+        text.contains("[params]") && text.contains("PWM_MAIN_FUNC1 = 201"),
+        "{text}"
+    );
     assert!(text.contains("CA_SV_CS_COUNT = 3"), "{text}");
     let rec = dir.path().join("rec.csv");
     let o = shadow(&[

@@ -175,7 +175,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         eprint!("{text}");
         println!(
             "{}",
-            std::fs::read_to_string(&paths[1]).context("reading back report.json")?.trim_end()
+            std::fs::read_to_string(&paths[1])
+                .context("reading back report.json")?
+                .trim_end()
         );
     } else {
         print!("{text}");

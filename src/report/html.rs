@@ -107,7 +107,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
     o.push_str("<h2>Flight-wise one-step all-state RMSE against Persistence</h2>");
     o.push_str(&bar_chart(r));
     if r.rollout {
-        o.push_str("<h2>Normalised recursive rollout RMSE versus horizon</h2><p class=\"note\">Errors divided by the training scaler S<sub>x</sub>; RMSE over the first h seconds and all 12 states. Thin lines: flights; thick: mean over flights, band: ± one standard deviation (lower end clipped to the smallest flight where it would be ≤ 0).</p>");
+        o.push_str("<h2>Normalised recursive rollout RMSE versus horizon</h2><p class=\"note\">Errors divided by the training scaler S<sub>x</sub>; RMSE over the first h seconds and all 12 states. Thin lines: flights; thick: mean over all flights, drawn only up to the horizon every flight reaches (the shortest flight), so its population never changes; band: ± one standard deviation (lower end clipped to the smallest flight where it would be ≤ 0).</p>");
         o.push_str(&horizon_chart(r));
     }
     if r.pooled.uncertainty.is_some() {
@@ -157,12 +157,20 @@ fn bar_chart(r: &Report) -> String {
         (0.0, ymax * 1.1)
     };
     let w = (160.0 + 48.0 * n as f64).clamp(480.0, 1300.0);
+    // Full flight labels, rotated: the bottom margin grows with the longest one.
+    let longest = r
+        .flights
+        .iter()
+        .map(|f| f.summary.name.chars().count())
+        .max()
+        .unwrap_or(0) as f64;
+    let bottom = 24.0 + 5.6 * longest * 0.64;
     let ax = Axes {
         x: (0.0, n as f64),
         y,
         log_y,
-        size: (w, 300.0),
-        margin: (60.0, 10.0, 24.0, 70.0),
+        size: (w, 230.0 + bottom),
+        margin: (60.0, 10.0, 24.0, bottom),
         x_ticks: false,
     };
     let title = if log_y {
@@ -189,25 +197,12 @@ fn bar_chart(r: &Report) -> String {
             }
         }
         let name = &r.flights[i].summary.name;
-        let short: String = if name.chars().count() > 18 {
-            format!(
-                "…{}",
-                name.chars()
-                    .rev()
-                    .take(17)
-                    .collect::<Vec<_>>()
-                    .into_iter()
-                    .rev()
-                    .collect::<String>()
-            )
-        } else {
-            name.clone()
-        };
         let _ = write!(
             s,
-            r#"<text transform="translate({cx:.1} {:.1}) rotate(-35)" text-anchor="end" font-size="10">{}</text>"#,
+            r#"<text transform="translate({:.1} {:.1}) rotate(-40)" text-anchor="end" font-size="10">{}</text>"#,
+            cx + 3.0,
             base + 12.0,
-            esc(&short)
+            esc(name)
         );
     }
     s.push_str(&legend(
@@ -308,8 +303,9 @@ fn horizon_chart(r: &Report) -> String {
                 .filter_map(|c| c.get(i).map(|p| p[1]))
                 .filter(|v| v.is_finite())
                 .collect();
-            if v.is_empty() {
-                continue;
+            // The mean keeps one population: it stops where the shortest flight ends.
+            if v.len() < curves.len() {
+                break;
             }
             let t = curves
                 .iter()
@@ -357,13 +353,13 @@ fn coverage_chart(r: &Report) -> String {
         "observed coverage (PICP)",
     );
     s.push_str(&ax.line("cov", &[(0.0, 0.0), (1.0, 1.0)], "#444", 1.0, Some("5 4")));
-    for f in &r.flights {
+    let mut flight_leg: Vec<(String, &str)> = Vec::new();
+    for (i, f) in r.flights.iter().enumerate() {
         if let Some(u) = &f.summary.uncertainty {
+            let c = PALETTE[i % PALETTE.len()];
             let pts: Vec<(f64, f64)> = u.calibration_curve.iter().map(|p| (p[0], p[1])).collect();
-            s.push_str(
-                &ax.line("cov", &pts, C_MODEL, 0.6, None)
-                    .replace("<path ", "<path stroke-opacity=\"0.35\" "),
-            );
+            s.push_str(&ax.line("cov", &pts, c, 1.0, None));
+            flight_leg.push((f.summary.name.clone(), c));
         }
     }
     if let Some(u) = &r.pooled.uncertainty {
@@ -385,26 +381,97 @@ fn coverage_chart(r: &Report) -> String {
         &[("pooled", C_MODEL), ("ideal", "#444")],
     ));
     s.push_str("</svg>");
+    // The per-flight lines' legend, one line each, beside the diagram.
+    s.push_str(
+        "<div class=\"note\" style=\"display:inline-block;vertical-align:top;margin-left:12px\">",
+    );
+    for (name, c) in &flight_leg {
+        let _ = write!(
+            s,
+            "<div><span style=\"display:inline-block;width:14px;height:3px;background:{c};vertical-align:middle\"></span> {}</div>",
+            esc(name)
+        );
+    }
+    s.push_str("</div>");
     s
+}
+
+/// Line colours of the per-flight coverage curves.
+const PALETTE: [&str; 8] = [
+    "#1f77b4", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
+];
+
+const TAU: f64 = std::f64::consts::TAU;
+
+/// `a` wrapped into (-π, π].
+fn wrap_pi(a: f64) -> f64 {
+    let w = a.rem_euclid(TAU);
+    if w > std::f64::consts::PI {
+        w - TAU
+    } else {
+        w
+    }
+}
+
+/// A heading series made continuous (no ±π jumps), for display.
+fn unwrap_series(v: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(v.len());
+    let mut prev: Option<(f64, f64)> = None; // (raw, unwrapped)
+    for &x in v {
+        let u = match prev {
+            Some((raw, un)) if x.is_finite() && raw.is_finite() => un + wrap_pi(x - raw),
+            _ => x,
+        };
+        out.push(u);
+        if x.is_finite() {
+            prev = Some((x, u));
+        }
+    }
+    out
 }
 
 fn state_panel(id: &str, j: usize, tr: &crate::replay::Traces, h: usize) -> String {
     let n = tr.t.len();
+    // psi (index 8) is unwrapped for display: the recorded heading made continuous, the
+    // one-step predictions placed beside it, the rollout made continuous from its start.
+    let psi = j == 8;
+    let rec_full: Vec<f64> = tr.recorded.iter().map(|x| x[j]).collect();
+    let rec_full = if psi {
+        unwrap_series(&rec_full)
+    } else {
+        rec_full
+    };
     let idx = decimate(n, 300);
-    let rec: Vec<(f64, f64)> = idx.iter().map(|&i| (tr.t[i], tr.recorded[i][j])).collect();
+    let rec: Vec<(f64, f64)> = idx.iter().map(|&i| (tr.t[i], rec_full[i])).collect();
     let k = tr.one_step.mean.len();
     let oidx = decimate(k, 300);
     let one: Vec<(f64, f64)> = oidx
         .iter()
-        .map(|&i| (tr.t[h + i], tr.one_step.mean[i][j]))
+        .map(|&i| {
+            let v = tr.one_step.mean[i][j];
+            let v = if psi && h + i < n {
+                rec_full[h + i] + wrap_pi(v - tr.recorded[h + i][j])
+            } else {
+                v
+            };
+            (tr.t[h + i], v)
+        })
         .collect();
     let roll: Vec<(f64, f64)> = tr
         .rollout
         .as_ref()
         .map(|ro| {
+            let raw: Vec<f64> = ro.mean.iter().map(|x| x[j]).collect();
+            let vals = if psi && !raw.is_empty() && h < n {
+                let u = unwrap_series(&raw);
+                let shift = TAU * ((rec_full[h] - u[0]) / TAU).round();
+                u.iter().map(|v| v + shift).collect()
+            } else {
+                raw
+            };
             decimate(ro.mean.len(), 300)
                 .iter()
-                .map(|&i| (tr.t[h + i], ro.mean[i][j]))
+                .map(|&i| (tr.t[h + i], vals[i]))
                 .collect()
         })
         .unwrap_or_default();
@@ -434,13 +501,22 @@ fn state_panel(id: &str, j: usize, tr: &crate::replay::Traces, h: usize) -> Stri
     };
     let mut s = ax.open(
         id,
-        &format!("{} ({})", STATE_NAMES[j], UNITS[j]),
+        &if psi {
+            format!("{} ({}, unwrapped)", STATE_NAMES[j], UNITS[j])
+        } else {
+            format!("{} ({})", STATE_NAMES[j], UNITS[j])
+        },
         "t (s)",
         "",
     );
     s.push_str(&ax.line(id, &rec, C_REC, 1.2, None));
     s.push_str(&ax.line(id, &one, C_MODEL, 1.0, Some("4 2")));
     s.push_str(&ax.line(id, &roll, C_ROLL, 1.2, None));
+    let mut items = vec![("recorded", C_REC), ("one-step", C_MODEL)];
+    if !roll.is_empty() {
+        items.push(("rollout", C_ROLL));
+    }
+    s.push_str(&legend(64.0, 32.0, &items).replace("<text ", "<text font-size=\"9\" "));
     s.push_str("</svg>");
     s
 }

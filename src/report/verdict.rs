@@ -285,7 +285,11 @@ pub fn flight_verdict(
     if intervals_trustworthy == Some(false) {
         parts.push(format!(
             "intervals not trustworthy {} (PICP95 {}, nominal 95 %)",
-            if meta.is_some() { "on this flight" } else { "pooled" },
+            if meta.is_some() {
+                "on this flight"
+            } else {
+                "pooled"
+            },
             pct(picp95.unwrap_or(f64::NAN))
         ));
     }
@@ -354,7 +358,10 @@ pub fn verdicts(
             .iter()
             .map(|t| {
                 let (b, w) = f(t);
-                format!("{} {b}/{w}", GROUPS.iter().find(|g| g.0 == t.group).unwrap().1)
+                format!(
+                    "{} {b}/{w}",
+                    GROUPS.iter().find(|g| g.0 == t.group).unwrap().1
+                )
             })
             .collect::<Vec<_>>()
             .join(", ")

@@ -34,7 +34,10 @@ impl AlertLines {
         let held = entry.1;
         *entry = (a.t, 0);
         let more = if held > 0 {
-            format!(", +{held} more for {} in the last {ALERT_LINE_S:.0} s", a.state)
+            format!(
+                ", +{held} more for {} in the last {ALERT_LINE_S:.0} s",
+                a.state
+            )
         } else {
             String::new()
         };

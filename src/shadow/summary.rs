@@ -164,7 +164,8 @@ pub fn failure_reason(s: &Summary, params_missing: &[String]) -> Option<String> 
             if presets.is_empty() { "none found".to_string() } else { presets.join(", ") }
         ));
     }
-    if s.assembly.missing_disarmed > 0 && s.assembly.missing_disarmed >= s.assembly.missing_rows / 2 {
+    if s.assembly.missing_disarmed > 0 && s.assembly.missing_disarmed >= s.assembly.missing_rows / 2
+    {
         return Some(format!(
             "the vehicle stayed disarmed: {} row(s) had every output at its disarmed value, so there were no controls to predict from",
             s.assembly.missing_disarmed
@@ -188,18 +189,21 @@ pub fn failure_reason(s: &Summary, params_missing: &[String]) -> Option<String> 
 
 /// Names of the airframe files shipped in `airframes/` (without `.toml`).
 pub fn bundled_airframes() -> Vec<String> {
-    let mut v: Vec<String> = [std::path::PathBuf::from("airframes"), ustar_airframe::bundled_dir()]
-        .iter()
-        .filter_map(|d| std::fs::read_dir(d).ok())
-        .flatten()
-        .filter_map(|e| {
-            let p = e.ok()?.path();
-            if p.extension()? != "toml" {
-                return None;
-            }
-            Some(p.file_stem()?.to_string_lossy().into_owned())
-        })
-        .collect();
+    let mut v: Vec<String> = [
+        std::path::PathBuf::from("airframes"),
+        ustar_airframe::bundled_dir(),
+    ]
+    .iter()
+    .filter_map(|d| std::fs::read_dir(d).ok())
+    .flatten()
+    .filter_map(|e| {
+        let p = e.ok()?.path();
+        if p.extension()? != "toml" {
+            return None;
+        }
+        Some(p.file_stem()?.to_string_lossy().into_owned())
+    })
+    .collect();
     v.sort();
     v.dedup();
     v
