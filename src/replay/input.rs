@@ -48,7 +48,7 @@ pub enum InputError {
     #[error(transparent)]
     Episode(#[from] ustar_episode::EpisodeError),
     /// The ULog importer failed (its message names the file).
-    #[error("ULog import failed: {message}")]
+    #[error("{message}")]
     Ulog { path: PathBuf, message: String },
     /// The file is neither `.csv` nor `.ulg`.
     #[error(
@@ -194,12 +194,30 @@ fn read_csv(f: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), Inp
     Ok(())
 }
 
+/// An importer error of a truncated log, reworded to lead with the truncation (the likely
+/// cause of what follows): `PATH: truncated log: at byte N of M: why; the import then
+/// failed: REASON`. Other messages are returned unchanged.
+pub fn truncation_first(path: &Path, message: &str) -> String {
+    const MARK: &str = " (the file is truncated ";
+    let Some(i) = message.find(MARK) else {
+        return format!("ULog import failed: {message}");
+    };
+    let inner = message[i + MARK.len()..].trim_end_matches(')');
+    let before = &message[..i];
+    let p = format!("{}: ", path.display());
+    let reason = before.strip_prefix(&p).unwrap_or(before);
+    format!(
+        "{}: truncated log: {inner}; the import then failed: {reason}",
+        path.display()
+    )
+}
+
 fn read_ulog(path: &Path, min_samples: usize, inputs: &mut Inputs) -> Result<(), InputError> {
     let imported =
         ulog_import::import_path(path, &ulog_import::ImportOptions::default()).map_err(|e| {
             InputError::Ulog {
                 path: path.to_path_buf(),
-                message: e.to_string(),
+                message: truncation_first(path, &e.to_string()),
             }
         })?;
     for w in imported.summary.warnings.iter() {
