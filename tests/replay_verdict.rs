@@ -156,18 +156,58 @@ fn a_named_input_that_gives_no_flight_exits_4() {
 #[test]
 fn a_truncated_log_error_leads_with_the_truncation() {
     let dir = tempfile::tempdir().unwrap();
-    let full = std::fs::read(root().join("tests/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg")).unwrap();
+    let full =
+        std::fs::read(root().join("tests/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg"))
+            .unwrap();
     let cut = dir.path().join("cut.ulg");
     std::fs::write(&cut, &full[..300_000]).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
         .current_dir(root())
-        .args(["replay", "--model", "models/e5-default", "--no-rollout", "--out"])
+        .args([
+            "replay",
+            "--model",
+            "models/e5-default",
+            "--no-rollout",
+            "--out",
+        ])
         .arg(dir.path().join("r"))
         .arg(&cut)
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    let line = err.lines().find(|l| l.starts_with("ustar: error:")).unwrap_or("");
-    let lead = format!("ustar: error: reading the flights: {}: truncated log: at byte", cut.display());
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("ustar: error:"))
+        .unwrap_or("");
+    let lead = format!(
+        "ustar: error: reading the flights: {}: truncated log: at byte",
+        cut.display()
+    );
     assert!(line.starts_with(&lead), "{err}");
+}
+
+#[test]
+fn json_prints_report_json_on_stdout() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .current_dir(root())
+        .args([
+            "replay",
+            "--model",
+            "models/e5-default",
+            "--no-rollout",
+            "--json",
+            "--out",
+        ])
+        .arg(&out)
+        .arg("data/samples/sim_id_test_48.csv")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["schema"], "ustar-replay-report");
+    assert!(j["verdict"]["headline"].as_array().unwrap().len() >= 3);
+    // the text summary went to stderr
+    assert!(String::from_utf8_lossy(&o.stderr).contains("Verdict against Persistence"));
 }
