@@ -72,6 +72,8 @@ pub struct Config {
     pub quiet: bool,
     /// End a live session once the link has been silent this long after data, seconds. Default none.
     pub exit_after_silence: Option<f64>,
+    /// Write the collected CA_* / PWM_MAIN_* parameters as an airframe file here. Default none.
+    pub write_airframe: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -91,6 +93,7 @@ impl Default for Config {
             rates: default_rates(),
             quiet: false,
             exit_after_silence: None,
+            write_airframe: None,
         }
     }
 }
@@ -109,6 +112,7 @@ struct Session<'a, P: Predictor + ?Sized> {
     first_row_t: Option<f64>,
     last_row_t: Option<f64>,
     started: Instant,
+    alert_lines: super::alerts::AlertLines,
 }
 
 /// Runs a session to its end (file end, `duration`, or `stop` set) and returns the summary.
@@ -153,6 +157,7 @@ pub fn run<P: Predictor + ?Sized>(
         first_row_t: None,
         last_row_t: None,
         started: Instant::now(),
+        alert_lines: Default::default(),
     };
     if let Some(m) = s.vehicle.mixer() {
         let line = format!("controls mapping (airframe file): {}", m.description);
@@ -267,15 +272,10 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     r.push(&row, step.predicted.as_ref())?;
                 }
                 for a in &step.alerts {
-                    // print the first 20 alerts, then every 50th
+                    // at most one console line per state per ALERT_LINE_S, with a count
                     let n = self.scorer.alerts.len();
-                    if n <= 20 || n.is_multiple_of(50) {
-                        let more = if n == 20 {
-                            " (further alerts: every 50th shown)"
-                        } else {
-                            ""
-                        };
-                        self.display.event(&format!("{a} [alert {n}]{more}"));
+                    if let Some(line) = self.alert_lines.line(a, n) {
+                        self.display.event(&line);
                     }
                     if let Some(r) = &mut self.republish {
                         r.alert(vehicle, a, row.t);
@@ -396,7 +396,28 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             recorded: self.cfg.record.clone(),
             recorded_rows,
             warnings: std::mem::take(&mut self.display.warnings),
+            failure: None,
+            airframe_written: None,
         };
+        let mut summary = summary;
+        summary.failure = super::summary::failure_reason(&summary, &self.vehicle.params_missing());
+        if let Some(p) = &self.cfg.write_airframe {
+            match super::summary::airframe_toml(self.vehicle.params().values(), &self.cfg.connect) {
+                Some(text) => {
+                    ustar_episode::atomic::write_atomic(p, text.as_bytes()).map_err(|e| {
+                        ShadowError::Io {
+                            path: e.path,
+                            err: e.source,
+                        }
+                    })?;
+                    summary.airframe_written = Some(p.clone());
+                }
+                None => summary.warnings.push(format!(
+                    "--write-airframe {}: not written, the capture holds no CA_*/PWM_MAIN_* PARAM_VALUE messages",
+                    p.display()
+                )),
+            }
+        }
         if let Some(p) = &self.cfg.summary {
             summary.write_json(p)?;
         }
