@@ -656,3 +656,312 @@ fn mission_tlog_params_match_the_airframe_file() {
     );
     assert_eq!(num(&own, &["rows"]), num(&file, &["rows"]));
 }
+
+/// The shared flight recorded both ways (ULog and tlog), or a printed reason to skip.
+fn mission_pair(test: &str) -> Option<(PathBuf, PathBuf)> {
+    let d = root().join("../shared/data/mavlink");
+    let (ulg, tlog) = (
+        d.join("fw_sitl_sih_px4v1.16_mission_05.ulg"),
+        d.join("fw_sitl_sih_px4v1.16_mission_05.tlog"),
+    );
+    if ulg.is_file() && tlog.is_file() {
+        Some((ulg, tlog))
+    } else {
+        eprintln!("{test}: SKIPPED: {} not present", d.display());
+        None
+    }
+}
+
+/// One tlog record: the 8-byte big-endian µs timestamp and a MAVLink v2 frame.
+fn tlog_record(
+    out: &mut Vec<u8>,
+    t_us: u64,
+    sys: u8,
+    comp: u8,
+    seq: u8,
+    msg: &mavlink::dialects::common::MavMessage,
+) {
+    use mavlink::{MavHeader, MavlinkVersion};
+    out.extend_from_slice(&t_us.to_be_bytes());
+    let h = MavHeader {
+        system_id: sys.into(),
+        component_id: comp,
+        sequence: seq,
+    };
+    mavlink::write_versioned_msg(out, MavlinkVersion::V2, h, msg).unwrap();
+}
+
+/// The mission tlog with `n` records of a foreign system 100 (component 1) before the
+/// vehicle's first message, 20 ms apart: its HEARTBEATs (a PX4 fixed-wing), and, when
+/// `with_state`, an ATTITUDE_QUATERNION after each.
+fn foreign_first_tlog(tlog: &Path, dir: &Path, n: u64, with_state: bool) -> PathBuf {
+    use mavlink::dialects::common::*;
+    let orig = std::fs::read(tlog).unwrap();
+    let t0 = u64::from_be_bytes(orig[..8].try_into().unwrap());
+    let mut out = Vec::new();
+    for i in 0..n {
+        let t = t0 - (n - i) * 20_000;
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_FIXED_WING,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        tlog_record(&mut out, t, 100, 1, (2 * i) as u8, &hb);
+        if with_state {
+            let q = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: (i * 20) as u32,
+                q1: 1.0,
+                ..Default::default()
+            });
+            tlog_record(&mut out, t + 10, 100, 1, (2 * i + 1) as u8, &q);
+        }
+    }
+    out.extend_from_slice(&orig);
+    let p = dir.join(if with_state {
+        "foreign_state.tlog"
+    } else {
+        "foreign_hb.tlog"
+    });
+    std::fs::write(&p, out).unwrap();
+    p
+}
+
+#[test]
+fn foreign_heartbeats_first_do_not_capture_the_shadow() {
+    let test = "foreign_heartbeats_first_do_not_capture_the_shadow";
+    let (Some((model, _)), Some((_, tlog))) = (setup(test), mission_pair(test)) else {
+        return;
+    };
+    let d = tmpdir("shadow_target");
+    let run = |tlog: &Path, extra: &[&str], name: &str| {
+        let p = d.join(name);
+        let mut args = vec![
+            "--connect".to_string(),
+            format!("file:{}", tlog.display()),
+            "--model".into(),
+            model.to_str().unwrap().into(),
+            "--duration".into(),
+            "60".into(),
+            "--summary".into(),
+            p.to_str().unwrap().into(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        let o = wait(shadow(&a), 120, "ustar shadow");
+        ok(&o, "ustar shadow");
+        (json(&p), String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    // 20 s of system 100's heartbeats before the vehicle's first message: ignored
+    let hb = foreign_first_tlog(&tlog, &d, 1000, false);
+    let (s, out) = run(&hb, &[], "hb.json");
+    assert_eq!(s["vehicle"], serde_json::json!([1, 1]), "{out}");
+    assert!(num(&s, &["rows"]) > 1000.0, "{out}");
+    assert!(
+        out.contains("vehicle: system 1 component 1")
+            && out.contains("other senders seen: system 100 component 1 (HEARTBEAT only"),
+        "the choice and the others seen are not printed:\n{out}"
+    );
+    // system 100 sends state first: the default follows it and warns about system 1;
+    // --target-system 1 follows the real vehicle
+    let st = foreign_first_tlog(&tlog, &d, 50, true);
+    let (s, out) = run(&st, &[], "state.json");
+    assert_eq!(s["vehicle"], serde_json::json!([100, 1]), "{out}");
+    let warnings = s["warnings"].to_string();
+    assert!(
+        warnings.contains("system 1 component 1 also sends"),
+        "no warning about the ignored system: {warnings}"
+    );
+    let (s, out) = run(
+        &st,
+        &["--target-system", "1", "--target-component", "1"],
+        "target.json",
+    );
+    assert_eq!(s["vehicle"], serde_json::json!([1, 1]), "{out}");
+    assert!(num(&s, &["rows"]) > 1000.0, "{out}");
+    assert!(
+        out.contains("(--target-system 1 --target-component 1)"),
+        "{out}"
+    );
+}
+
+/// The states `[u..pd]` of an episode CSV by 50 Hz tick, with the episode id.
+fn states_by_tick(p: &Path) -> std::collections::BTreeMap<i64, (String, [f64; 12])> {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let names = [
+        "u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd",
+    ];
+    let (it, ie) = (col("t"), col("episode_id"));
+    let ix: Vec<usize> = names.iter().map(|n| col(n)).collect();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let t: f64 = f[it].parse().unwrap();
+            let mut x = [0.0; 12];
+            for (k, &i) in ix.iter().enumerate() {
+                x[k] = f[i].parse().unwrap();
+            }
+            ((t * 50.0).round() as i64, (f[ie].to_string(), x))
+        })
+        .collect()
+}
+
+/// Persistence's one-step RMSE per group (body velocity, angular rate, attitude,
+/// position) over the steps k -> k+1 whose both rows are in both recordings, each pair
+/// within one episode; angles wrapped as in docs/metrics.md.
+fn persistence_on_common_steps(
+    a: &std::collections::BTreeMap<i64, (String, [f64; 12])>,
+    b: &std::collections::BTreeMap<i64, (String, [f64; 12])>,
+) -> ([f64; 4], [f64; 4], usize) {
+    let wrap = ustar_episode::frames::wrap_angle;
+    let mut sums = ([0.0; 4], [0.0; 4]);
+    let mut n = 0;
+    for (k, (ea, xa)) in a {
+        let (Some((ea1, xa1)), Some((eb, xb)), Some((eb1, xb1))) =
+            (a.get(&(k + 1)), b.get(k), b.get(&(k + 1)))
+        else {
+            continue;
+        };
+        if ea != ea1 || eb != eb1 {
+            continue;
+        }
+        n += 1;
+        for (s, x0, x1) in [(&mut sums.0, xa, xa1), (&mut sums.1, xb, xb1)] {
+            for j in 0..12 {
+                let mut d = x1[j] - x0[j];
+                if (6..9).contains(&j) {
+                    d = wrap(d);
+                }
+                s[j / 3] += d * d;
+            }
+        }
+    }
+    let rmse = |s: [f64; 4]| s.map(|v| (v / (3 * n) as f64).sqrt());
+    (rmse(sums.0), rmse(sums.1), n)
+}
+
+#[test]
+fn live_and_offline_persistence_agree_per_group() {
+    let test = "live_and_offline_persistence_agree_per_group";
+    let (Some((model, _)), Some((ulg, tlog))) = (setup(test), mission_pair(test)) else {
+        return;
+    };
+    let d = tmpdir("shadow_vs_import");
+    let imp = d.join("import");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .args([
+            "import",
+            ulg.to_str().unwrap(),
+            "--out",
+            imp.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    ok(&o, "ustar import");
+    let csv = imp.join("fw_sitl_sih_px4v1.16_mission_05.0.csv");
+    let rep = d.join("replay");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .args(["replay", csv.to_str().unwrap(), "--no-rollout", "--model"])
+        .arg(&model)
+        .arg("--out")
+        .arg(&rep)
+        .output()
+        .unwrap();
+    ok(&o, "ustar replay");
+    let rec = d.join("shadow.csv");
+    let sum = d.join("shadow.json");
+    let o = wait(
+        shadow(&[
+            "--connect",
+            &format!("file:{}", tlog.display()),
+            "--model",
+            model.to_str().unwrap(),
+            "--record",
+            rec.to_str().unwrap(),
+            "--summary",
+            sum.to_str().unwrap(),
+        ]),
+        180,
+        "ustar shadow",
+    );
+    ok(&o, "ustar shadow");
+    let (live, offline, n) =
+        persistence_on_common_steps(&states_by_tick(&rec), &states_by_tick(&csv));
+    let r = json(&rep.join("report.json"));
+    let s = json(&sum);
+    for (g, name) in GROUPS[..4].iter().enumerate() {
+        eprintln!(
+            "{name}: persistence on {n} common steps live {:.5} offline {:.5} ({:+.2} %); whole runs: shadow {:.5}, replay {:.5}",
+            live[g],
+            offline[g],
+            100.0 * (live[g] / offline[g] - 1.0),
+            num(&s, &["persistence_rmse", name]),
+            num(&r, &["pooled", "one_step", "persistence", name]),
+        );
+    }
+    assert!(n > 15_000, "only {n} common steps");
+    for (g, name) in GROUPS[..4].iter().enumerate() {
+        let rel = (live[g] / offline[g] - 1.0).abs();
+        assert!(
+            rel < 0.05,
+            "{name}: Persistence live {} offline {} differ by {:.1} %",
+            live[g],
+            offline[g],
+            100.0 * rel
+        );
+    }
+}
+
+#[test]
+fn estimator_reset_splits_the_shadow_as_the_importer_does() {
+    let test = "estimator_reset_splits_the_shadow_as_the_importer_does";
+    let (Some((model, _)), Some((_, tlog))) = (setup(test), mission_pair(test)) else {
+        return;
+    };
+    let d = tmpdir("shadow_reset");
+    let sum = d.join("s.json");
+    let o = wait(
+        shadow(&[
+            "--connect",
+            &format!("file:{}", tlog.display()),
+            "--model",
+            model.to_str().unwrap(),
+            "--duration",
+            "30",
+            "--summary",
+            sum.to_str().unwrap(),
+        ]),
+        120,
+        "ustar shadow",
+    );
+    ok(&o, "ustar shadow");
+    let out = String::from_utf8_lossy(&o.stdout);
+    let s = json(&sum);
+    // The ULog's in-flight reset: vehicle_local_position heading_reset_counter at
+    // 14.236 s, vehicle_attitude quat_reset_counter at 14.244 s (a 0.032 rad heading
+    // realignment); the import's first segment starts after it (14.26 s).
+    let line = out
+        .lines()
+        .find(|l| l.contains("(estimator reset)"))
+        .unwrap_or_else(|| panic!("no estimator-reset gap:\n{out}"));
+    let t: f64 = line
+        .split("t=")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!((t - 14.24).abs() < 0.1, "reset gap at {t} s: {line}");
+    assert!(num(&s, &["assembly", "estimator_resets"]) >= 1.0);
+    assert!(num(&s, &["history_restarts"]) >= 1.0);
+    // no false resets: one in flight, at most the pre-takeoff ones besides
+    assert!(
+        num(&s, &["assembly", "estimator_resets"]) <= 3.0,
+        "{}",
+        s["assembly"]
+    );
+}

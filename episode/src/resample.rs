@@ -48,6 +48,19 @@ impl Interp {
         }
     }
 
+    /// The sample nearer the grid time, `k0` on a tie: for signals whose samples are
+    /// single noisy measurements (angular rate), which a blend of two would low-pass by an
+    /// amount that depends on where the grid falls between them (docs in
+    /// `ulog_import/README.md`, "What each column comes from").
+    #[inline]
+    pub fn nearest(&self) -> usize {
+        if self.s > 0.5 {
+            self.k1
+        } else {
+            self.k0
+        }
+    }
+
     /// The spherical interpolation of unit quaternions, `q(k)` giving sample `k`.
     #[inline]
     pub fn slerp(&self, q: impl Fn(usize) -> [f64; 4]) -> [f64; 4] {

@@ -52,6 +52,13 @@ pub struct Args {
     /// Plain output even on a terminal (no refreshing lines).
     #[arg(long)]
     pub plain: bool,
+    /// Follow this MAVLink system id only (default: the first sender of attitude,
+    /// position or outputs; the others heard are listed).
+    #[arg(long, value_name = "N")]
+    pub target_system: Option<u8>,
+    /// Follow this MAVLink component id only (with or without --target-system).
+    #[arg(long, value_name = "N")]
+    pub target_component: Option<u8>,
 }
 
 /// Runs `ustar shadow`.
@@ -82,6 +89,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         summary: args.summary,
         exit_after_silence: args.exit_after_silence,
         tty: if args.plain { Some(false) } else { None },
+        target_system: args.target_system,
+        target_component: args.target_component,
         ..Config::default()
     };
     let stop = Arc::new(AtomicBool::new(false));

@@ -3,11 +3,26 @@
 //! twice, out of order or not at all.
 //!
 //! Row k lies at `t = k · dt`. It is built once attitude and position samples bracket it
-//! (interpolated with `ustar_episode::resample`: slerp for attitude, linear for rates,
-//! position and velocity; velocity is rotated into body axes with `ustar_episode::frames`),
+//! (interpolated with `ustar_episode::resample`: slerp for attitude, linear for position
+//! and velocity, the nearer sample for body rates; velocity is rotated into body axes with
+//! `ustar_episode::frames`),
 //! controls and wind are held (zero-order) within their maximum age. A row that cannot be
 //! built is missing; a run of missing rows is a gap. Time going back by more than a second
 //! is a reboot: every buffer is cleared and assembly restarts on the new clock.
+//!
+//! One rule with the importer (`ulog_import/README.md`, "What each column comes from"),
+//! from the MAVLink fields that carry the same PX4 topics as the ULog columns:
+//! - attitude: ATTITUDE_QUATERNION `q1..q4` (ATTITUDE's Euler angles only while no
+//!   quaternion came for 1 s) = `vehicle_attitude.q`, `time_boot_ms` = its `timestamp`
+//!   (ms); slerp between the two samples around the row, as the importer does.
+//! - body rates: `rollspeed`, `pitchspeed`, `yawspeed` = `vehicle_angular_velocity.xyz`
+//!   (the latest sample when PX4 sends the message, stamped with the attitude's time): the
+//!   sample nearer the row, not interpolated, as the importer takes the logged
+//!   `vehicle_angular_velocity` sample nearer the row (see [`nearest_rate`]).
+//! - position and NED velocity: LOCAL_POSITION_NED = `vehicle_local_position` x..vz,
+//!   `time_boot_ms` = its `timestamp`; linear, then rotated into body axes (both paths).
+//! - wind: WIND_COV `wind_x`, `wind_y` = `wind` (EKF2), held; the importer prefers
+//!   `airspeed_wind` and interpolates (controls: held on both paths).
 
 use std::collections::VecDeque;
 
@@ -99,6 +114,10 @@ pub struct AssembleStats {
     pub missing_disarmed: u64,
     /// Missing rows for want of wind.
     pub missing_wind: u64,
+    /// Estimator resets seen (ODOMETRY `reset_counter` changes and state jumps).
+    pub estimator_resets: u64,
+    /// Missing rows because they would interpolate across an estimator reset.
+    pub missing_reset: u64,
 }
 
 type Att = (f64, [f64; 4], [f64; 3]);
@@ -119,6 +138,10 @@ pub struct Assembler {
     newest: f64,
     gap: Option<(f64, u64, &'static str)>,
     pending: Vec<Event>,
+    /// Estimator resets as intervals `(lo, hi]` of vehicle time the jump lies in.
+    resets: VecDeque<(f64, f64)>,
+    /// The latest ODOMETRY `(time, reset_counter)`.
+    odom_reset: Option<(f64, u8)>,
     /// Counts so far.
     pub stats: AssembleStats,
 }
@@ -152,6 +175,72 @@ fn insert<T>(
     true
 }
 
+/// A rotation between two attitude samples that the body rates do not explain by more
+/// than this, rad, is an estimator reset. PX4's in-flight heading realignment on the SIH
+/// logs is 0.032 rad; the rates' own noise and their change within 20 ms explain less than
+/// 0.005 rad on them.
+pub const ATTITUDE_JUMP_RAD: f64 = 0.015;
+/// A position step that the velocities do not explain by more than this, m, is a reset.
+pub const POSITION_JUMP_M: f64 = 0.5;
+/// A velocity step larger than this, m/s (and than 100 m/s² over the interval), is a reset.
+pub const VELOCITY_JUMP_MS: f64 = 1.0;
+
+/// Whether the rotation from `a` to `b` (body frame) differs from the mean body rate
+/// times the interval by more than [`ATTITUDE_JUMP_RAD`].
+fn attitude_jump(a: &Att, b: &Att) -> bool {
+    let (qa, qb) = (a.1, b.1);
+    // q_rel = conj(qa) * qb, [w, x, y, z]
+    let (w0, x0, y0, z0) = (qa[0], -qa[1], -qa[2], -qa[3]);
+    let (w1, x1, y1, z1) = (qb[0], qb[1], qb[2], qb[3]);
+    let mut r = [
+        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+    ];
+    if r[0] < 0.0 {
+        r = r.map(|c| -c);
+    }
+    let n = (r[1] * r[1] + r[2] * r[2] + r[3] * r[3]).sqrt();
+    let angle = 2.0 * n.atan2(r[0]);
+    let k = if n > 1e-12 { angle / n } else { 2.0 };
+    let dt = b.0 - a.0;
+    let mismatch: f64 = (0..3)
+        .map(|i| (r[i + 1] * k - 0.5 * (a.2[i] + b.2[i]) * dt).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    mismatch > ATTITUDE_JUMP_RAD
+}
+
+/// Whether the step from `a` to `b` is a position or velocity jump.
+fn position_jump(a: &Pos, b: &Pos) -> bool {
+    let dt = b.0 - a.0;
+    let dp: f64 = (0..3)
+        .map(|i| (b.1[i] - a.1[i] - 0.5 * (a.2[i] + b.2[i]) * dt).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let dv: f64 = (0..3)
+        .map(|i| (b.2[i] - a.2[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    dp > POSITION_JUMP_M || dv > VELOCITY_JUMP_MS.max(100.0 * dt)
+}
+
+/// The body rates of the attitude sample nearer `t` (`a0` on a tie), never a blend of two:
+/// the importer's rule for `vehicle_angular_velocity` (`resample::Interp::nearest`). Each
+/// rate sample is one noisy gyro-rate measurement (PX4 fills ATTITUDE_QUATERNION's and
+/// ATTITUDE's `rollspeed`..`yawspeed` from the latest `vehicle_angular_velocity` when it
+/// sends the message, stamped with the `vehicle_attitude` sample's `timestamp`); a linear
+/// blend of two such samples would low-pass the noise by an amount that depends on where
+/// the 50 Hz grid falls between them, a different amount on each path.
+fn nearest_rate(a0: &Att, a1: &Att, t: f64) -> [f64; 3] {
+    if t - a0.0 <= a1.0 - t {
+        a0.2
+    } else {
+        a1.2
+    }
+}
+
 /// Index `i` with `ts(i) <= t <= ts(i+1)`.
 fn bracket(n: usize, ts: impl Fn(usize) -> f64, t: f64) -> Option<usize> {
     if n < 2 || t < ts(0) || t > ts(n - 1) {
@@ -173,6 +262,8 @@ impl Assembler {
             newest: f64::NEG_INFINITY,
             gap: None,
             pending: Vec::new(),
+            resets: VecDeque::new(),
+            odom_reset: None,
             stats: AssembleStats::default(),
         }
     }
@@ -217,6 +308,8 @@ impl Assembler {
             self.pos.clear();
             self.ctl.clear();
             self.wind.clear();
+            self.resets.clear();
+            self.odom_reset = None;
             self.next_tick = None;
             self.newest = t;
             return true;
@@ -234,13 +327,20 @@ impl Assembler {
             return;
         }
         let floor = self.state_floor();
-        insert(
+        let prev = self.att.back().copied();
+        if insert(
             &mut self.att,
             (t, q, rates),
             |a| a.0,
             floor,
             &mut self.stats,
-        );
+        ) {
+            if let Some(p) = prev.filter(|p| p.0 < t && t - p.0 <= self.cfg.state_max_gap) {
+                if attitude_jump(&p, &(t, q, rates)) {
+                    self.add_reset(p.0, t);
+                }
+            }
+        }
     }
 
     /// NED position and velocity at vehicle time `t`.
@@ -249,7 +349,61 @@ impl Assembler {
             return;
         }
         let floor = self.state_floor();
-        insert(&mut self.pos, (t, p, v), |p| p.0, floor, &mut self.stats);
+        let prev = self.pos.back().copied();
+        if insert(&mut self.pos, (t, p, v), |p| p.0, floor, &mut self.stats) {
+            if let Some(q) = prev.filter(|q| q.0 < t && t - q.0 <= self.cfg.state_max_gap) {
+                if position_jump(&q, &(t, p, v)) {
+                    self.add_reset(q.0, t);
+                }
+            }
+        }
+    }
+
+    /// ODOMETRY's `reset_counter` at vehicle time `t`: PX4 counts every EKF2 state reset
+    /// in it (attitude, velocity, position), so a change between two samples puts a reset
+    /// between their times.
+    pub fn add_reset_counter(&mut self, t: f64, counter: u8) {
+        if !t.is_finite() {
+            return;
+        }
+        match self.odom_reset {
+            Some((t0, c0)) if t > t0 => {
+                if c0 != counter {
+                    self.add_reset(t0, t);
+                }
+                self.odom_reset = Some((t, counter));
+            }
+            Some(_) => {}
+            None => self.odom_reset = Some((t, counter)),
+        }
+    }
+
+    /// Takes note of an estimator reset within `(lo, hi]`: no row interpolates across it
+    /// (such a row is missing, reason "estimator reset", so warm-up restarts, as the
+    /// importer splits a flight there). A reset learnt after rows across it were built
+    /// (a late ODOMETRY) restarts warm-up at the next row.
+    fn add_reset(&mut self, lo: f64, hi: f64) {
+        if self.resets.iter().any(|&(a, b)| a < hi && b > lo) {
+            return; // the same reset, seen on another stream
+        }
+        self.stats.estimator_resets += 1;
+        self.resets.push_back((lo, hi));
+        let built_past = self
+            .next_tick
+            .is_some_and(|k| (k as f64 - 1.0) * self.cfg.dt > lo);
+        if built_past {
+            self.flush_gap();
+            self.pending.push(Event::Gap {
+                t_from: hi,
+                rows: 0,
+                reason: "estimator reset (learnt late)",
+            });
+        }
+    }
+
+    /// Whether samples at `t0 <= t1` lie on both sides of a reset.
+    fn across_reset(&self, t0: f64, t1: f64) -> bool {
+        self.resets.iter().any(|&(lo, hi)| t0 < hi && t1 > lo)
     }
 
     /// Controls at vehicle time `t` (`None`: outputs disarmed).
@@ -292,6 +446,7 @@ impl Assembler {
             "controls" => self.stats.missing_controls += rows,
             "disarmed" => self.stats.missing_disarmed += rows,
             "wind" => self.stats.missing_wind += rows,
+            "estimator reset" => self.stats.missing_reset += rows,
             _ => self.stats.missing_state += rows,
         }
         match &mut self.gap {
@@ -371,6 +526,10 @@ impl Assembler {
         keep(&mut self.pos, |p| p.0, t);
         keep(&mut self.ctl, |c| c.0, t);
         keep(&mut self.wind, |w| w.0, t);
+        let floor = t - self.cfg.state_max_gap;
+        while self.resets.front().is_some_and(|r| r.1 < floor) {
+            self.resets.pop_front();
+        }
     }
 
     fn build(&self, tick: i64, t: f64) -> Result<Row, &'static str> {
@@ -379,6 +538,9 @@ impl Assembler {
         let ip = bracket(self.pos.len(), |i| self.pos[i].0, t).ok_or("state")?;
         let (a0, a1) = (&self.att[ia], &self.att[ia + 1]);
         let (p0, p1) = (&self.pos[ip], &self.pos[ip + 1]);
+        if self.across_reset(a0.0, a1.0) || self.across_reset(p0.0, p1.0) {
+            return Err("estimator reset");
+        }
         let q = resample::slerp(&[a0.0, a1.0], &[a0.1, a1.1], &[t], g)[0].ok_or("state")?;
         let lin =
             |t0: f64, t1: f64, v0: f64, v1: f64| resample::linear(&[t0, t1], &[v0, v1], &[t], g)[0];
@@ -386,7 +548,8 @@ impl Assembler {
         let mut pn = [0.0; 3];
         let mut vn = [0.0; 3];
         for i in 0..3 {
-            rates[i] = lin(a0.0, a1.0, a0.2[i], a1.2[i]).ok_or("state")?;
+            lin(a0.0, a1.0, a0.2[i], a1.2[i]).ok_or("state")?;
+            rates[i] = nearest_rate(a0, a1, t)[i];
             pn[i] = lin(p0.0, p1.0, p0.1[i], p1.1[i]).ok_or("state")?;
             vn[i] = lin(p0.0, p1.0, p0.2[i], p1.2[i]).ok_or("state")?;
         }

@@ -186,6 +186,9 @@ impl Ingest {
                     .collect();
                 controls(asm, mixer, t, &pwm);
             }
+            MavMessage::ODOMETRY(o) => {
+                asm.add_reset_counter(o.time_usec as f64 * 1e-6, o.reset_counter);
+            }
             MavMessage::WIND_COV(w) => {
                 let t = w.time_usec as f64 * 1e-6;
                 asm.add_wind(t, [w.wind_x as f64, w.wind_y as f64, w.wind_z as f64]);

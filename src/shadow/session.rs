@@ -38,6 +38,30 @@ pub enum ShadowError {
     /// The predictor's time step is not one the assembler can use.
     #[error("the model's dt is {0} s; the shadow needs a positive dt of at most 1 s")]
     BadDt(f64),
+    /// The model's time step is not the shadow's 50 Hz assembly grid.
+    #[error("the model card's dt is {model} s but the shadow assembles rows every {grid} s (50 Hz, the rate it requests and the importer's grid): a model trained at another rate would be fed rows at the wrong interval (relative tolerance {tol:e})")]
+    DtMismatch { model: f64, grid: f64, tol: f64 },
+}
+
+/// Relative tolerance of the dt check, the rule `ustar replay` applies to a card's dt.
+/// A local copy: replay exposes no shared tolerance function yet.
+pub const DT_REL_TOL: f64 = 1e-6;
+
+/// Checks the model's time step against the shadow's assembly grid
+/// (`ustar_episode::format::DT`, 50 Hz): both values in the error.
+pub fn check_model_dt(dt: f64) -> Result<(), ShadowError> {
+    if !(dt > 0.0 && dt <= 1.0) {
+        return Err(ShadowError::BadDt(dt));
+    }
+    let grid = ustar_episode::format::DT;
+    if (dt - grid).abs() > DT_REL_TOL * dt.abs().max(grid.abs()) {
+        return Err(ShadowError::DtMismatch {
+            model: dt,
+            grid,
+            tol: DT_REL_TOL,
+        });
+    }
+    Ok(())
 }
 
 /// Settings of a session.
@@ -72,6 +96,11 @@ pub struct Config {
     pub quiet: bool,
     /// End a live session once the link has been silent this long after data, seconds. Default none.
     pub exit_after_silence: Option<f64>,
+    /// Only this system can be the vehicle. Default none: the first sender of attitude,
+    /// position or outputs.
+    pub target_system: Option<u8>,
+    /// Only this component can be the vehicle. Default none.
+    pub target_component: Option<u8>,
 }
 
 impl Default for Config {
@@ -91,6 +120,8 @@ impl Default for Config {
             rates: default_rates(),
             quiet: false,
             exit_after_silence: None,
+            target_system: None,
+            target_component: None,
         }
     }
 }
@@ -119,9 +150,7 @@ pub fn run<P: Predictor + ?Sized>(
     stop: Arc<AtomicBool>,
 ) -> Result<Summary, ShadowError> {
     let dt = predictor.dt();
-    if !(dt > 0.0 && dt <= 1.0) {
-        return Err(ShadowError::BadDt(dt));
-    }
+    check_model_dt(dt)?;
     let params = match &cfg.airframe {
         Some(f) => Params::from_file(f.clone()),
         None => Params::default(),
@@ -140,7 +169,8 @@ pub fn run<P: Predictor + ?Sized>(
         cfg,
         predictor,
         link,
-        vehicle: Vehicle::new(params, &cfg.rates),
+        vehicle: Vehicle::new(params, &cfg.rates)
+            .with_target(cfg.target_system, cfg.target_component),
         ingest: Ingest::default(),
         asm: Assembler::new(AssembleConfig {
             dt,
@@ -401,5 +431,21 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             summary.write_json(p)?;
         }
         Ok(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shadow_refuses_a_model_dt_off_the_50hz_grid() {
+        assert!(check_model_dt(0.02).is_ok());
+        assert!(check_model_dt(0.02 * (1.0 + 1e-7)).is_ok());
+        let e = check_model_dt(0.01).unwrap_err().to_string();
+        assert!(e.contains("0.01 s") && e.contains("0.02 s"), "{e}");
+        let e = check_model_dt(0.02 * (1.0 + 1e-5)).unwrap_err().to_string();
+        assert!(e.contains("0.02 s (50 Hz"), "{e}");
+        assert!(matches!(check_model_dt(0.0), Err(ShadowError::BadDt(_))));
     }
 }

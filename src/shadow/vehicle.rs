@@ -23,7 +23,7 @@ pub const OWN_SYSID: u8 = 245;
 pub const OWN_COMPID: u8 = MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8;
 
 /// Messages whose rates are measured and reported, in report order.
-pub const TRACKED: [(u32, &str); 6] = [
+pub const TRACKED: [(u32, &str); 7] = [
     (ATTITUDE_DATA::ID, ATTITUDE_DATA::NAME),
     (ATTITUDE_QUATERNION_DATA::ID, ATTITUDE_QUATERNION_DATA::NAME),
     (LOCAL_POSITION_NED_DATA::ID, LOCAL_POSITION_NED_DATA::NAME),
@@ -33,10 +33,12 @@ pub const TRACKED: [(u32, &str); 6] = [
         ACTUATOR_OUTPUT_STATUS_DATA::NAME,
     ),
     (WIND_COV_DATA::ID, WIND_COV_DATA::NAME),
+    (ODOMETRY_DATA::ID, ODOMETRY_DATA::NAME),
 ];
 
 /// The stream rates requested by default, (message id, Hz): attitude, quaternion,
-/// position and servo outputs at 50 Hz, WIND_COV at 10 Hz.
+/// position and servo outputs at 50 Hz, WIND_COV at 10 Hz, ODOMETRY at 10 Hz (for its
+/// `reset_counter`: the estimator resets the shadow splits at, as the importer does).
 pub fn default_rates() -> Vec<(u32, f64)> {
     vec![
         (ATTITUDE_DATA::ID, 50.0),
@@ -44,6 +46,7 @@ pub fn default_rates() -> Vec<(u32, f64)> {
         (LOCAL_POSITION_NED_DATA::ID, 50.0),
         (SERVO_OUTPUT_RAW_DATA::ID, 50.0),
         (WIND_COV_DATA::ID, 10.0),
+        (ODOMETRY_DATA::ID, 10.0),
     ]
 }
 
@@ -55,6 +58,22 @@ fn needed_rate(id: u32) -> f64 {
         WIND_COV_DATA::ID => 0.5,
         _ => 0.0,
     }
+}
+
+/// The warning about streams too slow, (id, Hz) each.
+fn slow_text(slow: &[(u32, f64)]) -> String {
+    let parts: Vec<String> = slow
+        .iter()
+        .map(|&(id, hz)| format!("{} {hz:.1} Hz (needs {} Hz)", msg_name(id), needed_rate(id)))
+        .collect();
+    slow_text_parts(&parts)
+}
+
+fn slow_text_parts(parts: &[String]) -> String {
+    format!(
+        "streams too slow for a 50 Hz shadow: {}. PX4's defaults on a ground-station (NORMAL) link are ATTITUDE 15, LOCAL_POSITION_NED 1, SERVO_OUTPUT_RAW 1, WIND_COV 0.5 Hz; WIND_COV starts only once PX4's wind estimator runs (after arming). If the rate requests were not honoured, use an ONBOARD link or raise the rates on the vehicle (`mavlink stream -r 50 -s LOCAL_POSITION_NED ...`)",
+        parts.join(", ")
+    )
 }
 
 /// The name of a tracked message, `?` for others.
@@ -108,6 +127,10 @@ struct Streams {
     meters: BTreeMap<u32, RateMeter>,
     window_start: Option<f64>,
     reported: bool,
+    /// Receive time of the first rate window: the session's origin in warnings.
+    t0: Option<f64>,
+    /// Streams too slow in the latest live window: since when (s of the session) and how fast.
+    slow: BTreeMap<u32, (f64, f64)>,
 }
 
 /// The vehicle's parameters and the controls mapping built from them.
@@ -136,9 +159,51 @@ impl Parameters {
     }
 }
 
+/// What was heard from one sender that is not (or not yet) the vehicle.
+#[derive(Debug, Clone, Default)]
+struct Seen {
+    frames: u64,
+    heartbeat: Option<(MavType, MavAutopilot)>,
+    /// The first state message it sent, if any.
+    state: Option<&'static str>,
+    /// Whether its sending state messages was reported.
+    warned: bool,
+}
+
+impl Seen {
+    fn describe(&self, from: (u8, u8)) -> String {
+        let what = match (self.state, self.heartbeat) {
+            (Some(m), _) => format!("sends {m}"),
+            (None, Some((t, a))) => format!("HEARTBEAT only, {t:?}/{a:?}"),
+            (None, None) => "no HEARTBEAT, no state".into(),
+        };
+        format!(
+            "system {} component {} ({what}, {} frame(s))",
+            from.0, from.1, self.frames
+        )
+    }
+}
+
+/// The name of a state message the model needs (attitude, position, outputs), `None` for
+/// any other message: the vehicle is the first sender of one of these.
+fn state_message(m: &Option<MavMessage>) -> Option<&'static str> {
+    match m.as_ref()? {
+        MavMessage::ATTITUDE(_) => Some(ATTITUDE_DATA::NAME),
+        MavMessage::ATTITUDE_QUATERNION(_) => Some(ATTITUDE_QUATERNION_DATA::NAME),
+        MavMessage::LOCAL_POSITION_NED(_) => Some(LOCAL_POSITION_NED_DATA::NAME),
+        MavMessage::SERVO_OUTPUT_RAW(_) => Some(SERVO_OUTPUT_RAW_DATA::NAME),
+        MavMessage::ACTUATOR_OUTPUT_STATUS(_) => Some(ACTUATOR_OUTPUT_STATUS_DATA::NAME),
+        _ => None,
+    }
+}
+
 /// The vehicle as this session sees it, and what is asked of it.
 pub struct Vehicle {
     id: Option<(u8, u8)>,
+    /// `--target-system`, `--target-component`: only a matching sender can be the vehicle.
+    target: (Option<u8>, Option<u8>),
+    /// Every other sender heard, by (system, component).
+    others: BTreeMap<(u8, u8), Seen>,
     announced: bool,
     own_seq: u8,
     last_heartbeat: Option<Instant>,
@@ -163,6 +228,8 @@ impl Vehicle {
             .collect();
         Vehicle {
             id: None,
+            target: (None, None),
+            others: BTreeMap::new(),
             announced: false,
             own_seq: 0,
             last_heartbeat: None,
@@ -173,6 +240,8 @@ impl Vehicle {
                 meters: BTreeMap::new(),
                 window_start: None,
                 reported: false,
+                t0: None,
+                slow: BTreeMap::new(),
             },
             params: Parameters {
                 known: params,
@@ -182,6 +251,95 @@ impl Vehicle {
                 read_rounds: 0,
             },
         }
+    }
+
+    /// Only a sender with this system id (and component id, when given) can be the
+    /// vehicle (`--target-system`, `--target-component`).
+    pub fn with_target(mut self, system: Option<u8>, component: Option<u8>) -> Vehicle {
+        self.target = (system, component);
+        self
+    }
+
+    fn target_allows(&self, from: (u8, u8)) -> bool {
+        self.target.0.is_none_or(|s| s == from.0) && self.target.1.is_none_or(|c| c == from.1)
+    }
+
+    fn target_text(&self) -> String {
+        match self.target {
+            (None, None) => String::new(),
+            (Some(s), None) => format!(" (--target-system {s})"),
+            (None, Some(c)) => format!(" (--target-component {c})"),
+            (Some(s), Some(c)) => format!(" (--target-system {s} --target-component {c})"),
+        }
+    }
+
+    /// The other senders heard, one phrase each.
+    fn others_text(&self) -> String {
+        if self.others.is_empty() {
+            return "none".into();
+        }
+        self.others
+            .iter()
+            .map(|(k, v)| v.describe(*k))
+            .collect::<Vec<_>>()
+            .join("; ")
+    }
+
+    /// Notes a frame from a sender that is not the vehicle; reports, once per sender, one
+    /// that sends state messages, or that appears after the vehicle was chosen.
+    fn note_other(&mut self, from: (u8, u8), m: &Incoming, display: &mut Display) {
+        let chosen = self.id;
+        let new = !self.others.contains_key(&from);
+        let seen = self.others.entry(from).or_default();
+        seen.frames += 1;
+        if let Some(MavMessage::HEARTBEAT(hb)) = &m.msg {
+            seen.heartbeat = Some((hb.mavtype, hb.autopilot));
+        }
+        let state = state_message(&m.msg);
+        if seen.state.is_none() {
+            seen.state = state;
+        }
+        let Some(v) = chosen else { return };
+        if let (Some(msg), false) = (state, seen.warned) {
+            seen.warned = true;
+            display.warn(&format!(
+                "system {} component {} also sends {msg}: ignored, the shadow follows system {} component {} (choose with --target-system/--target-component)",
+                from.0, from.1, v.0, v.1
+            ));
+        } else if new {
+            let line = format!("also seen: {}", seen.describe(from));
+            display.event(&line);
+        }
+    }
+
+    /// Names the vehicle: the first sender (allowed by the target) of a state message.
+    fn choose(&mut self, from: (u8, u8), msg: &str, link: &mut Link, display: &mut Display) {
+        self.id = Some(from);
+        let hb = match self.others.remove(&from).and_then(|s| s.heartbeat) {
+            Some((t, a)) => format!(", {t:?}/{a:?}"),
+            None => String::new(),
+        };
+        display.event(&format!(
+            "vehicle: system {} component {}{hb}, the first sender of the state messages the model needs ({msg}){}; other senders seen: {}",
+            from.0,
+            from.1,
+            self.target_text(),
+            self.others_text()
+        ));
+        self.request_params(link, display);
+    }
+
+    /// At the end, when no vehicle was found: a warning naming what was heard instead.
+    fn no_vehicle_warning(&self, display: &mut Display) {
+        if self.id.is_some() {
+            return;
+        }
+        let line = format!(
+            "no vehicle{}: no sender of ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS; senders heard: {}",
+            self.target_text(),
+            self.others_text()
+        );
+        display.warn(&line);
     }
 
     /// The vehicle's (system, component), once known.
@@ -223,38 +381,35 @@ impl Vehicle {
         }
     }
 
-    /// Takes note of the sender of `m`: the first autopilot heartbeat names the vehicle (and,
-    /// live, asks it for its parameters); before one, the first sender of attitude or
-    /// position stands in. Returns whether `m` came from the vehicle.
+    /// Takes note of the sender of `m`. The vehicle is the first sender (matching
+    /// `--target-system` / `--target-component`, when given) of a state message the model
+    /// needs: attitude, position or outputs. A HEARTBEAT alone names no vehicle, since a
+    /// ground station, a companion computer or another vehicle on the link may send one
+    /// first. Choosing the vehicle announces it and every other sender heard and, live,
+    /// asks it for its parameters. Returns whether `m` came from the vehicle.
     pub fn accept(&mut self, m: &Incoming, link: &mut Link, display: &mut Display) -> bool {
         let Some(from) = sender(&m.header) else {
             return false;
         };
-        if let Some(MavMessage::HEARTBEAT(hb)) = &m.msg {
-            let same = self.id.is_none_or(|v| v == from);
-            if !self.announced && same && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
-                self.announced = true;
-                self.id = Some(from);
-                display.event(&format!(
-                    "vehicle: system {} component {} ({:?}, {:?})",
-                    from.0, from.1, hb.mavtype, hb.autopilot
-                ));
-                self.request_params(link, display);
+        if self.id.is_none() && self.target_allows(from) {
+            if let Some(msg) = state_message(&m.msg) {
+                self.choose(from, msg, link, display);
             }
         }
-        if self.id.is_none()
-            && matches!(
-                m.msg,
-                Some(
-                    MavMessage::ATTITUDE(_)
-                        | MavMessage::ATTITUDE_QUATERNION(_)
-                        | MavMessage::LOCAL_POSITION_NED(_)
-                )
-            )
-        {
-            self.id = Some(from);
+        if self.id != Some(from) {
+            self.note_other(from, m, display);
+            return false;
         }
-        self.id == Some(from)
+        if let Some(MavMessage::HEARTBEAT(hb)) = &m.msg {
+            if !self.announced && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
+                self.announced = true;
+                display.event(&format!(
+                    "vehicle heartbeat: system {} component {} ({:?}, {:?})",
+                    from.0, from.1, hb.mavtype, hb.autopilot
+                ));
+            }
+        }
+        true
     }
 
     fn request_params(&mut self, link: &mut Link, display: &mut Display) {
@@ -484,6 +639,7 @@ impl Vehicle {
         display: &mut Display,
     ) {
         let s = &mut self.streams;
+        s.t0.get_or_insert(now);
         let ws = *s.window_start.get_or_insert(now);
         if now - ws >= 5.0 {
             for r in s.meters.values_mut() {
@@ -492,8 +648,10 @@ impl Vehicle {
             }
             s.window_start = Some(now);
             let requests_done = s.next >= s.requests.len();
-            if !file && !s.reported && requests_done && !s.meters.is_empty() {
-                self.report_rates(file, controls_source, display);
+            if !file && requests_done && !s.meters.is_empty() {
+                // the first window is reported; later ones only when a stream turns too
+                // slow or recovers
+                self.check_window_rates(now, controls_source, display);
             }
         }
     }
@@ -506,7 +664,12 @@ impl Vehicle {
         controls_source: Option<u32>,
         display: &mut Display,
     ) {
-        if self.streams.reported || self.streams.meters.is_empty() {
+        self.no_vehicle_warning(display);
+        if self.streams.reported {
+            self.close_slow_spells(display);
+            return;
+        }
+        if self.streams.meters.is_empty() {
             return;
         }
         for r in self.streams.meters.values_mut() {
@@ -520,11 +683,116 @@ impl Vehicle {
         self.report_rates(file, controls_source, display);
     }
 
+    /// The tracked streams below their needed rate in the latest measurement, (id, Hz).
+    fn slow_streams(&self, controls_source: Option<u32>) -> Vec<(u32, f64)> {
+        let s = &self.streams;
+        let (servo, actuator) = (SERVO_OUTPUT_RAW_DATA::ID, ACTUATOR_OUTPUT_STATUS_DATA::ID);
+        TRACKED
+            .iter()
+            .filter_map(|&(id, _)| {
+                let hz = s
+                    .meters
+                    .get(&id)
+                    .and_then(|r| r.last_window_hz)
+                    .unwrap_or(0.0);
+                let optional = (id == actuator && controls_source != Some(actuator))
+                    || (id == servo && controls_source == Some(actuator))
+                    || (id == ATTITUDE_DATA::ID
+                        && s.meters.contains_key(&ATTITUDE_QUATERNION_DATA::ID));
+                (!optional && hz < 0.9 * needed_rate(id)).then_some((id, hz))
+            })
+            .collect()
+    }
+
+    /// A live 5 s window at `now` (receive clock): the first is reported in full; later,
+    /// a stream that turns too slow is reported with the time it started, and one that
+    /// recovers clears its warning (said when). Only the spells still open at the end
+    /// become the summary's warnings ([`Vehicle::close_slow_spells`]).
+    fn check_window_rates(
+        &mut self,
+        now: f64,
+        controls_source: Option<u32>,
+        display: &mut Display,
+    ) {
+        let first = !self.streams.reported;
+        let slow = self.slow_streams(controls_source);
+        let rel = now - self.streams.t0.unwrap_or(now);
+        let newly: Vec<(u32, f64)> = slow
+            .iter()
+            .copied()
+            .filter(|(id, _)| !self.streams.slow.contains_key(id))
+            .collect();
+        let cleared: Vec<u32> = self
+            .streams
+            .slow
+            .keys()
+            .copied()
+            .filter(|id| !slow.iter().any(|(i, _)| i == id))
+            .collect();
+        if first || !newly.is_empty() || !cleared.is_empty() {
+            self.report_rates_line(false, controls_source, display, false);
+        }
+        for id in cleared {
+            if let Some((since, _)) = self.streams.slow.remove(&id) {
+                let hz = self.streams.meters.get(&id).and_then(|r| r.last_window_hz);
+                display.event(&format!(
+                    "{} back to {:.1} Hz at {rel:.1} s of the session: its 'too slow' warning (from {since:.1} s) is cleared",
+                    msg_name(id),
+                    hz.unwrap_or(0.0)
+                ));
+            }
+        }
+        for &(id, hz) in &slow {
+            let since = self.streams.slow.get(&id).map(|v| v.0).unwrap_or(rel);
+            self.streams.slow.insert(id, (since, hz));
+        }
+        if !newly.is_empty() {
+            display.event(&format!(
+                "warning (from {rel:.1} s of the session, receive clock; cleared if the rate recovers): {}",
+                slow_text(&newly)
+            ));
+        }
+    }
+
+    /// At the end of a live session: the slow-stream spells still open become warnings,
+    /// each with the time it began; those that ended were cleared when they did.
+    fn close_slow_spells(&mut self, display: &mut Display) {
+        let open: Vec<(u32, f64, f64)> = self
+            .streams
+            .slow
+            .iter()
+            .map(|(id, (since, hz))| (*id, *since, *hz))
+            .collect();
+        let mut by_since: BTreeMap<String, Vec<(u32, f64)>> = BTreeMap::new();
+        for (id, since, hz) in open {
+            by_since
+                .entry(format!("{since:.1}"))
+                .or_default()
+                .push((id, hz));
+        }
+        for (since, streams) in by_since {
+            display.warn(&format!(
+                "from {since} s of the session to its end (receive clock, last 5 s window): {}",
+                slow_text(&streams)
+            ));
+        }
+    }
+
     fn report_rates(&mut self, file: bool, controls_source: Option<u32>, display: &mut Display) {
+        self.report_rates_line(file, controls_source, display, true);
+    }
+
+    fn report_rates_line(
+        &mut self,
+        file: bool,
+        controls_source: Option<u32>,
+        display: &mut Display,
+        warn: bool,
+    ) {
         let s = &mut self.streams;
         let mut parts = Vec::new();
         let mut slow = Vec::new();
-        let label = if s.reported || file {
+        let label = if warn || file {
             "session mean"
         } else {
             "last 5 s"
@@ -550,11 +818,8 @@ impl Vehicle {
             "rates received ({label}, Hz): {}",
             parts.join(", ")
         ));
-        if !slow.is_empty() {
-            display.warn(&format!(
-                "streams too slow for a 50 Hz shadow: {}. PX4's defaults on a ground-station (NORMAL) link are ATTITUDE 15, LOCAL_POSITION_NED 1, SERVO_OUTPUT_RAW 1, WIND_COV 0.5 Hz; WIND_COV starts only once PX4's wind estimator runs (after arming). If the rate requests were not honoured, use an ONBOARD link or raise the rates on the vehicle (`mavlink stream -r 50 -s LOCAL_POSITION_NED ...`)",
-                slow.join(", ")
-            ));
+        if warn && !slow.is_empty() {
+            display.warn(&slow_text_parts(&slow));
         }
     }
 
@@ -609,14 +874,72 @@ mod tests {
         assert_eq!(param_value(&msg), ("PWM_MAIN_FUNC1".to_string(), 201.0));
     }
 
+    /// Feeds 30 s (receive clock) of the state streams at 50 Hz and WIND_COV at 10 Hz
+    /// while `wind(t)`, closing a rate window every 20 ms; returns the final warnings
+    /// and everything shown.
+    fn rate_session(wind: impl Fn(f64) -> bool) -> (Vec<String>, String) {
+        let mut out = Vec::new();
+        let warnings = {
+            let mut display = Display::new(&mut out, false, false);
+            let mut v = Vehicle::new(Params::default(), &[]);
+            let state = [
+                MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA::default()),
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA::default()),
+                MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA::default()),
+            ];
+            for i in 0..1500 {
+                let t = i as f64 * 0.02;
+                for m in &state {
+                    v.count(m, t);
+                }
+                if i % 5 == 0 && wind(t) {
+                    v.count(&MavMessage::WIND_COV(WIND_COV_DATA::default()), t);
+                }
+                v.rate_window(t, false, Some(SERVO_OUTPUT_RAW_DATA::ID), &mut display);
+            }
+            v.report_session_rates(false, Some(SERVO_OUTPUT_RAW_DATA::ID), &mut display);
+            display.warnings.clone()
+        };
+        (warnings, String::from_utf8_lossy(&out).into_owned())
+    }
+
+    #[test]
+    fn stale_rate_warnings_clear_when_the_stream_recovers() {
+        // WIND_COV starts at 8 s (as PX4's does at arming): warned from the first window,
+        // cleared when it arrives, absent from the final warnings
+        let (warnings, shown) = rate_session(|t| t >= 8.0);
+        assert!(
+            shown.contains("warning (from 5.0 s of the session")
+                && shown.contains("WIND_COV 0.0 Hz"),
+            "{shown}"
+        );
+        assert!(
+            shown.contains("WIND_COV back to") && shown.contains("Hz at 10.0 s of the session"),
+            "{shown}"
+        );
+        assert!(
+            warnings.iter().all(|w| !w.contains("WIND_COV")),
+            "a stale warning is left: {warnings:?}"
+        );
+        // WIND_COV stops at 17 s: the final warning says since when (the first window
+        // without it, 20-25 s)
+        let (warnings, _) = rate_session(|t| t < 17.0);
+        assert!(
+            warnings.iter().any(|w| w.starts_with("from 2")
+                && w.contains(" s of the session to its end")
+                && w.contains("WIND_COV 0.0 Hz")),
+            "{warnings:?}"
+        );
+    }
+
     #[test]
     fn tracked_ids_are_the_mavlink_ids() {
         let ids: Vec<u32> = TRACKED.iter().map(|(i, _)| *i).collect();
-        assert_eq!(ids, [30, 31, 32, 36, 375, 231]);
+        assert_eq!(ids, [30, 31, 32, 36, 375, 231, 331]);
         assert_eq!(msg_name(375), "ACTUATOR_OUTPUT_STATUS");
         assert_eq!(
             default_rates().iter().map(|(i, _)| *i).collect::<Vec<_>>(),
-            [30, 31, 32, 36, 231]
+            [30, 31, 32, 36, 231, 331]
         );
     }
 }

@@ -286,3 +286,162 @@ fn v_tail_unmixes_into_pitch_and_yaw() {
         "{t:?}"
     );
 }
+
+/// Byte offset of `field` in the data of `topic` (after the 2-byte message id, as the
+/// `rewrite` edit sees it), from the log's format definitions. Basic types only.
+fn field_offset(bytes: &[u8], topic: &str, field: &str) -> usize {
+    let mut pos = 16;
+    while pos + 3 <= bytes.len() {
+        let size = u16::from_le_bytes([bytes[pos], bytes[pos + 1]]) as usize;
+        let rec = &bytes[pos..pos + 3 + size];
+        pos += 3 + size;
+        if rec[2] != b'F' {
+            continue;
+        }
+        let text = String::from_utf8_lossy(&rec[3..]).into_owned();
+        let Some((name, fields)) = text.split_once(':') else {
+            continue;
+        };
+        if name != topic {
+            continue;
+        }
+        let mut off = 2;
+        for f in fields.split(';').filter(|f| !f.is_empty()) {
+            let (ty, fname) = f.split_once(' ').unwrap();
+            let (base, n) = match ty.split_once('[') {
+                Some((b, rest)) => (b, rest.trim_end_matches(']').parse::<usize>().unwrap()),
+                None => (ty, 1),
+            };
+            if fname == field {
+                return off;
+            }
+            let sz = match base {
+                "int8_t" | "uint8_t" | "bool" | "char" => 1,
+                "int16_t" | "uint16_t" => 2,
+                "int32_t" | "uint32_t" | "float" => 4,
+                "int64_t" | "uint64_t" | "double" => 8,
+                other => panic!("nested type {other} in {topic}"),
+            };
+            off += sz * n;
+        }
+        panic!("{topic} has no field {field}");
+    }
+    panic!("no format for {topic}");
+}
+
+fn put_f32(rec: &mut [u8], off: usize, v: f32) {
+    rec[off..off + 4].copy_from_slice(&v.to_le_bytes());
+}
+
+#[test]
+fn airborne_without_a_land_detector_is_decided_by_evidence() {
+    let (_, bytes) = sitl_bytes();
+    let normal = import_ulog_bytes(Path::new("n.ulg"), &bytes, &ImportOptions::default()).unwrap();
+    let no_land = rewrite(&bytes, |t, _, _| t != "vehicle_land_detected");
+    let imp =
+        import_ulog_bytes(Path::new("noland.ulg"), &no_land, &ImportOptions::default()).unwrap();
+    let w = &imp.summary.warnings;
+    assert!(
+        w.iter()
+            .any(|w| w.contains("airborne decided by the evidence rule")
+                && w.contains("airspeed_validated.indicated_airspeed_m_s >= ")
+                && w.contains("FW_AIRSPD_STALL")),
+        "{w:?}"
+    );
+    let span =
+        |s: &[ulog_import::SegmentSummary]| s.iter().map(|g| g.t_end - g.t_start).sum::<f64>();
+    let (a, b) = (span(&normal.summary.segments), span(&imp.summary.segments));
+    eprintln!(
+        "land detector: {a:.1} s in {:?}; evidence: {b:.1} s in {:?}",
+        normal
+            .summary
+            .segments
+            .iter()
+            .map(|s| (s.t_start, s.t_end))
+            .collect::<Vec<_>>(),
+        imp.summary
+            .segments
+            .iter()
+            .map(|s| (s.t_start, s.t_end))
+            .collect::<Vec<_>>()
+    );
+    // the flight is still a flight: within 10 % of what the land detector gave (the
+    // evidence starts on the take-off roll and ends on the landing roll)
+    assert!((b / a - 1.0).abs() < 0.10, "{a} s vs {b} s");
+    let first = &normal.summary.segments[0];
+    assert!(imp
+        .summary
+        .segments
+        .iter()
+        .any(|s| s.t_start <= first.t_start + 1.0 && s.t_end > first.t_start + 10.0));
+}
+
+#[test]
+fn a_bench_run_without_a_land_detector_is_refused_with_the_evidence() {
+    // The SITL flight made a bench test: no land detector; after arming, the attitude
+    // rolled 84 deg and held, the position still (altitude fixed), indicated airspeed
+    // 3 m/s, the motor as flown.
+    let (_, bytes) = sitl_bytes();
+    let q_off = field_offset(&bytes, "vehicle_attitude", "q");
+    let lp: Vec<usize> = ["x", "y", "z", "vx", "vy", "vz"]
+        .iter()
+        .map(|f| field_offset(&bytes, "vehicle_local_position", f))
+        .collect();
+    let ias = field_offset(&bytes, "airspeed_validated", "indicated_airspeed_m_s");
+    let tas = field_offset(&bytes, "airspeed_validated", "true_airspeed_m_s");
+    let half = 84f32.to_radians() / 2.0;
+    let bench = rewrite(&bytes, |t, _, rec| {
+        match t {
+            "vehicle_land_detected" => return false,
+            "vehicle_attitude" => {
+                for (k, v) in [half.cos(), half.sin(), 0.0, 0.0].into_iter().enumerate() {
+                    put_f32(rec, q_off + 4 * k, v);
+                }
+            }
+            "vehicle_local_position" => {
+                for (k, &o) in lp.iter().enumerate() {
+                    put_f32(rec, o, if k == 2 { -1.5 } else { 0.0 });
+                }
+            }
+            "airspeed_validated" => {
+                put_f32(rec, ias, 3.0);
+                put_f32(rec, tas, 3.0);
+            }
+            _ => {}
+        }
+        true
+    });
+    let e = import_ulog_bytes(Path::new("bench.ulg"), &bench, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no airborne fixed-wing segment")
+            && e.contains("evidence says it never flew")
+            && e.contains("at most 3.0 m/s"),
+        "{e}"
+    );
+    // with the airspeed as flown, the altitude and the attitude still refuse it
+    let still = rewrite(&bytes, |t, _, rec| {
+        match t {
+            "vehicle_land_detected" => return false,
+            "vehicle_attitude" => {
+                for (k, v) in [half.cos(), half.sin(), 0.0, 0.0].into_iter().enumerate() {
+                    put_f32(rec, q_off + 4 * k, v);
+                }
+            }
+            "vehicle_local_position" => {
+                put_f32(rec, lp[2], -1.5);
+                put_f32(rec, lp[5], 0.0);
+            }
+            _ => {}
+        }
+        true
+    });
+    let e = import_ulog_bytes(Path::new("rig.ulg"), &still, &ImportOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("altitude changes by 0.0 m") && e.contains("median |roll| 84 deg"),
+        "{e}"
+    );
+}

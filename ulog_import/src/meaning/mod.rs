@@ -2,7 +2,7 @@
 //! the shared format (`docs/data-format.md`).
 //!
 //! - State: `vehicle_attitude.q` (slerp) to phi, theta, psi; `vehicle_angular_velocity.xyz`
-//!   (linear) to p, q, r; `vehicle_local_position` x, y, z, vx, vy, vz (linear) to pn, pe,
+//!   (the nearest sample, as the shadow takes MAVLink's) to p, q, r; `vehicle_local_position` x, y, z, vx, vy, vz (linear) to pn, pe,
 //!   pd and, rotated with the attitude, body u, v, w (ground-relative).
 //! - Controls (hold): `actuator_servos` unmixed with the effectiveness matrix of the
 //!   log's `CA_SV_CS*` parameters or an airframe file, throttle from `actuator_motors`;
@@ -45,7 +45,7 @@ use controls::{MOTOR_FIELDS, SERVO_FIELDS};
 use wind::WIND_FIELDS;
 
 /// Every topic and field the meaning layer reads.
-pub const NEEDED_TOPICS: [TopicRequest; 12] = [
+pub const NEEDED_TOPICS: [TopicRequest; 13] = [
     TopicRequest {
         topic: "vehicle_attitude",
         fields: &["q[0]", "q[1]", "q[2]", "q[3]", "quat_reset_counter"],
@@ -117,6 +117,10 @@ pub const NEEDED_TOPICS: [TopicRequest; 12] = [
         topic: "wind_estimate",
         fields: &WIND_FIELDS,
     },
+    TopicRequest {
+        topic: "airspeed_validated",
+        fields: &["indicated_airspeed_m_s", "true_airspeed_m_s"],
+    },
 ];
 
 /// Runs the meaning layer on a read log.
@@ -156,6 +160,7 @@ pub(crate) fn build_parts(
     let (wind_td, wind_summary) = wind::choose_wind(log, opts.wind_source, &mut warnings);
     let wind = wind::wind_series(log, wind_td)?;
     let (land, armed) = vehicle::land_and_arming(log, &mut warnings);
+    let evidence = vehicle::airborne_evidence(log, land.as_ref(), gap);
     let src = rows::Sources {
         state,
         ctl,
@@ -163,6 +168,7 @@ pub(crate) fn build_parts(
         land,
         armed,
         fw: vehicle.series,
+        evidence,
         gap,
         wind_gap: opts.wind_max_age_s.max(gap),
     };
@@ -170,6 +176,7 @@ pub(crate) fn build_parts(
     // The 50 Hz grid; pass 1: the usable runs, those long enough kept as episodes.
     let grid = rows::Grid::new(log, &src);
     let runs = rows::usable_runs(&src, &grid);
+    let runs = rows::airborne_by_evidence(path, &src, &grid, runs, &mut warnings)?;
     let mut kept = rows::keep(path, log, &grid, runs, opts, &mut warnings)?;
     // Pass 2: the rows' values, in parallel.
     rows::fill(path, &src, &grid, &mut kept, parts, opts.threads)?;

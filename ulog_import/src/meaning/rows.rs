@@ -123,6 +123,8 @@ pub(super) struct Sources<'a> {
     pub(super) armed: Option<Series<'a>>,
     /// Fixed-wing mode (see [`super::vehicle::VehicleMode`]).
     pub(super) fw: Option<Series<'static>>,
+    /// Without a land detector: the evidence that decides airborne. `None` with one.
+    pub(super) evidence: Option<super::vehicle::Evidence<'a>>,
     /// Longest interval a signal is interpolated or held across, seconds.
     pub(super) gap: f64,
     /// The same for the wind.
@@ -155,6 +157,14 @@ impl<'a> Sources<'a> {
                 .fw
                 .as_ref()
                 .map(|s| (HoldCursor::new(&s.t, f64::INFINITY), s)),
+            speed: self.evidence.as_ref().map(|e| {
+                (
+                    e.airspeed
+                        .as_ref()
+                        .map(|(a, _)| (LinearCursor::new(&a.t, e.airspeed_gap), a)),
+                    e.floor,
+                )
+            }),
             q_series: &st.q,
             rates_series: &st.rates,
             lpos_series: &st.lpos,
@@ -188,6 +198,8 @@ pub(super) enum NotUsable {
     /// The row would interpolate across estimator reset number `k` (its time and
     /// description are `resets[k]` of the [`State`]).
     Reset(usize),
+    /// No land detector, and the airspeed is below the airborne floor.
+    BelowAirspeedFloor,
 }
 
 impl std::fmt::Display for NotUsable {
@@ -199,6 +211,9 @@ impl std::fmt::Display for NotUsable {
             NotUsable::NotFixedWing => f.write_str("not in fixed-wing mode (vehicle_status)"),
             NotUsable::Gap(what) => write!(f, "gap in {what}"),
             NotUsable::Reset(k) => write!(f, "estimator reset {k}"),
+            NotUsable::BelowAirspeedFloor => {
+                f.write_str("airspeed below the airborne floor (no land detector)")
+            }
         }
     }
 }
@@ -215,6 +230,9 @@ struct Signals<'s, 'a> {
     land: Option<(HoldCursor<'s>, &'s Series<'a>)>,
     armed: Option<(HoldCursor<'s>, &'s Series<'a>)>,
     fw: Option<(HoldCursor<'s>, &'s Series<'static>)>,
+    /// Without a land detector: the airspeed cursor (`None`: ground speed) and the floor.
+    #[allow(clippy::type_complexity)]
+    speed: Option<(Option<(LinearCursor<'s>, &'s Series<'a>)>, f64)>,
     q_series: &'s Series<'a>,
     rates_series: &'s Series<'a>,
     lpos_series: &'s Series<'a>,
@@ -268,6 +286,19 @@ impl Signals<'_, '_> {
             .at(t)
             .ok_or(NotUsable::Gap("vehicle_local_position"))?;
         self.lpos_epoch.check(&pos)?;
+        if let Some((air, floor)) = &mut self.speed {
+            let floor = *floor;
+            let airspeed = air
+                .as_mut()
+                .and_then(|(cur, a)| cur.at(t).map(|p| p.lerp_by(|k| a.v[0].get(k))));
+            let speed = airspeed.unwrap_or_else(|| {
+                let v = |k: usize| pos.lerp_by(|i| self.lpos_series.v[k].get(i));
+                (v(3).powi(2) + v(4).powi(2) + v(5).powi(2)).sqrt()
+            });
+            if speed.is_nan() || speed < floor {
+                return Err(NotUsable::BelowAirspeedFloor);
+            }
+        }
         let surf = self.surf.at(t).ok_or(NotUsable::Gap("control surfaces"))?;
         let thr = self.thr.at(t).ok_or(NotUsable::Gap("throttle"))?;
         let wind = match &mut self.wind {
@@ -301,7 +332,7 @@ impl Signals<'_, '_> {
         });
         let e = quat_to_euler(q);
         let p = |k: usize| s.pos.lerp_by(|i| self.lpos_series.v[k].get(i));
-        let r = |k: usize| s.rate.lerp_by(|i| self.rates_series.v[k].get(i));
+        let r = |k: usize| self.rates_series.v[k].get(s.rate.nearest());
         let vb = ned_to_body([p(3), p(4), p(5)], e);
         let [de, da, dr] = self.ctl.surfaces(s.surf);
         Row {
@@ -575,6 +606,104 @@ pub(super) fn usable_runs(src: &Sources, grid: &Grid) -> Vec<Run> {
         close(&mut cur, &|| grid.end_reason(interval_of[start + len - 1]));
     }
     found
+}
+
+/// Without a land detector: keeps the runs of armed rows above the airspeed floor that
+/// also climb or descend by [`super::vehicle::MIN_ALTITUDE_CHANGE_M`] and fly level
+/// enough (median |roll| and |pitch| within [`super::vehicle::MAX_MEDIAN_ROLL_DEG`] and
+/// [`super::vehicle::MAX_MEDIAN_PITCH_DEG`]); a warning for each run rejected and one
+/// naming the rule, or `NoFlight` with the evidence when it never flew. With a land
+/// detector the runs are returned as they are.
+pub(super) fn airborne_by_evidence(
+    path: &Path,
+    src: &Sources,
+    grid: &Grid,
+    found: Vec<Run>,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Run>, ImportError> {
+    use super::vehicle::{MAX_MEDIAN_PITCH_DEG, MAX_MEDIAN_ROLL_DEG, MIN_ALTITUDE_CHANGE_M};
+    let Some(ev) = &src.evidence else {
+        return Ok(found);
+    };
+    let rule = ev.rule();
+    let mut kept = Vec::new();
+    let mut rejected = Vec::new();
+    let mut sig = src.signals();
+    for run in found {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut roll, mut pitch) = (Vec::new(), Vec::new());
+        for i in run.start..run.start + run.len {
+            let Ok(smp) = sig.sample(grid.t[i]) else {
+                continue;
+            };
+            let r = sig.values(&smp);
+            lo = lo.min(-r.state[11]);
+            hi = hi.max(-r.state[11]);
+            roll.push(r.state[6].abs().to_degrees());
+            pitch.push(r.state[7].abs().to_degrees());
+        }
+        let (climb, mr, mp) = (hi - lo, median(&mut roll), median(&mut pitch));
+        let t0 = grid.t[run.start];
+        let mut why = Vec::new();
+        if climb.is_nan() || climb < MIN_ALTITUDE_CHANGE_M {
+            why.push(format!(
+                "altitude changes by {climb:.1} m (< {MIN_ALTITUDE_CHANGE_M} m)"
+            ));
+        }
+        if mr.is_nan() || mr > MAX_MEDIAN_ROLL_DEG {
+            why.push(format!(
+                "median |roll| {mr:.0} deg (> {MAX_MEDIAN_ROLL_DEG} deg)"
+            ));
+        }
+        if mp.is_nan() || mp > MAX_MEDIAN_PITCH_DEG {
+            why.push(format!(
+                "median |pitch| {mp:.0} deg (> {MAX_MEDIAN_PITCH_DEG} deg)"
+            ));
+        }
+        if why.is_empty() {
+            kept.push(run);
+        } else {
+            let line = format!(
+                "armed segment at {t0:.2} s ({:.2} s) is not airborne by the evidence: {}",
+                run.len as f64 * DT,
+                why.join(", ")
+            );
+            warnings.push(line.clone());
+            rejected.push(line);
+        }
+    }
+    warnings.push(format!(
+        "no vehicle_land_detected: airborne decided by the evidence rule ({rule}): {} segment(s) kept, {} rejected",
+        kept.len(),
+        rejected.len()
+    ));
+    if kept.is_empty() {
+        let reason = if rejected.is_empty() {
+            format!(
+                "no vehicle_land_detected, and the evidence says it never flew: {} (rule: {rule})",
+                ev.never_above_floor()
+            )
+        } else {
+            format!(
+                "no vehicle_land_detected, and the evidence says it never flew: {} (rule: {rule})",
+                rejected.join("; ")
+            )
+        };
+        return Err(ImportError::NoFlight {
+            path: path.into(),
+            reason,
+        });
+    }
+    Ok(kept)
+}
+
+/// The median of `v` (reordered), NaN when empty.
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
 }
 
 /// The episodes of the kept runs, their rows not yet computed.

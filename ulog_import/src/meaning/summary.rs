@@ -85,10 +85,13 @@ pub(super) fn summary(path: &Path, log: &Log, gap: f64, d: Decided) -> ImportSum
     }
 }
 
-/// Rate, gaps longer than `gap` and reordering of every topic instance read.
+/// Rate, gaps longer than `gap` and reordering of every topic instance read;
+/// `airspeed_validated` only where it was used (no land detector: the evidence rule).
 fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
+    let land = log.first("vehicle_land_detected").is_some();
     log.topics
         .iter()
+        .filter(|td| !(land && td.topic == "airspeed_validated"))
         .map(|td| {
             let non_monotonic = td.timestamp.windows(2).filter(|w| w[1] <= w[0]).count();
             // Sorted timestamps: borrowed when already in order (the usual case).

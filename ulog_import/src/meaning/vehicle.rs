@@ -193,8 +193,100 @@ pub(super) fn land_and_arming<'a>(
         td.column("arming_state")
             .map(|c| Series::from_topic(td, &[c], all_finite))
     });
-    if land.is_none() {
-        warnings.push("no vehicle_land_detected.landed: airborne taken as armed (vehicle_status.arming_state 2)".into());
-    }
+    let _ = warnings; // without a land detector the evidence rule reports (rows::airborne_by_evidence)
     (land, armed)
+}
+
+/// Least altitude change over an armed segment, m, for it to count as a flight without
+/// a land detector: a bench or a rig holds its altitude within a few metres.
+pub(super) const MIN_ALTITUDE_CHANGE_M: f64 = 5.0;
+/// Largest median |roll| of a flight, degrees (PX4's FW_R_LIM default is 50 deg; a
+/// segment spent mostly beyond 45 deg is a vehicle on its side, not a flight).
+pub(super) const MAX_MEDIAN_ROLL_DEG: f64 = 45.0;
+/// Largest median |pitch| of a flight, degrees (FW_P_LIM_MAX default 30 deg).
+pub(super) const MAX_MEDIAN_PITCH_DEG: f64 = 30.0;
+/// PX4's default FW_AIRSPD_STALL, m/s: the floor when the log has no such parameter.
+pub(super) const DEFAULT_STALL_MS: f64 = 7.0;
+
+/// Without a land detector, the evidence that decides airborne: a row is airborne when
+/// armed with the airspeed at or above `floor` (the stall speed), and a run of such rows
+/// is a flight when the altitude changes and the attitude stays within flight limits.
+pub(super) struct Evidence<'a> {
+    /// Airspeed (m/s) and where it comes from; `None`: the ground speed of
+    /// `vehicle_local_position` stands in.
+    pub(super) airspeed: Option<(Series<'a>, String)>,
+    /// Longest interval the airspeed is interpolated across, s (else ground speed).
+    pub(super) airspeed_gap: f64,
+    /// The floor, m/s, and where it comes from.
+    pub(super) floor: f64,
+    pub(super) floor_source: String,
+}
+
+impl Evidence<'_> {
+    /// The rule, in words, for the summary.
+    pub(super) fn rule(&self) -> String {
+        format!(
+            "armed, {} >= {:.1} m/s ({}); per segment an altitude change >= {MIN_ALTITUDE_CHANGE_M} m, median |roll| <= {MAX_MEDIAN_ROLL_DEG} deg, median |pitch| <= {MAX_MEDIAN_PITCH_DEG} deg",
+            self.airspeed
+                .as_ref()
+                .map(|(_, n)| n.as_str())
+                .unwrap_or("ground speed (vehicle_local_position; no airspeed topic)"),
+            self.floor,
+            self.floor_source
+        )
+    }
+
+    /// Why no armed row reached the floor.
+    pub(super) fn never_above_floor(&self) -> String {
+        match &self.airspeed {
+            Some((a, name)) => {
+                let max = (0..a.t.len())
+                    .map(|i| a.v[0].get(i))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                format!(
+                    "{name} at most {max:.1} m/s in the log, below the {:.1} m/s floor ({}) in every armed row",
+                    self.floor, self.floor_source
+                )
+            }
+            None => format!(
+                "ground speed below the {:.1} m/s floor ({}) in every armed row",
+                self.floor, self.floor_source
+            ),
+        }
+    }
+}
+
+/// The evidence rule for a log without `vehicle_land_detected` (`None` with one):
+/// `airspeed_validated.indicated_airspeed_m_s` (else `true_airspeed_m_s`, else ground
+/// speed) against FW_AIRSPD_STALL (else PX4's default 7 m/s).
+pub(super) fn airborne_evidence<'a>(
+    log: &'a Log,
+    land: Option<&Series>,
+    gap: f64,
+) -> Option<Evidence<'a>> {
+    if land.is_some() {
+        return None;
+    }
+    let airspeed = log.first("airspeed_validated").and_then(|td| {
+        ["indicated_airspeed_m_s", "true_airspeed_m_s"]
+            .iter()
+            .find_map(|f| {
+                let c = td.column(f)?;
+                let s = Series::from_topic(td, &[c], |r| r[0].is_finite() && r[0] >= 0.0);
+                (!s.t.is_empty()).then(|| (s, format!("airspeed_validated.{f}")))
+            })
+    });
+    let (floor, floor_source) = match log.param("FW_AIRSPD_STALL") {
+        Some(v) if v > 0.0 => (v, "FW_AIRSPD_STALL".to_string()),
+        _ => (
+            DEFAULT_STALL_MS,
+            "PX4's default FW_AIRSPD_STALL; the log has none".to_string(),
+        ),
+    };
+    Some(Evidence {
+        airspeed,
+        airspeed_gap: gap.max(0.5),
+        floor,
+        floor_source,
+    })
 }
