@@ -190,7 +190,8 @@ fn jsbsim_peer_live_rmse_matches_replay() {
     let s = json(&summary);
     // the stream requests were acknowledged and raised the rates above PX4's NORMAL defaults
     let reqs = s["rate_requests"].as_array().unwrap();
-    assert_eq!(reqs.len(), 5, "{reqs:?}");
+    // (ODOMETRY among them, for its estimator reset_counter)
+    assert_eq!(reqs.len(), 6, "{reqs:?}");
     assert!(
         reqs.iter().all(|r| r["result"] == "MAV_RESULT_ACCEPTED"),
         "{reqs:?}"
