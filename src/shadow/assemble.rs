@@ -676,6 +676,54 @@ mod tests {
     }
 
     #[test]
+    fn estimator_resets_split_the_rows_from_odometry_or_a_jump() {
+        let gaps = |ev: &[Event]| -> Vec<f64> {
+            ev.iter()
+                .filter_map(|e| match e {
+                    Event::Gap { t_from, reason, .. } if reason.starts_with("estimator reset") => {
+                        Some(*t_from)
+                    }
+                    _ => None,
+                })
+                .collect()
+        };
+        // ODOMETRY reset_counter 0 -> 1 between 11.00 and 11.10 s
+        let mut a = Assembler::new(AssembleConfig::default());
+        for (t, c) in [(10.9, 0), (11.0, 0), (11.1, 1), (11.2, 1)] {
+            a.add_reset_counter(t, c);
+        }
+        feed(&mut a, 10.0, 100, |_| false);
+        let mut ev = Vec::new();
+        a.drain(&mut ev);
+        let g = gaps(&ev);
+        assert_eq!(g.len(), 1, "{ev:?}");
+        assert!((11.0..=11.1).contains(&g[0]), "{g:?}");
+        assert_eq!(a.stats.estimator_resets, 1);
+        assert!(rows(&ev).iter().all(|r| !(r.t > 11.0 && r.t < 11.1)));
+        // a 0.03 rad heading jump the rates do not explain (PX4's realignment)
+        let mut b = Assembler::new(AssembleConfig::default());
+        for i in 0..100 {
+            let t = 10.0 + i as f64 * 0.02;
+            let psi = if i >= 50 { 0.03 } else { 0.0 };
+            b.add_attitude(t, euler_to_quat([0.0, 0.05, psi]), [0.0; 3]);
+            b.add_position(t, [15.0 * t, 0.0, -50.0], [15.0, 0.0, 0.0]);
+            b.add_controls(t, Some([0.0, 0.0, 0.0, 0.6]));
+            if i % 10 == 0 {
+                b.add_wind(t, [1.0, 0.0, 0.0]);
+            }
+        }
+        let mut ev = Vec::new();
+        b.drain(&mut ev);
+        assert_eq!(b.stats.estimator_resets, 1, "{:?}", b.stats);
+        assert_eq!(b.stats.missing_reset, 1);
+        // steady flight: no false reset
+        let mut c = Assembler::new(AssembleConfig::default());
+        feed(&mut c, 10.0, 100, |_| false);
+        c.drain(&mut Vec::new());
+        assert_eq!(c.stats.estimator_resets, 0);
+    }
+
+    #[test]
     fn clock_going_back_is_a_reboot() {
         let mut a = Assembler::new(AssembleConfig::default());
         feed(&mut a, 100.0, 50, |_| false);
