@@ -81,7 +81,11 @@ impl Checker {
             r.whole_flight.all,
             &py["whole_flight"]["all"],
         );
-        self.groups(&format!("{what}.groups"), &r.whole_flight, &py["whole_flight"]);
+        self.groups(
+            &format!("{what}.groups"),
+            &r.whole_flight,
+            &py["whole_flight"],
+        );
         self.num(
             &format!("{what}.position_rmse"),
             r.position_rmse,
@@ -127,11 +131,7 @@ impl Checker {
             &py["one_step_per_state"]["persistence"],
         );
         if let Some(ph) = &s.one_step.physics {
-            self.groups(
-                &format!("{what}.one_step.physics"),
-                ph,
-                &os["physics"],
-            );
+            self.groups(&format!("{what}.one_step.physics"), ph, &os["physics"]);
         }
         self.groups(
             &format!("{what}.derivative"),
@@ -185,11 +185,7 @@ impl Checker {
                 .push(format!("{what}.uncertainty: missing on the Rust side"));
         }
         if let Some(ro) = &s.rollout {
-            self.rollout(
-                &format!("{what}.rollout.model"),
-                &ro.model,
-                &py["rollout"],
-            );
+            self.rollout(&format!("{what}.rollout.model"), &ro.model, &py["rollout"]);
             self.rollout(
                 &format!("{what}.rollout.persistence"),
                 &ro.persistence,

@@ -60,6 +60,13 @@ pub struct Args {
     /// Print the summary as JSON on stdout (the --summary layout) instead of the text.
     #[arg(long)]
     pub json: bool,
+    /// Follow this MAVLink system id only (default: the first sender of attitude,
+    /// position or outputs; the others heard are listed).
+    #[arg(long, value_name = "N")]
+    pub target_system: Option<u8>,
+    /// Follow this MAVLink component id only (with or without --target-system).
+    #[arg(long, value_name = "N")]
+    pub target_component: Option<u8>,
 }
 
 /// Exit status when the session scored nothing (the reason is printed first).
@@ -143,6 +150,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         },
         quiet: args.json,
         write_airframe: args.write_airframe.clone(),
+        target_system: args.target_system,
+        target_component: args.target_component,
         ..Config::default()
     };
     let stop = Arc::new(AtomicBool::new(false));

@@ -38,6 +38,30 @@ pub enum ShadowError {
     /// The predictor's time step is not one the assembler can use.
     #[error("the model's dt is {0} s; the shadow needs a positive dt of at most 1 s")]
     BadDt(f64),
+    /// The model's time step is not the shadow's 50 Hz assembly grid.
+    #[error("the model card's dt is {model} s but the shadow assembles rows every {grid} s (50 Hz, the rate it requests and the importer's grid): a model trained at another rate would be fed rows at the wrong interval (relative tolerance {tol:e})")]
+    DtMismatch { model: f64, grid: f64, tol: f64 },
+}
+
+/// Relative tolerance of the dt check, the rule `ustar replay` applies to a card's dt.
+/// A local copy: replay exposes no shared tolerance function yet.
+pub const DT_REL_TOL: f64 = 1e-6;
+
+/// Checks the model's time step against the shadow's assembly grid
+/// (`ustar_episode::format::DT`, 50 Hz): both values in the error.
+pub fn check_model_dt(dt: f64) -> Result<(), ShadowError> {
+    if !(dt > 0.0 && dt <= 1.0) {
+        return Err(ShadowError::BadDt(dt));
+    }
+    let grid = ustar_episode::format::DT;
+    if (dt - grid).abs() > DT_REL_TOL * dt.abs().max(grid.abs()) {
+        return Err(ShadowError::DtMismatch {
+            model: dt,
+            grid,
+            tol: DT_REL_TOL,
+        });
+    }
+    Ok(())
 }
 
 /// Settings of a session.
@@ -74,6 +98,11 @@ pub struct Config {
     pub exit_after_silence: Option<f64>,
     /// Write the collected CA_* / PWM_MAIN_* parameters as an airframe file here. Default none.
     pub write_airframe: Option<PathBuf>,
+    /// Only this system can be the vehicle. Default none: the first sender of attitude,
+    /// position or outputs.
+    pub target_system: Option<u8>,
+    /// Only this component can be the vehicle. Default none.
+    pub target_component: Option<u8>,
 }
 
 impl Default for Config {
@@ -94,6 +123,8 @@ impl Default for Config {
             quiet: false,
             exit_after_silence: None,
             write_airframe: None,
+            target_system: None,
+            target_component: None,
         }
     }
 }
@@ -123,9 +154,7 @@ pub fn run<P: Predictor + ?Sized>(
     stop: Arc<AtomicBool>,
 ) -> Result<Summary, ShadowError> {
     let dt = predictor.dt();
-    if !(dt > 0.0 && dt <= 1.0) {
-        return Err(ShadowError::BadDt(dt));
-    }
+    check_model_dt(dt)?;
     let params = match &cfg.airframe {
         Some(f) => Params::from_file(f.clone()),
         None => Params::default(),
@@ -144,7 +173,8 @@ pub fn run<P: Predictor + ?Sized>(
         cfg,
         predictor,
         link,
-        vehicle: Vehicle::new(params, &cfg.rates),
+        vehicle: Vehicle::new(params, &cfg.rates)
+            .with_target(cfg.target_system, cfg.target_component),
         ingest: Ingest::default(),
         asm: Assembler::new(AssembleConfig {
             dt,
@@ -422,5 +452,21 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             summary.write_json(p)?;
         }
         Ok(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shadow_refuses_a_model_dt_off_the_50hz_grid() {
+        assert!(check_model_dt(0.02).is_ok());
+        assert!(check_model_dt(0.02 * (1.0 + 1e-7)).is_ok());
+        let e = check_model_dt(0.01).unwrap_err().to_string();
+        assert!(e.contains("0.01 s") && e.contains("0.02 s"), "{e}");
+        let e = check_model_dt(0.02 * (1.0 + 1e-5)).unwrap_err().to_string();
+        assert!(e.contains("0.02 s (50 Hz"), "{e}");
+        assert!(matches!(check_model_dt(0.0), Err(ShadowError::BadDt(_))));
     }
 }
