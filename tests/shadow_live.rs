@@ -65,23 +65,39 @@ fn tmpdir(name: &str) -> PathBuf {
     d
 }
 
-/// Waits for a child at most `secs`, killing it on timeout.
+/// Waits for a child at most `secs`, killing it on timeout. Its stdout and stderr are
+/// drained while it runs, so a child printing more than a pipe holds cannot block.
 fn wait(mut c: Child, secs: u64, what: &str) -> Output {
+    fn drain<R: std::io::Read + Send + 'static>(r: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
+        std::thread::spawn(move || {
+            let mut v = Vec::new();
+            if let Some(mut r) = r {
+                let _ = r.read_to_end(&mut v);
+            }
+            v
+        })
+    }
+    let (out, err) = (drain(c.stdout.take()), drain(c.stderr.take()));
     let t0 = Instant::now();
-    loop {
+    let status = loop {
         match c.try_wait().unwrap() {
-            Some(_) => return c.wait_with_output().unwrap(),
+            Some(s) => break s,
             None if t0.elapsed() > Duration::from_secs(secs) => {
                 let _ = c.kill();
-                let o = c.wait_with_output().unwrap();
+                let _ = c.wait();
                 panic!(
                     "{what} did not finish within {secs} s\nstdout:\n{}\nstderr:\n{}",
-                    String::from_utf8_lossy(&o.stdout),
-                    String::from_utf8_lossy(&o.stderr)
+                    String::from_utf8_lossy(&out.join().unwrap()),
+                    String::from_utf8_lossy(&err.join().unwrap())
                 );
             }
             None => std::thread::sleep(Duration::from_millis(50)),
         }
+    };
+    Output {
+        status,
+        stdout: out.join().unwrap(),
+        stderr: err.join().unwrap(),
     }
 }
 
@@ -752,7 +768,10 @@ fn foreign_heartbeats_first_do_not_capture_the_shadow() {
         args.extend(extra.iter().map(|s| s.to_string()));
         let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
         let o = wait(shadow(&a), 120, "ustar shadow");
-        ok(&o, "ustar shadow");
+        // exit 3: nothing scored, as when the shadow follows a sender without a mapping
+        if o.status.code() != Some(3) {
+            ok(&o, "ustar shadow");
+        }
         (json(&p), String::from_utf8_lossy(&o.stdout).into_owned())
     };
     // 20 s of system 100's heartbeats before the vehicle's first message: ignored
