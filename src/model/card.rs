@@ -10,6 +10,13 @@ use super::ModelError;
 
 /// The only `format_version` this reader understands.
 pub const FORMAT_VERSION: u64 = 1;
+/// Largest `architecture.history` accepted. The GRU has no length limit of its own; this
+/// bound (200 s at 50 Hz) keeps every buffer a window sizes small (docs/checkpoint-format.md).
+pub const MAX_HISTORY: usize = 10_000;
+/// Largest `architecture.hidden_size` and `architecture.head_hidden` accepted (the
+/// tensors must match them; this bound keeps `3 * hidden * 38` and the per-window
+/// buffers far from overflow before the tensors are read).
+pub const MAX_HIDDEN: usize = 4096;
 /// Names of the learnable physics scales, in `physics.log_scales` order.
 pub const SCALE_NAMES: [&str; 7] = ["lift", "drag", "side", "thrust", "roll", "pitch", "yaw"];
 /// Every key `physics.nominal` must hold (SI units).
@@ -286,6 +293,25 @@ impl ModelCard {
         }
         if a.history < 1 {
             return Err(card_err(path, "architecture.history", "must be at least 1"));
+        }
+        if a.history > MAX_HISTORY {
+            return Err(card_err(
+                path,
+                "architecture.history",
+                format!("must be at most {MAX_HISTORY}, found {}", a.history),
+            ));
+        }
+        for (field, v) in [
+            ("architecture.hidden_size", a.hidden_size),
+            ("architecture.head_hidden", a.head_hidden),
+        ] {
+            if v > MAX_HIDDEN {
+                return Err(card_err(
+                    path,
+                    field,
+                    format!("must be at most {MAX_HIDDEN}, found {v}"),
+                ));
+            }
         }
         if !(a.dt.is_finite() && a.dt > 0.0) {
             return Err(card_err(

@@ -38,7 +38,7 @@ use std::path::PathBuf;
 
 pub use card::{
     Architecture, Components, Integrator, MeanScale, ModelCard, PhysicsCard, Scalers, Variant,
-    FORMAT_VERSION, NOMINAL_KEYS, SCALE_NAMES,
+    FORMAT_VERSION, MAX_HIDDEN, MAX_HISTORY, NOMINAL_KEYS, SCALE_NAMES,
 };
 pub use forward::{FlightOneStep, RolloutOutput};
 pub use stream::StreamPredictor;

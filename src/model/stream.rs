@@ -49,14 +49,18 @@ impl Model {
         let hl = self.history;
         let g3 = self.encoder.as_ref().map_or(0, |e| 3 * e.gru.nh);
         let nh = g3 / 3;
+        // Both factors are bounded by the card check (MAX_HISTORY, MAX_HIDDEN).
+        let ring = hl
+            .checked_mul(g3)
+            .expect("history and hidden size are bounded by the card check");
         StreamPredictor {
             model: self,
             n: 0,
             x: vec![[0.0; 12]; hl],
             u: vec![[0.0; 4]; hl],
             w: vec![[0.0; 3]; hl],
-            p: vec![0.0; hl * g3],
-            q: vec![0.0; hl * g3],
+            p: vec![0.0; ring],
+            q: vec![0.0; ring],
             gi: vec![0.0; g3],
             gh: vec![0.0; g3],
             h: vec![0.0; nh],
