@@ -110,6 +110,12 @@ pub struct ReplayResult {
     pub dt: f64,
 }
 
+/// Refuses a model whose card dt differs from the episodes' sample interval
+/// [`ustar_episode::DT`] (tolerance [`ustar_episode::DT_MATCH_REL_TOLERANCE`]); naming both.
+pub fn check_model_dt(model: &Model) -> Result<(), ustar_episode::DtMismatch> {
+    ustar_episode::check_dt(model.dt(), ustar_episode::DT)
+}
+
 /// Runs one flight.
 pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> FlightResult {
     let ep = &f.episode;
@@ -293,8 +299,10 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
             physics: r.physics.as_ref().map(RolloutAcc::summary),
         }),
         uncertainty: os.uncertainty.as_ref().map(|u| u.summary()),
+        // Null (not NaN, which JSON writes as null anyway) unless both RMSEs are finite,
+        // so that `beats_persistence` is null too rather than `NaN > 0` = false.
         diff_vs_persistence: match (p.all, m.all) {
-            (Some(a), Some(b)) => Some(a - b),
+            (Some(a), Some(b)) if (a - b).is_finite() => Some(a - b),
             _ => None,
         },
     }
