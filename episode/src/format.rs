@@ -76,6 +76,38 @@ pub const REQUIRED_COLUMNS: [&str; 35] = [
     "y_pd",
 ];
 
+/// Further columns a reader keeps (parsed as numbers, stored in [`Episode::extra`]): the
+/// generator's JSBSim direct position and applied commands, and the shadow recorder's
+/// `pred_<state>` / `pred_std_<state>`. Every other further column is ignored unread
+/// (docs/data-format.md).
+pub const KNOWN_EXTRA_COLUMNS: [&str; 7] = [
+    "pn_direct",
+    "pe_direct",
+    "pd_direct",
+    "applied_elevator",
+    "applied_aileron",
+    "applied_rudder",
+    "applied_throttle",
+];
+
+/// True for a further column that readers keep: [`KNOWN_EXTRA_COLUMNS`], `pred_<state>`
+/// and `pred_std_<state>` for each of [`STATE_NAMES`].
+pub fn is_known_extra(name: &str) -> bool {
+    KNOWN_EXTRA_COLUMNS.contains(&name)
+        || name
+            .strip_prefix("pred_std_")
+            .or_else(|| name.strip_prefix("pred_"))
+            .is_some_and(|s| STATE_NAMES.contains(&s))
+}
+
+/// How far outside their wrapped range an angle state may lie, rad: `phi` and `psi` in
+/// (-pi, pi], `theta` in [-pi/2, pi/2], each widened by this much (rounding of the
+/// writer, float32 sources). Anything further is refused (docs/data-format.md).
+pub const ANGLE_TOLERANCE: f64 = 1e-6;
+
+/// Largest episode CSV read, bytes (larger files are refused before reading).
+pub const MAX_EPISODE_FILE_BYTES: u64 = 8 << 30;
+
 /// One contiguous, uniformly sampled flight record.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Episode {
@@ -184,6 +216,24 @@ pub enum EpisodeError {
     /// The rows of one episode are not contiguous.
     #[error("{path}: row {row}: episode {id} appears again after other episodes")]
     InterleavedEpisode { path: PathBuf, row: usize, id: i64 },
+    /// A known column appears more than once in the header.
+    #[error("{path}: column `{column}` appears more than once in the header")]
+    DuplicateColumn { path: PathBuf, column: String },
+    /// The path is not a regular file (a folder, FIFO, device, socket).
+    #[error("{path}: not a regular file ({kind})")]
+    NotAFile { path: PathBuf, kind: String },
+    /// The file is larger than [`MAX_EPISODE_FILE_BYTES`].
+    #[error("{path}: {size} bytes, more than the {max} bytes an episode CSV may have")]
+    TooLarge { path: PathBuf, size: u64, max: u64 },
+    /// An angle state lies outside its wrapped range (see [`ANGLE_TOLERANCE`]).
+    #[error("{path}: row {row}, column `{column}`: angle {value} rad is outside {range} (angles must be wrapped)")]
+    AngleOutOfRange {
+        path: PathBuf,
+        row: usize,
+        column: String,
+        value: f64,
+        range: String,
+    },
     /// Nothing usable was found.
     #[error("{path}: no usable samples ({reason})")]
     Empty { path: PathBuf, reason: String },
@@ -287,12 +337,76 @@ fn parse_num(path: &Path, row: usize, col: &str, s: &str) -> Result<f64, Episode
         })
 }
 
-/// Reads every episode of one CSV file (see the module docs for what is split or dropped).
-pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, EpisodeError> {
-    let data = fs::read(path).map_err(|e| EpisodeError::Io {
+/// What a file type is, in words (for "not a regular file" errors).
+pub fn file_kind(ft: &fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_fifo() {
+            return "a FIFO";
+        }
+        if ft.is_char_device() || ft.is_block_device() {
+            return "a device";
+        }
+        if ft.is_socket() {
+            return "a socket";
+        }
+    }
+    if ft.is_dir() {
+        "a folder"
+    } else if ft.is_symlink() {
+        "a symbolic link"
+    } else if ft.is_file() {
+        "a regular file"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// Reads a whole regular file of at most `max` bytes. The path is checked before it is
+/// opened (a FIFO would block in `open`, a device never ends), and the open file again.
+pub(crate) fn read_regular(path: &Path, max: u64) -> Result<Vec<u8>, EpisodeError> {
+    use std::io::Read;
+    let io = |e| EpisodeError::Io {
         path: path.into(),
         source: e,
-    })?;
+    };
+    let not_file = |ft: &fs::FileType| EpisodeError::NotAFile {
+        path: path.into(),
+        kind: file_kind(ft).into(),
+    };
+    let md = fs::metadata(path).map_err(io)?;
+    if !md.is_file() {
+        return Err(not_file(&md.file_type()));
+    }
+    let f = fs::File::open(path).map_err(io)?;
+    let md = f.metadata().map_err(io)?;
+    if !md.is_file() {
+        return Err(not_file(&md.file_type()));
+    }
+    if md.len() > max {
+        return Err(EpisodeError::TooLarge {
+            path: path.into(),
+            size: md.len(),
+            max,
+        });
+    }
+    let mut data = Vec::with_capacity(md.len() as usize);
+    // `take` bounds a file that grows while it is read.
+    f.take(max + 1).read_to_end(&mut data).map_err(io)?;
+    if data.len() as u64 > max {
+        return Err(EpisodeError::TooLarge {
+            path: path.into(),
+            size: data.len() as u64,
+            max,
+        });
+    }
+    Ok(data)
+}
+
+/// Reads every episode of one CSV file (see the module docs for what is split or dropped).
+pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, EpisodeError> {
+    let data = read_regular(path, MAX_EPISODE_FILE_BYTES)?;
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .from_reader(&data[..]);
@@ -301,7 +415,19 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         message: e.to_string(),
     };
     let headers = rdr.headers().map_err(csv_err)?.clone();
-    let index: HashMap<&str, usize> = headers.iter().enumerate().map(|(i, h)| (h, i)).collect();
+    // A known column twice is an error (which one would count?); unknown ones are ignored.
+    let mut index: HashMap<&str, usize> = HashMap::new();
+    for (i, h) in headers.iter().enumerate() {
+        if !(REQUIRED_COLUMNS.contains(&h) || is_known_extra(h)) {
+            continue;
+        }
+        if index.insert(h, i).is_some() {
+            return Err(EpisodeError::DuplicateColumn {
+                path: path.into(),
+                column: h.to_string(),
+            });
+        }
+    }
     let missing: Vec<String> = REQUIRED_COLUMNS
         .iter()
         .filter(|c| !index.contains_key(*c))
@@ -326,7 +452,7 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         extra: headers
             .iter()
             .enumerate()
-            .filter(|(_, h)| !REQUIRED_COLUMNS.contains(h))
+            .filter(|(_, h)| !REQUIRED_COLUMNS.contains(h) && is_known_extra(h))
             .map(|(i, h)| (i, h.to_string()))
             .collect(),
     };
@@ -458,6 +584,7 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
             continue;
         }
         flush_bad(&mut bad_run, id, &mut report);
+        check_angles(path, row, &state)?;
 
         // Time steps: backwards is an error, a gap splits.
         if let Some(e) = cur.as_ref() {
@@ -530,6 +657,29 @@ pub fn read_episodes(path: &Path, opts: &ReadOptions) -> Result<ReadReport, Epis
         });
     }
     Ok(report)
+}
+
+/// Refuses an angle state outside its wrapped range (finite values only reach here).
+fn check_angles(path: &Path, row: usize, state: &[f64; 12]) -> Result<(), EpisodeError> {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let tol = ANGLE_TOLERANCE;
+    for (k, lo, hi, range) in [
+        (6, -PI, PI, "(-pi, pi]"),
+        (7, -FRAC_PI_2, FRAC_PI_2, "[-pi/2, pi/2]"),
+        (8, -PI, PI, "(-pi, pi]"),
+    ] {
+        let v = state[k];
+        if v < lo - tol || v > hi + tol {
+            return Err(EpisodeError::AngleOutOfRange {
+                path: path.into(),
+                row,
+                column: STATE_NAMES[k].into(),
+                value: v,
+                range: format!("{range} by more than {tol} rad"),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn fmt_f64(v: f64, out: &mut String) {
@@ -950,5 +1100,100 @@ mod tests {
             read_episodes(&path, &ReadOptions::default()),
             Err(EpisodeError::NonIncreasingTime { .. })
         ));
+    }
+
+    /// Issue 20 item 8: an unknown further column is ignored unread (a text value is no
+    /// error, nothing is stored); the documented ones (`pn_direct`, `pred_<state>`) are kept.
+    #[test]
+    fn unknown_extra_text_column_is_ignored_and_known_extras_are_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.csv");
+        write_episodes(&path, &[episode(1, 4, 0.0)]).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut out = String::new();
+        for (i, l) in text.lines().enumerate() {
+            out.push_str(l);
+            out.push_str(if i == 0 { ",note,pred_u\n" } else { ",hello,1.5\n" });
+        }
+        std::fs::write(&path, out).unwrap();
+        let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
+        let e = &rep.episodes[0];
+        assert_eq!(e.extra_names, vec!["pn_direct", "pred_u"]);
+        assert_eq!(e.extra_row(2), &[2.0, 1.5]);
+        assert!(e.extra_column("note").is_none());
+    }
+
+    /// Issue 20 item 9: a known column twice in the header is an error naming it; an
+    /// unknown one twice is ignored like any unknown column.
+    #[test]
+    fn duplicate_known_column_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.csv");
+        write_episodes(&path, &[episode(1, 4, 0.0)]).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let dup = |extra_head: &str, extra_cell: &str| {
+            let mut out = String::new();
+            for (i, l) in text.lines().enumerate() {
+                out.push_str(l);
+                out.push_str(if i == 0 { extra_head } else { extra_cell });
+                out.push('\n');
+            }
+            std::fs::write(&path, out).unwrap();
+            read_episodes(&path, &ReadOptions::default())
+        };
+        let err = dup(",psi", ",0.1").unwrap_err();
+        assert!(
+            matches!(&err, EpisodeError::DuplicateColumn { column, .. } if column == "psi"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("`psi` appears more than once"), "{err}");
+        assert!(dup(",zz,zz", ",a,b").is_ok());
+    }
+
+    /// Issue 20 "Also": an angle far outside its wrapped range (psi = 1e300) is refused
+    /// naming file, row and column; one within ANGLE_TOLERANCE of pi is accepted.
+    #[test]
+    fn angle_far_outside_wrapped_range_is_refused_naming_row_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.csv");
+        let mut e = episode(1, 5, 0.0);
+        e.state[3][8] = 1e300;
+        write_episodes(&path, &[e]).unwrap();
+        let err = read_episodes(&path, &ReadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("a.csv") && err.contains("row 4") && err.contains("`psi`"),
+            "{err}"
+        );
+        let mut e = episode(1, 5, 0.0);
+        e.state[3][8] = std::f64::consts::PI + 0.5 * ANGLE_TOLERANCE;
+        e.state[2][6] = -std::f64::consts::PI;
+        write_episodes(&path, &[e]).unwrap();
+        assert!(read_episodes(&path, &ReadOptions::default()).is_ok());
+    }
+
+    /// Issue 20 item 7: a FIFO, a folder or a symlink to /dev/zero is refused up front
+    /// (no hang in open, no unbounded read).
+    #[cfg(unix)]
+    #[test]
+    fn non_regular_episode_input_is_refused_up_front() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("f.csv");
+        let ok = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        if ok {
+            let err = read_episodes(&fifo, &ReadOptions::default()).unwrap_err();
+            assert!(err.to_string().contains("not a regular file (a FIFO)"), "{err}");
+        }
+        let zero = dir.path().join("z.csv");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let err = read_episodes(&zero, &ReadOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("a device"), "{err}");
+        let err = read_episodes(dir.path(), &ReadOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("a folder"), "{err}");
     }
 }
