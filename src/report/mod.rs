@@ -4,6 +4,8 @@
 //! only when every one is complete, so a reader never sees a half-written report.
 
 mod html;
+mod escape;
+pub mod publish;
 mod svg;
 
 use std::fmt::Write as _;
@@ -14,7 +16,6 @@ use serde::Serialize;
 use crate::metrics::{Groups, Paired, HORIZONS};
 use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
-use ustar_episode::atomic::Staged;
 
 /// Version of the report.json layout.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -28,6 +29,9 @@ pub enum ReportError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// `--out` holds something that is not a report file (it is replaced as a whole).
+    #[error("{out}: holds {entry:?}, which is not a report file; the folder is replaced as a whole, so choose an empty or new folder (or one holding only reports)")]
+    ForeignEntry { out: PathBuf, entry: String },
     /// JSON serialisation failed.
     #[error("report.json: {0}")]
     Json(#[from] serde_json::Error),
@@ -116,7 +120,10 @@ impl Report {
             .iter()
             .zip(result.flight_summaries())
             .map(|(f, s)| FlightEntry {
-                beats_persistence: s.diff_vs_persistence.map(|d| d > 0.0),
+                beats_persistence: s
+                    .diff_vs_persistence
+                    .filter(|d| d.is_finite())
+                    .map(|d| d > 0.0),
                 summary: s,
                 source: f.source.display().to_string(),
                 split: f.split.clone(),
@@ -176,10 +183,11 @@ pub fn sig(v: Option<f64>) -> String {
 }
 
 fn csv_cell(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
+    let s = escape::csv_text(s);
+    if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
-        s.to_string()
+        s.into_owned()
     }
 }
 
@@ -488,14 +496,14 @@ pub fn markdown(r: &Report) -> String {
     let _ = writeln!(
         o,
         "# ustar replay: {} ({}) on {} flight(s)\n",
-        r.model.name,
+        escape::md_text(&r.model.name),
         r.model.variant,
         r.flights.len()
     );
     let _ = writeln!(
         o,
-        "Checkpoint `{}` (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}{}.\n",
-        r.model.dir,
+        "Checkpoint {} (model.json sha256 `{}`), H = {}, dt = {} s, integrator {}{}.\n",
+        escape::md_code(&r.model.dir),
         r.model.card_sha256,
         r.model.history,
         r.model.dt,
@@ -511,11 +519,16 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(o, "None: every input row was used.");
     } else {
         for w in &r.warnings {
-            let _ = writeln!(o, "- `{}`: {}", w.source.display(), w.message);
+            let _ = writeln!(
+                o,
+                "- {}: {}",
+                escape::md_code(&w.source.display().to_string()),
+                escape::md_text(&w.message)
+            );
         }
     }
     for d in diverged_notes(r) {
-        let _ = writeln!(o, "- {d}");
+        let _ = writeln!(o, "- {}", escape::md_text(&d));
     }
     o.push('\n');
     for t in tables(r) {
@@ -523,7 +536,7 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(o, "| {} |", t.header.join(" | "));
         let _ = writeln!(o, "|{}", "---|".repeat(t.header.len()));
         for row in &t.rows {
-            let cells: Vec<String> = row.iter().map(|c| c.replace('|', "\\|")).collect();
+            let cells: Vec<String> = row.iter().map(|c| escape::md_text(c)).collect();
             let _ = writeln!(o, "| {} |", cells.join(" | "));
         }
         if !t.note.is_empty() {
@@ -606,23 +619,19 @@ pub fn console_summary(r: &Report) -> String {
     o
 }
 
-/// Writes `path.tmp` fully; the caller renames.
 /// Paths of the four files in an output folder.
 pub fn report_paths(out: &Path) -> [PathBuf; 4] {
     ["flights.csv", "report.json", "report.md", "report.html"].map(|n| out.join(n))
 }
 
-/// Writes the four reports into `out` (created if missing). Returns their paths.
+/// Writes the four reports as one set in place of `out` (see [`publish`]; `out` may hold
+/// only reports, and the caller holds [`ustar_episode::atomic::DirLock`] on it). Returns
+/// their paths.
 pub fn write_all(
     out: &Path,
     report: &Report,
     result: &ReplayResult,
 ) -> Result<[PathBuf; 4], ReportError> {
-    std::fs::create_dir_all(out).map_err(|e| ReportError::Io {
-        path: out.into(),
-        source: e,
-    })?;
-    let paths = report_paths(out);
     let json = serde_json::to_string_pretty(report)?;
     let contents: [Vec<u8>; 4] = [
         flights_csv(report).into_bytes(),
@@ -630,22 +639,7 @@ pub fn write_all(
         markdown(report).into_bytes(),
         html::render(report, result).into_bytes(),
     ];
-    // Every file staged (written and synced) before any replaces its old version; a failure
-    // removes the staged ones.
-    let staged = paths
-        .iter()
-        .zip(contents.iter())
-        .map(|(p, c)| Staged::write(p, c))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ReportError::Io {
-            path: e.path,
-            source: e.source,
-        })?;
-    for s in staged {
-        s.commit().map_err(|e| ReportError::Io {
-            path: e.path,
-            source: e.source,
-        })?;
-    }
+    // Written and synced in a sibling folder, then published with one rename.
+    let paths = report_paths(&publish::publish_set(out, &contents)?);
     Ok(paths)
 }
