@@ -82,30 +82,97 @@ enum Outcome {
     Failed(String),
 }
 
-fn import_one(input: &Path, out: &Path, opts: &ImportOptions) -> anyhow::Result<Outcome> {
+/// Imports one input into `stage` (the staging folder of `out`, see [`stage_out`]);
+/// returned paths name the files as they will be in `out`. The summary lists exactly the
+/// segment files written (`files`).
+fn import_one(
+    input: &Path,
+    out: &Path,
+    stage: &Path,
+    opts: &ImportOptions,
+) -> anyhow::Result<Outcome> {
     let st = stem(input);
-    let summary_path = out.join(format!("{st}.summary.json"));
+    let summary_path = stage.join(format!("{st}.summary.json"));
     match import_path(input, opts) {
         Ok(imp) => {
             let mut written = Vec::new();
+            let mut names = Vec::new();
             for (k, ep) in imp.episodes.iter().enumerate() {
-                let p = out.join(format!("{st}.{k}.csv"));
-                ustar_episode::write_episodes(&p, std::slice::from_ref(ep))?;
-                written.push(p);
+                let name = format!("{st}.{k}.csv");
+                ustar_episode::write_episodes(&stage.join(&name), std::slice::from_ref(ep))?;
+                written.push(out.join(&name));
+                names.push(name);
             }
-            let json = serde_json::to_vec_pretty(&imp.summary)?;
-            write_atomic(&summary_path, &json)?;
+            let mut json = serde_json::to_value(&imp.summary)?;
+            if let Some(o) = json.as_object_mut() {
+                o.insert("files".into(), serde_json::json!(names));
+            }
+            write_atomic(&summary_path, &serde_json::to_vec_pretty(&json)?)?;
             Ok(Outcome::Done(Box::new(imp.summary), written))
         }
         Err(e) => {
             let msg = e.to_string();
             let json = serde_json::to_vec_pretty(&serde_json::json!({
-                "input": input, "status": "refused", "error": msg,
+                "input": input, "status": "refused", "error": msg, "files": [],
             }))?;
             write_atomic(&summary_path, &json)?;
             Ok(Outcome::Failed(msg))
         }
     }
+}
+
+/// True for a file an import of an input with stem `st` owns: `<st>.summary.json` and
+/// `<st>.<k>.csv` (k digits). A re-import replaces all of them, so fewer segments leave
+/// no stale `<st>.<k>.csv` behind.
+fn owned_by(name: &str, st: &str) -> bool {
+    let Some(rest) = name.strip_prefix(st).and_then(|r| r.strip_prefix('.')) else {
+        return false;
+    };
+    rest == "summary.json"
+        || rest
+            .strip_suffix(".csv")
+            .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// The next `out` folder, staged beside it: every entry of `out` that no input of this
+/// run owns (other logs' episodes, the user's files) hard-linked in (copied where links
+/// fail), the owned ones left out. Publishing it replaces `out` as one set, so a kill
+/// leaves the previous folder or the new one, never a mix. A sub-folder in `out` is
+/// refused (it cannot be linked, and it would be lost).
+fn stage_out(out: &Path, stems: &[String]) -> anyhow::Result<ustar_episode::atomic::StagedDir> {
+    ustar_episode::atomic::remove_stale_siblings(out);
+    let staged = ustar_episode::atomic::StagedDir::new(out)?;
+    let rd = match std::fs::read_dir(out) {
+        Ok(rd) => rd,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(staged),
+        Err(e) => return Err(e).with_context(|| format!("--out {}", out.display())),
+    };
+    for e in rd {
+        let e = e.with_context(|| format!("--out {}", out.display()))?;
+        let name = e.file_name();
+        let n = name.to_string_lossy();
+        if stems.iter().any(|st| owned_by(&n, st)) {
+            continue;
+        }
+        let (from, to) = (e.path(), staged.path().join(&name));
+        let ft = e.file_type()?;
+        if ft.is_dir() {
+            bail!(
+                "--out {}: holds the folder {n:?}; import replaces the output folder as a whole, so it may hold files only",
+                out.display()
+            );
+        }
+        #[cfg(unix)]
+        if ft.is_symlink() {
+            std::os::unix::fs::symlink(std::fs::read_link(&from)?, &to)?;
+            continue;
+        }
+        if std::fs::hard_link(&from, &to).is_err() {
+            std::fs::copy(&from, &to)
+                .with_context(|| format!("--out {}: copying {n:?}", out.display()))?;
+        }
+    }
+    Ok(staged)
 }
 
 /// Runs `ustar import`. Exit status 0 when every input imported, 1 when some were refused.
@@ -131,8 +198,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let mut stems = std::collections::HashMap::new();
     for p in &args.inputs {
-        if !p.exists() {
-            bail!("{}: no such file or folder", p.display());
+        if let Some(why) = ustar_episode::paths::unresolvable(p) {
+            bail!("{}: {why}", p.display());
         }
         if let Some(prev) = stems.insert(stem(p), p.clone()) {
             bail!("{} and {} would write the same output names; import them into different --out folders", prev.display(), p.display());
@@ -143,8 +210,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(a) => Some(super::read_airframe(a)?),
         None => None,
     };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    // One import at a time per --out; the new folder is staged and published as one.
+    let _lock = ustar_episode::atomic::DirLock::acquire(&args.out)
+        .with_context(|| format!("--out {}", args.out.display()))?;
+    let out = match std::fs::symlink_metadata(&args.out) {
+        Ok(md) if md.file_type().is_symlink() => std::fs::canonicalize(&args.out)
+            .with_context(|| format!("--out {}", args.out.display()))?,
+        _ => args.out.clone(),
+    };
+    if out.exists() && !out.is_dir() {
+        bail!("--out {}: exists and is not a folder", args.out.display());
+    }
+    let all_stems: Vec<String> = args.inputs.iter().map(|p| stem(p)).collect();
+    let staged = stage_out(&out, &all_stems)?;
     let opts = ImportOptions {
         airframe,
         wind_source: args.wind_source,
@@ -171,7 +249,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.inputs
             .par_iter()
             .map(|p| {
-                let r = import_one(p, &args.out, &opts);
+                let r = import_one(p, &args.out, staged.path(), &opts);
                 bar.set_message(stem(p));
                 bar.inc(1);
                 (p.clone(), r)
@@ -179,6 +257,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect()
     });
     bar.finish_and_clear();
+    staged
+        .publish()
+        .with_context(|| format!("--out {}: publishing the imported files", args.out.display()))?;
     let (mut ok, mut failed) = (0, 0);
     for (p, r) in &results {
         match r {

@@ -74,13 +74,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
     }
     for f in ["model.safetensors", "model.json"] {
-        if !model_dir.join(f).is_file() {
-            bail!("--model {}: {f} is missing", model_dir.display());
+        if let Some(why) = ustar_episode::paths::not_a_regular_file(&model_dir.join(f)) {
+            bail!("--model {}: {f} {why}", model_dir.display());
         }
     }
     for p in &inputs {
-        if let Err(e) = std::fs::metadata(p) {
-            bail!("input {}: cannot read it ({e})", p.display());
+        if let Some(why) = ustar_episode::paths::unresolvable(p) {
+            bail!("input {}: {why}", p.display());
         }
     }
     if args.out.exists() && !args.out.is_dir() {
@@ -95,15 +95,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .build_global()
             .context("--threads: cannot start the worker pool")?;
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("--out {}: cannot create the folder", args.out.display()))?;
-    let probe = args.out.join(".ustar-write-test.tmp");
-    std::fs::write(&probe, b"")
-        .with_context(|| format!("--out {}: folder is not writable", args.out.display()))?;
-    let _ = std::fs::remove_file(&probe);
+    // Held until the reports are published: a second run into the same --out fails here.
+    let _lock = ustar_episode::atomic::DirLock::acquire(&args.out)
+        .with_context(|| format!("--out {}", args.out.display()))?;
+    ustar::report::publish::check_out_folder(&args.out)?;
 
     let model = Model::load(&model_dir).context("loading the checkpoint")?;
-    let inputs_read = read_inputs(&inputs, model.history() + 1).context("reading the flights")?;
+    ustar::replay::check_model_dt(&model)
+        .with_context(|| format!("--model {}", model_dir.display()))?;
+    let inputs_read = read_inputs(&inputs, model.history().saturating_add(1))
+        .context("reading the flights")?;
     let opts = ReplayOptions {
         rollout: !args.no_rollout,
         keep_traces: true,
