@@ -389,6 +389,12 @@ pub struct Link {
     pub send_failures: u64,
 }
 
+/// A `file:` recording must be a regular file: a FIFO would block in open, and a device
+/// such as /dev/zero (or a link to one) would be read without end.
+fn check_tlog_file(path: &std::path::Path) -> std::io::Result<()> {
+    ustar_episode::paths::check_regular_file(path)
+}
+
 /// Opens a link. `realtime` paces a `file:` recording at its recorded speed (ignored for live links).
 pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -458,6 +464,7 @@ pub fn connect(address: &str, realtime: bool) -> Result<Link, LinkError> {
             }
         }
         Address::File(path) => {
+            check_tlog_file(&path).map_err(open)?;
             let data = std::fs::read(&path).map_err(open)?;
             Transport::File {
                 data,

@@ -7,7 +7,10 @@ numbers are written with `repr` so they round-trip exactly.
 from __future__ import annotations
 
 import csv
+import math
 import os
+import stat
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +23,14 @@ WIND_NAMES = ["wind_n", "wind_e", "wind_d"]
 OBS_NAMES = ["y_" + s for s in STATE_NAMES]
 COLUMNS = (["episode_id", "t", "split"] + CONTROL_NAMES + WIND_NAMES + ["obs_mask"]
            + STATE_NAMES + OBS_NAMES)
+# Further columns readers keep (docs/data-format.md): the generator's direct position and
+# applied commands, the shadow recorder's predictions. Every other further column is
+# ignored unread (a text value in it is no error).
+KNOWN_EXTRA_COLUMNS = (["pn_direct", "pe_direct", "pd_direct",
+                        "applied_elevator", "applied_aileron", "applied_rudder", "applied_throttle"]
+                       + ["pred_" + s for s in STATE_NAMES] + ["pred_std_" + s for s in STATE_NAMES])
+# How far outside (-pi, pi] (phi, psi) or [-pi/2, pi/2] (theta) an angle may lie, rad.
+ANGLE_TOLERANCE = 1e-6
 GROUPS = {
     "body_velocity": [0, 1, 2],
     "angular_rate": [3, 4, 5],
@@ -82,8 +93,21 @@ def write_episodes(path: str | os.PathLike, episodes: list[Episode]) -> None:
         if list(ep.extra) != extra_names:
             raise EpisodeFormatError(
                 f"{path}: episode {ep.id} has extra columns {list(ep.extra)}, expected {extra_names}")
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="\n", encoding="utf-8") as f:
+    # A fresh, exclusively created temporary (never a fixed name a symlink could sit at).
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        _write_rows(fd, episodes, extra_names)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _write_rows(fd: int, episodes: list[Episode], extra_names: list[str]) -> None:
+    with open(fd, "w", newline="\n", encoding="utf-8") as f:
         f.write(",".join(COLUMNS + extra_names) + "\n")
         for ep in episodes:
             cols = [ep.u, ep.w]
@@ -97,12 +121,18 @@ def write_episodes(path: str | os.PathLike, episodes: list[Episode]) -> None:
                 f.write(",".join(parts) + "\n")
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def read_episodes(path: str | os.PathLike) -> list[Episode]:
     """Read every episode of one CSV file; raises EpisodeFormatError naming file, row and column."""
     path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as e:
+        raise EpisodeFormatError(f"{path}: {e.strerror}") from None
+    if not stat.S_ISREG(mode):
+        # A FIFO would block in open, a device never ends.
+        raise EpisodeFormatError(f"{path}: not a regular file")
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
         try:
@@ -112,8 +142,15 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
         missing = [c for c in COLUMNS if c not in header]
         if missing:
             raise EpisodeFormatError(f"{path}: missing required column(s) {missing}")
-        idx = {c: i for i, c in enumerate(header)}
-        extra_names = [c for c in header if c not in COLUMNS]
+        known = set(COLUMNS) | set(KNOWN_EXTRA_COLUMNS)
+        idx: dict[str, int] = {}
+        for i, c in enumerate(header):
+            if c not in known:
+                continue  # unknown further column: ignored, never parsed
+            if c in idx:
+                raise EpisodeFormatError(f"{path}: column `{c}` appears more than once in the header")
+            idx[c] = i
+        extra_names = [c for c in header if c in idx and c not in COLUMNS]
         num_cols = [idx[c] for c in ["t"] + CONTROL_NAMES + WIND_NAMES + ["obs_mask"] + STATE_NAMES + OBS_NAMES]
         extra_cols = [idx[c] for c in extra_names]
         ids: list[int] = []
@@ -156,6 +193,7 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
             extra={n: d[:, 33 + k].copy() for k, n in enumerate(extra_names)},
         )
         ep.validate(str(path))
+        _check_angles(path, s, ep)
         dt = np.diff(ep.t)
         if np.any(dt <= 0):
             row = s + 2 + int(np.argmax(dt <= 0))
@@ -166,6 +204,18 @@ def read_episodes(path: str | os.PathLike) -> list[Episode]:
                 f"{path}: episode {eid}: time gap at row {s + 2 + k} ({ep.t[k]} -> {ep.t[k + 1]} s)")
         out.append(ep)
     return out
+
+
+def _check_angles(path: Path, first: int, ep: Episode) -> None:
+    """Refuse an angle state outside its wrapped range by more than ANGLE_TOLERANCE."""
+    for k, lim in ((6, math.pi), (7, math.pi / 2), (8, math.pi)):
+        bad = np.flatnonzero((ep.x[:, k] < -lim - ANGLE_TOLERANCE) | (ep.x[:, k] > lim + ANGLE_TOLERANCE))
+        if bad.size:
+            i = int(bad[0])
+            rng = "(-pi, pi]" if k != 7 else "[-pi/2, pi/2]"
+            raise EpisodeFormatError(
+                f"{path}: row {first + i + 1}, column `{STATE_NAMES[k]}`: angle {ep.x[i, k]} rad is outside "
+                f"{rng} by more than {ANGLE_TOLERANCE} rad (angles must be wrapped)")
 
 
 def read_dir(directory: str | os.PathLike) -> dict[str, list[Episode]]:

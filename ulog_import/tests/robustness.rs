@@ -246,3 +246,30 @@ fn format_definitions_that_expand_without_bound_are_refused() {
         "{e}"
     );
 }
+
+/// Issue 20 item 10: a concatenated log (two logs back to back) is refused or truncated
+/// with a one-line reason of a few hundred characters, not px4-ulog's 15 KB Debug dump
+/// of a format.
+#[test]
+fn concatenated_log_error_is_one_short_line() {
+    let one = std::fs::read(common::fixture("fw_real_v1.11_f16rc_manual_actctl0.ulg")).unwrap();
+    let mut b = one.clone();
+    b.extend_from_slice(&one);
+    let check = |s: &str| {
+        assert!(!s.contains('\n'), "multi-line: {s}");
+        assert!(s.len() < 700, "{} characters: {s}", s.len());
+    };
+    match import_ulog_bytes(Path::new("cat.ulg"), &b, &ImportOptions::default()) {
+        Err(e) => check(&e.to_string()),
+        Ok(imp) => {
+            let json = serde_json::to_string(&imp.summary).unwrap();
+            for w in &imp.summary.warnings {
+                check(&w.to_string());
+            }
+            if let ulog_import::Completeness::Truncated { reason, .. } = &imp.summary.completeness {
+                check(reason);
+            }
+            assert!(json.len() < 20_000, "summary {} bytes", json.len());
+        }
+    }
+}

@@ -39,6 +39,9 @@ fn split_instance(stem: &str) -> Option<(&str, u8)> {
     Some((rest, inst.parse().ok()?))
 }
 
+/// Largest parameter file read, bytes (a PX4 parameter dump is some 100 KB).
+const MAX_PARAMS_BYTES: u64 = 16 << 20;
+
 /// Reads the folder. Files of topics not requested are skipped (their names are still
 /// listed in [`Log::all_topics`] when the log prefix can be recognised).
 pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
@@ -108,7 +111,7 @@ pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportE
             });
         }
         bytes += len;
-        let text = std::fs::read(p).map_err(|e| io(p, e))?;
+        let text = ustar_episode::paths::read_capped(p, MAX_CSV_BYTES).map_err(|e| io(p, e))?;
         let (t, w) = read_topic_csv(p, topic, *inst, &text, req)?;
         warnings.extend(w);
         topics.push(t);
@@ -116,7 +119,13 @@ pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportE
     topics.sort_by(|a, b| (a.topic.as_str(), a.instance).cmp(&(b.topic.as_str(), b.instance)));
     let mut params = BTreeMap::new();
     if let Some(pf) = &param_file {
-        let text = std::fs::read_to_string(pf).map_err(|e| io(pf, e))?;
+        let bytes = ustar_episode::paths::read_capped(pf, MAX_PARAMS_BYTES).map_err(|e| io(pf, e))?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            io(
+                pf,
+                std::io::Error::new(std::io::ErrorKind::InvalidData, e.utf8_error()),
+            )
+        })?;
         for (i, line) in text.lines().enumerate() {
             if line.trim().is_empty() || line.starts_with('#') {
                 continue;

@@ -37,6 +37,22 @@ pub const MAX_FLATTENED_FIELDS: u64 = 1 << 19;
 /// Most values reserved per column before decoding (8 MB each).
 const MAX_RESERVE: usize = 1 << 20;
 
+/// Longest parser detail kept in an error or a completeness reason, characters.
+pub(crate) const MAX_DETAIL_CHARS: usize = 300;
+
+/// A px4-ulog error description as one line of at most [`MAX_DETAIL_CHARS`]: its
+/// descriptions can embed the pretty Debug of a `FlattenedFormat` (a concatenated log gave
+/// 15 KB on 493 lines), which then travels into summary.json and every report.
+pub(crate) fn one_line(s: &str) -> String {
+    let flat: String = s.split_whitespace().collect::<Vec<_>>().join(" ");
+    let n = flat.chars().count();
+    if n <= MAX_DETAIL_CHARS {
+        return flat;
+    }
+    let head: String = flat.chars().take(MAX_DETAIL_CHARS).collect();
+    format!("{head}... ({} more characters)", n - MAX_DETAIL_CHARS)
+}
+
 /// Reads a ULog file, streaming it through a window of [`WINDOW`] bytes.
 pub fn read_file(path: &Path, requests: &[TopicRequest]) -> Result<Log, ImportError> {
     read_file_narrowed(path, requests, None, false)
@@ -60,6 +76,8 @@ pub(crate) fn read_file_narrowed(
         path: path.to_path_buf(),
         source: e,
     };
+    // A FIFO would block in open, a device never ends: regular files only.
+    ustar_episode::paths::check_regular_file(path).map_err(io)?;
     let file = File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
     if read_ahead && len > READ_AHEAD_MIN_BYTES {
@@ -867,7 +885,7 @@ fn read_source<S: Source>(
             return Err(ImportError::Format {
                 path: path.into(),
                 offset: 0,
-                reason: e.to_string(),
+                reason: one_line(&e.to_string()),
             });
         }
 
@@ -1018,7 +1036,11 @@ fn read_source<S: Source>(
             if let Err(e) = parser.consume_bytes(rec) {
                 let in_data = parser.in_data();
                 completeness = stop(
-                    format!("{} record rejected: {}", record_name(typ), e.description),
+                    format!(
+                        "{} record rejected: {}",
+                        record_name(typ),
+                        one_line(&e.description)
+                    ),
                     in_data,
                 )?;
                 break;
