@@ -270,8 +270,8 @@ pub fn remove_stale_siblings(dest: &Path) {
     };
     for e in rd.flatten() {
         let n = e.file_name().to_string_lossy().into_owned();
-        let stale = n.starts_with(&prefix)
-            && (n.ends_with(STAGING_SUFFIX) || n.ends_with(OLD_SUFFIX));
+        let stale =
+            n.starts_with(&prefix) && (n.ends_with(STAGING_SUFFIX) || n.ends_with(OLD_SUFFIX));
         if stale && e.file_type().is_ok_and(|t| t.is_dir()) {
             let _ = std::fs::remove_dir_all(e.path());
         }
@@ -413,8 +413,15 @@ mod tests {
         s.write("a", b"3").unwrap();
         s.publish().unwrap();
         assert_eq!(std::fs::read_to_string(out.join("a")).unwrap(), "3");
-        assert!(!out.join("b").exists(), "the new set replaces the old one whole");
-        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert!(
+            !out.join("b").exists(),
+            "the new set replaces the old one whole"
+        );
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("out")], "{names:?}");
     }
 
@@ -425,7 +432,10 @@ mod tests {
         let out = d.path().join("out");
         let first = DirLock::acquire(&out).unwrap();
         let e = DirLock::acquire(&out).unwrap_err();
-        assert!(e.to_string().contains("another ustar run is writing"), "{e}");
+        assert!(
+            e.to_string().contains("another ustar run is writing"),
+            "{e}"
+        );
         drop(first);
         DirLock::acquire(&out).unwrap();
     }

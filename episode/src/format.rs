@@ -781,7 +781,7 @@ fn push_row(e: &Episode, id: &str, i: usize, line: &mut String) {
     line.push('\n');
 }
 
-/// Writes episodes to `path` atomically (`path.tmp`, then rename). All episodes must share
+/// Writes episodes to `path` atomically (a fresh temporary sibling, then rename; see [`crate::atomic`]). All episodes must share
 /// the same further columns.
 pub fn write_episodes(path: &Path, episodes: &[Episode]) -> Result<(), EpisodeError> {
     write_episodes_threads(path, episodes, 2)
@@ -1113,7 +1113,11 @@ mod tests {
         let mut out = String::new();
         for (i, l) in text.lines().enumerate() {
             out.push_str(l);
-            out.push_str(if i == 0 { ",note,pred_u\n" } else { ",hello,1.5\n" });
+            out.push_str(if i == 0 {
+                ",note,pred_u\n"
+            } else {
+                ",hello,1.5\n"
+            });
         }
         std::fs::write(&path, out).unwrap();
         let rep = read_episodes(&path, &ReadOptions::default()).unwrap();
@@ -1146,7 +1150,10 @@ mod tests {
             matches!(&err, EpisodeError::DuplicateColumn { column, .. } if column == "psi"),
             "{err}"
         );
-        assert!(err.to_string().contains("`psi` appears more than once"), "{err}");
+        assert!(
+            err.to_string().contains("`psi` appears more than once"),
+            "{err}"
+        );
         assert!(dup(",zz,zz", ",a,b").is_ok());
     }
 
@@ -1187,7 +1194,10 @@ mod tests {
             .unwrap_or(false);
         if ok {
             let err = read_episodes(&fifo, &ReadOptions::default()).unwrap_err();
-            assert!(err.to_string().contains("not a regular file (a FIFO)"), "{err}");
+            assert!(
+                err.to_string().contains("not a regular file (a FIFO)"),
+                "{err}"
+            );
         }
         let zero = dir.path().join("z.csv");
         std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();

@@ -13,9 +13,9 @@ pub mod paths;
 pub mod rate;
 pub mod resample;
 
+pub use format::{is_known_extra, ANGLE_TOLERANCE, KNOWN_EXTRA_COLUMNS};
 pub use format::{
     read_episodes, write_episodes, Episode, EpisodeError, ReadOptions, ReadReport, ReadWarning,
     CONTROL_NAMES, DT, REQUIRED_COLUMNS, STATE_NAMES, WIND_NAMES,
 };
 pub use rate::{check_dt, DtMismatch, DT_MATCH_REL_TOLERANCE};
-pub use format::{is_known_extra, ANGLE_TOLERANCE, KNOWN_EXTRA_COLUMNS};

@@ -21,7 +21,10 @@ pub fn not_a_regular_file(path: &Path) -> Option<String> {
     match std::fs::metadata(path) {
         Ok(md) if md.is_file() => None,
         Ok(md) if md.is_dir() => Some("is a directory, not a file".into()),
-        Ok(md) => Some(format!("is {}, not a regular file", crate::format::file_kind(&md.file_type()))),
+        Ok(md) => Some(format!(
+            "is {}, not a regular file",
+            crate::format::file_kind(&md.file_type())
+        )),
         Err(e) if e.kind() == io::ErrorKind::NotFound && std::fs::read_link(path).is_err() => {
             Some("is missing".into())
         }
@@ -95,7 +98,9 @@ mod tests {
         assert_eq!(unresolvable(&a).unwrap(), "is a symbolic link loop");
         let c = d.path().join("c.csv");
         std::os::unix::fs::symlink(d.path().join("gone"), &c).unwrap();
-        assert!(unresolvable(&c).unwrap().starts_with("is a broken symbolic link"));
+        assert!(unresolvable(&c)
+            .unwrap()
+            .starts_with("is a broken symbolic link"));
         assert_eq!(
             unresolvable(&d.path().join("none")).unwrap(),
             "no such file or folder"
@@ -111,7 +116,10 @@ mod tests {
         let m = d.path().join("model.json");
         assert_eq!(not_a_regular_file(&m).unwrap(), "is missing");
         std::fs::create_dir(&m).unwrap();
-        assert_eq!(not_a_regular_file(&m).unwrap(), "is a directory, not a file");
+        assert_eq!(
+            not_a_regular_file(&m).unwrap(),
+            "is a directory, not a file"
+        );
         std::fs::remove_dir(&m).unwrap();
         std::fs::write(&m, "{}").unwrap();
         assert!(not_a_regular_file(&m).is_none());

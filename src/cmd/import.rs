@@ -257,9 +257,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect()
     });
     bar.finish_and_clear();
-    staged
-        .publish()
-        .with_context(|| format!("--out {}: publishing the imported files", args.out.display()))?;
+    staged.publish().with_context(|| {
+        format!(
+            "--out {}: publishing the imported files",
+            args.out.display()
+        )
+    })?;
     let (mut ok, mut failed) = (0, 0);
     for (p, r) in &results {
         match r {

@@ -103,8 +103,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = Model::load(&model_dir).context("loading the checkpoint")?;
     ustar::replay::check_model_dt(&model)
         .with_context(|| format!("--model {}", model_dir.display()))?;
-    let inputs_read = read_inputs(&inputs, model.history().saturating_add(1))
-        .context("reading the flights")?;
+    let inputs_read =
+        read_inputs(&inputs, model.history().saturating_add(1)).context("reading the flights")?;
     let opts = ReplayOptions {
         rollout: !args.no_rollout,
         keep_traces: true,

@@ -10,8 +10,8 @@ pub(crate) fn md_text(s: &str) -> String {
     let mut o = String::with_capacity(s.len());
     for c in s.chars() {
         match c {
-            '\\' | '`' | '*' | '_' | '[' | ']' | '<' | '>' | '|' | '~' | '&' | '#' | '!'
-            | '(' | ')' | '{' | '}' => {
+            '\\' | '`' | '*' | '_' | '[' | ']' | '<' | '>' | '|' | '~' | '&' | '#' | '!' | '('
+            | ')' | '{' | '}' => {
                 o.push('\\');
                 o.push(c);
             }
@@ -26,11 +26,7 @@ pub(crate) fn md_text(s: &str) -> String {
 /// backticks (so it cannot close early), line breaks as spaces.
 pub(crate) fn md_code(s: &str) -> String {
     let s = s.replace(['\n', '\r'], " ");
-    let longest = s
-        .split(|c| c != '`')
-        .map(str::len)
-        .max()
-        .unwrap_or(0);
+    let longest = s.split(|c| c != '`').map(str::len).max().unwrap_or(0);
     let fence = "`".repeat(longest + 1);
     let pad = if s.starts_with('`') || s.ends_with('`') {
         " "
@@ -60,8 +56,14 @@ mod tests {
     fn markdown_escapes_hostile_file_and_model_names() {
         let hostile = "x](javascript:alert(1))<img src=x onerror=alert(1)>|*a*\n# h";
         let e = md_text(hostile);
-        assert!(!e.contains("](") && !e.contains("<img") && !e.contains('\n'), "{e}");
-        assert!(e.contains("\\]\\(") && e.contains("\\<img") && e.contains("\\|"), "{e}");
+        assert!(
+            !e.contains("](") && !e.contains("<img") && !e.contains('\n'),
+            "{e}"
+        );
+        assert!(
+            e.contains("\\]\\(") && e.contains("\\<img") && e.contains("\\|"),
+            "{e}"
+        );
         assert_eq!(md_code("a`b"), "``a`b``");
         assert_eq!(md_code("`x"), "`` `x ``");
         assert_eq!(md_text("flight_01.csv"), "flight\\_01.csv");

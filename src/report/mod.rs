@@ -3,8 +3,8 @@
 //! plots. All four are written to temporary names in the output folder first and renamed
 //! only when every one is complete, so a reader never sees a half-written report.
 
-mod html;
 mod escape;
+mod html;
 pub mod publish;
 mod svg;
 

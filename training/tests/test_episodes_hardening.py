@@ -23,7 +23,7 @@ def _episode(n: int = 5) -> Episode:
 
 def _add_columns(path, head: str, cell: str) -> None:
     lines = path.read_text().splitlines()
-    path.write_text("\n".join([lines[0] + head] + [l + cell for l in lines[1:]]) + "\n")
+    path.write_text("\n".join([lines[0] + head] + [line + cell for line in lines[1:]]) + "\n")
 
 
 def test_unknown_extra_text_column_is_ignored_and_known_extras_are_kept(tmp_path):

@@ -259,6 +259,28 @@ fn concatenated_log_error_is_one_short_line() {
         assert!(!s.contains('\n'), "multi-line: {s}");
         assert!(s.len() < 700, "{} characters: {s}", s.len());
     };
+    // What a concatenation does inside px4-ulog: a second subscription of a msg_id, whose
+    // error text holds the pretty Debug of both formats.
+    let mut d = one[..16].to_vec();
+    d.extend_from_slice(&[40, 0, b'B']);
+    d.extend_from_slice(&[0u8; 40]);
+    let mut push = |s: &[u8], t: u8| {
+        d.extend_from_slice(&(s.len() as u16).to_le_bytes());
+        d.push(t);
+        d.extend_from_slice(s);
+    };
+    let fields: String = (0..60).map(|k| format!("float field_{k};")).collect();
+    push(format!("a:uint64_t timestamp;{fields}").as_bytes(), b'F');
+    push(b"\x00\x00\x00a", b'A');
+    push(b"\x00\x00\x00a", b'A');
+    match import_ulog_bytes(Path::new("dup.ulg"), &d, &ImportOptions::default()) {
+        Err(e) => check(&e.to_string()),
+        Ok(imp) => {
+            if let Completeness::Truncated { reason, .. } = &imp.summary.completeness {
+                check(reason);
+            }
+        }
+    }
     match import_ulog_bytes(Path::new("cat.ulg"), &b, &ImportOptions::default()) {
         Err(e) => check(&e.to_string()),
         Ok(imp) => {

@@ -119,7 +119,8 @@ pub fn read_folder(dir: &Path, requests: &[TopicRequest]) -> Result<Log, ImportE
     topics.sort_by(|a, b| (a.topic.as_str(), a.instance).cmp(&(b.topic.as_str(), b.instance)));
     let mut params = BTreeMap::new();
     if let Some(pf) = &param_file {
-        let bytes = ustar_episode::paths::read_capped(pf, MAX_PARAMS_BYTES).map_err(|e| io(pf, e))?;
+        let bytes =
+            ustar_episode::paths::read_capped(pf, MAX_PARAMS_BYTES).map_err(|e| io(pf, e))?;
         let text = String::from_utf8(bytes).map_err(|e| {
             io(
                 pf,
