@@ -9,7 +9,11 @@ out=${1:?usage: scripts/golden-house.sh OUTDIR}
 bin=target/release/ustar
 shared=../shared/data
 rm -rf "$out"; mkdir -p "$out/import" "$out/replay" "$out/shadow"
-"$bin" replay --out "$out/replay" > "$out/replay/console.txt"
+# replay replaces its --out folder as a whole and refuses one holding other files, so the
+# console text is moved in afterwards (docs/report-schema.md)
+rmdir "$out/replay"
+"$bin" replay --out "$out/replay" > "$out/replay-console.txt"
+mv "$out/replay-console.txt" "$out/replay/console.txt"
 logs=(tests/data/ulog/*.ulg)
 for f in "$shared"/ulog/*.ulg "$shared"/mavlink/*.ulg; do [ -f "$f" ] && logs+=("$f"); done
 # one input per call, so the order of parallel workers cannot matter

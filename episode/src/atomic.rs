@@ -306,14 +306,29 @@ pub enum LockError {
 impl DirLock {
     /// Locks `dest` (which need not exist; its parent is created).
     pub fn acquire(dest: &Path) -> Result<DirLock, LockError> {
-        let parent = parent_of(dest);
-        let lock = parent.join(format!(".{}.ustar-lock", name_of(dest)));
+        let early = |source| LockError::Io {
+            dest: dest.into(),
+            lock: dest.into(),
+            source,
+        };
+        // Canonical, so `out`, `./out` and `.` (from inside) share one lock beside the folder.
+        let canon = match std::fs::canonicalize(dest) {
+            Ok(c) => c,
+            Err(_) => {
+                let parent = parent_of(dest);
+                std::fs::create_dir_all(parent).map_err(early)?;
+                std::fs::canonicalize(parent)
+                    .map_err(early)?
+                    .join(name_of(dest))
+            }
+        };
+        let parent = parent_of(&canon);
+        let lock = parent.join(format!(".{}.ustar-lock", name_of(&canon)));
         let ioerr = |source| LockError::Io {
             dest: dest.into(),
             lock: lock.clone(),
             source,
         };
-        std::fs::create_dir_all(parent).map_err(ioerr)?;
         #[cfg(unix)]
         {
             use rustix::fs::{flock, open, FlockOperation, Mode, OFlags};

@@ -213,10 +213,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // One import at a time per --out; the new folder is staged and published as one.
     let _lock = ustar_episode::atomic::DirLock::acquire(&args.out)
         .with_context(|| format!("--out {}", args.out.display()))?;
+    // Canonical, so `.`, `dir/..` and a symbolic link name the real folder that is replaced.
     let out = match std::fs::symlink_metadata(&args.out) {
-        Ok(md) if md.file_type().is_symlink() => std::fs::canonicalize(&args.out)
+        Ok(_) => std::fs::canonicalize(&args.out)
             .with_context(|| format!("--out {}", args.out.display()))?,
-        _ => args.out.clone(),
+        Err(_) => args.out.clone(),
     };
     if out.exists() && !out.is_dir() {
         bail!("--out {}: exists and is not a folder", args.out.display());

@@ -56,10 +56,14 @@ mod tests {
     fn markdown_escapes_hostile_file_and_model_names() {
         let hostile = "x](javascript:alert(1))<img src=x onerror=alert(1)>|*a*\n# h";
         let e = md_text(hostile);
-        assert!(
-            !e.contains("](") && !e.contains("<img") && !e.contains('\n'),
-            "{e}"
-        );
+        // Every markup character is preceded by a backslash; no line break survives.
+        let b = e.as_bytes();
+        for (i, c) in b.iter().enumerate() {
+            if b"[]()<>|*#".contains(c) {
+                assert_eq!(b[i - 1], b'\\', "unescaped {} in {e}", *c as char);
+            }
+        }
+        assert!(!e.contains('\n'), "{e}");
         assert!(
             e.contains("\\]\\(") && e.contains("\\<img") && e.contains("\\|"),
             "{e}"

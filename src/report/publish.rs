@@ -19,12 +19,13 @@ fn io(path: &Path, source: std::io::Error) -> ReportError {
     }
 }
 
-/// The folder a report set goes to: `out`, or the folder a symbolic link `out` points to
-/// (the link is kept; its target is replaced).
+/// The folder a report set goes to: `out` made canonical when it exists (so `.` works,
+/// and for a symbolic link `out` the link is kept and its target replaced).
 pub fn resolve_out(out: &Path) -> Result<PathBuf, ReportError> {
+    // Canonical when it exists, so `.`, `dir/..` and a link name the folder replaced.
     match std::fs::symlink_metadata(out) {
-        Ok(md) if md.file_type().is_symlink() => std::fs::canonicalize(out).map_err(|e| io(out, e)),
-        _ => Ok(out.to_path_buf()),
+        Ok(_) => std::fs::canonicalize(out).map_err(|e| io(out, e)),
+        Err(_) => Ok(out.to_path_buf()),
     }
 }
 
