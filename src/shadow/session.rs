@@ -43,25 +43,19 @@ pub enum ShadowError {
     DtMismatch { model: f64, grid: f64, tol: f64 },
 }
 
-/// Relative tolerance of the dt check, the rule `ustar replay` applies to a card's dt.
-/// A local copy: replay exposes no shared tolerance function yet.
-pub const DT_REL_TOL: f64 = 1e-6;
-
 /// Checks the model's time step against the shadow's assembly grid
 /// (`ustar_episode::format::DT`, 50 Hz): both values in the error.
 pub fn check_model_dt(dt: f64) -> Result<(), ShadowError> {
     if !(dt > 0.0 && dt <= 1.0) {
         return Err(ShadowError::BadDt(dt));
     }
+    // the rule `ustar replay` applies to a card's dt against the data
     let grid = ustar_episode::format::DT;
-    if (dt - grid).abs() > DT_REL_TOL * dt.abs().max(grid.abs()) {
-        return Err(ShadowError::DtMismatch {
-            model: dt,
-            grid,
-            tol: DT_REL_TOL,
-        });
-    }
-    Ok(())
+    ustar_episode::check_dt(dt, grid).map_err(|_| ShadowError::DtMismatch {
+        model: dt,
+        grid,
+        tol: ustar_episode::DT_MATCH_REL_TOLERANCE,
+    })
 }
 
 /// Settings of a session.
@@ -462,10 +456,10 @@ mod tests {
     #[test]
     fn shadow_refuses_a_model_dt_off_the_50hz_grid() {
         assert!(check_model_dt(0.02).is_ok());
-        assert!(check_model_dt(0.02 * (1.0 + 1e-7)).is_ok());
+        assert!(check_model_dt(0.02 * (1.0 + 1e-4)).is_ok());
         let e = check_model_dt(0.01).unwrap_err().to_string();
         assert!(e.contains("0.01 s") && e.contains("0.02 s"), "{e}");
-        let e = check_model_dt(0.02 * (1.0 + 1e-5)).unwrap_err().to_string();
+        let e = check_model_dt(0.02 * (1.0 + 2e-3)).unwrap_err().to_string();
         assert!(e.contains("0.02 s (50 Hz"), "{e}");
         assert!(matches!(check_model_dt(0.0), Err(ShadowError::BadDt(_))));
     }

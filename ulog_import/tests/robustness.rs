@@ -246,3 +246,52 @@ fn format_definitions_that_expand_without_bound_are_refused() {
         "{e}"
     );
 }
+
+/// Issue 20 item 10: a concatenated log (two logs back to back) is refused or truncated
+/// with a one-line reason of a few hundred characters, not px4-ulog's 15 KB Debug dump
+/// of a format.
+#[test]
+fn concatenated_log_error_is_one_short_line() {
+    let one = std::fs::read(common::fixture("fw_real_v1.11_f16rc_manual_actctl0.ulg")).unwrap();
+    let mut b = one.clone();
+    b.extend_from_slice(&one);
+    let check = |s: &str| {
+        assert!(!s.contains('\n'), "multi-line: {s}");
+        assert!(s.len() < 700, "{} characters: {s}", s.len());
+    };
+    // What a concatenation does inside px4-ulog: a second subscription of a msg_id, whose
+    // error text holds the pretty Debug of both formats.
+    let mut d = one[..16].to_vec();
+    d.extend_from_slice(&[40, 0, b'B']);
+    d.extend_from_slice(&[0u8; 40]);
+    let mut push = |s: &[u8], t: u8| {
+        d.extend_from_slice(&(s.len() as u16).to_le_bytes());
+        d.push(t);
+        d.extend_from_slice(s);
+    };
+    let fields: String = (0..60).map(|k| format!("float field_{k};")).collect();
+    push(format!("a:uint64_t timestamp;{fields}").as_bytes(), b'F');
+    push(b"\x00\x00\x00a", b'A');
+    push(b"\x00\x00\x00a", b'A');
+    match import_ulog_bytes(Path::new("dup.ulg"), &d, &ImportOptions::default()) {
+        Err(e) => check(&e.to_string()),
+        Ok(imp) => {
+            if let Completeness::Truncated { reason, .. } = &imp.summary.completeness {
+                check(reason);
+            }
+        }
+    }
+    match import_ulog_bytes(Path::new("cat.ulg"), &b, &ImportOptions::default()) {
+        Err(e) => check(&e.to_string()),
+        Ok(imp) => {
+            let json = serde_json::to_string(&imp.summary).unwrap();
+            for w in &imp.summary.warnings {
+                check(&w.to_string());
+            }
+            if let ulog_import::Completeness::Truncated { reason, .. } = &imp.summary.completeness {
+                check(reason);
+            }
+            assert!(json.len() < 20_000, "summary {} bytes", json.len());
+        }
+    }
+}
