@@ -255,6 +255,7 @@ fn reimport_with_fewer_segments_leaves_no_stale_segment_file() {
         .map(|v| v.as_str().unwrap().to_string())
         .collect();
     listed.push(format!("{stem}.summary.json"));
+    listed.push("import-manifest.json".into()); // the batch manifest of the last import
     listed.push("other.0.csv".into());
     listed.sort();
     assert_eq!(listing(&out), listed);

@@ -560,11 +560,11 @@ pub fn markdown(r: &Report) -> String {
     let (head, per_flight) = verdict_lines(r);
     let _ = writeln!(o, "## Verdict\n");
     for l in &head {
-        let _ = writeln!(o, "{}  ", l.trim_start());
+        let _ = writeln!(o, "{}  ", escape::md_text(l.trim_start()));
     }
     o.push('\n');
     for l in &per_flight {
-        let _ = writeln!(o, "- {l}");
+        let _ = writeln!(o, "- {}", escape::md_text(l));
     }
     o.push('\n');
     let _ = writeln!(o, "## Input warnings\n");
