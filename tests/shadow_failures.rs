@@ -57,7 +57,7 @@ fn a_ulog_or_junk_given_to_file_is_not_a_tlog() {
 
 #[test]
 fn write_airframe_then_airframe_records_rows() {
-    let mission = PathBuf::from("/work/shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
+    let mission = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
     let mission = std::env::var_os("USTAR_MISSION05_TLOG")
         .map(PathBuf::from)
         .unwrap_or(mission);

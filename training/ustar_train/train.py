@@ -367,7 +367,7 @@ def _duration(s: float) -> str:
 
 EXAMPLES = [
     "ustar-train train --variant e5 --profile cpu --data data/ --out models/ --name my-e5",
-    "ustar-train train --variant e2 --profile ci --data ci-data/ --out /tmp/models --no-eval --threads 1",
+    "ustar-train train --variant e2 --profile ci --data ci-data/ --out models/ --no-eval --threads 1",
     "ustar-train datagen --preset id_train --out data/ && ustar-train datagen --preset id_val --out data/  "
     "# the two presets training needs",
 ]
