@@ -26,7 +26,8 @@ pub struct Args {
     /// parameters, or the bare name of one in airframes/ (e.g. px4_sih_airplane).
     #[arg(long, value_name = "FILE")]
     pub airframe: Option<PathBuf>,
-    /// Wind estimate: auto, airspeed-sensor, sideslip, ekf or zero.
+    /// Wind estimate: auto (EKF first), airspeed-wind (the paper's), airspeed-sensor,
+    /// sideslip, ekf or zero; an explicit source the log lacks refuses the log.
     #[arg(long, default_value = "auto", value_parser = parse_wind)]
     pub wind_source: WindSource,
     /// A gap longer than this (seconds) in a needed topic splits a flight.
@@ -290,16 +291,6 @@ fn mean_wind(ep: &ustar_episode::Episode) -> Option<[f64; 3]> {
     })
 }
 
-/// Topics that publish slowly by design (state changes, not streams): their long
-/// intervals are not gaps in the flight data.
-const SLOW_TOPICS: [&str; 5] = [
-    "vehicle_land_detected",
-    "vehicle_status",
-    "commander_state",
-    "vehicle_control_mode",
-    "actuator_armed",
-];
-
 /// The console report and `<out>/import-manifest.json` of a batch: per input its status,
 /// per segment its times, how it ended, mean wind and its source, warnings inline.
 /// Returns (imported, refused).
@@ -331,7 +322,7 @@ fn report_batch(
                 let gaps: Vec<String> = s
                     .topics
                     .iter()
-                    .filter(|t| t.gaps > 0 && !SLOW_TOPICS.contains(&t.topic.as_str()))
+                    .filter(|t| t.gaps > 0 && !ulog_import::is_slow_topic(&t.topic))
                     .map(|t| format!("{} {} (max {:.2} s)", t.topic, t.gaps, t.max_gap_s))
                     .collect();
                 let _ = writeln!(

@@ -22,10 +22,13 @@ pub use ustar_airframe::{AirframeFile, Allocation, ServoDef, SurfaceRole};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WindSource {
-    /// `airspeed_wind` from an airspeed sensor (`source` >= 1) if logged, else
-    /// `airspeed_wind` sideslip-only (`source` 0), else EKF2 `wind`, else `wind_estimate`,
-    /// else zero wind with a warning. The default.
+    /// EKF2 `wind` (else `wind_estimate`) if logged, else `airspeed_wind` from an airspeed
+    /// sensor (`source` >= 1), else `airspeed_wind` sideslip-only (`source` 0), else zero
+    /// wind with a warning. The default (evidence: ulog_import/README.md, "Wind source").
     Auto,
+    /// `airspeed_wind`, whatever its `source` (sensor instance first, else sideslip-only):
+    /// the source the paper used, and `auto` before issue 19.
+    AirspeedWind,
     /// `airspeed_wind` instance whose `source` field says "airspeed sensor" (>= 1).
     AirspeedSensor,
     /// `airspeed_wind` instance whose `source` field is 0 (sideslip fusion only).
@@ -41,12 +44,13 @@ impl std::str::FromStr for WindSource {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "auto" => Ok(WindSource::Auto),
+            "airspeed-wind" | "airspeed_wind" => Ok(WindSource::AirspeedWind),
             "airspeed-sensor" | "airspeed_sensor" => Ok(WindSource::AirspeedSensor),
             "sideslip" | "sideslip-only" | "sideslip_only" => Ok(WindSource::SideslipOnly),
             "ekf" => Ok(WindSource::Ekf),
             "zero" | "none" => Ok(WindSource::Zero),
             _ => Err(format!(
-                "unknown wind source {s:?} (expected auto, airspeed-sensor, sideslip, ekf or zero)"
+                "unknown wind source {s:?} (expected auto, airspeed-wind, airspeed-sensor, sideslip, ekf or zero)"
             )),
         }
     }
@@ -108,6 +112,22 @@ pub struct Imported {
     pub summary: ImportSummary,
 }
 
+/// Topics that publish slowly by design (state changes, not streams): their long
+/// intervals are not gaps in the flight data, so [`TopicSummary::gaps`] is 0 for them
+/// (their `max_gap_s` is still reported). The one list; `ustar import`'s console uses it too.
+pub const SLOW_TOPICS: [&str; 5] = [
+    "vehicle_land_detected",
+    "vehicle_status",
+    "commander_state",
+    "vehicle_control_mode",
+    "actuator_armed",
+];
+
+/// Whether `topic` is one of [`SLOW_TOPICS`].
+pub fn is_slow_topic(topic: &str) -> bool {
+    SLOW_TOPICS.contains(&topic)
+}
+
 /// Rate, gaps and dropouts of one topic instance as read from the log.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct TopicSummary {
@@ -123,7 +143,8 @@ pub struct TopicSummary {
     pub t_last: f64,
     /// Mean rate over the span the topic covers, Hz.
     pub rate_hz: f64,
-    /// Intervals between consecutive messages longer than the gap threshold.
+    /// Intervals between consecutive messages longer than the gap threshold; always 0 for
+    /// the [`SLOW_TOPICS`], which publish on change.
     pub gaps: usize,
     /// Longest interval between consecutive messages, seconds.
     pub max_gap_s: f64,
@@ -315,6 +336,16 @@ pub enum ImportError {
         path: PathBuf,
         /// Which check failed.
         reason: String,
+    },
+    /// An explicit `--wind-source` (not `auto`) that the log cannot honour.
+    #[error("{path}: wind source {requested} requested but not in the log ({available})")]
+    WindSource {
+        /// The log.
+        path: PathBuf,
+        /// The source asked for (`ekf`, `airspeed-wind`, ...).
+        requested: String,
+        /// The wind topics the log has.
+        available: String,
     },
     /// Nothing airborne and fixed-wing long enough to export.
     #[error("{path}: no airborne fixed-wing segment to export: {reason}")]
@@ -584,7 +615,8 @@ mod tests {
             t.columns.retain(|_| *k.next().unwrap());
         }
         let imp = meaning::build(&path, &old, None, &opts).unwrap();
-        assert!(imp.summary.segments[0].t_start < 12.0);
+        // Before the 13.43 s reset; EKF2 `wind` (auto's wind) starts at 12.09 s.
+        assert!(imp.summary.segments[0].t_start < 12.5);
         assert!(!imp
             .summary
             .warnings

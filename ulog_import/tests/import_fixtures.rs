@@ -91,16 +91,16 @@ fn sitl_flight_is_one_airborne_segment_between_takeoff_and_landing() {
     assert_eq!(s.control_mapping.schema, "actuator_servos+actuator_motors");
     assert!(s.control_mapping.source.contains("log parameters"));
     assert_eq!(s.px4_version.as_deref(), Some("v1.16.0"));
-    // The wind patch blows N -3, E +2 m/s; airspeed_wind recovers it (PROVENANCE: -2.48, +2.38).
+    // The wind patch blows N -3, E +2 m/s; auto takes EKF2 `wind` (PROVENANCE: -3.00, +2.13).
     let mid = &ep.wind[ep.len() / 4..3 * ep.len() / 4];
     let wn = mid.iter().map(|w| w[0]).sum::<f64>() / mid.len() as f64;
     let we = mid.iter().map(|w| w[1]).sum::<f64>() / mid.len() as f64;
     assert!(
-        (wn + 3.0).abs() < 1.2 && (we - 2.0).abs() < 1.2,
+        (wn + 3.0).abs() < 0.5 && (we - 2.0).abs() < 0.5,
         "wind {wn} {we}"
     );
-    assert_eq!(s.wind.topic, "airspeed_wind");
-    assert!(s.wind.reason.contains("source"), "{}", s.wind.reason);
+    assert_eq!(s.wind.topic, "wind");
+    assert!(s.wind.reason.contains("auto"), "{}", s.wind.reason);
     // Topic summary: the 100 Hz topics read as 100 Hz, with no gaps.
     let servo = s
         .topics
@@ -136,29 +136,106 @@ fn wind_source_choice_is_applied_and_reported() {
     )
     .unwrap();
     assert!(zero.episodes[0].wind.iter().all(|w| *w == [0.0; 3]));
-    // This log has only a sideslip-only airspeed_wind: asking for the sensor one falls back, with a warning.
-    let sensor = import_path(
+    // EKF2 `wind` averages N -3.00, E +2.13 m/s in flight (PROVENANCE).
+    let ep = &ekf.episodes[0];
+    let mid = &ep.wind[ep.len() / 4..3 * ep.len() / 4];
+    let wn = mid.iter().map(|w| w[0]).sum::<f64>() / mid.len() as f64;
+    assert!((wn + 3.0).abs() < 0.5, "EKF wind north {wn}");
+}
+
+#[test]
+fn explicit_wind_source_that_cannot_be_honoured_is_an_error() {
+    // This log has only a sideslip-only airspeed_wind: asking for the sensor one is refused,
+    // naming the source and the log (no quiet fallback).
+    let p = common::fixture("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+    let err = import_path(
         &p,
         &ImportOptions {
             wind_source: WindSource::AirspeedSensor,
             ..Default::default()
         },
     )
-    .unwrap();
+    .unwrap_err();
+    assert!(matches!(err, ImportError::WindSource { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("airspeed-sensor"), "{msg}");
+    assert!(msg.contains("mission_03_windpatch"), "{msg}");
+    // The old-schema F-16 log has only wind_estimate: airspeed-wind cannot be honoured.
+    let f16 = common::fixture("fw_real_v1.11_f16rc_manual_actctl0.ulg");
+    let err = import_path(
+        &f16,
+        &ImportOptions {
+            wind_source: WindSource::AirspeedWind,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    let msg = err.to_string();
     assert!(
-        sensor
-            .summary
-            .warnings
-            .iter()
-            .any(|w| w.contains("airspeed-sensor requested")),
-        "{:?}",
-        sensor.summary.warnings
+        msg.contains("airspeed-wind") && msg.contains("f16rc"),
+        "{msg}"
     );
-    // EKF2 `wind` averages N -3.00, E +2.13 m/s in flight (PROVENANCE).
-    let ep = &ekf.episodes[0];
-    let mid = &ep.wind[ep.len() / 4..3 * ep.len() / 4];
-    let wn = mid.iter().map(|w| w[0]).sum::<f64>() / mid.len() as f64;
-    assert!((wn + 3.0).abs() < 0.5, "EKF wind north {wn}");
+}
+
+#[test]
+fn auto_wind_prefers_ekf_wind() {
+    // Evidence (ulog_import/README.md, scripts/wind-source-evidence.py): EKF2 `wind` is
+    // nearer the SIH truth than airspeed_wind on every SITL log; auto takes it and says so.
+    let p = common::fixture("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+    let auto = import_path(&p, &ImportOptions::default()).unwrap();
+    assert_eq!(auto.summary.wind.topic, "wind");
+    assert!(
+        auto.summary.wind.reason.contains("auto") && auto.summary.wind.reason.contains("EKF2 wind"),
+        "{}",
+        auto.summary.wind.reason
+    );
+    // The paper's source stays selectable by name.
+    let aw = import_path(
+        &p,
+        &ImportOptions {
+            wind_source: WindSource::AirspeedWind,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(aw.summary.wind.topic, "airspeed_wind");
+    assert_eq!(aw.summary.wind.source_field, Some(0));
+    assert_eq!(
+        "airspeed_wind".parse::<WindSource>(),
+        Ok(WindSource::AirspeedWind)
+    );
+}
+
+#[test]
+fn slow_topics_are_not_counted_as_gaps() {
+    // vehicle_land_detected publishes on change (1 s apart on the SIH logs): its long
+    // intervals are reported in max_gap_s but are no gaps.
+    let p = common::fixture("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+    let imp = import_path(&p, &ImportOptions::default()).unwrap();
+    let slow: Vec<_> = imp
+        .summary
+        .topics
+        .iter()
+        .filter(|t| ulog_import::is_slow_topic(&t.topic))
+        .collect();
+    assert!(slow.iter().any(|t| t.max_gap_s > 0.5), "{slow:?}");
+    assert!(slow.iter().all(|t| t.gaps == 0), "{slow:?}");
+    assert!(ulog_import::SLOW_TOPICS.contains(&"vehicle_status"));
+}
+
+#[test]
+fn ended_by_names_the_last_sample_and_the_last_grid_row() {
+    // mission_03: actuator_motors' last sample is 316.452 s, after the last 50 Hz row
+    // (316.44 s), which is where the segment ends; the text says both.
+    let p = common::fixture("fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg");
+    let imp = import_path(&p, &ImportOptions::default()).unwrap();
+    let seg = &imp.summary.segments[0];
+    assert_eq!(
+        seg.ended_by,
+        "actuator_motors 0 ends: last sample at 316.452 s, beyond the last 50 Hz row 316.44 s"
+    );
+    assert!((seg.t_end - 316.44).abs() < 1e-9, "{seg:?}");
+    assert!(seg.ended_by.contains(&format!("row {:.2} s", seg.t_end)));
 }
 
 #[test]

@@ -157,7 +157,7 @@ pub(crate) fn build_parts(
     let counters = resets::Counters::of(topics.att, topics.lp);
     let state = rows::State::new(log, topics, &counters, opts, &mut warnings)?;
     let ctl = controls::controls(log, airframe, vehicle.is_vtol, &mut warnings)?;
-    let (wind_td, wind_summary) = wind::choose_wind(log, opts.wind_source, &mut warnings);
+    let (wind_td, wind_summary) = wind::choose_wind(path, log, opts.wind_source, &mut warnings)?;
     let wind = wind::wind_series(log, wind_td)?;
     let (land, armed) = vehicle::land_and_arming(log, &mut warnings);
     let evidence = vehicle::airborne_evidence(log, land.as_ref(), gap);

@@ -537,7 +537,7 @@ impl Grid {
     }
 
     /// What ends covered interval `k`: the end of the log, or the signal whose
-    /// coverage stops there.
+    /// coverage stops there, in the words of [`last_sample_words`].
     fn end_reason(&self, k: usize) -> String {
         let end = self.cover[k].1;
         if (self.log_end - end).abs() < self.gap {
@@ -555,20 +555,32 @@ impl Grid {
             {
                 if (b - end).abs() < 1e-6 {
                     let next = n.cover.iter().find(|c| c.0 > end).map(|c| c.0);
+                    let last = last_sample_words(end);
                     return match next {
                         Some(nx) => format!(
-                            "gap of {:.3} s in {} ({:.3} s to {:.3} s)",
+                            "gap of {:.3} s in {} ({last}; next sample at {:.3} s)",
                             nx - end,
                             n.name,
-                            end,
                             nx
                         ),
-                        None => format!("{} ends at {:.3} s", n.name, end),
+                        None => format!("{} ends: {last}", n.name),
                     };
                 }
             }
         }
         "gap in data".into()
+    }
+}
+
+/// The rule for a signal's end in `ended_by`: the time of its last sample, and, when that
+/// is not itself a grid time, the last 50 Hz row it covered (the segment's last row, before
+/// any trim): "last sample at 316.452 s, beyond the last 50 Hz row 316.44 s".
+fn last_sample_words(end: f64) -> String {
+    let row = (end / DT + 1e-6).floor() * DT;
+    if (end - row).abs() < 1e-6 {
+        format!("last sample at {end:.3} s, the last 50 Hz row")
+    } else {
+        format!("last sample at {end:.3} s, beyond the last 50 Hz row {row:.2} s")
     }
 }
 

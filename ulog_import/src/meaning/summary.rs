@@ -85,7 +85,8 @@ pub(super) fn summary(path: &Path, log: &Log, gap: f64, d: Decided) -> ImportSum
     }
 }
 
-/// Rate, gaps longer than `gap` and reordering of every topic instance read;
+/// Rate, gaps longer than `gap` (none for [`crate::SLOW_TOPICS`]) and reordering of every
+/// topic instance read;
 /// `airspeed_validated` only where it was used (no land detector: the evidence rule).
 fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
     let land = log.first("vehicle_land_detected").is_some();
@@ -110,9 +111,11 @@ fn topic_summaries(log: &Log, gap: f64) -> Vec<TopicSummary> {
                 ts.last().map_or(0.0, |&x| sec(x)),
             );
             let (mut gaps, mut max_gap) = (0usize, 0.0f64);
+            // Slow topics publish on change: a long interval there is no gap.
+            let counts_gaps = !crate::is_slow_topic(&td.topic);
             for w in ts.windows(2) {
                 let d = sec(w[1]) - sec(w[0]);
-                gaps += (d > gap) as usize;
+                gaps += (counts_gaps && d > gap) as usize;
                 max_gap = max_gap.max(d);
             }
             let span = last - first;

@@ -24,12 +24,15 @@ fn mode(c: Values) -> Option<i64> {
 }
 
 /// The wind topic instance to use (`None`: zero wind) and why, as `want` asks and the
-/// log allows; a warning when the request falls back or there is no wind at all.
+/// log allows. `auto` falls back (EKF, then airspeed sensor, then sideslip-only, then zero
+/// with a warning) and the summary's `reason` names what it used; an explicit source the
+/// log lacks is an [`ImportError::WindSource`] naming the source and the log.
 pub(super) fn choose_wind<'a>(
+    path: &std::path::Path,
     log: &'a Log,
     want: WindSource,
     warnings: &mut Vec<String>,
-) -> (Option<&'a TopicData>, WindSummary) {
+) -> Result<(Option<&'a TopicData>, WindSummary), ImportError> {
     let aw: Vec<(&TopicData, Option<i64>)> = log
         .instances("airspeed_wind")
         .into_iter()
@@ -67,18 +70,27 @@ pub(super) fn choose_wind<'a>(
         .map(|x| x.0);
     let sideslip = aw.iter().find(|(_, s)| *s == Some(0)).map(|x| x.0);
     let ekf = avail("wind").or_else(|| avail("wind_estimate"));
-    let pick_auto = || -> Option<(&TopicData, &'static str)> {
+    let pick_aw = || -> Option<(&TopicData, &'static str)> {
         sensor
             .map(|t| (t, "airspeed_wind from the airspeed sensor (source >= 1)"))
             .or(sideslip.map(|t| (t, "airspeed_wind from sideslip fusion only (source 0)")))
             .or(aw
                 .first()
                 .map(|x| (x.0, "airspeed_wind (source field absent)")))
-            .or(ekf.map(|t| (t, "EKF wind estimate")))
+    };
+    let ekf_label = |t: &TopicData| {
+        if t.topic == "wind" {
+            "EKF2 wind"
+        } else {
+            "EKF wind_estimate"
+        }
+    };
+    let pick_auto = || -> Option<(&TopicData, &'static str)> {
+        ekf.map(|t| (t, ekf_label(t))).or_else(pick_aw)
     };
     let (picked, why): (Option<(&TopicData, &str)>, String) = match want {
         WindSource::Zero => {
-            return (
+            return Ok((
                 None,
                 WindSummary {
                     topic: "none".into(),
@@ -86,14 +98,18 @@ pub(super) fn choose_wind<'a>(
                     source_field: None,
                     reason: "zero wind requested".into(),
                 },
-            )
+            ))
         }
         WindSource::Auto => (
             pick_auto(),
-            "auto: airspeed sensor, then sideslip-only, then EKF".into(),
+            "auto: EKF, then airspeed sensor, then sideslip-only".into(),
         ),
-        WindSource::AirspeedSensor | WindSource::SideslipOnly | WindSource::Ekf => {
+        WindSource::AirspeedWind
+        | WindSource::AirspeedSensor
+        | WindSource::SideslipOnly
+        | WindSource::Ekf => {
             let (got, label) = match want {
+                WindSource::AirspeedWind => (pick_aw(), "airspeed-wind"),
                 WindSource::AirspeedSensor => (
                     sensor.map(|t| (t, "airspeed_wind from the airspeed sensor (source >= 1)")),
                     "airspeed-sensor",
@@ -102,20 +118,20 @@ pub(super) fn choose_wind<'a>(
                     sideslip.map(|t| (t, "airspeed_wind from sideslip fusion only (source 0)")),
                     "sideslip",
                 ),
-                _ => (ekf.map(|t| (t, "EKF wind estimate")), "ekf"),
+                _ => (ekf.map(|t| (t, ekf_label(t))), "ekf"),
             };
             match got {
                 Some(g) => (Some(g), format!("{label} requested")),
                 None => {
-                    let alt = pick_auto();
-                    warnings.push(format!(
-                        "wind source {label} requested but not in the log ({listing}); using {}",
-                        alt.map_or("zero wind".to_string(), |a| a.1.to_string())
-                    ));
-                    (
-                        alt,
-                        format!("{label} requested but absent; fell back to auto"),
-                    )
+                    let mut available = listing.clone();
+                    if let Some(t) = ekf {
+                        available.push_str(&format!(", {} {}", t.topic, t.instance));
+                    }
+                    return Err(ImportError::WindSource {
+                        path: path.into(),
+                        requested: label.into(),
+                        available,
+                    });
                 }
             }
         }
@@ -128,7 +144,7 @@ pub(super) fn choose_wind<'a>(
                 None
             };
             let src = src.and_then(|v| u8::try_from(v).ok());
-            (
+            Ok((
                 Some(t),
                 WindSummary {
                     topic: t.topic.clone(),
@@ -139,14 +155,14 @@ pub(super) fn choose_wind<'a>(
                         t.instance
                     ),
                 },
-            )
+            ))
         }
         None => {
             warnings.push(
                 "no wind topic (airspeed_wind, wind, wind_estimate) in the log: wind set to 0"
                     .into(),
             );
-            (
+            Ok((
                 None,
                 WindSummary {
                     topic: "none".into(),
@@ -154,7 +170,7 @@ pub(super) fn choose_wind<'a>(
                     source_field: None,
                     reason: format!("{why}: no wind topic; zero wind"),
                 },
-            )
+            ))
         }
     }
 }
