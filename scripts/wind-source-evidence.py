@@ -15,14 +15,14 @@ import numpy as np
 from pyulog import ULog
 
 here = os.path.dirname(os.path.abspath(__file__))
-default = sorted(
-    set(
-        glob.glob("/work/shared/data/ulog/fw_sitl_sih_*.ulg")
-        + glob.glob("/work/shared/data/mavlink/fw_sitl_sih_*.ulg")
-        + glob.glob(os.path.join(here, "..", "tests/data/ulog/fw_sitl_*.ulg"))
-    ),
-    key=os.path.basename,
+shared = os.path.join(here, "..", "..", "shared", "data")  # the shared data folder beside the checkout
+found = (
+    glob.glob(os.path.join(shared, "ulog", "fw_sitl_sih_*.ulg"))
+    + glob.glob(os.path.join(shared, "mavlink", "fw_sitl_sih_*.ulg"))
+    + glob.glob(os.path.join(here, "..", "tests/data/ulog/fw_sitl_*.ulg"))
 )
+# one path per log name: the repository's copy of mission_03 is the shared file
+default = sorted({os.path.basename(p): p for p in found}.values(), key=os.path.basename)
 logs = sys.argv[1:] or default
 
 
