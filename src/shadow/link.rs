@@ -125,18 +125,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
             component_id: raw.component_id(),
             sequence: raw.sequence(),
         };
-        match MavMessage::parse(MavlinkVersion::V2, id, raw.payload()) {
-            Ok(msg) => Frame::Ok {
-                header,
-                msg: Box::new(msg),
-                len,
-            },
-            Err(_) => Frame::Bad {
-                skip: len,
-                unknown: false,
-                unparsable: Some(header),
-            },
-        }
+        parsed(MavlinkVersion::V2, id, raw.payload(), header, len)
     } else {
         if buf.len() < V1_HEADER {
             return Frame::NeedMore;
@@ -162,18 +151,7 @@ fn decode_frame(buf: &[u8]) -> Frame {
             component_id: raw.component_id(),
             sequence: raw.sequence(),
         };
-        match MavMessage::parse(MavlinkVersion::V1, id, raw.payload()) {
-            Ok(msg) => Frame::Ok {
-                header,
-                msg: Box::new(msg),
-                len,
-            },
-            Err(_) => Frame::Bad {
-                skip: len,
-                unknown: false,
-                unparsable: Some(header),
-            },
-        }
+        parsed(MavlinkVersion::V1, id, raw.payload(), header, len)
     }
 }
 
@@ -909,6 +887,28 @@ fn read_tlog(
         n += 1;
     }
     n
+}
+
+/// A frame whose checksum passed, parsed as `version`: the message, or unparsable.
+fn parsed(
+    version: MavlinkVersion,
+    id: u32,
+    payload: &[u8],
+    header: MavHeader,
+    len: usize,
+) -> Frame {
+    match MavMessage::parse(version, id, payload) {
+        Ok(msg) => Frame::Ok {
+            header,
+            msg: Box::new(msg),
+            len,
+        },
+        Err(_) => Frame::Bad {
+            skip: len,
+            unknown: false,
+            unparsable: Some(header),
+        },
+    }
 }
 
 #[cfg(test)]
