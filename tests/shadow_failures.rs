@@ -98,3 +98,68 @@ fn write_airframe_then_airframe_records_rows() {
     assert!(s["recorded_rows"].as_u64().unwrap() > 0);
     assert!(s["failure"].is_null());
 }
+
+#[test]
+fn a_live_link_with_no_frames_ends_after_the_silence_and_says_so() {
+    // a port nobody sends to: bind one, note it, free it
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let o = shadow(&["--connect", &addr, "--exit-after-silence", "1"]);
+    assert_eq!(o.status.code(), Some(3));
+    let err = String::from_utf8_lossy(&o.stderr);
+    let first = err.lines().next().unwrap_or("");
+    assert!(
+        first.contains("scored nothing: no MAVLink frames arrived"),
+        "{err}"
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    // the live status says what it waits for, and the reason comes before the summary block
+    assert!(out.contains("waiting: no MAVLink frames yet"), "{out}");
+    let reason = out
+        .find("scored nothing: no MAVLink frames")
+        .expect("reason");
+    let summary = out.find("== ustar shadow summary").expect("summary");
+    assert!(reason < summary, "{out}");
+}
+
+#[test]
+fn a_vehicle_that_stays_disarmed_is_named_as_the_reason() {
+    let mission = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
+    let mission = std::env::var_os("USTAR_MISSION05_TLOG")
+        .map(PathBuf::from)
+        .unwrap_or(mission);
+    if !mission.is_file() {
+        eprintln!("skipped: {} not here (shared data)", mission.display());
+        return;
+    }
+    // the capture's first 10 s are on the ground before arming
+    let o = shadow(&[
+        "--connect",
+        &format!("file:{}", mission.display()),
+        "--airframe",
+        "px4_sih_airplane",
+        "--duration",
+        "10",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(3));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.lines()
+            .next()
+            .unwrap_or("")
+            .contains("scored nothing: the vehicle stayed disarmed"),
+        "{err}"
+    );
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s["scored_steps"].as_u64(), Some(0));
+    assert!(s["assembly"]["missing_disarmed"].as_u64().unwrap() > 0);
+    assert!(s["failure"]
+        .as_str()
+        .unwrap_or("")
+        .starts_with("the vehicle stayed disarmed"));
+}

@@ -36,6 +36,8 @@ pub struct Status<'s> {
     pub lost_frames: u64,
     /// Malformed frames.
     pub malformed: u64,
+    /// Why nothing is scored yet, shown until scoring starts.
+    pub waiting: Option<String>,
 }
 
 impl<'o> Display<'o> {
@@ -117,6 +119,9 @@ impl<'o> Display<'o> {
             s.lost_frames,
             s.malformed,
         )];
+        if let Some(w) = &s.waiting {
+            lines.push(format!("waiting: {w}"));
+        }
         if self.tty {
             lines.push(format!(
                 "{:<14} {:>9} {:>9}",

@@ -225,11 +225,9 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                     break;
                 }
             }
-            if let (Some(limit), Some(l), false) = (
-                self.cfg.exit_after_silence,
-                self.ingest.last_rx(),
-                self.link.is_file(),
-            ) {
+            // silence counts from the last frame, or from the start when none came yet
+            if let (Some(limit), false) = (self.cfg.exit_after_silence, self.link.is_file()) {
+                let l = self.ingest.last_rx().unwrap_or(0.0);
                 if self.rx_now() - l > limit {
                     self.display
                         .event(&format!("link silent for {limit} s: ending the session"));
@@ -354,12 +352,42 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                 history: self.predictor.history(),
                 lost_frames: self.ingest.health.lost_frames,
                 malformed: self.link.stats().malformed,
+                waiting: self.waiting_for(),
             };
             self.display.status(&status);
         }
         if let Some(r) = &mut self.republish {
             r.scores(self.vehicle.id(), self.last_row_t, &self.scorer);
         }
+    }
+
+    /// What the session waits for before it can score, in the order a user would check
+    /// (the live twin of `summary::failure_reason`); `None` once steps are being scored.
+    fn waiting_for(&self) -> Option<String> {
+        if self.scorer.model.n > 0 && self.scorer.warm() >= self.predictor.history() {
+            return None;
+        }
+        let a = &self.asm.stats;
+        Some(if self.link.stats().frames == 0 {
+            format!("no MAVLink frames yet on {}", self.cfg.connect)
+        } else if self.vehicle.id().is_none() {
+            "no vehicle yet (a sender of attitude, position or outputs)".into()
+        } else if self.vehicle.mixer().is_none() {
+            format!(
+                "no controls mapping: parameters {} missing (--airframe FILE)",
+                self.vehicle.params_missing().join(", ")
+            )
+        } else if a.rows == 0 && a.missing_disarmed > 0 {
+            "the vehicle is disarmed: no controls to predict from".into()
+        } else if a.rows == 0 {
+            "no complete 50 Hz row yet (state, controls and wind)".into()
+        } else {
+            format!(
+                "model warm-up, {}/{} rows",
+                self.scorer.warm(),
+                self.predictor.history()
+            )
+        })
     }
 
     fn finish(mut self) -> Result<Summary, ShadowError> {
