@@ -81,7 +81,19 @@ def test_every_sampled_parameter_lies_in_its_range(name):
             assert inside(ex["start_s"], exc["start_s"])
         for f in ex["sine_freq_hz"]:
             assert inside(f, exc["sine_freq_hz"])
-    # the shift presets really widen their factor, the others stay nominal
+        if cfg["wind_model"] == "dryden":
+            d, rd = prm["dryden"], cfg["dryden"]
+            for key in ("speed_mps", "sigma_mps", "gust_rate_per_min"):
+                assert inside(d[key], rd[key]), key
+            assert inside(d["mean_ned_mps"][2], rd["vertical_mean_mps"])
+            for g in d["gusts"]:
+                assert inside(g["amplitude_mps"], rd["gust_amplitude_mps"])
+                assert inside(g["duration_s"], rd["gust_duration_s"])
+        else:
+            assert "dryden" not in prm
+    # the paper's shift presets really widen their factor, the others stay nominal
+    if name not in P.PAPER_PRESETS:
+        return  # the other families: test_shift_presets.py
     if name == "ood_param":
         assert cfg["mass_scale"] == [0.82, 1.18] and cfg["aero_scale"] == [0.85, 1.15]
         assert cfg["density_scale"] == [0.92, 1.08]

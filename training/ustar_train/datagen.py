@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from . import presets as P
+from . import wind as W
 from .angles import wrap_pi
 from .c172x import C172x, body_to_ned, derived_aircraft_dir, jsbsim_version
 from .episodes import Episode, write_episodes
@@ -93,6 +94,9 @@ def sample_episode(cfg: dict[str, Any], rng: np.random.Generator) -> dict[str, A
     prm["_wind_normals"] = rng.standard_normal((n, 3))
     prm["_obs_normals"] = rng.standard_normal((n, 12))
     prm["_obs_missing"] = rng.random(n) < cfg["obs_dropout_prob"]
+    if cfg["wind_model"] == "dryden":
+        # drawn after everything else, so the paper presets' draws are unchanged
+        prm["dryden"] = W.sample_dryden(cfg["dryden"], cfg["duration_s"], n, rng)
     return prm
 
 
@@ -179,6 +183,8 @@ def simulate(cfg: dict[str, Any], prm: dict[str, Any]) -> dict[str, Any]:
     th_lo, th_hi = cfg["theta_clip_rad"]
     off["theta"] = min(max(trim["theta"] + off["theta"], th_lo), th_hi) - trim["theta"]
     wind = ou_wind(prm["wind_mean_mps"], prm["wind_std_mps"], prm["wind_tau_s"], prm["_wind_normals"], dt)
+    if "dryden" in prm:
+        wind = wind + W.dryden_wind(prm["dryden"], t, dt, prm["trim_airspeed_mps"], prm["heading_rad"])
     cmd = excitation_commands(trim, prm["excitation"], t)
     d = prm["delay_steps"]
     trim_u = np.array([trim["elevator"], trim["aileron"], trim["rudder"], trim["throttle"]])
@@ -235,7 +241,8 @@ def generate_episode(task: tuple[dict[str, Any], int, int]) -> tuple[Episode, di
                  x=res["x"], y=res["y"], extra=extra)
     entry = {"episode_id": eid, "index": index, "attempt": attempt, "redraw_count": len(redraws),
              "redraws": redraws,
-             "params": {k: v for k, v in prm.items() if not k.startswith("_") and k != "excitation"},
+             "params": {k: ({kk: vv for kk, vv in v.items() if not kk.startswith("_")} if k == "dryden" else v)
+                        for k, v in prm.items() if not k.startswith("_") and k != "excitation"},
              "excitation": prm["excitation"],
              "trim": {k: float(v) for k, v in res["trim"].items()},
              # the drawn offsets after the paper's u and theta clips
@@ -284,7 +291,7 @@ def generate(preset_names: list[str], out_dir: str | os.PathLike, seed: int = 42
     overrides = overrides or {}
     unknown = [n for n in list(preset_names) + list(overrides) if n not in P.PRESET_OVERRIDES]
     if unknown:
-        raise P.PresetError(f"unknown preset `{unknown[0]}` (known: {', '.join(P.PRESET_ORDER)} or `all`)")
+        raise P.PresetError(f"unknown preset `{unknown[0]}` (known: {', '.join(P.PRESET_ORDER)})")
     if max_episodes is not None and max_episodes < 1:
         raise P.PresetError(f"max_episodes must be at least 1, got {max_episodes}")
     cfgs = {n: P.resolve(n, overrides.get(n)) for n in preset_names}
@@ -342,6 +349,7 @@ def generate(preset_names: list[str], out_dir: str | os.PathLike, seed: int = 42
 EXAMPLES = [
     "ustar-train datagen --preset all --out data/                  # the paper's Table 3 set (98 episodes)",
     "ustar-train datagen --preset id_val --out data/ --threads 2   # add one preset to a folder",
+    "ustar-train datagen --preset graded --out data/               # severity ladders + combined shifts",
     "ustar-train datagen --preset all --episodes 2 --out ci-data/ --no-progress --json",
 ]
 
@@ -349,7 +357,9 @@ EXAMPLES = [
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `ustar-train datagen`."""
     parser.add_argument("--preset", default="all",
-                        help=f"preset to generate: one of {', '.join(P.PRESET_ORDER)}, or `all` (default: all)")
+                        help=f"preset or group to generate: `all` (the paper's Table 3), `nominal` "
+                             f"({', '.join(P.NOMINAL_PRESETS)}), `graded` (severity ladders and combined "
+                             f"shifts), or one of {', '.join(P.PRESET_ORDER)} (default: all)")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
     parser.add_argument("--seed", type=int, default=42, help="split seed driving every random draw (default: 42)")
     parser.add_argument("--threads", type=positive_int, default=None,
@@ -367,9 +377,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `ustar-train datagen`; errors are raised (UserError: exit 2, see cli.py)."""
-    if args.preset != "all" and args.preset not in P.PRESET_ORDER:
-        raise P.PresetError(f"--preset: unknown preset `{args.preset}` (known: {', '.join(P.PRESET_ORDER)} or `all`)")
-    names = list(P.PRESET_ORDER) if args.preset == "all" else [args.preset]
+    try:
+        names = P.expand(args.preset)
+    except P.PresetError as e:
+        raise P.PresetError(f"--preset: {e}") from None
     out = out_dir(args.out)
     overrides = None
     if args.config:

@@ -267,6 +267,7 @@ EXAMPLES = [
     "ustar-train evaluate --model models/e5-default --data data/ --preset id_test",
     "ustar-train evaluate --model models/e5-default --data data/ --preset ood_wind --out ood_wind.json",
     "ustar-train evaluate --model models/e2-gru --data data/ --preset id_test --no-rollout --json | jq .pooled",
+    "ustar-train evaluate --model models/e5-default --data graded-data/ --preset graded --out severity.json",
 ]
 
 
@@ -274,7 +275,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `ustar-train evaluate`."""
     p.add_argument("--model", required=True, help="checkpoint folder (model.json + model.safetensors)")
     p.add_argument("--data", required=True, help="episode folder (all *.csv; episodes selected by split label)")
-    p.add_argument("--preset", required=True, help="split label to evaluate, e.g. id_test, ood_wind")
+    p.add_argument("--preset", required=True,
+                   help="split label to evaluate, e.g. id_test, ood_wind; `graded`: every severity ladder level "
+                        "found (and id_test as level 0) as metric-versus-severity tables")
     p.add_argument("--out", default=None,
                    help="also write the JSON document (the keys of `ustar replay`'s report.json) to this file")
     p.add_argument("--json", action="store_true",
@@ -293,6 +296,8 @@ def run(args: argparse.Namespace) -> int:
     out = errors.out_file(args.out) if args.out is not None else None
     torch.set_num_threads(args.threads)
     model, card = load_checkpoint(mdir)
+    if args.preset == "graded":
+        return _run_graded(args, model, card, data, out)
     eps, sources, found = read_flights(data, args.preset)
     if not eps:
         raise UserError(f"{data}: --preset: no episodes with split {args.preset!r} (found {found})")
@@ -301,15 +306,53 @@ def run(args: argparse.Namespace) -> int:
            "model": model_info(model, card, Path(args.model)), "inputs": [str(args.data)], "preset": args.preset,
            "rollout": not args.no_rollout, **res}
     text = json.dumps(doc, indent=1, allow_nan=False)
+    _write(out, text)
+    if args.json:
+        print(text)
+    else:
+        print_table(doc)
+        if out is not None:
+            print(f"wrote {out}")
+    return 0
+
+
+def _write(out: Path | None, text: str) -> None:
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
         tmp.write_text(text + "\n", encoding="utf-8")
         os.replace(tmp, out)
+
+
+def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: Path, out: Path | None) -> int:
+    """`--preset graded`: every ladder level present in `data` (and id_test as level 0), one
+    summary each, as metric-versus-severity tables (severity.py)."""
+    from . import __version__, severity
+
+    by_split: dict[str, tuple[list[Episode], list[str]]] = {}
+    for f in sorted(Path(data).glob("*.csv")):  # each file read once
+        for ep in read_episodes(f):
+            e, s = by_split.setdefault(ep.split, ([], []))
+            e.append(ep)
+            s.append(str(f))
+    results, found = {}, sorted(by_split)
+    for split in severity.presets_needed():
+        eps, sources = by_split.get(split, ([], []))
+        if eps:
+            print(f"evaluating {split} ({len(eps)} flights) ...", file=sys.stderr, flush=True)
+            results[split] = summary(evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources))
+    if not any(severity.ladder_position(s) not in (None, ("*", 0)) or s.startswith("combo_") for s in results):
+        raise UserError(f"{data}: --preset graded: no graded episodes (found {found}); "
+                        f"make them with `ustar-train datagen --preset graded --out {data}`")
+    doc = {"schema": "ustar-severity-report", "schema_version": 1, "tool_version": __version__,
+           "model": model_info(model, card, Path(args.model)), "inputs": [str(args.data)],
+           "rollout": not args.no_rollout, **severity.table(results)}
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    _write(out, text)
     if args.json:
         print(text)
     else:
-        print_table(doc)
+        print(severity.markdown(doc, f"{doc['model']['name']}: metric versus severity"))
         if out is not None:
             print(f"wrote {out}")
     return 0

@@ -1,4 +1,4 @@
-"""The seven data-generation presets of the paper's Table 3, as data.
+"""The data-generation presets, as data: the paper's Table 3, nominal randomisation, severity ladders.
 
 `NOMINAL` holds every generator setting; each preset is `NOMINAL` with a few keys
 overridden (`PRESET_OVERRIDES`). A range is `[min, max]` (inclusive; min = max fixes the
@@ -14,8 +14,79 @@ from typing import Any
 
 from .errors import UserError
 
-# Order fixes the global episode ids (docs/data-format.md) and the RNG spawn keys.
-PRESET_ORDER = ["id_train", "id_val", "id_test", "ood_wind", "ood_param", "ood_noise", "ood_delay"]
+# The paper's Table 3 presets (`--preset all`); their bytes are pinned by the tests.
+PAPER_PRESETS = ["id_train", "id_val", "id_test", "ood_wind", "ood_param", "ood_noise", "ood_delay"]
+
+# Nominal randomisation (issue 17): mass/inertia, aerodynamic and density scales and a small
+# control delay drawn from ranges strictly inside Table 3's OOD ranges (training/PROTOCOL.md).
+NOMINAL_RANDOMISATION: dict[str, Any] = {"mass_scale": [0.90, 1.10], "aero_scale": [0.92, 1.08],
+                                         "density_scale": [0.96, 1.04], "delay_steps": [0, 2]}
+
+# The wider wind of training (`wind_train`, `wind_val`): mean wind of any direction and 0-6 m/s,
+# vertical mean +-1.5 m/s, Dryden turbulence sigma 0.1-2.5 m/s, up to 2 discrete gusts a minute;
+# the paper's small OU wind stays on top.
+WIND_TRAIN: dict[str, Any] = {"wind_model": "dryden", "dryden": {
+    "speed_mps": [0.0, 6.0], "vertical_mean_mps": [-1.5, 1.5], "sigma_mps": [0.1, 2.5],
+    "gust_rate_per_min": [0.0, 2.0], "gust_amplitude_mps": [0.5, 3.0]}}
+
+# Severity ladders, level 1 (mild) to 4 (beyond Table 3's OOD range); level 0 is id_test.
+# Each entry overrides NOMINAL; the paper's OOD range sits at level 3.
+SEVERITY: dict[str, list[dict[str, Any]]] = {
+    "wind": [
+        {"wind_model": "dryden", "dryden": {"speed_mps": [0.0, 1.0], "vertical_mean_mps": [-0.3, 0.3],
+                                            "sigma_mps": [0.2, 0.5], "gust_rate_per_min": [0.0, 0.5],
+                                            "gust_amplitude_mps": [0.3, 1.0]}},
+        {"wind_model": "dryden", "dryden": {"speed_mps": [1.0, 3.0], "vertical_mean_mps": [-0.8, 0.8],
+                                            "sigma_mps": [0.5, 1.0], "gust_rate_per_min": [0.5, 1.0],
+                                            "gust_amplitude_mps": [1.0, 2.0]}},
+        {"wind_model": "dryden", "dryden": {"speed_mps": [3.0, 6.0], "vertical_mean_mps": [-2.0, 2.0],
+                                            "sigma_mps": [1.0, 2.5], "gust_rate_per_min": [1.0, 2.0],
+                                            "gust_amplitude_mps": [2.0, 3.0]}},
+        {"wind_model": "dryden", "dryden": {"speed_mps": [6.0, 10.0], "vertical_mean_mps": [-3.0, 3.0],
+                                            "sigma_mps": [2.5, 4.0], "gust_rate_per_min": [2.0, 3.0],
+                                            "gust_amplitude_mps": [3.0, 5.0]}},
+    ],
+    "param": [
+        {"mass_scale": [0.96, 1.04], "aero_scale": [0.97, 1.03], "density_scale": [0.98, 1.02]},
+        {"mass_scale": [0.90, 1.10], "aero_scale": [0.92, 1.08], "density_scale": [0.96, 1.04]},
+        {"mass_scale": [0.82, 1.18], "aero_scale": [0.85, 1.15], "density_scale": [0.92, 1.08]},
+        {"mass_scale": [0.75, 1.25], "aero_scale": [0.80, 1.20], "density_scale": [0.88, 1.12]},
+    ],
+    "noise": [{"obs_noise_multiplier": m} for m in (1.5, 2.0, 3.0, 5.0)],
+    "delay": [{"delay_steps": r} for r in ([1, 2], [3, 5], [6, 12], [13, 20])],
+}
+# Combined shifts at the paper's OOD level (3) of each factor named.
+COMBINED: dict[str, list[str]] = {"combo_wind_param": ["wind", "param"], "combo_wind_delay": ["wind", "delay"],
+                                  "combo_all": ["wind", "param", "noise", "delay"]}
+
+
+def _combine(*overs: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for o in overs:
+        for k, v in o.items():
+            out[k] = {**out[k], **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+NOMINAL_PRESETS = ["id_train_nominal", "id_val_nominal", "id_test_nominal", "wind_train", "wind_val"]
+GRADED_PRESETS = [f"{f}_s{i}" for f in SEVERITY for i in range(1, 5)] + list(COMBINED)
+
+# Order fixes the global episode ids (docs/data-format.md) and the RNG spawn keys: new
+# presets are only ever appended.
+PRESET_ORDER = PAPER_PRESETS + NOMINAL_PRESETS + GRADED_PRESETS
+# `--preset` also takes these group names.
+PRESET_GROUPS: dict[str, list[str]] = {"all": PAPER_PRESETS, "nominal": NOMINAL_PRESETS,
+                                       "graded": GRADED_PRESETS}
+
+
+def expand(name: str) -> list[str]:
+    """The presets named by `name`: a group (`all`, `nominal`, `graded`) or one preset."""
+    if name in PRESET_GROUPS:
+        return list(PRESET_GROUPS[name])
+    if name in PRESET_ORDER:
+        return [name]
+    raise PresetError(f"unknown preset `{name}` (known: {', '.join(PRESET_ORDER)}; "
+                      f"groups: {', '.join(PRESET_GROUPS)})")
 
 STATE_KEYS = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"]
 
@@ -69,6 +140,19 @@ NOMINAL: dict[str, Any] = {
     "envelope": {"altitude_m": [700.0, 1300.0], "airspeed_mps": [35.0, 70.0],
                  "alpha_rad": [-0.0873, 0.2094], "bank_abs_max_rad": 1.0472},
     "max_redraws": 20,
+    # "ou": the paper's wind only; "dryden": plus a drawn mean wind, Dryden turbulence and
+    # discrete gusts (`dryden`), generated and applied as JSBSim wind (training/PROTOCOL.md)
+    "wind_model": "ou",
+    "dryden": {
+        "speed_mps": [0.0, 0.0],          # horizontal mean wind speed, uniform
+        "direction_rad": [-math.pi, math.pi],  # direction the air moves toward, uniform
+        "vertical_mean_mps": [0.0, 0.0],  # mean down component (+ = downdraft), uniform
+        "sigma_mps": [0.0, 0.0],          # turbulence intensity, all three axes (medium altitude)
+        "length_m": 533.4,                # Dryden scale length above 2000 ft (MIL-F-8785C: 1750 ft)
+        "gust_rate_per_min": [0.0, 0.0],  # Poisson rate of 1-cosine gusts, drawn per episode
+        "gust_amplitude_mps": [0.0, 0.0],
+        "gust_duration_s": [1.0, 4.0],
+    },
 }
 
 PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
@@ -80,7 +164,17 @@ PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
                   "density_scale": [0.92, 1.08]},
     "ood_noise": {"episodes": 10, "obs_noise_multiplier": 3.0},
     "ood_delay": {"episodes": 10, "delay_steps": [3, 12]},
+    "id_train_nominal": {"episodes": 40, **NOMINAL_RANDOMISATION},
+    "id_val_nominal": {"episodes": 8, **NOMINAL_RANDOMISATION},
+    "id_test_nominal": {"episodes": 10, **NOMINAL_RANDOMISATION},
+    "wind_train": {"episodes": 40, **NOMINAL_RANDOMISATION, **WIND_TRAIN},
+    "wind_val": {"episodes": 8, **NOMINAL_RANDOMISATION, **WIND_TRAIN},
 }
+for _factor, _levels in SEVERITY.items():
+    for _i, _over in enumerate(_levels, 1):
+        PRESET_OVERRIDES[f"{_factor}_s{_i}"] = {"episodes": 10, **copy.deepcopy(_over)}
+for _name, _factors in COMBINED.items():
+    PRESET_OVERRIDES[_name] = {"episodes": 10, **_combine(*(SEVERITY[f][2] for f in _factors))}
 
 # keys whose value is a [min, max] range, and whether the values must be positive
 _RANGES = {
@@ -88,6 +182,8 @@ _RANGES = {
     "wind_mean_mps": False, "wind_std_mps": None, "wind_tau_s": True, "mass_scale": True,
     "aero_scale": True, "density_scale": True, "delay_steps": None, "obs_noise_level": None,
 }
+_DRYDEN_RANGES = {"speed_mps": None, "direction_rad": False, "vertical_mean_mps": False, "sigma_mps": None,
+                  "gust_rate_per_min": None, "gust_amplitude_mps": None, "gust_duration_s": True}
 _EXC_RANGES = {"start_s": None, "doublet_half_s": True, "chirp_start_s": None,
                "chirp_duration_s": True, "chirp_freq_hz": True, "sine_freq_hz": True}
 KNOWN_PROFILES = {"elevator_doublet", "aileron_doublet", "rudder_doublet", "throttle_step", "chirp"}
@@ -112,7 +208,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any], where: str) -> dict[str, 
 def resolve(name: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The full, validated configuration of preset `name`, with optional extra overrides."""
     if name not in PRESET_OVERRIDES:
-        raise PresetError(f"unknown preset `{name}` (known: {', '.join(PRESET_ORDER)} or `all`)")
+        raise PresetError(f"unknown preset `{name}` (known: {', '.join(PRESET_ORDER)})")
     cfg = _merge(NOMINAL, PRESET_OVERRIDES[name], f"preset {name}")
     if overrides:
         cfg = _merge(cfg, overrides, f"preset {name} (override)")
@@ -174,6 +270,13 @@ def validate_config(cfg: dict[str, Any]) -> None:
     if a < lo or b > hi:
         raise PresetError(f"{where}: `trim_airspeed_mps` {cfg['trim_airspeed_mps']} "
                           f"lies outside `u_clip_mps` {cfg['u_clip_mps']}")
+    if cfg["wind_model"] not in ("ou", "dryden"):
+        raise PresetError(f"{where}: `wind_model` must be \"ou\" or \"dryden\", got {cfg['wind_model']!r}")
+    dry = cfg["dryden"]
+    for key, positive in _DRYDEN_RANGES.items():
+        _check_range(dry, key, positive, f"{where} dryden")
+    if not (_num(dry["length_m"]) and dry["length_m"] > 0):
+        raise PresetError(f"{where}: `dryden.length_m` must be a positive number, got {dry['length_m']!r}")
     exc = cfg["excitation"]
     for key, positive in _EXC_RANGES.items():
         _check_range(exc, key, positive, f"{where} excitation")

@@ -380,6 +380,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="episode folder with id_train and id_val episodes")
     p.add_argument("--out", default="models", help="parent folder of the exported checkpoint (default: models)")
     p.add_argument("--name", default=None, help="checkpoint name (default: <variant>-<profile>)")
+    p.add_argument("--train-split", default="id_train",
+                   help="split label(s) to fit on, comma-separated, e.g. wind_train (default: id_train)")
+    p.add_argument("--val-split", default="id_val",
+                   help="split label(s) that choose the checkpoints, comma-separated (default: id_val)")
     p.add_argument("--seed", type=int, default=42, help="seed of every random draw (default: 42)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
@@ -426,17 +430,30 @@ def run(args: argparse.Namespace) -> int:
         if device.type == "cuda" and not torch.cuda.is_available():
             raise UserError(f"--device: {args.device} requested but no CUDA device is available")
     torch.set_num_threads(args.threads)
-    manifest = data_manifest(data)  # hashed before reading, so it names the data trained on
+    train_splits = [x for x in args.train_split.split(",") if x]
+    val_splits = [x for x in args.val_split.split(",") if x]
+    # hashed before reading, so it names the data trained on
+    manifest = data_manifest(data, train_splits[0] if train_splits else "id_train")
     groups = read_dir(data)
-    for split in ("id_train", "id_val"):
-        if not groups.get(split):
-            raise TrainError(
-                f"{data}: no {split} episodes (found {sorted(groups)}); training fits on id_train and chooses "
-                f"checkpoints on id_val, so it needs both: `ustar-train datagen --preset {split} --out {data}`")
+    for role, splits in (("--train-split", train_splits), ("--val-split", val_splits)):
+        for split in splits or [""]:
+            if not groups.get(split):
+                raise TrainError(
+                    f"{data}: {role}: no {split or '(empty)'} episodes (found {sorted(groups)}); training fits on "
+                    f"{args.train_split} and chooses checkpoints on {args.val_split}, so it needs both: "
+                    f"`ustar-train datagen --preset {split or 'id_train'} --out {data}`")
+    if train_splits != ["id_train"] or val_splits != ["id_val"]:
+        # the training code fits on `id_train` and selects on `id_val`: the chosen splits take those roles
+        groups = {k: v for k, v in groups.items() if k not in ("id_train", "id_val")} | {
+            "id_train": [e for sp in train_splits for e in groups[sp]],
+            "id_val": [e for sp in val_splits for e in groups[sp]]}
+        say(f"[{name}] fitting on {', '.join(train_splits)}; choosing checkpoints on {', '.join(val_splits)}")
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty())
     record.update(manifest)
+    record["train_splits"] = train_splits
+    record["val_splits"] = val_splits
     record["data_dir"] = str(args.data)
     record["code_commit"] = code_commit()
     record["code_dirty"] = code_dirty()
