@@ -308,6 +308,24 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
     }
 }
 
+/// The summary of some flights pooled: their sums merged, then [`summarize`]d.
+pub fn pool<'a>(name: &str, flights: impl IntoIterator<Item = &'a FlightResult>) -> Summary {
+    let mut os = OneStepAcc::default();
+    let mut ro: Option<RolloutAccs> = None;
+    let mut samples = 0;
+    for f in flights {
+        os.merge(&f.one_step);
+        samples += f.samples;
+        if let Some(r) = &f.rollout {
+            match ro.as_mut() {
+                Some(a) => a.merge(r),
+                None => ro = Some(r.clone()),
+            }
+        }
+    }
+    summarize(name, samples, &os, ro.as_ref())
+}
+
 impl ReplayResult {
     /// Per-flight summaries.
     pub fn flight_summaries(&self) -> Vec<Summary> {
@@ -318,20 +336,7 @@ impl ReplayResult {
     }
     /// The pooled summary (sums over all flights).
     pub fn pooled(&self) -> Summary {
-        let mut os = OneStepAcc::default();
-        let mut ro: Option<RolloutAccs> = None;
-        let mut samples = 0;
-        for f in &self.flights {
-            os.merge(&f.one_step);
-            samples += f.samples;
-            if let Some(r) = &f.rollout {
-                match ro.as_mut() {
-                    Some(a) => a.merge(r),
-                    None => ro = Some(r.clone()),
-                }
-            }
-        }
-        summarize("pooled", samples, &os, ro.as_ref())
+        pool("pooled", self.flights.iter())
     }
     /// Flight-level paired comparison of one-step all-state RMSE against Persistence.
     pub fn paired(&self) -> Paired {

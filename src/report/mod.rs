@@ -6,6 +6,7 @@
 mod escape;
 mod html;
 pub mod publish;
+pub mod severity;
 mod svg;
 pub mod verdict;
 
@@ -112,6 +113,10 @@ pub struct Report {
     pub paired: Paired,
     /// Per state group, one-step and rollout, per flight and pooled (verdict.rs).
     pub verdict: verdict::Verdicts,
+    /// Metric versus severity, present only when flights of the graded presets were
+    /// replayed (severity.rs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub severity: Option<severity::Severity>,
 }
 
 impl Report {
@@ -178,6 +183,7 @@ impl Report {
             pooled,
             paired: result.paired(),
             verdict,
+            severity: severity::severity(result),
         }
     }
 }
@@ -596,6 +602,9 @@ pub fn markdown(r: &Report) -> String {
             let _ = writeln!(o, "\n{}", t.note);
         }
         o.push('\n');
+    }
+    if let Some(s) = &r.severity {
+        o.push_str(&severity::markdown(s));
     }
     o
 }
