@@ -237,15 +237,19 @@ def model_card_markdown(card: dict) -> str:
              + (f", tau = {card['tau']:.4g}" if "tau" in card else "") + ". The machine card is `model.json`; "
              "the forward pass is docs/checkpoint-format.md.", ""]
     man = tr.get("data_manifest_file")
-    lines += [f"**Data.** Folder `{tr.get('data_dir')}`: trained on id_train ({tr.get('train_windows')} windows; "
+    fit = ", ".join(tr.get("train_splits") or ["id_train"])
+    sel = ", ".join(tr.get("val_splits") or ["id_val"])
+    lines += [f"**Data.** Folder `{tr.get('data_dir')}`: trained on {fit} ({tr.get('train_windows')} windows; "
               + (f"{man} sha256 {tr.get('data_manifest_sha256')}" if man else "no manifest") + "), scalers fitted "
-              f"on id_train, checkpoints chosen on id_val ({tr.get('val_windows')} validation windows); id_test "
-              "and the shift presets are not used for fitting or selection.", ""]
+              f"on {fit}, checkpoints chosen on {sel} ({tr.get('val_windows')} validation windows); id_test "
+              "and the other presets are not used for fitting or selection.", ""]
+    splits = "" if fit == "id_train" and sel == "id_val" else f" --train-split {fit.replace(', ', ',')} " \
+        f"--val-split {sel.replace(', ', ',')}"
     stages = tr.get("stages", [])
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']})" for s in stages)
     commit = tr.get("code_commit")
     lines += [f"**Training.** `ustar-train train --variant {variant} --profile {profile} --data {tr.get('data_dir')} "
-              f"--name {name} --seed {tr.get('seed')}`. Profile `{profile}`: epochs per stage {tr.get('epochs')} "
+              f"--name {name} --seed {tr.get('seed')}{splits}`. Profile `{profile}`: epochs per stage {tr.get('epochs')} "
               f"({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per epoch, rollout "
               f"loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}. Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}, wall time "

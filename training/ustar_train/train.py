@@ -81,6 +81,11 @@ PROFILES: dict[str, dict] = {
     "cpu": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60]},
             "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8,
             "val_stride": 8, "max_batches": None},
+    # `cpu` for a training set twice the size (e.g. id_train + wind_train): every 8th window
+    # per epoch, so an epoch costs what a `cpu` epoch on 40 episodes costs.
+    "cpu2x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60]},
+              "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8,
+              "val_stride": 16, "max_batches": None},
     # A few minutes, for tests.
     "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1]},
            "batch": 128, "window_stride": 16, "rollout_batch": 16, "rollout_K": 8,
@@ -463,9 +468,10 @@ def run(args: argparse.Namespace) -> int:
     for split in ("id_val", "id_test"):
         if groups.get(split) and not args.no_eval:
             t = time.time()
-            say(f"[{name}] evaluating on {split} ({len(groups[split])} flights: one-step, rollout, uncertainty) ...")
-            metrics[split] = summary(evaluate_episodes(model, groups[split], physics_rollout=False))
-            say(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)")
+            label = ",".join(val_splits) if split == "id_val" else split  # the selection split's real name
+            say(f"[{name}] evaluating on {label} ({len(groups[split])} flights: one-step, rollout, uncertainty) ...")
+            metrics[label] = summary(evaluate_episodes(model, groups[split], physics_rollout=False))
+            say(f"[{name}] {label}: {json.dumps(metrics[label])} ({time.time() - t:.0f}s)")
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     card = build_card(model, name, record, metrics, src)
     golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
