@@ -249,9 +249,10 @@ def model_card_markdown(card: dict) -> str:
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']})" for s in stages)
     commit = tr.get("code_commit")
     lines += [f"**Training.** `ustar-train train --variant {variant} --profile {profile} --data {tr.get('data_dir')} "
-              f"--name {name} --seed {tr.get('seed')}{splits}`. Profile `{profile}`: epochs per stage {tr.get('epochs')} "
-              f"({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per epoch, rollout "
-              f"loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}. Seed {tr.get('seed')}, "
+              f"--name {name} --seed {tr.get('seed')}{splits}`. Profile `{profile}`: epochs per stage "
+              f"{tr.get('epochs')} ({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per "
+              f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}. "
+              f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}, wall time "
               f"{tr.get('wall_time_s', 0):.0f} s, code {commit or 'unknown'}"
               + (" (with uncommitted changes)" if tr.get("code_dirty") else "") + ".", ""]
