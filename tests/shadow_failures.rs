@@ -18,6 +18,20 @@ fn shadow(args: &[&str]) -> std::process::Output {
         .expect("run ustar shadow")
 }
 
+/// The shared mission_05 capture (or `USTAR_MISSION05_TLOG`), or None with a printed skip.
+fn mission05() -> Option<PathBuf> {
+    let mission = std::env::var_os("USTAR_MISSION05_TLOG")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog")
+        });
+    if !mission.is_file() {
+        eprintln!("skipped: {} not here (shared data)", mission.display());
+        return None;
+    }
+    Some(mission)
+}
+
 const SIXTY: &str = "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog";
 
 #[test]
@@ -57,14 +71,7 @@ fn a_ulog_or_junk_given_to_file_is_not_a_tlog() {
 
 #[test]
 fn write_airframe_then_airframe_records_rows() {
-    let mission = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
-    let mission = std::env::var_os("USTAR_MISSION05_TLOG")
-        .map(PathBuf::from)
-        .unwrap_or(mission);
-    if !mission.is_file() {
-        eprintln!("skipped: {} not here (shared data)", mission.display());
-        return;
-    }
+    let Some(mission) = mission05() else { return };
     let dir = tempfile::tempdir().unwrap();
     let af = dir.path().join("af.toml");
     let o = shadow(&[
@@ -128,14 +135,7 @@ fn a_live_link_with_no_frames_ends_after_the_silence_and_says_so() {
 
 #[test]
 fn a_vehicle_that_stays_disarmed_is_named_as_the_reason() {
-    let mission = root().join("../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.tlog");
-    let mission = std::env::var_os("USTAR_MISSION05_TLOG")
-        .map(PathBuf::from)
-        .unwrap_or(mission);
-    if !mission.is_file() {
-        eprintln!("skipped: {} not here (shared data)", mission.display());
-        return;
-    }
+    let Some(mission) = mission05() else { return };
     // the capture's first 10 s are on the ground before arming
     let o = shadow(&[
         "--connect",
