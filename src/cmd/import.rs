@@ -156,7 +156,8 @@ fn stage_out(out: &Path, stems: &[String]) -> anyhow::Result<ustar_episode::atom
         let e = e.with_context(|| format!("--out {}", out.display()))?;
         let name = e.file_name();
         let n = name.to_string_lossy();
-        if stems.iter().any(|st| owned_by(&n, st)) {
+        // the batch manifest is always rewritten, inside the staged set
+        if n == MANIFEST || stems.iter().any(|st| owned_by(&n, st)) {
             continue;
         }
         let (from, to) = (e.path(), staged.path().join(&name));
@@ -263,13 +264,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .collect()
     });
     bar.finish_and_clear();
+    let batch = batch_report(&results, &args.out);
+    // the manifest is part of the set: a kill leaves the previous set or the new one
+    staged.write(MANIFEST, &serde_json::to_vec_pretty(&batch.manifest)?)?;
     staged.publish().with_context(|| {
         format!(
             "--out {}: publishing the imported files",
             args.out.display()
         )
     })?;
-    let (_ok, failed) = report_batch(&results, &args.out, args.json)?;
+    let manifest_path = args.out.join(MANIFEST);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&batch.manifest)?);
+    } else {
+        print!("{}", batch.text);
+        println!(
+            "{} imported, {} refused; output in {}; manifest {}",
+            batch.ok,
+            batch.failed,
+            args.out.display(),
+            manifest_path.display()
+        );
+    }
+    let failed = batch.failed;
     Ok(if failed == 0 {
         ExitCode::SUCCESS
     } else {
@@ -291,14 +308,9 @@ fn mean_wind(ep: &ustar_episode::Episode) -> Option<[f64; 3]> {
     })
 }
 
-/// The console report and `<out>/import-manifest.json` of a batch: per input its status,
+/// The console report and the `<out>/import-manifest.json` content of a batch: per input its status,
 /// per segment its times, how it ended, mean wind and its source, warnings inline.
-/// Returns (imported, refused).
-fn report_batch(
-    results: &[(PathBuf, anyhow::Result<Outcome>)],
-    out: &Path,
-    json: bool,
-) -> anyhow::Result<(usize, usize)> {
+fn batch_report(results: &[(PathBuf, anyhow::Result<Outcome>)], out: &Path) -> BatchReport {
     let (mut ok, mut failed) = (0, 0);
     let mut entries = Vec::new();
     let mut text = String::new();
@@ -392,17 +404,21 @@ fn report_batch(
         "schema": "ustar-import-manifest", "schema_version": 1,
         "out": out, "imported": ok, "refused": failed, "inputs": entries,
     });
-    let manifest_path = out.join("import-manifest.json");
-    write_atomic(&manifest_path, &serde_json::to_vec_pretty(&manifest)?)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&manifest)?);
-    } else {
-        print!("{text}");
-        println!(
-            "{ok} imported, {failed} refused; output in {}; manifest {}",
-            out.display(),
-            manifest_path.display()
-        );
+    BatchReport {
+        manifest,
+        text,
+        ok,
+        failed,
     }
-    Ok((ok, failed))
+}
+
+/// The batch manifest file in `--out`.
+const MANIFEST: &str = "import-manifest.json";
+
+/// What [`batch_report`] found: the manifest, the console lines, the counts.
+struct BatchReport {
+    manifest: serde_json::Value,
+    text: String,
+    ok: usize,
+    failed: usize,
 }
