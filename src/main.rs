@@ -25,8 +25,22 @@ enum Command {
   ustar replay --model models/e2-gru flights/    # a folder of episode CSVs
   ustar replay --no-rollout --json log.ulg       # a PX4 log, one-step only, report.json on stdout
 
-Exit status: 0 replayed; 2 error (nothing written); 4 an INPUT named on the command line gave no flight (reports written for the rest).")]
+  ustar replay --model models/e5-default --model models/e2-gru --model models/e1-physics   # compare checkpoints
+  ustar replay --cache target/replay-cache logs/             # a folder walked recursively; reruns compute only what is new
+  ustar replay --shard 2/4 --out parts/ logs/                # one shard; then: ustar report merge parts/ --out DIR
+
+Exit status: 0 replayed; 2 error (nothing written); 4 some input gave no flight: an INPUT named on the command line, or a file found in a folder that could not be used (listed in the warnings; reports written for the rest).")]
     Replay(cmd::replay::Args),
+    /// Merge shard parts of `ustar replay --shard I/N` into one report set.
+    #[command(
+        subcommand,
+        after_help = "Examples:
+  ustar report merge parts/ --out reports/all
+  ustar report merge parts/part-1-of-2.json parts/part-2-of-2.json --out reports/all --json
+
+Exit status: 0 merged; 2 error (parts of different batches, a file in two parts, a shard missing; nothing written); 4 some input gave no flight."
+    )]
+    Report(cmd::report::Sub),
     /// Import PX4 ULog files or ulog2csv folders into 50 Hz episodes.
     #[command(after_help = "Examples:
   ustar import logs/*.ulg --out episodes/
@@ -49,6 +63,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Replay(a) => cmd::replay::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Import(a) => cmd::import::run(a),
         Command::Shadow(a) => cmd::shadow::run(a),
     };

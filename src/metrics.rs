@@ -66,9 +66,10 @@ pub fn z_levels() -> &'static [f64; 11] {
 }
 
 /// Sums of squared errors per state over a number of rows, added one row at a time.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct SqAcc {
     /// Σ e² per state.
+    #[serde(with = "crate::batch::bits")]
     pub sum_sq: [f64; 12],
     /// Rows added.
     pub n: u64,
@@ -143,13 +144,15 @@ impl SqAcc {
 }
 
 /// Sums for the one-step uncertainty metrics.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct UncAcc {
     /// Count of `|e| <= z_p σ` per level (of [`CALIBRATION_LEVELS`]) and state.
     pub inside: [[u64; 12]; 11],
     /// Σ 2 z σ per state at 90 % and 95 %.
+    #[serde(with = "crate::batch::bits")]
     pub width: [[f64; 12]; 2],
     /// Σ ½ (e²/σ² + s) per state.
+    #[serde(with = "crate::batch::bits")]
     pub nll: [f64; 12],
     /// Windows added.
     pub n: usize,
@@ -327,7 +330,7 @@ pub fn errors(pred: &[f64; 12], reference: &[f64; 12]) -> [f64; 12] {
 }
 
 /// One-step sums of one flight.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct OneStepAcc {
     /// Model mean errors.
     pub model: SqAcc,
@@ -394,7 +397,7 @@ fn merge_opt<T: Clone>(a: &mut Option<T>, b: &Option<T>, f: impl Fn(&mut T, &T))
 }
 
 /// Rollout sums of one predictor over one flight.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct RolloutAcc {
     /// Sums over the first `round(h / dt)` steps per horizon of [`HORIZONS`] (None when
     /// the flight is shorter).
@@ -406,6 +409,7 @@ pub struct RolloutAcc {
     /// First rollout step with a non-finite prediction (a diverged rollout).
     pub diverged_at: Option<usize>,
     /// Spacing of `curve`, seconds (`round(0.2 / dt)` steps).
+    #[serde(with = "crate::batch::bits")]
     pub curve_step_s: f64,
 }
 

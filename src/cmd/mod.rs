@@ -2,6 +2,7 @@
 
 pub mod import;
 pub mod replay;
+pub mod report;
 pub mod shadow;
 
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
-//! `ustar replay`: validate the flags, load the checkpoint and the flights, replay them
-//! one-step and recursively against Persistence, write the four reports and print the
-//! summary table.
+//! `ustar replay`: validate the flags, load the checkpoints and expand the inputs, replay
+//! every file with every checkpoint one-step and recursively against Persistence
+//! (`ustar::batch`: skip-and-continue, `--cache`, `--shard`), write the four reports (or a
+//! shard part) and print the summary table.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -8,9 +9,10 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 
+use ustar::batch::{self, part, BatchOptions, Checkpoint, FileResult};
 use ustar::model::Model;
-use ustar::replay::{read_inputs, replay, ReplayOptions};
-use ustar::report::{console_summary, write_all, Report};
+use ustar::replay::ReplayOptions;
+use ustar::report::{console_summary, write_all};
 
 /// Default checkpoint folder.
 const DEFAULT_MODEL: &str = "models/e5-default";
@@ -22,11 +24,14 @@ const DEFAULT_OUT: &str = "reports/latest";
 /// Flags of `ustar replay`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Checkpoint folder holding model.safetensors and model.json.
+    /// Checkpoint folder holding model.safetensors and model.json, or a folder of such
+    /// folders. Repeat to compare checkpoints on the same windows (the report then opens
+    /// with the comparison). Default: models/e5-default.
     #[arg(long, value_name = "DIR", default_value = DEFAULT_MODEL)]
-    pub model: PathBuf,
+    pub model: Vec<PathBuf>,
     /// Output folder for flights.csv, report.json, report.md and report.html (created if
-    /// missing; existing reports there are replaced).
+    /// missing; existing reports there are replaced); with --shard, the folder the part
+    /// file part-I-of-N.json is written to.
     #[arg(long, value_name = "DIR", default_value = DEFAULT_OUT)]
     pub out: PathBuf,
     /// Skip the recursive rollout (one-step metrics only). Default: run it.
@@ -35,27 +40,27 @@ pub struct Args {
     /// Worker threads. Default: RAYON_NUM_THREADS, else one per core.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
-    /// Episode CSVs, folders of them (every *.csv and *.ulg inside, sorted), or PX4 .ulg
-    /// logs. Default: the bundled sample flights in data/samples/.
+    /// Episode CSVs, PX4 .ulg logs, ulog2csv folders, or folders walked recursively for
+    /// all of them (sorted by path). Default: the bundled sample flights in data/samples/.
     #[arg(value_name = "INPUT")]
     pub inputs: Vec<PathBuf>,
     /// Print report.json on stdout (the text summary goes to stderr).
     #[arg(long)]
     pub json: bool,
+    /// Keep each file's results per checkpoint in DIR, keyed by the checkpoint's SHA-256,
+    /// the input's SHA-256 and the options: a rerun or an extended batch computes only
+    /// what is new. Default: no cache.
+    #[arg(long, value_name = "DIR")]
+    pub cache: Option<PathBuf>,
+    /// Replay only shard I of N (every N-th input file from the I-th) and write
+    /// part-I-of-N.json into --out, for `ustar report merge`. Default: everything, reports.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
 }
 
-/// Exit status when an explicitly named INPUT gave no flight (reports still written).
+/// Exit status when some input gave no flight: a named INPUT, or a file found in a folder
+/// that could not be used (reports still written for the rest).
 pub const EXIT_INPUT_SKIPPED: u8 = 4;
-
-/// The explicitly named inputs that gave no flight (a file skipped whole, a folder with
-/// nothing usable in it).
-fn skipped_inputs(named: &[PathBuf], flights: &[ustar::replay::InputFlight]) -> Vec<PathBuf> {
-    named
-        .iter()
-        .filter(|p| !flights.iter().any(|f| f.source.starts_with(p.as_path())))
-        .cloned()
-        .collect()
-}
 
 /// A default path relative to the working directory, else to the source checkout this
 /// binary was built from (so `target/release/ustar replay` works from anywhere in it).
@@ -71,22 +76,36 @@ fn resolve_default(p: &Path, given: bool) -> PathBuf {
     }
 }
 
-/// Runs `ustar replay`.
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let model_given = args.model != Path::new(DEFAULT_MODEL);
-    let model_dir = resolve_default(&args.model, model_given);
-    let inputs: Vec<PathBuf> = if args.inputs.is_empty() {
-        vec![resolve_default(Path::new(DEFAULT_INPUT), false)]
+/// The checkpoint folders of one `--model` argument: the folder itself when it holds
+/// model.json, else its sub-folders that do (sorted); none: the folder as given (the
+/// check that follows names what is missing).
+fn checkpoint_dirs(dir: &Path) -> Vec<PathBuf> {
+    if dir.join("model.json").exists() || !dir.is_dir() {
+        return vec![dir.to_path_buf()];
+    }
+    let mut subs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.is_dir() && p.join("model.json").exists())
+                .collect()
+        })
+        .unwrap_or_default();
+    subs.sort();
+    if subs.is_empty() {
+        vec![dir.to_path_buf()]
     } else {
-        args.inputs.clone()
-    };
+        subs
+    }
+}
 
-    // Validate everything before any work.
+/// Checks one checkpoint folder before anything is loaded.
+fn check_model_dir(model_dir: &Path, given: bool) -> anyhow::Result<()> {
     if !model_dir.is_dir() {
         bail!(
             "--model {}: no such checkpoint folder (expected model.safetensors and model.json in it){}",
             model_dir.display(),
-            if model_given { "" } else { "; train and export one (README) or pass --model DIR" }
+            if given { "" } else { "; train and export one (README) or pass --model DIR" }
         );
     }
     for f in ["model.safetensors", "model.json"] {
@@ -94,6 +113,44 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             bail!("--model {}: {f} {why}", model_dir.display());
         }
     }
+    Ok(())
+}
+
+/// The progress bar over input files: count, elapsed, ETA and the current file.
+pub fn file_bar(n: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "  {bar:40} {pos}/{len} files  {elapsed_precise}  ETA {eta_precise}  {msg}",
+        )
+        .expect("valid progress template"),
+    );
+    bar
+}
+
+/// Runs `ustar replay`.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let mut model_dirs = Vec::new();
+    for m in &args.model {
+        let given = m != Path::new(DEFAULT_MODEL);
+        for d in checkpoint_dirs(&resolve_default(m, given)) {
+            check_model_dir(&d, given)?;
+            model_dirs.push(d);
+        }
+    }
+    let inputs: Vec<PathBuf> = if args.inputs.is_empty() {
+        vec![resolve_default(Path::new(DEFAULT_INPUT), false)]
+    } else {
+        args.inputs.clone()
+    };
+    let shard = args
+        .shard
+        .as_deref()
+        .map(batch::parse_shard)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
+
+    // Validate everything before any work.
     for p in &inputs {
         if let Some(why) = ustar_episode::paths::unresolvable(p) {
             bail!("input {}: {why}", p.display());
@@ -101,6 +158,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     if args.out.exists() && !args.out.is_dir() {
         bail!("--out {}: exists and is not a folder", args.out.display());
+    }
+    if let Some(c) = &args.cache {
+        if c.exists() && !c.is_dir() {
+            bail!("--cache {}: exists and is not a folder", c.display());
+        }
     }
     if let Some(n) = args.threads {
         if n == 0 {
@@ -112,67 +174,156 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .context("--threads: cannot start the worker pool")?;
     }
     // Held until the reports are published: a second run into the same --out fails here.
-    let _lock = ustar_episode::atomic::DirLock::acquire(&args.out)
-        .with_context(|| format!("--out {}", args.out.display()))?;
-    ustar::report::publish::check_out_folder(&args.out)?;
-
-    let model = Model::load(&model_dir).context("loading the checkpoint")?;
-    ustar::replay::check_model_dt(&model)
-        .with_context(|| format!("--model {}", model_dir.display()))?;
-    let inputs_read =
-        read_inputs(&inputs, model.history().saturating_add(1)).context("reading the flights")?;
-    let opts = ReplayOptions {
-        rollout: !args.no_rollout,
-        keep_traces: true,
+    // Shards of one batch share --out (each writes its own part file): no lock.
+    let _lock = match shard {
+        None => {
+            let l = ustar_episode::atomic::DirLock::acquire(&args.out)
+                .with_context(|| format!("--out {}", args.out.display()))?;
+            ustar::report::publish::check_out_folder(&args.out)?;
+            Some(l)
+        }
+        Some(_) => None,
     };
 
-    let skipped = if args.inputs.is_empty() {
-        Vec::new()
-    } else {
-        skipped_inputs(&args.inputs, &inputs_read.flights)
+    let mut models = Vec::new();
+    for d in &model_dirs {
+        let model =
+            Model::load(d).with_context(|| format!("loading the checkpoint {}", d.display()))?;
+        ustar::replay::check_model_dt(&model)
+            .with_context(|| format!("--model {}", d.display()))?;
+        models.push(model);
+    }
+    let checkpoints: Vec<Checkpoint> = models.iter().map(Checkpoint::of).collect();
+    let infos: Vec<_> = checkpoints.iter().map(|c| c.info.clone()).collect();
+    ustar::report::compare::check_same_windows(&infos)?;
+    let files = ustar::replay::input::expand(&inputs).context("reading the flights")?;
+    let todo = batch::shard_files(&files, shard);
+    let opts = BatchOptions {
+        replay: ReplayOptions {
+            rollout: !args.no_rollout,
+            keep_traces: shard.is_none(),
+        },
+        cache: args.cache.clone(),
+        several: files.len() > 1,
     };
-    let n = inputs_read.flights.len();
-    let samples: usize = inputs_read.flights.iter().map(|f| f.episode.len()).sum();
+    let names: Vec<String> = models
+        .iter()
+        .map(|m| format!("{} ({})", m.card().name, m.card().variant.as_str()))
+        .collect();
     eprintln!(
-        "ustar replay: {} ({}) on {n} flight(s), {samples} samples, {} input(s) skipped{}",
-        model.card().name,
-        model.card().variant.as_str(),
-        skipped.len(),
-        if opts.rollout {
+        "ustar replay: {} on {} input file(s){}{}",
+        names.join(", "),
+        todo.len(),
+        match shard {
+            Some((i, n)) => format!(" (shard {i}/{n} of {})", files.len()),
+            None => String::new(),
+        },
+        if opts.replay.rollout {
             ", one-step and recursive rollout"
         } else {
             ", one-step only"
         }
     );
-    let bar = indicatif::ProgressBar::new(n as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "  {bar:40} {pos}/{len} flights  {elapsed_precise}  {msg}",
-        )
-        .expect("valid progress template"),
-    );
+    let bar = file_bar(todo.len());
     let started = Instant::now();
-    let result = replay(&model, &inputs_read, &opts, &|f| {
-        bar.set_message(f.name.clone());
+    let done = batch::replay_files(&models, &todo, &opts, &|f: &FileResult| {
+        bar.set_message(f.source.display().to_string());
         bar.inc(1);
     });
     bar.finish_and_clear();
+    let done = done.context("reading the flights")?;
     let secs = started.elapsed().as_secs_f64();
+    let from_cache = done.iter().filter(|f| f.cached).count();
+    let flights: usize = done.iter().map(|f| f.flights[0].len()).sum();
+    let timing = format!("Replayed in {secs:.2} s.");
+    if opts.cache.is_some() {
+        eprintln!(
+            "ustar replay: {flights} flight(s) from {} file(s) in {secs:.2} s; --cache: {from_cache} file(s) from the cache, {} computed",
+            done.len(),
+            done.len() - from_cache
+        );
+    }
+    let min_samples = batch::min_samples(&models);
+    let b = part::Batch {
+        inputs: inputs.clone(),
+        inputs_named: !args.inputs.is_empty(),
+        files_total: files.len(),
+        rollout: opts.replay.rollout,
+        min_samples,
+        checkpoints,
+        shards: shard.map_or(1, |s| s.1),
+        tool_version: env!("CARGO_PKG_VERSION").to_string(),
+    };
+    if let Some((i, n)) = shard {
+        let skipped = batch::files_without_flight(&done).len();
+        let p = part::Part {
+            format: part::PART_FORMAT.into(),
+            version: part::PART_VERSION,
+            shard: i,
+            batch: b,
+            files: done,
+        };
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("--out {}", args.out.display()))?;
+        let path = args.out.join(part::part_name(i, n));
+        let bytes = serde_json::to_vec(&p).context("serialising the part")?;
+        ustar_episode::atomic::write_atomic(&path, &bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("{timing}\nPart: {}", path.display());
+        if skipped > 0 {
+            println!("{skipped} input file(s) of this shard gave no flight (see the part's warnings); exit status {EXIT_INPUT_SKIPPED}");
+            return Ok(ExitCode::from(EXIT_INPUT_SKIPPED));
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    publish(&args.out, &b, &done, args.json, &timing)
+}
 
-    let report = Report::new(&model, &inputs, &result, opts.rollout);
-    let paths = write_all(&args.out, &report, &result).context("writing the reports")?;
+/// Writes the four reports of a whole batch and prints the summary; shared by `ustar
+/// replay` and `ustar report merge`. Exit status 4 when some input gave no flight.
+pub fn publish(
+    out: &Path,
+    b: &part::Batch,
+    files: &[FileResult],
+    json: bool,
+    timing: &str,
+) -> anyhow::Result<ExitCode> {
+    let results =
+        batch::assemble(&b.checkpoints, files, b.min_samples).context("reading the flights")?;
+    let report = batch::build_report(&b.checkpoints, &b.inputs, &results, b.rollout);
+    let paths = write_all(out, &report, &results[0]).context("writing the reports")?;
     let mut text = console_summary(&report);
-    text.push_str(&format!("Replayed in {secs:.2} s. Reports:\n"));
+    text.push_str(&format!("{timing} Reports:\n"));
     for p in &paths {
         text.push_str(&format!("  {}\n", p.display()));
     }
+    // Named inputs that gave no flight, then files found in folders that gave none.
+    let mut skipped: Vec<PathBuf> = Vec::new();
+    if b.inputs_named {
+        for p in &b.inputs {
+            if !results[0].flights.iter().any(|f| f.source.starts_with(p)) {
+                skipped.push(p.clone());
+            }
+        }
+    }
+    for f in batch::files_without_flight(files) {
+        if !skipped.iter().any(|s| f.source.starts_with(s)) {
+            skipped.push(f.source.clone());
+        }
+    }
+    let samples: usize = results[0].flights.iter().map(|f| f.samples).sum();
+    eprintln!(
+        "ustar replay: {} flight(s), {samples} samples, {} input(s) skipped",
+        results[0].flights.len(),
+        skipped.len()
+    );
     for p in &skipped {
         text.push_str(&format!(
             "skipped input: {} gave no flight (see the input warnings); exit status {EXIT_INPUT_SKIPPED}\n",
             p.display()
         ));
     }
-    if args.json {
+    if json {
         eprint!("{text}");
         println!(
             "{}",

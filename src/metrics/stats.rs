@@ -163,6 +163,27 @@ pub fn t_cdf(t: f64, nu: f64) -> f64 {
     }
 }
 
+/// Two-sided p-value of a Student t statistic: `P(|T| >= |t|)` with `nu` degrees of
+/// freedom (from the lower tail, so small p-values keep their precision).
+pub fn t_two_sided_p(t: f64, nu: f64) -> f64 {
+    (2.0 * t_cdf(-t.abs(), nu)).min(1.0)
+}
+
+/// Holm's step-down adjustment of p-values (family-wise error), in the input order:
+/// sorted ascending, `p_(k)` becomes `max_{j <= k} min(1, (m - j) p_(j))` (j from 0).
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]).then(a.cmp(&b)));
+    let mut out = vec![0.0; m];
+    let mut running: f64 = 0.0;
+    for (j, &i) in order.iter().enumerate() {
+        running = running.max(((m - j) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
 /// Inverts a continuous increasing distribution function by bracketing then bisection.
 fn invert(cdf: impl Fn(f64) -> f64, p: f64) -> f64 {
     let (mut lo, mut hi) = (-1.0, 1.0);
@@ -242,6 +263,21 @@ pub fn normal_quantile(p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn holm_and_two_sided_p() {
+        // Holm by hand: sorted 0.01, 0.02, 0.04 -> 0.03, 0.04, 0.04 (monotone).
+        let h = holm(&[0.04, 0.01, 0.02]);
+        assert_eq!(h.len(), 3);
+        for (a, b) in h.iter().zip([0.04, 0.03, 0.04]) {
+            assert!((a - b).abs() < 1e-15, "{h:?}");
+        }
+        assert_eq!(holm(&[0.6, 0.5]), vec![1.0, 1.0]);
+        // scipy.stats.t.sf(2.262157162740992, 9) * 2 = 0.05 (the 97.5 % quantile).
+        assert!((t_two_sided_p(2.262157162740992, 9.0) - 0.05).abs() < 1e-12);
+        assert!((t_two_sided_p(-2.262157162740992, 9.0) - 0.05).abs() < 1e-12);
+        assert_eq!(t_two_sided_p(0.0, 4.0), 1.0);
+    }
 
     #[test]
     fn t_quantiles_match_tables() {

@@ -16,7 +16,7 @@ pub struct InputFlight {
 }
 
 /// A non-fatal finding about the inputs, for the reports.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct InputWarning {
     /// File concerned.
     pub source: PathBuf,
@@ -60,6 +60,9 @@ pub enum InputError {
         "no flight with at least {needed} consecutive valid samples (H + 1) in the inputs{detail}"
     )]
     NoFlights { needed: usize, detail: String },
+    /// A failure recorded by an earlier run (a `--cache` entry), as it was then.
+    #[error("{message}")]
+    Recorded { path: PathBuf, message: String },
 }
 
 fn kind(p: &Path) -> Option<&'static str> {
@@ -74,7 +77,43 @@ fn kind(p: &Path) -> Option<&'static str> {
     }
 }
 
-/// Expands folders (non-recursively, sorted) and checks every path exists.
+/// True for a folder of pyulog `ulog2csv` output (one ULog input, not episode CSVs): it
+/// holds a `*_vehicle_local_position_0.csv` or `*_vehicle_attitude_0.csv`.
+pub fn is_ulog2csv_folder(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|rd| {
+        rd.flatten().any(|e| {
+            let n = e.file_name();
+            let n = n.to_string_lossy();
+            n.ends_with("_vehicle_local_position_0.csv") || n.ends_with("_vehicle_attitude_0.csv")
+        })
+    })
+}
+
+/// The inputs of one folder, walked recursively: every `*.csv` and `*.ulg`, and every
+/// `ulog2csv` folder as one input; sorted by path. Unreadable sub-folders are skipped.
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), std::io::Error> {
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            if is_ulog2csv_folder(&p) {
+                out.push(p);
+            } else {
+                // A sub-folder that cannot be listed holds nothing we can use.
+                let _ = walk(&p, out);
+            }
+        } else if p.is_file() && kind(&p).is_some() {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+/// Expands folders (recursively, sorted: [`walk`]; a `ulog2csv` folder named or found is
+/// one input) and checks every path exists.
 pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
     let mut out = Vec::new();
     for p in paths {
@@ -82,17 +121,14 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
             path: p.clone(),
             message: e.to_string(),
         })?;
-        if md.is_dir() {
-            let rd = std::fs::read_dir(p).map_err(|e| InputError::Unreadable {
+        if md.is_dir() && is_ulog2csv_folder(p) {
+            out.push(p.clone());
+        } else if md.is_dir() {
+            let mut files = Vec::new();
+            walk(p, &mut files).map_err(|e| InputError::Unreadable {
                 path: p.clone(),
                 message: e.to_string(),
             })?;
-            let mut files: Vec<PathBuf> = rd
-                .flatten()
-                .map(|e| e.path())
-                .filter(|f| f.is_file() && kind(f).is_some())
-                .collect();
-            files.sort();
             if files.is_empty() {
                 return Err(InputError::EmptyFolder { path: p.clone() });
             }
@@ -106,6 +142,20 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, InputError> {
     Ok(out)
 }
 
+/// Reads one expanded input (a `.csv`, a `.ulg` or a `ulog2csv` folder) into `one`.
+pub fn read_one(f: &Path, min_samples: usize, one: &mut Inputs) -> Result<(), InputError> {
+    if f.is_dir() {
+        return read_ulog(f, min_samples, one);
+    }
+    match kind(f) {
+        Some("csv") => read_csv(f, min_samples, one),
+        Some("ulg") => read_ulog(f, min_samples, one),
+        _ => Err(InputError::UnknownType {
+            path: f.to_path_buf(),
+        }),
+    }
+}
+
 /// Reads every input. Segments shorter than `min_samples` (H + 1) are skipped with a
 /// warning. A file that cannot be used (invalid CSV, missing columns, a log that is not a
 /// fixed-wing flight) is an error naming it when it is the only input, and a skip with a
@@ -116,11 +166,7 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
     let several = files.len() > 1;
     for f in &files {
         let mut one = Inputs::default();
-        let res = match kind(f) {
-            Some("csv") => read_csv(f, min_samples, &mut one),
-            Some("ulg") => read_ulog(f, min_samples, &mut one),
-            _ => Err(InputError::UnknownType { path: f.clone() }),
-        };
+        let res = read_one(f, min_samples, &mut one);
         match res {
             Ok(()) => {
                 inputs.flights.extend(one.flights);

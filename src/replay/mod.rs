@@ -37,7 +37,7 @@ impl Default for ReplayOptions {
 }
 
 /// Rollout sums of one flight, per predictor.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct RolloutAccs {
     /// The model.
     pub model: RolloutAcc,
@@ -48,7 +48,8 @@ pub struct RolloutAccs {
 }
 
 impl RolloutAccs {
-    fn merge(&mut self, o: &RolloutAccs) {
+    /// Adds another flight's sums.
+    pub fn merge(&mut self, o: &RolloutAccs) {
         self.model.merge(&o.model);
         self.persistence.merge(&o.persistence);
         match (self.physics.as_mut(), &o.physics) {
@@ -59,8 +60,9 @@ impl RolloutAccs {
     }
 }
 
-/// Everything replay computed for one flight.
-#[derive(Debug, Clone)]
+/// Everything replay computed for one flight (serialised without the traces: `--cache`
+/// entries and shard parts, `crate::batch`).
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct FlightResult {
     /// Episode name (`<file stem>#<id>[.<segment>]`).
     pub name: String,
@@ -73,14 +75,17 @@ pub struct FlightResult {
     /// Samples N.
     pub samples: usize,
     /// First and last sample time, seconds.
+    #[serde(with = "crate::batch::bits")]
     pub t_range: (f64, f64),
     /// One-step sums.
     pub one_step: OneStepAcc,
     /// Rollout sums (None with `--no-rollout`).
     pub rollout: Option<RolloutAccs>,
     /// Mean gate over the windows, when the checkpoint has a gate.
+    #[serde(with = "crate::batch::bits")]
     pub gate_mean: Option<[f64; 6]>,
-    /// Per-sample data for plots (when `keep_traces`).
+    /// Per-sample data for plots (when `keep_traces`; never serialised).
+    #[serde(skip)]
     pub traces: Option<Traces>,
 }
 

@@ -63,6 +63,9 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         r.model.dt,
         esc(&r.model.integrator)
     );
+    if let Some(c) = &r.comparison {
+        o.push_str(&super::compare::html(c));
+    }
     o.push_str(&verdict_html(r));
     // Warnings first: they qualify every number below.
     let mut warns: Vec<String> = r

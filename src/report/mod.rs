@@ -3,6 +3,7 @@
 //! plots. All four are written to temporary names in the output folder first and renamed
 //! only when every one is complete, so a reader never sees a half-written report.
 
+pub mod compare;
 mod escape;
 mod html;
 pub mod publish;
@@ -19,7 +20,7 @@ use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
 
 /// Version of the report.json layout.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Errors writing reports.
 #[derive(Debug, thiserror::Error)]
@@ -39,7 +40,7 @@ pub enum ReportError {
 }
 
 /// The model block of report.json.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct ModelInfo {
     /// `name` of the card.
     pub name: String,
@@ -112,12 +113,56 @@ pub struct Report {
     pub paired: Paired,
     /// Per state group, one-step and rollout, per flight and pooled (verdict.rs).
     pub verdict: verdict::Verdicts,
+    /// Several checkpoints on the same windows (compare.rs); absent with one `--model`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<compare::Comparison>,
+}
+
+impl ModelInfo {
+    /// The model block of a loaded checkpoint.
+    pub fn of(model: &Model) -> ModelInfo {
+        let card = model.card();
+        ModelInfo {
+            name: card.name.clone(),
+            variant: card.variant.as_str().to_string(),
+            card_sha256: model.card_sha256().to_string(),
+            dir: model.dir().display().to_string(),
+            history: model.history(),
+            dt: model.dt(),
+            integrator: format!("{:?}", card.architecture.integrator).to_lowercase(),
+            has_physics: model.has_physics(),
+            has_logvar: model.has_logvar(),
+            tau: card.tau,
+            training_profile: card
+                .training
+                .get("profile")
+                .and_then(|v| v.as_str())
+                .map(str::to_string),
+        }
+    }
 }
 
 impl Report {
     /// Assembles the report of a replay.
     pub fn new(model: &Model, inputs: &[PathBuf], result: &ReplayResult, rollout: bool) -> Report {
-        let card = model.card();
+        Report::from_info(
+            ModelInfo::of(model),
+            &model.card().training,
+            inputs,
+            result,
+            rollout,
+        )
+    }
+
+    /// [`Report::new`] from the model block and the card's `training` object (what a
+    /// shard part keeps of a checkpoint, `crate::batch`).
+    pub fn from_info(
+        model: ModelInfo,
+        training: &serde_json::Value,
+        inputs: &[PathBuf],
+        result: &ReplayResult,
+        rollout: bool,
+    ) -> Report {
         let flights = result
             .flights
             .iter()
@@ -149,28 +194,12 @@ impl Report {
                 )
             })
             .collect();
-        let verdict = verdict::verdicts(&metas, &pooled, &card.training);
+        let verdict = verdict::verdicts(&metas, &pooled, training);
         Report {
             schema: "ustar-replay-report",
             schema_version: SCHEMA_VERSION,
             tool_version: env!("CARGO_PKG_VERSION"),
-            model: ModelInfo {
-                name: card.name.clone(),
-                variant: card.variant.as_str().to_string(),
-                card_sha256: model.card_sha256().to_string(),
-                dir: model.dir().display().to_string(),
-                history: model.history(),
-                dt: model.dt(),
-                integrator: format!("{:?}", card.architecture.integrator).to_lowercase(),
-                has_physics: model.has_physics(),
-                has_logvar: model.has_logvar(),
-                tau: card.tau,
-                training_profile: card
-                    .training
-                    .get("profile")
-                    .and_then(|v| v.as_str())
-                    .map(str::to_string),
-            },
+            model,
             inputs: inputs.iter().map(|p| p.display().to_string()).collect(),
             rollout,
             warnings: result.warnings.clone(),
@@ -178,6 +207,7 @@ impl Report {
             pooled,
             paired: result.paired(),
             verdict,
+            comparison: None,
         }
     }
 }
@@ -557,6 +587,9 @@ pub fn markdown(r: &Report) -> String {
             "; rollout not run (--no-rollout)"
         }
     );
+    if let Some(c) = &r.comparison {
+        md_tables(&mut o, &compare::tables(c));
+    }
     let (head, per_flight) = verdict_lines(r);
     let _ = writeln!(o, "## Verdict\n");
     for l in &head {
@@ -584,7 +617,12 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(o, "- {}", escape::md_text(&d));
     }
     o.push('\n');
-    for t in tables(r) {
+    md_tables(&mut o, &tables(r));
+    o
+}
+
+fn md_tables(o: &mut String, ts: &[Table]) {
+    for t in ts {
         let _ = writeln!(o, "## {}\n", t.title);
         let _ = writeln!(o, "| {} |", t.header.join(" | "));
         let _ = writeln!(o, "|{}", "---|".repeat(t.header.len()));
@@ -597,14 +635,18 @@ pub fn markdown(r: &Report) -> String {
         }
         o.push('\n');
     }
-    o
 }
 
 /// The summary tables as HTML.
 pub(crate) fn markdown_tables_html(r: &Report) -> String {
+    tables_html(&tables(r))
+}
+
+/// Tables as HTML.
+pub(crate) fn tables_html(ts: &[Table]) -> String {
     use svg::esc;
     let mut o = String::new();
-    for t in tables(r) {
+    for t in ts {
         let _ = write!(o, "<h2>{}</h2><table><tr>", esc(&t.title));
         for h in &t.header {
             let _ = write!(o, "<th>{}</th>", esc(h));
@@ -629,6 +671,9 @@ pub(crate) fn markdown_tables_html(r: &Report) -> String {
 /// the per-flight table, as plain text.
 pub fn console_summary(r: &Report) -> String {
     let mut o = String::new();
+    if let Some(c) = &r.comparison {
+        console_tables(&mut o, compare::tables(c).iter());
+    }
     let (head, per_flight) = verdict_lines(r);
     for l in &head {
         let _ = writeln!(o, "{l}");
@@ -639,11 +684,29 @@ pub fn console_summary(r: &Report) -> String {
     }
     o.push('\n');
     let ts = tables(r);
-    for t in ts.iter().filter(|t| {
-        t.title.starts_with("One-step RMSE")
-            || t.title.starts_with("Per flight")
-            || t.title.starts_with("Recursive")
-    }) {
+    console_tables(
+        &mut o,
+        ts.iter().filter(|t| {
+            t.title.starts_with("One-step RMSE")
+                || t.title.starts_with("Per flight")
+                || t.title.starts_with("Recursive")
+        }),
+    );
+    let nd = diverged_notes(r);
+    if !r.warnings.is_empty() || !nd.is_empty() {
+        let _ = writeln!(o, "Input warnings ({}):", r.warnings.len() + nd.len());
+        for w in &r.warnings {
+            let _ = writeln!(o, "  {}: {}", w.source.display(), w.message);
+        }
+        for d in nd {
+            let _ = writeln!(o, "  {d}");
+        }
+    }
+    o
+}
+
+fn console_tables<'a>(o: &mut String, ts: impl Iterator<Item = &'a Table>) {
+    for t in ts {
         let _ = writeln!(o, "{}", t.title);
         let mut w: Vec<usize> = t.header.iter().map(|h| h.chars().count()).collect();
         for row in &t.rows {
@@ -668,17 +731,6 @@ pub fn console_summary(r: &Report) -> String {
         }
         o.push('\n');
     }
-    let nd = diverged_notes(r);
-    if !r.warnings.is_empty() || !nd.is_empty() {
-        let _ = writeln!(o, "Input warnings ({}):", r.warnings.len() + nd.len());
-        for w in &r.warnings {
-            let _ = writeln!(o, "  {}: {}", w.source.display(), w.message);
-        }
-        for d in nd {
-            let _ = writeln!(o, "  {d}");
-        }
-    }
-    o
 }
 
 /// Paths of the four files in an output folder.
