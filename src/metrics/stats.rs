@@ -273,9 +273,11 @@ mod tests {
             assert!((a - b).abs() < 1e-15, "{h:?}");
         }
         assert_eq!(holm(&[0.6, 0.5]), vec![1.0, 1.0]);
-        // scipy.stats.t.sf(2.262157162740992, 9) * 2 = 0.05 (the 97.5 % quantile).
-        assert!((t_two_sided_p(2.262157162740992, 9.0) - 0.05).abs() < 1e-12);
-        assert!((t_two_sided_p(-2.262157162740992, 9.0) - 0.05).abs() < 1e-12);
+        // 2 * scipy.stats.t.sf(3.5, 7) = 0.009993040881885549; the 97.5 % quantile gives 0.05.
+        let want = 0.009993040881885549;
+        assert!((t_two_sided_p(3.5, 7.0) - want).abs() < 1e-12 * want);
+        assert!((t_two_sided_p(-3.5, 7.0) - want).abs() < 1e-12 * want);
+        assert!((t_two_sided_p(t_quantile(0.975, 9.0), 9.0) - 0.05).abs() < 1e-12);
         assert_eq!(t_two_sided_p(0.0, 4.0), 1.0);
     }
 
