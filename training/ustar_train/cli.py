@@ -26,6 +26,7 @@ SUBCOMMANDS = {
     "train": ("ustar_train.train", "train a variant (E1-E5) with a profile and export it"),
     "evaluate": ("ustar_train.evaluate", "compute the paper's metrics for a checkpoint on a preset"),
     "export": ("ustar_train.export", "export a training checkpoint to models/<name>/"),
+    "fleet": ("ustar_train.fleet", "replay many flights with several checkpoints on Ray shards, then merge"),
 }
 
 # Exceptions that are the user's input, not the tool's fault. EpisodeFormatError (episodes.py)
