@@ -31,15 +31,8 @@ enum Command {
 
 Exit status: 0 replayed; 2 error (nothing written); 4 some input gave no flight: an INPUT named on the command line, or a file found in a folder that could not be used (listed in the warnings; reports written for the rest).")]
     Replay(cmd::replay::Args),
-    /// Merge shard parts of `ustar replay --shard I/N` into one report set.
-    #[command(
-        subcommand,
-        after_help = "Examples:
-  ustar report merge parts/ --out reports/all
-  ustar report merge parts/part-1-of-2.json parts/part-2-of-2.json --out reports/all --json
-
-Exit status: 0 merged; 2 error (parts of different batches, a file in two parts, a shard missing; nothing written); 4 some input gave no flight."
-    )]
+    /// Reports from earlier runs: `ustar report merge` (shard parts into one report set).
+    #[command(subcommand)]
     Report(cmd::report::Sub),
     /// Import PX4 ULog files or ulog2csv folders into 50 Hz episodes.
     #[command(after_help = "Examples:

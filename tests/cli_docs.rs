@@ -39,7 +39,8 @@ fn readme_section(cmd: &str) -> String {
 
 fn help(cmd: &str) -> String {
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
-        .args([cmd, "--help"])
+        .args(cmd.split(' '))
+        .arg("--help")
         .output()
         .unwrap();
     assert!(o.status.success());
@@ -49,7 +50,7 @@ fn help(cmd: &str) -> String {
 #[test]
 fn readme_and_help_agree() {
     let common: BTreeSet<String> = ["--help", "--version"].map(String::from).into();
-    for cmd in ["replay", "import", "shadow"] {
+    for cmd in ["replay", "report merge", "import", "shadow"] {
         let h = help(cmd);
         let sec = readme_section(cmd);
         let hf: BTreeSet<String> = flags(&h).difference(&common).cloned().collect();
@@ -91,7 +92,7 @@ fn readme_and_help_agree() {
 
 #[test]
 fn every_command_has_threads_or_json() {
-    for cmd in ["replay", "import", "shadow"] {
+    for cmd in ["replay", "report merge", "import", "shadow"] {
         assert!(help(cmd).contains("--json"), "ustar {cmd} has no --json");
     }
     for cmd in ["replay", "import"] {

@@ -13,6 +13,11 @@ use ustar::batch::part;
 #[derive(clap::Subcommand, Debug)]
 pub enum Sub {
     /// Merge the parts of `ustar replay --shard I/N` into one report set.
+    #[command(after_help = "Examples:
+  ustar report merge parts/ --out reports/all
+  ustar report merge parts/part-1-of-2.json parts/part-2-of-2.json --out reports/all --json
+
+Exit status: 0 merged; 2 error (parts of different batches, a file in two parts, a shard missing; nothing written); 4 some input gave no flight.")]
     Merge(MergeArgs),
 }
 
