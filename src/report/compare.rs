@@ -703,3 +703,59 @@ pub(crate) fn html(c: &Comparison) -> String {
     o.push_str("</div>");
     o
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(dir: &str, history: usize) -> ModelInfo {
+        ModelInfo {
+            name: "m".into(),
+            variant: "e5".into(),
+            card_sha256: String::new(),
+            dir: dir.into(),
+            history,
+            dt: 0.02,
+            integrator: "euler".into(),
+            has_physics: false,
+            has_logvar: false,
+            tau: None,
+            training_profile: None,
+        }
+    }
+
+    #[test]
+    fn labels_are_folder_names_made_unique() {
+        let l = labels(&[info("models/a", 50), info("x/a", 50), info("models/b/", 50)]);
+        assert_eq!(l, ["a#1", "a#2", "b"]);
+    }
+
+    #[test]
+    fn checkpoints_with_other_windows_are_refused_naming_both() {
+        assert!(check_same_windows(&[info("a", 50), info("b", 50)]).is_ok());
+        let e = check_same_windows(&[info("a", 50), info("b", 20)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--model a has H = 50") && e.contains("--model b has H = 20"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn ranking_puts_nulls_and_nan_last_and_keeps_ties_in_order() {
+        let row = |p: &str, v: Option<f64>| BoardRow {
+            predictor: p.into(),
+            rmse: v,
+        };
+        let r = ranked(vec![
+            row("a", None),
+            row("b", Some(2.0)),
+            row("c", Some(f64::NAN)),
+            row("d", Some(1.0)),
+            row("e", Some(2.0)),
+        ]);
+        let order: Vec<&str> = r.iter().map(|x| x.predictor.as_str()).collect();
+        assert_eq!(order, ["d", "b", "e", "a", "c"]);
+    }
+}
