@@ -265,6 +265,34 @@ fn batch_skips_bad_files_and_a_cached_rerun_computes_nothing() {
         std::fs::read(second.join("report.md")).unwrap()
     );
 
+    // A second checkpoint added: e5's entries are read, e2's computed (the files read
+    // again), and e5's per-flight values are those of the first run.
+    let both = td.path().join("both");
+    let o = run(&both, &["--model", "models/e2-gru"]);
+    assert_eq!(o.status.code(), Some(4), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("0 file(s) from the cache, 6 computed"),
+        "{err}"
+    );
+    let rb = json(&both.join("report.json"));
+    for (k, f) in r["flights"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(
+            f["one_step"]["model"]["all"],
+            rb["comparison"]["flights"][k]["one_step_all"][0]
+        );
+    }
+    let o = run(&td.path().join("both2"), &["--model", "models/e2-gru"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("6 file(s) from the cache, 0 computed"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(both.join("report.json")).unwrap(),
+        std::fs::read(td.path().join("both2/report.json")).unwrap()
+    );
+
     // A changed option invalidates every entry; a changed input only its own.
     let o = run(&td.path().join("r3"), &["--no-rollout"]);
     let err = String::from_utf8_lossy(&o.stderr);
