@@ -179,15 +179,15 @@ fn infinite_weight_is_named() {
 fn unknown_format_version_is_reported() {
     let (_td, dir) = fixture(&FixtureSpec::default());
     let mut c = card(&dir);
-    c["format_version"] = serde_json::json!(2);
+    c["format_version"] = serde_json::json!(3);
     write_card(&dir, &c);
     let e = err(&dir);
     assert!(
         matches!(
             &e,
             ModelError::UnknownVersion {
-                found: 2,
-                supported: 1,
+                found: 3,
+                supported: 2,
                 ..
             }
         ),

@@ -73,18 +73,22 @@ fn golden_console_and_markdown_on_samples() {
     let out = dir.path().join("r");
     let (stdout, status) = replay(&out, &["data/samples"]);
     assert!(status.success(), "{stdout}");
-    // The verdict comes first, per group, one-step and rollout.
-    assert!(
-        stdout.starts_with("Verdict against Persistence"),
-        "{stdout}"
-    );
+    // The ranked findings come first, then the verdict per group, one-step and rollout.
+    assert!(stdout.starts_with("Findings (ranked"), "{stdout}");
+    let verdict_at = stdout.find("Verdict against Persistence").expect("verdict");
+    assert!(stdout[..verdict_at].lines().count() <= 4, "{stdout}");
     assert!(stdout.contains("whole-flight rollout:"), "{stdout}");
     golden("replay_samples_console.txt", &mask(&stdout, &out));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     golden("replay_samples_report.md", &mask(&md, &out));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(json["schema_version"], 2);
+    assert_eq!(json["schema_version"], 3);
+    for k in ["envelope", "regimes", "gate", "noise_floor"] {
+        assert!(json["pooled"].get(k).is_some(), "pooled.{k}");
+        assert!(json["flights"][0].get(k).is_some(), "flights[0].{k}");
+    }
+    assert!(json["findings"].as_array().is_some_and(|f| !f.is_empty()));
     assert_eq!(json["verdict"]["flights"].as_array().unwrap().len(), 6);
 }
 
@@ -94,7 +98,7 @@ fn headline_says_the_model_loses_on_body_velocity() {
     let out = dir.path().join("r");
     let (stdout, status) = replay(&out, &["data/samples/px4_sitl_mission_03_windpatch.csv"]);
     assert!(status.success(), "{stdout}");
-    let head: Vec<&str> = stdout.lines().take(8).collect();
+    let head: Vec<&str> = stdout.lines().take(12).collect();
     let head = head.join("\n");
     assert!(
         head.contains("one-step:             body velocity 0/1"),

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 
+use ustar::diagnose::wind::WindPerturbation;
 use ustar::model::Model;
 use ustar::replay::{read_inputs, replay, ReplayOptions};
 use ustar::report::{console_summary, write_all, Report};
@@ -42,6 +43,20 @@ pub struct Args {
     /// Print report.json on stdout (the text summary goes to stderr).
     #[arg(long)]
     pub json: bool,
+    /// Skip the diagnostics (training envelope, noise floor, regimes, gate). Default: run them.
+    #[arg(long)]
+    pub no_diagnostics: bool,
+    /// Also rerun with the recorded wind perturbed at every graded severity (bias 1/2/4 m/s,
+    /// noise 0.5/1/2 m/s, delay 0.2/0.5/1 s, scale 0.5/1.5, zero). Default: off.
+    #[arg(long)]
+    pub wind_sweep: bool,
+    /// Also rerun with one wind perturbation, e.g. `bias=2,noise=1,delay=0.5`, `scale=1.5`
+    /// or `zero` (repeatable). Default: none.
+    #[arg(long, value_name = "SPEC")]
+    pub wind: Vec<String>,
+    /// Seed of the wind perturbations' random bias directions and noise. Default: 42.
+    #[arg(long, value_name = "N", default_value_t = 42)]
+    pub wind_seed: u64,
 }
 
 /// Exit status when an explicitly named INPUT gave no flight (reports still written).
@@ -98,6 +113,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if let Some(why) = ustar_episode::paths::unresolvable(p) {
             bail!("input {}: {why}", p.display());
         }
+    }
+    let mut wind_runs: Vec<(&'static str, f64, WindPerturbation)> = Vec::new();
+    for spec in &args.wind {
+        let p = WindPerturbation::parse(spec)?;
+        wind_runs.push(("custom", 0.0, p));
+    }
+    if args.wind_sweep {
+        wind_runs.extend(ustar::diagnose::wind::sweep());
+    }
+    if !wind_runs.is_empty() && args.no_diagnostics {
+        bail!("--wind/--wind-sweep need the diagnostics; drop --no-diagnostics");
     }
     if args.out.exists() && !args.out.is_dir() {
         bail!("--out {}: exists and is not a folder", args.out.display());
@@ -159,7 +185,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
 
-    let report = Report::new(&model, &inputs, &result, opts.rollout);
+    let mut report = Report::new(&model, &inputs, &result, opts.rollout);
+    if !args.no_diagnostics {
+        let t = Instant::now();
+        report.attach_diagnostics(ustar::diagnose::diagnose(&model, &inputs_read, &result));
+        eprintln!("  diagnostics in {:.2} s", t.elapsed().as_secs_f64());
+    }
+    if !wind_runs.is_empty() {
+        let t = Instant::now();
+        let (f, p) = ustar::diagnose::wind::run(
+            &model,
+            &inputs_read,
+            &wind_runs,
+            opts.rollout,
+            args.wind_seed,
+        );
+        report.attach_wind_sweep(f, p);
+        eprintln!(
+            "  wind sensitivity ({} reruns) in {:.2} s",
+            wind_runs.len(),
+            t.elapsed().as_secs_f64()
+        );
+    }
     let paths = write_all(&args.out, &report, &result).context("writing the reports")?;
     let mut text = console_summary(&report);
     text.push_str(&format!("Replayed in {secs:.2} s. Reports:\n"));

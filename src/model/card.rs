@@ -8,8 +8,11 @@ use serde::Deserialize;
 
 use super::ModelError;
 
-/// The only `format_version` this reader understands.
-pub const FORMAT_VERSION: u64 = 1;
+/// The newest `format_version` this reader understands (2 added the optional `envelope`;
+/// version 1 cards still load).
+pub const FORMAT_VERSION: u64 = 2;
+/// The oldest `format_version` this reader understands.
+pub const MIN_FORMAT_VERSION: u64 = 1;
 /// Largest `architecture.history` accepted. The GRU has no length limit of its own; this
 /// bound (200 s at 50 Hz) keeps every buffer a window sizes small (docs/checkpoint-format.md).
 pub const MAX_HISTORY: usize = 10_000;
@@ -199,7 +202,7 @@ pub struct PhysicsCard {
 pub struct ModelCard {
     /// Must be `ustar-checkpoint`.
     pub format: String,
-    /// Must be [`FORMAT_VERSION`].
+    /// [`MIN_FORMAT_VERSION`] ..= [`FORMAT_VERSION`].
     pub format_version: u64,
     /// Checkpoint name (e.g. `e5-default`).
     pub name: String,
@@ -221,6 +224,9 @@ pub struct ModelCard {
     /// Metrics computed at training time (free form).
     #[serde(default)]
     pub metrics: serde_json::Value,
+    /// The training envelope (format version 2; absent in older cards).
+    #[serde(default)]
+    pub envelope: Option<super::envelope::EnvelopeCard>,
 }
 
 fn card_err(path: &Path, field: &str, message: impl Into<String>) -> ModelError {
@@ -252,7 +258,7 @@ impl ModelCard {
             None => return Err(card_err(path, "format", "missing or not a string")),
         }
         match raw.get("format_version").and_then(|v| v.as_u64()) {
-            Some(FORMAT_VERSION) => {}
+            Some(v) if (MIN_FORMAT_VERSION..=FORMAT_VERSION).contains(&v) => {}
             Some(v) => {
                 return Err(ModelError::UnknownVersion {
                     path: path.to_path_buf(),
@@ -488,6 +494,9 @@ impl ModelCard {
                     "must be finite and > 0",
                 ));
             }
+        }
+        if let Some(e) = &self.envelope {
+            e.check(path)?;
         }
         Ok(())
     }

@@ -18,12 +18,13 @@
 //!
 //! Modules: `card` parses `model.json`; `tensors` declares every tensor of
 //! `model.safetensors` once; `load` reads and checks a checkpoint against both; `layers`
-//! holds the GRU and the heads (and the one loop over a window's steps); `forward` is
+//! holds the GRU and the heads; `envelope` the card's training envelope (and the one loop over a window's steps); `forward` is
 //! the forward pass behind the entry points above, `stream` the streaming predictor,
 //! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
 //! check against PyTorch, `fixture` small random checkpoints for tests.
 
 mod card;
+pub mod envelope;
 pub mod fixture;
 mod forward;
 pub mod golden;
@@ -38,7 +39,7 @@ use std::path::PathBuf;
 
 pub use card::{
     Architecture, Components, Integrator, MeanScale, ModelCard, PhysicsCard, Scalers, Variant,
-    FORMAT_VERSION, MAX_HIDDEN, MAX_HISTORY, NOMINAL_KEYS, SCALE_NAMES,
+    FORMAT_VERSION, MAX_HIDDEN, MAX_HISTORY, MIN_FORMAT_VERSION, NOMINAL_KEYS, SCALE_NAMES,
 };
 pub use forward::{FlightOneStep, RolloutOutput};
 pub use stream::StreamPredictor;
@@ -66,7 +67,7 @@ pub enum ModelError {
         message: String,
     },
     /// `format_version` is not one this reader knows.
-    #[error("{path}: field `format_version`: unknown format version {found} (this ustar reads version {supported})")]
+    #[error("{path}: field `format_version`: unknown format version {found} (this ustar reads versions 1 to {supported})")]
     UnknownVersion {
         path: PathBuf,
         found: u64,

@@ -3,6 +3,7 @@
 //! plots. All four are written to temporary names in the output folder first and renamed
 //! only when every one is complete, so a reader never sees a half-written report.
 
+pub mod diagnose;
 mod escape;
 mod html;
 pub mod publish;
@@ -18,8 +19,9 @@ use crate::metrics::{Groups, Paired, HORIZONS};
 use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
 
-/// Version of the report.json layout.
-pub const SCHEMA_VERSION: u32 = 2;
+/// Version of the report.json layout (3 added the diagnostics: `envelope`, `regimes`,
+/// `gate`, `noise_floor`, `wind_sweep`, `findings`, `fault`).
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Errors writing reports.
 #[derive(Debug, thiserror::Error)]
@@ -85,6 +87,27 @@ pub struct FlightEntry {
     pub gate_mean: Option<[f64; 6]>,
     /// True when the model's one-step all-state RMSE is below Persistence's.
     pub beats_persistence: Option<bool>,
+    /// The diagnostics (src/diagnose), when run.
+    #[serde(flatten)]
+    pub diagnostics: Option<crate::diagnose::Diagnostics>,
+}
+
+/// `pooled` of report.json: the pooled metrics plus the pooled diagnostics.
+#[derive(Debug, Clone, Serialize)]
+pub struct PooledEntry {
+    /// Metrics over all windows of all flights.
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// The pooled diagnostics, when run.
+    #[serde(flatten)]
+    pub diagnostics: Option<crate::diagnose::Diagnostics>,
+}
+
+impl std::ops::Deref for PooledEntry {
+    type Target = Summary;
+    fn deref(&self) -> &Summary {
+        &self.summary
+    }
 }
 
 /// report.json.
@@ -107,11 +130,15 @@ pub struct Report {
     /// Per flight.
     pub flights: Vec<FlightEntry>,
     /// Pooled over all flights.
-    pub pooled: Summary,
+    pub pooled: PooledEntry,
     /// Flight-level paired comparison against Persistence.
     pub paired: Paired,
     /// Per state group, one-step and rollout, per flight and pooled (verdict.rs).
     pub verdict: verdict::Verdicts,
+    /// What explains the model's error, most first (src/diagnose; empty when not run).
+    pub findings: Vec<crate::diagnose::Finding>,
+    /// Per state group lost to Persistence: the model's fault or the data's.
+    pub fault: Vec<crate::diagnose::Fault>,
 }
 
 impl Report {
@@ -134,6 +161,7 @@ impl Report {
                 t_start: f.t_range.0,
                 t_end: f.t_range.1,
                 gate_mean: f.gate_mean,
+                diagnostics: None,
             })
             .collect::<Vec<FlightEntry>>();
         let pooled = result.pooled();
@@ -175,9 +203,44 @@ impl Report {
             rollout,
             warnings: result.warnings.clone(),
             flights,
-            pooled,
+            pooled: PooledEntry {
+                summary: pooled,
+                diagnostics: None,
+            },
             paired: result.paired(),
             verdict,
+            findings: Vec::new(),
+            fault: Vec::new(),
+        }
+    }
+
+    /// Adds the diagnostics of the same replay: per flight, pooled, the findings, and one
+    /// headline line per state group lost to Persistence saying whose fault it is.
+    pub fn attach_diagnostics(&mut self, d: crate::diagnose::DiagnoseReport) {
+        for (f, x) in self.flights.iter_mut().zip(d.flights) {
+            f.diagnostics = Some(x);
+        }
+        self.pooled.diagnostics = Some(d.pooled);
+        for f in &d.fault {
+            self.verdict.headline.push(format!("  {}.", f.text));
+        }
+        self.findings = d.findings;
+        self.fault = d.fault;
+    }
+
+    /// Adds the wind-perturbation reruns (per flight in input order, and pooled).
+    pub fn attach_wind_sweep(
+        &mut self,
+        flights: Vec<crate::diagnose::wind::SweepReport>,
+        pooled: crate::diagnose::wind::SweepReport,
+    ) {
+        for (f, x) in self.flights.iter_mut().zip(flights) {
+            if let Some(d) = f.diagnostics.as_mut() {
+                d.wind_sweep = Some(x);
+            }
+        }
+        if let Some(d) = self.pooled.diagnostics.as_mut() {
+            d.wind_sweep = Some(pooled);
         }
     }
 }
@@ -558,6 +621,18 @@ pub fn markdown(r: &Report) -> String {
         }
     );
     let (head, per_flight) = verdict_lines(r);
+    let fl = diagnose::finding_lines(r);
+    if !fl.is_empty() {
+        let _ = writeln!(o, "## Findings\n");
+        for l in &fl {
+            let _ = writeln!(o, "{}  ", escape::md_text(l));
+        }
+        o.push('\n');
+        for l in diagnose::flight_envelope_lines(r) {
+            let _ = writeln!(o, "- {}", escape::md_text(&l));
+        }
+        o.push('\n');
+    }
     let _ = writeln!(o, "## Verdict\n");
     for l in &head {
         let _ = writeln!(o, "{}  ", escape::md_text(l.trim_start()));
@@ -584,7 +659,7 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(o, "- {}", escape::md_text(&d));
     }
     o.push('\n');
-    for t in tables(r) {
+    for t in tables(r).into_iter().chain(diagnose::tables(r)) {
         let _ = writeln!(o, "## {}\n", t.title);
         let _ = writeln!(o, "| {} |", t.header.join(" | "));
         let _ = writeln!(o, "|{}", "---|".repeat(t.header.len()));
@@ -630,6 +705,16 @@ pub(crate) fn markdown_tables_html(r: &Report) -> String {
 pub fn console_summary(r: &Report) -> String {
     let mut o = String::new();
     let (head, per_flight) = verdict_lines(r);
+    let fl = diagnose::finding_lines(r);
+    if !fl.is_empty() {
+        let _ = writeln!(
+            o,
+            "Findings (ranked by their share of the model's one-step error):"
+        );
+        for l in &fl {
+            let _ = writeln!(o, "  {l}");
+        }
+    }
     for l in &head {
         let _ = writeln!(o, "{l}");
     }

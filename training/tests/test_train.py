@@ -43,7 +43,7 @@ def test_ci_train_exports_and_reload_gives_identical_outputs(ci_model):
 
     md = (ci_model / "MODEL_CARD.md").read_text()
     assert md.startswith(GENERATED_MARK) and md == model_card_markdown(card)
-    assert card["format"] == "ustar-checkpoint" and card["format_version"] == 1
+    assert card["format"] == "ustar-checkpoint" and card["format_version"] == 2 and "envelope" in card
     assert card["variant"] == "e5" and card["training"]["profile"] == "ci"
     assert abs(card["architecture"]["tau_init"] - 0.35) < 1e-12
     assert set(card["metrics"]) >= {"id_val", "id_test"}

@@ -31,7 +31,9 @@ from .model import ModelConfig, UStarModel
 from .physics import SCALE_NAMES
 
 FORMAT = "ustar-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Card versions `load_checkpoint` reads (1: no `envelope`; 2 adds it, optional).
+READABLE_VERSIONS = (1, 2)
 GOLDEN_WINDOWS = 64
 GOLDEN_ROLLOUT = 60
 
@@ -107,8 +109,9 @@ def _scalers_card(model: UStarModel) -> dict:
 
 
 def build_card(model: UStarModel, name: str, training: dict, metrics: dict,
-               physics_source: str = "") -> dict:
-    """The model.json dict for `model` (values read back from the F32 tensors)."""
+               physics_source: str = "", envelope: dict | None = None) -> dict:
+    """The model.json dict for `model` (values read back from the F32 tensors); `envelope`
+    is the training envelope (envelope.py), written when given."""
     cfg = model.cfg
     card: dict = {
         "format": FORMAT,
@@ -128,6 +131,8 @@ def build_card(model: UStarModel, name: str, training: dict, metrics: dict,
                            "source": physics_source}
     card["training"] = training
     card["metrics"] = metrics
+    if envelope is not None:
+        card["envelope"] = envelope
     _finite(card, "card")
     return card
 
@@ -324,9 +329,9 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
         card = json.loads(card_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{card_path}: not valid JSON ({e})") from None
-    if card.get("format") != FORMAT or card.get("format_version") != FORMAT_VERSION:
+    if card.get("format") != FORMAT or card.get("format_version") not in READABLE_VERSIONS:
         raise CheckpointError(f"{card_path}: format {card.get('format')!r} version {card.get('format_version')!r}, "
-                              f"expected {FORMAT!r} {FORMAT_VERSION}")
+                              f"expected {FORMAT!r} {' or '.join(map(str, READABLE_VERSIONS))}")
     arch = card.get("architecture", {})
     try:
         cfg = ModelConfig(variant=card["variant"], history=int(arch["history"]), dt=float(arch["dt"]),
@@ -396,7 +401,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--name: {name!r} is not a folder name")
     card["name"] = name
     errors.out_dir(parent / name, "--out/--name")
-    eps = golden_split(read_dir(data))
+    groups = read_dir(data)
+    eps = golden_split(groups)
+    if groups.get("id_train"):  # the training envelope, from the data given (docs/metrics.md)
+        from .envelope import compute
+
+        card["envelope"] = compute(groups["id_train"], model.cfg.history, "id_train", data_manifest(data))
+    card["format_version"] = FORMAT_VERSION
     out = write_checkpoint(model, parent / name, card, eps)
     print(json.dumps({"exported": str(out)}) if args.json else f"exported {out}")
     return 0

@@ -450,7 +450,10 @@ def run(args: argparse.Namespace) -> int:
             metrics[split] = summary(evaluate_episodes(model, groups[split], physics_rollout=False))
             say(f"[{name}] {split}: {json.dumps(metrics[split])} ({time.time() - t:.0f}s)")
     src = nominal_parameters()[1] if model.comp["physics"] else ""
-    card = build_card(model, name, record, metrics, src)
+    from .envelope import compute as envelope_of
+
+    env = envelope_of(groups["id_train"], model.cfg.history, "id_train", manifest)
+    card = build_card(model, name, record, metrics, src, envelope=env)
     golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
     out = write_checkpoint(model, parent / name, card, golden, model_card=model_card_markdown(card))
     if args.json:
