@@ -382,3 +382,31 @@ fn finding(qs: &[QuantityReport]) -> Option<String> {
         format!("outside the training envelope: {first}")
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same case as training/tests/test_diagnose.py `test_derived_quantities`.
+    #[test]
+    fn derived_quantities_of_a_head_wind() {
+        let mut x = [0.0; 12];
+        x[0] = 50.0;
+        x[2] = 5.0;
+        let q = quantities(&x, &[0.0; 4], &[-10.0, 0.0, 0.0]);
+        assert!((q[AIRSPEED] - 60f64.hypot(5.0)).abs() < 1e-12);
+        assert!((q[ALPHA] - 5f64.atan2(60.0)).abs() < 1e-12);
+        assert!(q[18].abs() < 1e-12);
+        assert!((q[WIND_SPEED] - 10.0).abs() < 1e-12);
+        let r = EnvelopeRange {
+            q005: 0.0,
+            q50: 0.5,
+            q995: 1.0,
+            min: -0.1,
+            max: 1.1,
+        };
+        assert_eq!(excursion(&r, 0.5), 0.0);
+        assert!((excursion(&r, 1.5) - 0.5).abs() < 1e-12);
+        assert!((excursion(&r, -2.0) - 2.0).abs() < 1e-12);
+    }
+}

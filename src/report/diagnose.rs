@@ -80,7 +80,7 @@ fn envelope_table(d: &Diagnostics, out: &mut Vec<Table>) {
         .collect();
     let (i, o) = (&e.one_step_inside, &e.one_step_outside);
     out.push(Table {
-        title: "Training envelope, pooled (card `envelope`: 0.5–99.5 % of the training windows)".into(),
+        title: "Training envelope, pooled (card envelope: 0.5–99.5 % of the training windows)".into(),
         header: ["Quantity", "Unit", "Trained 0.5–99.5 %", "Here min – max", "Outside %", "Farthest (× trained width)"]
             .map(String::from)
             .to_vec(),

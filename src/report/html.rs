@@ -48,6 +48,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
 .grid{{display:flex;flex-wrap:wrap;gap:6px}} details{{margin:8px 0}} summary{{cursor:pointer;font-weight:bold}}
 .note{{color:#555;font-size:90%}}
 .verdict{{background:#eef4ff;border:1px solid #7090d0;padding:4px 12px;margin:8px 0}}
+.findings{{background:#fff0f0;border:1px solid #d07070;padding:4px 12px;margin:8px 0}}
 </style></head><body>"#,
         esc(&r.model.name)
     );
@@ -63,6 +64,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         r.model.dt,
         esc(&r.model.integrator)
     );
+    o.push_str(&super::diagnose_html::findings_html(r));
     o.push_str(&verdict_html(r));
     // Warnings first: they qualify every number below.
     let mut warns: Vec<String> = r
@@ -103,6 +105,7 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         o.push_str("</ul></div>");
     }
     o.push_str(&markdown_tables_html(r));
+    o.push_str(&super::diagnose_html::sections_html(r, result));
 
     o.push_str("<h2>Flight-wise one-step all-state RMSE against Persistence</h2>");
     o.push_str(&bar_chart(r));

@@ -4,6 +4,7 @@
 //! only when every one is complete, so a reader never sees a half-written report.
 
 pub mod diagnose;
+mod diagnose_html;
 mod escape;
 mod html;
 pub mod publish;

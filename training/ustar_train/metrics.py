@@ -266,3 +266,45 @@ def paired_comparison(persistence_rmse: list[float], model_rmse: list[float]) ->
         hw = t * sd / math.sqrt(n)
         out.update(sd=sd, t_crit=t, ci95_low=float(d.mean()) - hw, ci95_high=float(d.mean()) + hw)
     return out
+
+
+# High-manoeuvre segments (docs/metrics.md "Regimes"; src/diagnose/regimes.rs does the same).
+MANOEUVRE_QUANTILE = 0.75
+MANOEUVRE_MERGE_S = 0.10
+MANOEUVRE_MIN_S = 0.20
+
+
+def manoeuvre_score(x: np.ndarray, x_scale: np.ndarray) -> np.ndarray:
+    """m_t = min(1, ||(p, q, r) / S_x[3:6]|| / sqrt 3) per sample of x [N, 12]."""
+    return np.minimum(1.0, np.linalg.norm(x[:, 3:6] / x_scale[3:6], axis=1) / math.sqrt(3.0))
+
+
+def manoeuvre_segments(x: np.ndarray, x_scale: np.ndarray, history: int, dt: float) -> list[tuple[int, int]]:
+    """Inclusive sample ranges [start, end] of the high-manoeuvre segments of one flight.
+
+    Post-warm-start samples t >= history with a score at or above the flight's 75th
+    percentile (numpy linear) qualify; runs whose gap (next start - previous end) is at most
+    0.10 s are merged; merged runs with (end - start) dt >= 0.20 s are kept.
+    """
+    if len(x) <= history:
+        return []
+    score = manoeuvre_score(x[history:], np.asarray(x_scale, dtype=np.float64))
+    thr = float(np.quantile(score, MANOEUVRE_QUANTILE))
+    runs: list[list[int]] = []
+    for i in np.flatnonzero(score >= thr):
+        t = history + int(i)
+        if runs and (t - runs[-1][1]) * dt <= MANOEUVRE_MERGE_S + 1e-9:
+            runs[-1][1] = t
+        else:
+            runs.append([t, t])
+    return [(s, e) for s, e in runs if (e - s) * dt >= MANOEUVRE_MIN_S - 1e-9]
+
+
+def noise_sigma(y: np.ndarray) -> float:
+    """White-noise sigma of a recorded series (docs/metrics.md "Noise floor"): with
+    d = diff(y), gamma0 = var(d), gamma1 = lag-1 autocovariance, sigma = sqrt(max(0, (gamma0 - gamma1) / 3))."""
+    d = np.diff(np.asarray(y, dtype=np.float64))
+    g0 = float(np.mean(d * d) - np.mean(d) ** 2)
+    a, b = d[:-1], d[1:]
+    g1 = float(np.mean(a * b) - np.mean(a) * np.mean(b))
+    return math.sqrt(max(0.0, (g0 - g1) / 3.0))
