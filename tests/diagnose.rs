@@ -77,7 +77,13 @@ fn noise_floor_recovers_a_known_sigma_within_ten_percent() {
             })
         })
         .collect();
-    let est = NoiseAcc::of_flight(&x).sigmas();
+    let acc = NoiseAcc::of_flight(&x);
+    let est = acc.sigmas();
+    assert!(
+        acc.white().iter().all(|w| *w == Some(true)),
+        "{:?}",
+        acc.white()
+    );
     for j in 0..12 {
         let e = est[j].expect("estimate");
         assert!(
@@ -86,6 +92,29 @@ fn noise_floor_recovers_a_known_sigma_within_ten_percent() {
             sigma[j]
         );
     }
+}
+
+#[test]
+fn a_rough_signal_without_noise_is_not_called_white() {
+    // White acceleration integrated twice (turbulence-like rates): no measurement noise;
+    // first and second differences disagree, so the floor is not credited to noise.
+    let a = normals(5, 6000);
+    let (mut v, mut y) = (0.0, 0.0);
+    let x: Vec<[f64; 12]> = a
+        .iter()
+        .map(|e| {
+            v += 0.01 * e;
+            y += v;
+            [y; 12]
+        })
+        .collect();
+    let acc = NoiseAcc::of_flight(&x);
+    assert!(
+        acc.white()[3] == Some(false),
+        "{:?} {:?}",
+        acc.sigmas(),
+        acc.sigmas_second()
+    );
 }
 
 #[test]

@@ -12,6 +12,9 @@ use crate::metrics::{state_error, StateValues, GROUPS};
 /// Persistence within this factor of the group's noise floor: its loss is the data's
 /// (pure white noise gives Persistence √2 σ).
 pub const NOISE_DOMINATED: f64 = 1.6;
+/// The estimates from first and from second differences agree within this fraction: the
+/// series' high-frequency part is white (measurement noise) rather than a rough signal.
+pub const WHITE_AGREEMENT: f64 = 0.15;
 
 /// Sums of one state's differenced series.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -94,27 +97,50 @@ impl DiffSums {
 /// Noise sums of every state of a flight or the pool.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct NoiseAcc {
-    /// Per state.
+    /// Per state, first differences.
     pub per: [DiffSums; 12],
+    /// Per state, second differences (their γ₀ − γ₁ = 10 σ² for a smooth signal).
+    pub second: [DiffSums; 12],
 }
 
 impl NoiseAcc {
     /// The recorded states of one flight (angle differences wrapped).
     pub fn of_flight(x: &[[f64; 12]]) -> NoiseAcc {
-        let per = std::array::from_fn(|j| {
+        let mut a = NoiseAcc::default();
+        for j in 0..12 {
             let d: Vec<f64> = x
                 .windows(2)
                 .map(|w| state_error(j, w[1][j], w[0][j]))
                 .collect();
-            DiffSums::of_diffs(&d)
-        });
-        NoiseAcc { per }
+            a.per[j] = DiffSums::of_diffs(&d);
+            let d2: Vec<f64> = d.windows(2).map(|w| w[1] - w[0]).collect();
+            a.second[j] = DiffSums::of_diffs(&d2);
+        }
+        a
     }
     /// Adds another flight.
     pub fn merge(&mut self, o: &NoiseAcc) {
         for j in 0..12 {
             self.per[j].merge(&o.per[j]);
+            self.second[j].merge(&o.second[j]);
         }
+    }
+    /// σ per state from the second differences, `sqrt(max(0, (γ₀ − γ₁) / 10))`.
+    pub fn sigmas_second(&self) -> [Option<f64>; 12] {
+        std::array::from_fn(|j| {
+            self.second[j]
+                .autocov()
+                .map(|(g0, g1)| ((g0 - g1) / 10.0).max(0.0).sqrt())
+        })
+    }
+    /// Per state: the two estimates agree within [`WHITE_AGREEMENT`] (and are > 0).
+    pub fn white(&self) -> [Option<bool>; 12] {
+        let (a, b) = (self.sigmas(), self.sigmas_second());
+        std::array::from_fn(|j| match (a[j], b[j]) {
+            (Some(x), Some(y)) if x > 0.0 => Some((y / x - 1.0).abs() <= WHITE_AGREEMENT),
+            (Some(_), Some(_)) => Some(false),
+            _ => None,
+        })
     }
     /// σ per state.
     pub fn sigmas(&self) -> [Option<f64>; 12] {
@@ -127,6 +153,7 @@ impl NoiseAcc {
         persistence: &[Option<f64>; 12],
     ) -> NoiseReport {
         let sig = self.sigmas();
+        let white = self.white();
         let groups = GROUPS[..4]
             .iter()
             .map(|(name, r)| {
@@ -137,7 +164,8 @@ impl NoiseAcc {
                     (Some(p), Some(f)) if f > 0.0 => Some(p / f),
                     _ => None,
                 };
-                let noise_dominated = ratio.map(|x| x <= NOISE_DOMINATED);
+                let all_white = white[r.clone()].iter().all(|w| *w == Some(true));
+                let noise_dominated = ratio.map(|x| x <= NOISE_DOMINATED && all_white);
                 GroupNoise {
                     group: name,
                     floor,
@@ -154,6 +182,8 @@ impl NoiseAcc {
             .collect();
         NoiseReport {
             sigma: StateValues(sig),
+            sigma_second: StateValues(self.sigmas_second()),
+            white: white.to_vec(),
             sigma_lag1: StateValues(std::array::from_fn(|j| self.per[j].sigma_lag1())),
             lag1_autocorrelation: StateValues(std::array::from_fn(|j| {
                 self.per[j].lag1_autocorrelation()
@@ -190,7 +220,8 @@ pub struct GroupNoise {
     pub persistence_headroom: Option<f64>,
     /// Persistence RMSE / floor.
     pub persistence_over_floor: Option<f64>,
-    /// Persistence within [`NOISE_DOMINATED`] × floor.
+    /// Persistence within [`NOISE_DOMINATED`] × floor and every state of the group
+    /// [`NoiseReport::white`].
     pub noise_dominated: Option<bool>,
 }
 
@@ -199,6 +230,11 @@ pub struct GroupNoise {
 pub struct NoiseReport {
     /// σ_n per state, `sqrt((γ₀ − γ₁)/3)`.
     pub sigma: StateValues,
+    /// `sqrt((γ₀ − γ₁)/10)` of the second differences, per state.
+    pub sigma_second: StateValues,
+    /// Per state (u .. pd order): the two estimates agree within [`WHITE_AGREEMENT`], so
+    /// the high-frequency part is white noise rather than a rough signal.
+    pub white: Vec<Option<bool>>,
     /// `sqrt(−γ₁)` per state (0 where γ₁ ≥ 0).
     pub sigma_lag1: StateValues,
     /// γ₁ / γ₀ of the one-sample differences.

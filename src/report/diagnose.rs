@@ -114,6 +114,12 @@ fn noise_table(d: &Diagnostics, out: &mut Vec<Table>) {
             vec![
                 names[j].to_string(),
                 sig(n.sigma.0[j]),
+                sig(n.sigma_second.0[j]),
+                match n.white[j] {
+                    Some(true) => "yes".into(),
+                    Some(false) => "no".into(),
+                    None => "–".into(),
+                },
                 sig(n.sigma_lag1.0[j]),
                 n.lag1_autocorrelation.0[j].map_or("–".into(), |x| format!("{x:.2}")),
                 sig(n.persistence_headroom.0[j]),
@@ -137,12 +143,12 @@ fn noise_table(d: &Diagnostics, out: &mut Vec<Table>) {
         .collect();
     out.push(Table {
         title: "Noise floor of the recorded states, pooled (σ_n from the differenced series; docs/metrics.md)".into(),
-        header: ["State", "σ_n = √((γ₀−γ₁)/3)", "√(−γ₁)", "lag-1 autocorr. of Δy", "Persistence RMSE − σ_n"]
+        header: ["State", "σ_n = √((γ₀−γ₁)/3)", "from Δ²y", "white", "√(−γ₁)", "lag-1 autocorr. of Δy", "Persistence RMSE − σ_n"]
             .map(String::from)
             .to_vec(),
         rows,
         note: format!(
-            "No predictor of the next recorded value can beat σ_n. {}.",
+            "No predictor of the next recorded value can beat σ_n where the noise is white (σ_n from first and second differences agree within 15 %; a rough signal, e.g. turbulence-driven rates, gives a smaller second-difference value). {}.",
             groups.join("; ")
         ),
     });

@@ -32,6 +32,7 @@ def test_noise_sigma_recovers_white_noise_on_a_smooth_signal():
     for sigma in (0.002, 0.01, 0.05):
         y = 0.8 * np.sin(0.3 * t) + 0.1 * np.cos(1.1 * t) + sigma * rng.standard_normal(len(t))
         assert abs(noise_sigma(y) / sigma - 1.0) < 0.10
+        assert abs(noise_sigma(y, 2) / noise_sigma(y) - 1.0) < 0.15  # white: both orders agree
 
 
 def test_derived_quantities():

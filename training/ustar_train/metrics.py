@@ -300,11 +300,13 @@ def manoeuvre_segments(x: np.ndarray, x_scale: np.ndarray, history: int, dt: flo
     return [(s, e) for s, e in runs if (e - s) * dt >= MANOEUVRE_MIN_S - 1e-9]
 
 
-def noise_sigma(y: np.ndarray) -> float:
+def noise_sigma(y: np.ndarray, order: int = 1) -> float:
     """White-noise sigma of a recorded series (docs/metrics.md "Noise floor"): with
-    d = diff(y), gamma0 = var(d), gamma1 = lag-1 autocovariance, sigma = sqrt(max(0, (gamma0 - gamma1) / 3))."""
-    d = np.diff(np.asarray(y, dtype=np.float64))
+    d = diff(y, order), gamma0 = var(d), gamma1 = lag-1 autocovariance,
+    sigma = sqrt(max(0, (gamma0 - gamma1) / c)), c = 3 for order 1 and 10 for order 2."""
+    d = np.diff(np.asarray(y, dtype=np.float64), n=order)
     g0 = float(np.mean(d * d) - np.mean(d) ** 2)
     a, b = d[:-1], d[1:]
     g1 = float(np.mean(a * b) - np.mean(a) * np.mean(b))
-    return math.sqrt(max(0.0, (g0 - g1) / 3.0))
+    c = math.comb(2 * order, order) + math.comb(2 * order, order - 1)
+    return math.sqrt(max(0.0, (g0 - g1) / c))
