@@ -26,7 +26,7 @@ SUBCOMMANDS = {
     "train": ("ustar_train.train", "train a variant (E1-E5) with a profile and export it"),
     "evaluate": ("ustar_train.evaluate", "compute the paper's metrics for a checkpoint on a preset"),
     "export": ("ustar_train.export", "export a training checkpoint to models/<name>/"),
-    "envelope": ("ustar_train.envelope", "add the training envelope to an existing checkpoint's model.json"),
+    "envelope": ("ustar_train.envelope_cmd", "add the training envelope to an existing checkpoint's model.json"),
 }
 
 # Exceptions that are the user's input, not the tool's fault. EpisodeFormatError (episodes.py)
