@@ -6,6 +6,7 @@
 //! runs the same model live beside a vehicle over MAVLink.
 
 pub mod batch;
+pub mod diagnose;
 pub mod metrics;
 pub mod model;
 pub mod replay;

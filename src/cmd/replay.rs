@@ -1,7 +1,8 @@
 //! `ustar replay`: validate the flags, load the checkpoints and expand the inputs, replay
 //! every file with every checkpoint one-step and recursively against Persistence
 //! (`ustar::batch`: skip-and-continue, `--cache`, `--shard`), write the four reports (or a
-//! shard part) and print the summary table.
+//! shard part) and print the summary table; the first checkpoint's diagnostics
+//! (`ustar::diagnose`) join the report when the per-sample series are at hand.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -10,9 +11,11 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use ustar::batch::{self, part, BatchOptions, Checkpoint, FileResult};
+use ustar::diagnose::wind::WindPerturbation;
 use ustar::model::Model;
-use ustar::replay::ReplayOptions;
-use ustar::report::{console_summary, write_all};
+use ustar::replay::input::read_inputs;
+use ustar::replay::{ReplayOptions, ReplayResult};
+use ustar::report::{console_summary, write_all, Report};
 
 /// Default checkpoint folder.
 const DEFAULT_MODEL: &str = "models/e5-default";
@@ -56,6 +59,20 @@ pub struct Args {
     /// part-I-of-N.json into --out, for `ustar report merge`. Default: everything, reports.
     #[arg(long, value_name = "I/N")]
     pub shard: Option<String>,
+    /// Skip the diagnostics (training envelope, noise floor, regimes, gate). Default: run them.
+    #[arg(long)]
+    pub no_diagnostics: bool,
+    /// Also rerun with the recorded wind perturbed at every graded severity (bias 1/2/4 m/s,
+    /// noise 0.5/1/2 m/s, delay 0.2/0.5/1 s, scale 0.5/1.5, zero). Default: off.
+    #[arg(long)]
+    pub wind_sweep: bool,
+    /// Also rerun with one wind perturbation, e.g. `bias=2,noise=1,delay=0.5`, `scale=1.5`
+    /// or `zero` (repeatable). Default: none.
+    #[arg(long, value_name = "SPEC")]
+    pub wind: Vec<String>,
+    /// Seed of the wind perturbations' random bias directions and noise. Default: 42.
+    #[arg(long, value_name = "N", default_value_t = 42)]
+    pub wind_seed: u64,
 }
 
 /// Exit status when some input gave no flight: a named INPUT, or a file found in a folder
@@ -155,6 +172,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if let Some(why) = ustar_episode::paths::unresolvable(p) {
             bail!("input {}: {why}", p.display());
         }
+    }
+    let mut wind_runs: Vec<(&'static str, f64, WindPerturbation)> = Vec::new();
+    for spec in &args.wind {
+        let p = WindPerturbation::parse(spec)?;
+        wind_runs.push(("custom", 0.0, p));
+    }
+    if args.wind_sweep {
+        wind_runs.extend(ustar::diagnose::wind::sweep());
+    }
+    if !wind_runs.is_empty() && args.no_diagnostics {
+        bail!("--wind/--wind-sweep need the diagnostics; drop --no-diagnostics");
+    }
+    if !wind_runs.is_empty() && (args.cache.is_some() || args.shard.is_some()) {
+        bail!("--wind/--wind-sweep rerun the flights from their samples, which --cache and --shard do not keep; drop them for a wind sweep");
     }
     if args.out.exists() && !args.out.is_dir() {
         bail!("--out {}: exists and is not a folder", args.out.display());
@@ -276,7 +307,89 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    publish(&args.out, &b, &done, args.json, &timing)
+    // The diagnostics need each flight's per-sample outputs, which cached files and shard
+    // parts do not carry: with --cache or --shard they are not computed (said on stderr).
+    let diag = (!args.no_diagnostics && args.cache.is_none()).then(|| Diagnostics {
+        model: &models[0],
+        inputs: &inputs,
+        wind_runs,
+        wind_seed: args.wind_seed,
+    });
+    if !args.no_diagnostics && diag.is_none() {
+        eprintln!("ustar replay: diagnostics not computed with --cache (the cache keeps no per-sample series); run without it for them");
+    }
+    publish(&args.out, &b, &done, args.json, &timing, diag.as_ref())
+}
+
+/// Adds the diagnostics (and the wind reruns) of the first checkpoint to a report: they
+/// need every flight's samples and per-sample outputs, so the inputs are read again and
+/// matched to the replayed flights.
+pub struct Diagnostics<'a> {
+    /// The first checkpoint.
+    pub model: &'a Model,
+    /// INPUT arguments.
+    pub inputs: &'a [PathBuf],
+    /// Wind perturbations to rerun (empty: none).
+    pub wind_runs: Vec<(&'static str, f64, WindPerturbation)>,
+    /// Seed of the wind perturbations.
+    pub wind_seed: u64,
+}
+
+impl Diagnostics<'_> {
+    fn attach(
+        &self,
+        report: &mut Report,
+        result: &ReplayResult,
+        rollout: bool,
+    ) -> anyhow::Result<()> {
+        let t = Instant::now();
+        let read = read_inputs(self.inputs, self.model.history().saturating_add(1))
+            .context("reading the flights for the diagnostics")?;
+        // the replayed flights, in their order (each matched by file, episode and start time)
+        let mut pool: Vec<Option<ustar::replay::input::InputFlight>> =
+            read.flights.into_iter().map(Some).collect();
+        let mut flights = Vec::with_capacity(result.flights.len());
+        for f in &result.flights {
+            let k = pool.iter().position(|c| {
+                c.as_ref().is_some_and(|c| {
+                    c.source == f.source
+                        && c.episode.id == f.episode_id
+                        && c.episode.t.first().copied() == Some(f.t_range.0)
+                })
+            });
+            match k.and_then(|k| pool[k].take()) {
+                Some(x) => flights.push(x),
+                None => anyhow::bail!(
+                    "{}: the flight {} changed while it was replayed; diagnostics not computed",
+                    f.source.display(),
+                    f.name
+                ),
+            }
+        }
+        let inputs = ustar::replay::input::Inputs {
+            flights,
+            warnings: Vec::new(),
+        };
+        report.attach_diagnostics(ustar::diagnose::diagnose(self.model, &inputs, result));
+        eprintln!("  diagnostics in {:.2} s", t.elapsed().as_secs_f64());
+        if !self.wind_runs.is_empty() {
+            let t = Instant::now();
+            let (f, p) = ustar::diagnose::wind::run(
+                self.model,
+                &inputs,
+                &self.wind_runs,
+                rollout,
+                self.wind_seed,
+            );
+            report.attach_wind_sweep(f, p);
+            eprintln!(
+                "  wind sensitivity ({} reruns) in {:.2} s",
+                self.wind_runs.len(),
+                t.elapsed().as_secs_f64()
+            );
+        }
+        Ok(())
+    }
 }
 
 /// Writes the four reports of a whole batch and prints the summary; shared by `ustar
@@ -287,10 +400,14 @@ pub fn publish(
     files: &[FileResult],
     json: bool,
     timing: &str,
+    diagnostics: Option<&Diagnostics<'_>>,
 ) -> anyhow::Result<ExitCode> {
     let results =
         batch::assemble(&b.checkpoints, files, b.min_samples).context("reading the flights")?;
-    let report = batch::build_report(&b.checkpoints, &b.inputs, &results, b.rollout);
+    let mut report = batch::build_report(&b.checkpoints, &b.inputs, &results, b.rollout);
+    if let Some(d) = diagnostics {
+        d.attach(&mut report, &results[0], b.rollout)?;
+    }
     let paths = write_all(out, &report, &results[0]).context("writing the reports")?;
     let mut text = console_summary(&report);
     text.push_str(&format!("{timing} Reports:\n"));

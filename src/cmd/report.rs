@@ -60,5 +60,5 @@ fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
         files.len(),
         started.elapsed().as_secs_f64()
     );
-    super::replay::publish(&a.out, &batch, &files, a.json, &timing)
+    super::replay::publish(&a.out, &batch, &files, a.json, &timing, None)
 }

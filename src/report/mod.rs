@@ -4,6 +4,8 @@
 //! only when every one is complete, so a reader never sees a half-written report.
 
 pub mod compare;
+pub mod diagnose;
+mod diagnose_html;
 mod escape;
 mod html;
 pub mod publish;
@@ -20,7 +22,8 @@ use crate::metrics::{Groups, Paired, HORIZONS};
 use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
 
-/// Version of the report.json layout.
+/// Version of the report.json layout (3 added the diagnostics: `envelope`, `regimes`,
+/// `gate`, `noise_floor`, `wind_sweep`, `findings`, `fault`; the checkpoint `comparison`; `severity`).
 pub const SCHEMA_VERSION: u32 = 3;
 
 /// Errors writing reports.
@@ -87,6 +90,27 @@ pub struct FlightEntry {
     pub gate_mean: Option<[f64; 6]>,
     /// True when the model's one-step all-state RMSE is below Persistence's.
     pub beats_persistence: Option<bool>,
+    /// The diagnostics (src/diagnose), when run.
+    #[serde(flatten)]
+    pub diagnostics: Option<crate::diagnose::Diagnostics>,
+}
+
+/// `pooled` of report.json: the pooled metrics plus the pooled diagnostics.
+#[derive(Debug, Clone, Serialize)]
+pub struct PooledEntry {
+    /// Metrics over all windows of all flights.
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// The pooled diagnostics, when run.
+    #[serde(flatten)]
+    pub diagnostics: Option<crate::diagnose::Diagnostics>,
+}
+
+impl std::ops::Deref for PooledEntry {
+    type Target = Summary;
+    fn deref(&self) -> &Summary {
+        &self.summary
+    }
 }
 
 /// report.json.
@@ -109,11 +133,15 @@ pub struct Report {
     /// Per flight.
     pub flights: Vec<FlightEntry>,
     /// Pooled over all flights.
-    pub pooled: Summary,
+    pub pooled: PooledEntry,
     /// Flight-level paired comparison against Persistence.
     pub paired: Paired,
     /// Per state group, one-step and rollout, per flight and pooled (verdict.rs).
     pub verdict: verdict::Verdicts,
+    /// What explains the model's error, most first (src/diagnose; empty when not run).
+    pub findings: Vec<crate::diagnose::Finding>,
+    /// Per state group lost to Persistence: the model's fault or the data's.
+    pub fault: Vec<crate::diagnose::Fault>,
     /// Metric versus severity, present only when flights of the graded presets were
     /// replayed (severity.rs).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -184,6 +212,7 @@ impl Report {
                 t_start: f.t_range.0,
                 t_end: f.t_range.1,
                 gate_mean: f.gate_mean,
+                diagnostics: None,
             })
             .collect::<Vec<FlightEntry>>();
         let pooled = result.pooled();
@@ -209,11 +238,46 @@ impl Report {
             rollout,
             warnings: result.warnings.clone(),
             flights,
-            pooled,
+            pooled: PooledEntry {
+                summary: pooled,
+                diagnostics: None,
+            },
             paired: result.paired(),
             verdict,
             severity: severity::severity(result),
             comparison: None,
+            findings: Vec::new(),
+            fault: Vec::new(),
+        }
+    }
+
+    /// Adds the diagnostics of the same replay: per flight, pooled, the findings, and one
+    /// headline line per state group lost to Persistence saying whose fault it is.
+    pub fn attach_diagnostics(&mut self, d: crate::diagnose::DiagnoseReport) {
+        for (f, x) in self.flights.iter_mut().zip(d.flights) {
+            f.diagnostics = Some(x);
+        }
+        self.pooled.diagnostics = Some(d.pooled);
+        for f in &d.fault {
+            self.verdict.headline.push(format!("  {}.", f.text));
+        }
+        self.findings = d.findings;
+        self.fault = d.fault;
+    }
+
+    /// Adds the wind-perturbation reruns (per flight in input order, and pooled).
+    pub fn attach_wind_sweep(
+        &mut self,
+        flights: Vec<crate::diagnose::wind::SweepReport>,
+        pooled: crate::diagnose::wind::SweepReport,
+    ) {
+        for (f, x) in self.flights.iter_mut().zip(flights) {
+            if let Some(d) = f.diagnostics.as_mut() {
+                d.wind_sweep = Some(x);
+            }
+        }
+        if let Some(d) = self.pooled.diagnostics.as_mut() {
+            d.wind_sweep = Some(pooled);
         }
     }
 }
@@ -597,6 +661,18 @@ pub fn markdown(r: &Report) -> String {
         md_tables(&mut o, &compare::tables(c));
     }
     let (head, per_flight) = verdict_lines(r);
+    let fl = diagnose::finding_lines(r);
+    if !fl.is_empty() {
+        let _ = writeln!(o, "## Findings\n");
+        for l in &fl {
+            let _ = writeln!(o, "{}  ", escape::md_text(l));
+        }
+        o.push('\n');
+        for l in diagnose::flight_envelope_lines(r) {
+            let _ = writeln!(o, "- {}", escape::md_text(&l));
+        }
+        o.push('\n');
+    }
     let _ = writeln!(o, "## Verdict\n");
     for l in &head {
         let _ = writeln!(o, "{}  ", escape::md_text(l.trim_start()));
@@ -623,7 +699,8 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(o, "- {}", escape::md_text(&d));
     }
     o.push('\n');
-    md_tables(&mut o, &tables(r));
+    let ts: Vec<Table> = tables(r).into_iter().chain(diagnose::tables(r)).collect();
+    md_tables(&mut o, &ts);
     if let Some(s) = &r.severity {
         o.push_str(&severity::markdown(s));
     }
@@ -684,6 +761,16 @@ pub fn console_summary(r: &Report) -> String {
         console_tables(&mut o, compare::tables(c).iter());
     }
     let (head, per_flight) = verdict_lines(r);
+    let fl = diagnose::finding_lines(r);
+    if !fl.is_empty() {
+        let _ = writeln!(
+            o,
+            "Findings (ranked by their share of the model's one-step error):"
+        );
+        for l in &fl {
+            let _ = writeln!(o, "  {l}");
+        }
+    }
     for l in &head {
         let _ = writeln!(o, "{l}");
     }

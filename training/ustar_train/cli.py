@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     "evaluate": ("ustar_train.evaluate", "compute the paper's metrics for a checkpoint on a preset"),
     "export": ("ustar_train.export", "export a training checkpoint to models/<name>/"),
     "fleet": ("ustar_train.fleet", "replay many flights with several checkpoints on Ray shards, then merge"),
+    "envelope": ("ustar_train.envelope_cmd", "add the training envelope to an existing checkpoint's model.json"),
 }
 
 # Exceptions that are the user's input, not the tool's fault. EpisodeFormatError (episodes.py)
