@@ -21,11 +21,15 @@ from .export import FORMAT_VERSION, data_manifest, load_checkpoint, sha256_file
 
 
 def for_data(data_dir: str | os.PathLike, history: int, split: str = "id_train") -> dict:
-    """The envelope of `split` in an episode folder (error naming the folder when absent)."""
+    """The envelope of `split` (comma-separated for several, as `train --train-split` takes
+    them) in an episode folder (error naming the folder when absent)."""
     groups = read_dir(data_dir)
-    if not groups.get(split):
-        raise UserError(f"--data {data_dir}: no {split} episodes (the envelope is taken over the training split)")
-    return compute(groups[split], history, split, data_manifest(data_dir, split))
+    splits = [x for x in split.split(",") if x]
+    for sp in splits or [split]:
+        if not groups.get(sp):
+            raise UserError(f"--data {data_dir}: no {sp} episodes (the envelope is taken over the training split)")
+    eps = [e for sp in splits for e in groups[sp]]
+    return compute(eps, history, ",".join(splits), data_manifest(data_dir, splits[0]))
 
 
 EXAMPLES = [
@@ -38,7 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `ustar-train envelope`."""
     p.add_argument("--model", required=True, help="checkpoint folder whose model.json gets the envelope")
     p.add_argument("--data", required=True, help="episode folder holding the split the model was trained on")
-    p.add_argument("--split", default="id_train", help="training split (default: id_train)")
+    p.add_argument("--split", default=None,
+                   help="training split(s), comma-separated (default: the card's training.train_splits, "
+                        "else id_train)")
     p.add_argument("--force", action="store_true",
                    help="write even when the data's manifest sha256 differs from the card's (default: refuse)")
     p.add_argument("--json", action="store_true", help='print {"model_json": path, "sha256": hex} on stdout')
@@ -49,11 +55,12 @@ def run(args: argparse.Namespace) -> int:
     mdir = errors.model_dir(args.model)
     _, card = load_checkpoint(mdir)
     data = errors.data_dir(args.data)
-    env = for_data(data, int(card["architecture"]["history"]), args.split)
+    split = args.split or ",".join(card.get("training", {}).get("train_splits") or ["id_train"])
+    env = for_data(data, int(card["architecture"]["history"]), split)
     want = card.get("training", {}).get("data_manifest_sha256")
     got = env.get("data_manifest_sha256")
     if want and got != want and not args.force:
-        raise UserError(f"--data {data}: {args.split} manifest sha256 {got} differs from the card's "
+        raise UserError(f"--data {data}: {split} manifest sha256 {got} differs from the card's "
                         f"training.data_manifest_sha256 {want} (not the data it was trained on; "
                         "--force to write anyway)")
     card["envelope"] = env

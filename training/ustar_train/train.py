@@ -475,7 +475,7 @@ def run(args: argparse.Namespace) -> int:
     src = nominal_parameters()[1] if model.comp["physics"] else ""
     from .envelope import compute as envelope_of
 
-    env = envelope_of(groups["id_train"], model.cfg.history, "id_train", manifest)
+    env = envelope_of(groups["id_train"], model.cfg.history, ",".join(train_splits), manifest)
     card = build_card(model, name, record, metrics, src, envelope=env)
     golden = golden_split({k: v for k, v in groups.items() if k in ("id_test", "id_val")})
     out = write_checkpoint(model, parent / name, card, golden, model_card=model_card_markdown(card))
