@@ -5,6 +5,7 @@
 //! against Persistence) → [`metrics`] → [`report`] (CSV, JSON, Markdown, HTML). [`shadow`]
 //! runs the same model live beside a vehicle over MAVLink.
 
+pub mod conformal;
 pub mod metrics;
 pub mod model;
 pub mod replay;

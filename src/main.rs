@@ -35,6 +35,14 @@ Exit status: 0 replayed; 2 error (nothing written); 4 an INPUT named on the comm
 
 Exit status: 0 every input imported; 1 some were refused (their summary.json says why); 2 error.")]
     Import(cmd::import::Args),
+    /// Calibrate a checkpoint's intervals (split conformal) on calibration flights.
+    #[command(after_help = "Examples:
+  ustar calibrate --model models/e5-default --out e5.calibration.json data/id_val.csv
+  ustar calibrate --model models/e5-default --out e5.calibration.json --rollout-samples 16 data/id_val.csv
+  ustar replay --model models/e5-default --calibration e5.calibration.json data/id_test.csv
+
+Exit status: 0 written; 2 error (nothing written).")]
+    Calibrate(cmd::calibrate::Args),
     /// Run the model live beside a vehicle over MAVLink (or a recorded .tlog).
     #[command(after_help = "Examples:
   ustar shadow --connect udpin:127.0.0.1:14550 --model models/e5-default --record live.csv
@@ -50,6 +58,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Replay(a) => cmd::replay::run(a),
         Command::Import(a) => cmd::import::run(a),
+        Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Shadow(a) => cmd::shadow::run(a),
     };
     match result {

@@ -151,6 +151,8 @@ pub struct UncAcc {
     pub width: [[f64; 12]; 2],
     /// Σ ½ (e²/σ² + s) per state.
     pub nll: [f64; 12],
+    /// Σ Winkler interval score of the 95 % interval per state.
+    pub score95: [f64; 12],
     /// Windows added.
     pub n: usize,
 }
@@ -170,11 +172,18 @@ pub struct Uncertainty {
     pub nll: Option<f64>,
     /// `|PICP95 - 0.95|`.
     pub calibration_error95: Option<f64>,
+    /// Mean Winkler interval score of the 95 % interval (mixed units).
+    pub interval_score95: Option<f64>,
     /// `[nominal, observed]` at each of [`CALIBRATION_LEVELS`].
     pub calibration_curve: Vec<[f64; 2]>,
-    /// PICP90, PICP95 and MPIW95 per state group (serialised as a map keyed by group).
+    /// PICP90, PICP95, MPIW95 and the interval score per state group (serialised as a
+    /// map keyed by group).
     #[serde(serialize_with = "groups_as_map")]
     pub groups: Vec<GroupUncertainty>,
+    /// The split-conformal intervals (with `--calibration`), else null.
+    pub calibrated: Option<crate::conformal::CalibratedUncertainty>,
+    /// The adaptive intervals (with `--adaptive`), else null.
+    pub adaptive: Option<crate::conformal::AdaptiveUncertainty>,
 }
 
 fn groups_as_map<S: Serializer>(g: &[GroupUncertainty], s: S) -> Result<S::Ok, S::Error> {
@@ -182,7 +191,8 @@ fn groups_as_map<S: Serializer>(g: &[GroupUncertainty], s: S) -> Result<S::Ok, S
     for x in g {
         m.serialize_entry(
             &x.group,
-            &serde_json::json!({"picp90": x.picp90, "picp95": x.picp95, "mpiw95": x.mpiw95}),
+            &serde_json::json!({"picp90": x.picp90, "picp95": x.picp95, "mpiw95": x.mpiw95,
+                "interval_score95": x.interval_score95}),
         )?;
     }
     m.end()
@@ -213,6 +223,8 @@ pub struct GroupUncertainty {
     pub picp95: Option<f64>,
     /// MPIW at 95 %.
     pub mpiw95: Option<f64>,
+    /// Mean interval score at 95 %.
+    pub interval_score95: Option<f64>,
 }
 
 impl UncAcc {
@@ -230,6 +242,7 @@ impl UncAcc {
             self.width[0][j] += 2.0 * z[I90] * sigma;
             self.width[1][j] += 2.0 * z[I95] * sigma;
             self.nll[j] += 0.5 * (e[j] * e[j] / (sigma * sigma) + s[j]);
+            self.score95[j] += crate::conformal::interval_score(a, z[I95] * sigma, 0.05);
         }
         self.n += 1;
     }
@@ -247,6 +260,7 @@ impl UncAcc {
         }
         for j in 0..12 {
             self.nll[j] += o.nll[j];
+            self.score95[j] += o.score95[j];
         }
         self.n += o.n;
     }
@@ -259,6 +273,10 @@ impl UncAcc {
         (self.n > 0)
             .then(|| self.width[k][r.clone()].iter().sum::<f64>() / (self.n * r.len()) as f64)
     }
+    fn mean_score(&self, r: Range<usize>) -> Option<f64> {
+        (self.n > 0)
+            .then(|| self.score95[r.clone()].iter().sum::<f64>() / (self.n * r.len()) as f64)
+    }
     /// The metrics.
     pub fn summary(&self) -> Uncertainty {
         let all = 0..12;
@@ -270,6 +288,7 @@ impl UncAcc {
             mpiw95: self.mpiw(1, all.clone()),
             nll: (self.n > 0).then(|| self.nll.iter().sum::<f64>() / (self.n * 12) as f64),
             calibration_error95: picp95.map(|p| (p - 0.95).abs()),
+            interval_score95: self.mean_score(all.clone()),
             calibration_curve: if self.n > 0 {
                 CALIBRATION_LEVELS
                     .iter()
@@ -287,8 +306,11 @@ impl UncAcc {
                     picp90: self.picp(I90, r.clone()),
                     picp95: self.picp(I95, r.clone()),
                     mpiw95: self.mpiw(1, r.clone()),
+                    interval_score95: self.mean_score(r.clone()),
                 })
                 .collect(),
+            calibrated: None,
+            adaptive: None,
         }
     }
 }

@@ -253,6 +253,7 @@ fn replay_matches_ustar_train_evaluate() {
         &ReplayOptions {
             rollout: true,
             keep_traces: false,
+            ..Default::default()
         },
         &|_| {},
     );

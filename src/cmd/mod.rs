@@ -1,5 +1,6 @@
 //! One module per subcommand: flag parsing and validation, then a call into the library.
 
+pub mod calibrate;
 pub mod import;
 pub mod replay;
 pub mod shadow;

@@ -42,6 +42,30 @@ pub struct Args {
     /// Print report.json on stdout (the text summary goes to stderr).
     #[arg(long)]
     pub json: bool,
+    /// Calibration file of `ustar calibrate` for this checkpoint: reports the calibrated
+    /// intervals beside the raw ones (and the rollout band, with --rollout-samples).
+    /// Default: none.
+    #[arg(long, value_name = "FILE")]
+    pub calibration: Option<PathBuf>,
+    /// Adaptive intervals per state on each flight's time-ordered windows (quantile
+    /// tracking; docs/metrics.md). Default: off.
+    #[arg(long)]
+    pub adaptive: bool,
+    /// Learning rate of --adaptive on the log score. Default: 0.05.
+    #[arg(long, value_name = "G", requires = "adaptive")]
+    pub gamma: Option<f64>,
+    /// Monte Carlo rollout with N sampled trajectories per flight (needs a log-variance
+    /// head): horizon-wise intervals. Default: off.
+    #[arg(long, value_name = "N")]
+    pub rollout_samples: Option<usize>,
+    /// Seed of the Monte Carlo draws. Default: 0.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0,
+        requires = "rollout_samples"
+    )]
+    pub seed: u64,
 }
 
 /// Exit status when an explicitly named INPUT gave no flight (reports still written).
@@ -119,11 +143,23 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = Model::load(&model_dir).context("loading the checkpoint")?;
     ustar::replay::check_model_dt(&model)
         .with_context(|| format!("--model {}", model_dir.display()))?;
+    let settings = super::calibrate::interval_settings(
+        &model,
+        args.calibration.as_deref(),
+        args.adaptive,
+        args.gamma,
+        args.rollout_samples,
+        args.seed,
+        !args.no_rollout,
+    )?;
     let inputs_read =
         read_inputs(&inputs, model.history().saturating_add(1)).context("reading the flights")?;
     let opts = ReplayOptions {
         rollout: !args.no_rollout,
         keep_traces: true,
+        calibration: settings.calibration,
+        adaptive: settings.adaptive,
+        mc: settings.mc,
     };
 
     let skipped = if args.inputs.is_empty() {

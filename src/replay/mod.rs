@@ -8,10 +8,14 @@
 pub mod input;
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::conformal::adaptive::AdaptiveAcc;
+use crate::conformal::trajectory::{mc_rollout, McSettings, RolloutUncAcc, RolloutUncertainty};
+use crate::conformal::{window_residuals, ConformalAcc, IntervalAcc, LoadedCalibration};
 use crate::metrics::{
     paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, StateValues, Uncertainty,
 };
@@ -25,6 +29,13 @@ pub struct ReplayOptions {
     pub rollout: bool,
     /// Keep the per-sample predictions for plots. Default true.
     pub keep_traces: bool,
+    /// Split-conformal calibration to apply (`--calibration`). Default none.
+    pub calibration: Option<Arc<LoadedCalibration>>,
+    /// Adaptive intervals with this learning rate γ (`--adaptive [--gamma G]`). Default
+    /// none.
+    pub adaptive: Option<f64>,
+    /// Monte Carlo rollout (`--rollout-samples N`, with `rollout`). Default none.
+    pub mc: Option<McSettings>,
 }
 
 impl Default for ReplayOptions {
@@ -32,6 +43,9 @@ impl Default for ReplayOptions {
         ReplayOptions {
             rollout: true,
             keep_traces: true,
+            calibration: None,
+            adaptive: None,
+            mc: None,
         }
     }
 }
@@ -82,6 +96,10 @@ pub struct FlightResult {
     pub gate_mean: Option<[f64; 6]>,
     /// Per-sample data for plots (when `keep_traces`).
     pub traces: Option<Traces>,
+    /// Calibrated and adaptive interval sums (with `--calibration` / `--adaptive`).
+    pub conformal: Option<ConformalAcc>,
+    /// Monte Carlo rollout interval sums (with `--rollout-samples`).
+    pub rollout_uncertainty: Option<RolloutUncAcc>,
 }
 
 /// Per-sample series of one flight, for the plots.
@@ -108,6 +126,8 @@ pub struct ReplayResult {
     pub history: usize,
     /// dt.
     pub dt: f64,
+    /// SHA-256 of the calibration file applied, when one was.
+    pub calibration_sha256: Option<String>,
 }
 
 /// Refuses a model whose card dt differs from the episodes' sample interval
@@ -140,6 +160,49 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         }
         s.map(|v| v / g.len() as f64)
     });
+    let cal = opts.calibration.as_ref().map(|c| &c.calibration);
+    let conformal = (cal.is_some() || opts.adaptive.is_some()).then(|| {
+        let res = window_residuals(&ep.state, h, &os);
+        let calibrated = cal.map(|c| {
+            let q = c.report_factors();
+            let mut a = IntervalAcc::default();
+            for (e, s) in &res {
+                a.push(e, s, &q);
+            }
+            a
+        });
+        let adaptive = opts.adaptive.map(|gamma| {
+            // Start: the calibrated 95 % factor, else the Gaussian z95 (σ units) or 1
+            // (absolute units, no log-variance head).
+            let q1 = cal
+                .map(|c| c.report_factors()[1])
+                .unwrap_or(if model.has_logvar() {
+                    [crate::metrics::Z95; 12]
+                } else {
+                    [1.0; 12]
+                });
+            AdaptiveAcc::from_flight(&res, &q1, gamma, dt)
+        });
+        ConformalAcc {
+            calibrated,
+            adaptive,
+        }
+    });
+    let rollout_uncertainty = match (opts.rollout, opts.mc) {
+        (true, Some(mc)) => {
+            mc_rollout(model, &ep.name, &ep.state, &ep.controls, &ep.wind, mc).map(|r| {
+                RolloutUncAcc::from_flight(
+                    &ep.state,
+                    h,
+                    dt,
+                    &r,
+                    mc,
+                    cal.and_then(|c| c.trajectory.as_ref()),
+                )
+            })
+        }
+        _ => None,
+    };
     let (rollout, ro) = if opts.rollout {
         let r = model.rollout(&ep.state, &ep.controls, &ep.wind, None);
         let scale = model.x_scale();
@@ -172,6 +235,8 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
             one_step: os,
             rollout: ro,
         }),
+        conformal,
+        rollout_uncertainty,
     }
 }
 
@@ -196,6 +261,7 @@ pub fn replay(
         warnings: inputs.warnings.clone(),
         history: model.history(),
         dt: model.dt(),
+        calibration_sha256: opts.calibration.as_ref().map(|c| c.sha256.clone()),
     }
 }
 
@@ -242,6 +308,8 @@ pub struct RolloutReport {
     pub persistence: RolloutSummary,
     /// The physics-only rollout.
     pub physics: Option<RolloutSummary>,
+    /// Monte Carlo rollout intervals (with `--rollout-samples`), else null.
+    pub uncertainty: Option<RolloutUncertainty>,
 }
 
 /// The metrics of one flight or of the pool (report.json "flights" items and "pooled").
@@ -273,6 +341,19 @@ fn per_state(a: &SqAcc) -> StateValues {
 
 /// Builds a [`Summary`] from sums.
 pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&RolloutAccs>) -> Summary {
+    summarize_with(name, samples, os, ro, None, None)
+}
+
+/// [`summarize`] with the calibrated / adaptive sums (`conf`) and the Monte Carlo
+/// rollout sums (`ro_unc`), when run.
+pub fn summarize_with(
+    name: &str,
+    samples: usize,
+    os: &OneStepAcc,
+    ro: Option<&RolloutAccs>,
+    conf: Option<&ConformalAcc>,
+    ro_unc: Option<&RolloutUncAcc>,
+) -> Summary {
     let m = os.model.groups();
     let p = os.persistence.groups();
     Summary {
@@ -297,8 +378,19 @@ pub fn summarize(name: &str, samples: usize, os: &OneStepAcc, ro: Option<&Rollou
             model: r.model.summary(),
             persistence: r.persistence.summary(),
             physics: r.physics.as_ref().map(RolloutAcc::summary),
+            uncertainty: ro_unc.map(RolloutUncAcc::summary),
         }),
-        uncertainty: os.uncertainty.as_ref().map(|u| u.summary()),
+        uncertainty: match (os.uncertainty.as_ref(), conf) {
+            (None, None) => None,
+            (u, c) => {
+                let mut s = u.map(|u| u.summary()).unwrap_or_default();
+                if let Some(c) = c {
+                    s.calibrated = c.calibrated.as_ref().map(IntervalAcc::summary);
+                    s.adaptive = c.adaptive.as_ref().map(AdaptiveAcc::summary);
+                }
+                Some(s)
+            }
+        },
         // Null (not NaN, which JSON writes as null anyway) unless both RMSEs are finite,
         // so that `beats_persistence` is null too rather than `NaN > 0` = false.
         diff_vs_persistence: match (p.all, m.all) {
@@ -313,16 +405,33 @@ impl ReplayResult {
     pub fn flight_summaries(&self) -> Vec<Summary> {
         self.flights
             .iter()
-            .map(|f| summarize(&f.name, f.samples, &f.one_step, f.rollout.as_ref()))
+            .map(|f| {
+                summarize_with(
+                    &f.name,
+                    f.samples,
+                    &f.one_step,
+                    f.rollout.as_ref(),
+                    f.conformal.as_ref(),
+                    f.rollout_uncertainty.as_ref(),
+                )
+            })
             .collect()
     }
     /// The pooled summary (sums over all flights).
     pub fn pooled(&self) -> Summary {
         let mut os = OneStepAcc::default();
         let mut ro: Option<RolloutAccs> = None;
+        let mut conf: Option<ConformalAcc> = None;
+        let mut ro_unc: Option<RolloutUncAcc> = None;
         let mut samples = 0;
         for f in &self.flights {
             os.merge(&f.one_step);
+            if let Some(c) = &f.conformal {
+                conf.get_or_insert_with(ConformalAcc::default).merge(c);
+            }
+            if let Some(r) = &f.rollout_uncertainty {
+                ro_unc.get_or_insert_with(RolloutUncAcc::default).merge(r);
+            }
             samples += f.samples;
             if let Some(r) = &f.rollout {
                 match ro.as_mut() {
@@ -331,7 +440,14 @@ impl ReplayResult {
                 }
             }
         }
-        summarize("pooled", samples, &os, ro.as_ref())
+        summarize_with(
+            "pooled",
+            samples,
+            &os,
+            ro.as_ref(),
+            conf.as_ref(),
+            ro_unc.as_ref(),
+        )
     }
     /// Flight-level paired comparison of one-step all-state RMSE against Persistence.
     pub fn paired(&self) -> Paired {

@@ -19,7 +19,7 @@ use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
 
 /// Version of the report.json layout.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Errors writing reports.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +63,8 @@ pub struct ModelInfo {
     pub tau: Option<f64>,
     /// Training profile from the card, when recorded.
     pub training_profile: Option<String>,
+    /// SHA-256 of the `--calibration` file applied, else null.
+    pub calibration_sha256: Option<String>,
 }
 
 /// One flight in report.json: its metrics plus where it came from.
@@ -170,6 +172,7 @@ impl Report {
                     .get("profile")
                     .and_then(|v| v.as_str())
                     .map(str::to_string),
+                calibration_sha256: result.calibration_sha256.clone(),
             },
             inputs: inputs.iter().map(|p| p.display().to_string()).collect(),
             rollout,

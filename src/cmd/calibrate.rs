@@ -1,0 +1,177 @@
+//! `ustar calibrate`: split-conformal calibration of a checkpoint's one-step intervals
+//! (and, with `--rollout-samples`, of its Monte Carlo rollout band) on calibration
+//! flights; writes a calibration file and never touches the checkpoint. Also the shared
+//! validation of the interval flags of `ustar replay` and `ustar shadow`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use rayon::prelude::*;
+
+use ustar::conformal::trajectory::{mc_rollout, rollout_scores, McSettings, TrajectoryCalibration};
+use ustar::conformal::{calibrate, LoadedCalibration, DEFAULT_GAMMA};
+use ustar::model::Model;
+use ustar::replay::read_inputs;
+
+/// Flags of `ustar calibrate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Checkpoint folder holding model.safetensors and model.json (read only).
+    #[arg(long, value_name = "DIR")]
+    pub model: PathBuf,
+    /// Calibration file to write (JSON, replaced atomically).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Nominal levels, comma separated; must include 0.9 and 0.95. Default: 0.9,0.95.
+    #[arg(
+        long,
+        value_name = "P,P",
+        value_delimiter = ',',
+        default_value = "0.9,0.95"
+    )]
+    pub levels: Vec<f64>,
+    /// Also calibrate the Monte Carlo rollout band with N sampled trajectories per flight
+    /// (needs a log-variance head). Default: off.
+    #[arg(long, value_name = "N")]
+    pub rollout_samples: Option<usize>,
+    /// Seed of the Monte Carlo draws. Default: 0.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0,
+        requires = "rollout_samples"
+    )]
+    pub seed: u64,
+    /// Calibration flights: episode CSVs, folders of them, or PX4 .ulg logs (flights of
+    /// the same kind as those the calibration will be used on).
+    #[arg(value_name = "FLIGHTS", required = true)]
+    pub inputs: Vec<PathBuf>,
+}
+
+/// Runs `ustar calibrate`.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    for l in [0.9, 0.95] {
+        if !args.levels.iter().any(|v| (v - l).abs() < 1e-12) {
+            bail!("--levels must include 0.9 and 0.95 (the levels every report shows)");
+        }
+    }
+    for p in &args.inputs {
+        if let Some(why) = ustar_episode::paths::unresolvable(p) {
+            bail!("input {}: {why}", p.display());
+        }
+    }
+    if args.out.is_dir() {
+        bail!(
+            "--out {}: is a folder; give a file name",
+            args.out.display()
+        );
+    }
+    let model = Model::load(&args.model)
+        .with_context(|| format!("--model {}: loading the checkpoint", args.model.display()))?;
+    ustar::replay::check_model_dt(&model)
+        .with_context(|| format!("--model {}", args.model.display()))?;
+    let mc = check_samples(&model, args.rollout_samples, args.seed)?;
+    let inputs = read_inputs(&args.inputs, model.history() + 1).context("reading the flights")?;
+    for w in &inputs.warnings {
+        eprintln!("ustar calibrate: {}: {}", w.source.display(), w.message);
+    }
+    let mut cal = calibrate(&model, &inputs, &args.levels)?;
+    if let Some(mc) = mc {
+        let h = model.history();
+        let scores: Vec<Vec<[f64; 12]>> = inputs
+            .flights
+            .par_iter()
+            .filter_map(|f| {
+                let ep = &f.episode;
+                let r = mc_rollout(&model, &ep.name, &ep.state, &ep.controls, &ep.wind, mc)?;
+                Some(rollout_scores(&ep.state, h, &r))
+            })
+            .collect();
+        cal.trajectory = Some(TrajectoryCalibration::from_scores(&scores, mc, model.dt()));
+    }
+    cal.write(&args.out)
+        .with_context(|| format!("--out {}", args.out.display()))?;
+    println!(
+        "ustar calibrate: {} ({}) on {} flight(s), {} windows; score {}",
+        cal.model_name,
+        model.card().variant.as_str(),
+        cal.flights.len(),
+        cal.windows,
+        match cal.score {
+            ustar::conformal::ScoreKind::Normalised => "|e| / sigma",
+            ustar::conformal::ScoreKind::Absolute => "|e| (no log-variance head)",
+        }
+    );
+    for l in &cal.levels {
+        let f: Vec<String> = l.factors.iter().map(|v| format!("{v:.4}")).collect();
+        println!("  level {}: factors {}", l.level, f.join(" "));
+    }
+    if let Some(t) = &cal.trajectory {
+        for (i, (h, _)) in ustar::metrics::HORIZONS.iter().enumerate() {
+            println!(
+                "  rollout {h} s: {} flight(s), sup band factor {}",
+                t.flights[i],
+                t.sup_band[i].map_or("– (too few flights)".into(), |v| format!("{v:.4}"))
+            );
+        }
+    }
+    println!("wrote {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn check_samples(model: &Model, n: Option<usize>, seed: u64) -> anyhow::Result<Option<McSettings>> {
+    match n {
+        None => Ok(None),
+        Some(n) if n < 2 => bail!("--rollout-samples must be at least 2"),
+        Some(_) if !model.has_logvar() => bail!(
+            "--rollout-samples: the checkpoint has no log-variance head, so there is nothing to sample"
+        ),
+        Some(n) => Ok(Some(McSettings { samples: n, seed })),
+    }
+}
+
+/// Validated interval settings of `ustar replay` / `ustar shadow`.
+pub struct IntervalSettings {
+    /// The calibration, read and checked against the checkpoint.
+    pub calibration: Option<Arc<LoadedCalibration>>,
+    /// γ of `--adaptive`.
+    pub adaptive: Option<f64>,
+    /// Monte Carlo rollout.
+    pub mc: Option<McSettings>,
+}
+
+/// Checks `--calibration`, `--adaptive`/`--gamma` and `--rollout-samples`/`--seed`.
+pub fn interval_settings(
+    model: &Model,
+    calibration: Option<&Path>,
+    adaptive: bool,
+    gamma: Option<f64>,
+    rollout_samples: Option<usize>,
+    seed: u64,
+    rollout: bool,
+) -> anyhow::Result<IntervalSettings> {
+    let calibration = calibration
+        .map(|p| LoadedCalibration::read(p, model.card_sha256()).context("--calibration"))
+        .transpose()?
+        .map(Arc::new);
+    let adaptive = if adaptive {
+        let g = gamma.unwrap_or(DEFAULT_GAMMA);
+        if !(g.is_finite() && g > 0.0) {
+            bail!("--gamma must be a positive number, got {g}");
+        }
+        Some(g)
+    } else {
+        None
+    };
+    if rollout_samples.is_some() && !rollout {
+        bail!("--rollout-samples needs the rollout: drop --no-rollout");
+    }
+    let mc = check_samples(model, rollout_samples, seed)?;
+    Ok(IntervalSettings {
+        calibration,
+        adaptive,
+        mc,
+    })
+}

@@ -1,0 +1,425 @@
+//! Trajectory-level uncertainty of the recursive rollout: a seeded Monte Carlo rollout
+//! (each step samples from the one-step Gaussian `N(μ, σ²)` and feeds the sample back)
+//! gives per step a centre (the sample mean) and a spread (the sample standard deviation);
+//! the horizon-wise interval is `centre ± z σ_MC` raw, or `centre ± q_{h,j} σ_MC` with a
+//! per-horizon factor calibrated across flights (docs/metrics.md "Rollout uncertainty").
+//!
+//! Calibration treats flights, not time steps, as the exchangeable units (as CAFHT, Zhou
+//! et al. 2024): the per-horizon factor is the conformal quantile of the scores
+//! `|e_{k,j}| / σ_MC,k,j` of all steps k < n_h of every calibration flight, and the
+//! sup-norm band factor is the conformal quantile over flights of each flight's largest
+//! score up to h (a whole-trajectory statement, available only with enough flights).
+
+use rayon::prelude::*;
+use serde::ser::{SerializeMap, Serializer};
+use serde::{Deserialize, Serialize};
+
+use super::split_quantile;
+use crate::metrics::{errors, horizon_steps, HORIZONS, Z95};
+use crate::model::fixture::SplitMix;
+use crate::model::Model;
+
+/// Level of the rollout intervals and bands.
+pub const LEVEL: f64 = 0.95;
+/// Smallest spread used as a scale (a state the samples never spread on).
+const MIN_SPREAD: f64 = 1e-12;
+
+/// Settings of a Monte Carlo rollout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct McSettings {
+    /// Sample trajectories per flight.
+    pub samples: usize,
+    /// Seed of the draws.
+    pub seed: u64,
+}
+
+/// Centre and spread of the sampled trajectories of one flight; index k predicts sample
+/// H + k.
+#[derive(Debug, Clone, PartialEq)]
+pub struct McRollout {
+    /// Sample mean per step.
+    pub centre: Vec<[f64; 12]>,
+    /// Sample standard deviation (denominator N - 1) per step.
+    pub spread: Vec<[f64; 12]>,
+}
+
+/// A standard normal draw (Box-Muller on SplitMix64).
+fn normal(r: &mut SplitMix) -> f64 {
+    let u1 = ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    let u2 = (r.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// The stream of sample `s` of a flight: depends on the seed, the flight name and `s`
+/// only (not on threads or input order).
+fn stream_seed(seed: u64, flight: &str, s: usize) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in flight.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    seed ^ h ^ (s as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// Monte Carlo rollout of one flight (`x`, `u`, `w` of length N > H): warm start from the
+/// first H recorded states, then K = N - H sampled steps. Needs a log-variance head
+/// (`None` without one).
+pub fn mc_rollout(
+    model: &Model,
+    name: &str,
+    x: &[[f64; 12]],
+    u: &[[f64; 4]],
+    w: &[[f64; 3]],
+    mc: McSettings,
+) -> Option<McRollout> {
+    let h = model.history();
+    let n = x.len().min(u.len()).min(w.len());
+    if !model.has_logvar() || n <= h || mc.samples < 2 {
+        return None;
+    }
+    let k = n - h;
+    let paths: Vec<Vec<[f64; 12]>> = (0..mc.samples)
+        .into_par_iter()
+        .map(|s| {
+            let mut rng = SplitMix(stream_seed(mc.seed, name, s));
+            let mut sp = model.stream();
+            for t in 0..h {
+                sp.push(&x[t], &u[t], &w[t]);
+            }
+            let mut out = Vec::with_capacity(k);
+            for step in 0..k {
+                let t = h - 1 + step;
+                let o = sp.predict().expect("warm after H rows");
+                let lv = o.logvar.expect("log-variance head");
+                let xs: [f64; 12] =
+                    std::array::from_fn(|j| o.mean[j] + (lv[j] / 2.0).exp() * normal(&mut rng));
+                out.push(xs);
+                if step + 1 < k {
+                    sp.push(&xs, &u[t + 1], &w[t + 1]);
+                }
+            }
+            out
+        })
+        .collect();
+    let nf = mc.samples as f64;
+    let mut centre = vec![[0.0; 12]; k];
+    let mut spread = vec![[0.0; 12]; k];
+    for step in 0..k {
+        for j in 0..12 {
+            let m = paths.iter().map(|p| p[step][j]).sum::<f64>() / nf;
+            let v = paths.iter().map(|p| (p[step][j] - m).powi(2)).sum::<f64>() / (nf - 1.0);
+            centre[step][j] = m;
+            spread[step][j] = v.sqrt();
+        }
+    }
+    Some(McRollout { centre, spread })
+}
+
+/// Normalised scores `|e_{k,j}| / σ_MC,k,j` of a Monte Carlo rollout against the
+/// recorded states (non-finite where the rollout diverged).
+pub fn rollout_scores(x: &[[f64; 12]], h: usize, mc: &McRollout) -> Vec<[f64; 12]> {
+    mc.centre
+        .iter()
+        .zip(&mc.spread)
+        .enumerate()
+        .map(|(k, (c, s))| {
+            let e = errors(c, &x[h + k]);
+            std::array::from_fn(|j| e[j].abs() / s[j].max(MIN_SPREAD))
+        })
+        .collect()
+}
+
+/// The trajectory part of a calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryCalibration {
+    /// Always "mc" (Monte Carlo rollout).
+    pub method: String,
+    /// Samples and seed of the calibration rollouts (replay uses the same by default).
+    pub samples: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Level of the factors.
+    pub level: f64,
+    /// Per horizon of [`HORIZONS`] (label order): the factor per state, or null when no
+    /// calibration flight is that long.
+    pub per_horizon: Vec<Option<Vec<f64>>>,
+    /// Per horizon: the sup-norm band factor (largest score over steps and states), or
+    /// null when too few flights reach the horizon (rank ceil((n + 1) level) > n).
+    pub sup_band: Vec<Option<f64>>,
+    /// Per horizon: calibration flights reaching it.
+    pub flights: Vec<usize>,
+}
+
+impl TrajectoryCalibration {
+    /// Checks the shape (at read time).
+    pub fn check(&self) -> Result<(), String> {
+        let n = HORIZONS.len();
+        if self.method != "mc" || self.samples < 2 {
+            return Err(format!(
+                "trajectory: method {:?} with {} samples; expected \"mc\" with at least 2",
+                self.method, self.samples
+            ));
+        }
+        if self.per_horizon.len() != n || self.sup_band.len() != n || self.flights.len() != n {
+            return Err(format!(
+                "trajectory: per_horizon, sup_band and flights need {n} entries (horizons {:?})",
+                HORIZONS.map(|h| h.0)
+            ));
+        }
+        for f in self.per_horizon.iter().flatten() {
+            if f.len() != 12 || f.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(format!("trajectory: a per-horizon factor list is not 12 finite positive numbers: {f:?}"));
+            }
+        }
+        if self
+            .sup_band
+            .iter()
+            .flatten()
+            .any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return Err("trajectory: a sup_band factor is not finite and positive".into());
+        }
+        Ok(())
+    }
+
+    /// Calibrates from the scores of each calibration flight ([`rollout_scores`]).
+    pub fn from_scores(
+        flights: &[Vec<[f64; 12]>],
+        mc: McSettings,
+        dt: f64,
+    ) -> TrajectoryCalibration {
+        let mut per_horizon = Vec::new();
+        let mut sup_band = Vec::new();
+        let mut counts = Vec::new();
+        for (_, hs) in HORIZONS {
+            let nh = horizon_steps(hs, dt);
+            let reach: Vec<&Vec<[f64; 12]>> =
+                flights.iter().filter(|f| f.len() >= nh && nh > 0).collect();
+            counts.push(reach.len());
+            let per: Option<Vec<f64>> = (0..12)
+                .map(|j| {
+                    let mut s: Vec<f64> = reach
+                        .iter()
+                        .flat_map(|f| f[..nh].iter().map(move |r| r[j]))
+                        .collect();
+                    split_quantile(&mut s, LEVEL).map(|q| q.max(f64::MIN_POSITIVE))
+                })
+                .collect();
+            per_horizon.push(if reach.is_empty() { None } else { per });
+            let mut sup: Vec<f64> = reach
+                .iter()
+                .map(|f| {
+                    f[..nh]
+                        .iter()
+                        .flat_map(|r| r.iter().copied())
+                        .fold(0.0, f64::max)
+                })
+                .collect();
+            sup_band.push(split_quantile(&mut sup, LEVEL).map(|q| q.max(f64::MIN_POSITIVE)));
+        }
+        TrajectoryCalibration {
+            method: "mc".into(),
+            samples: mc.samples,
+            seed: mc.seed,
+            level: LEVEL,
+            per_horizon,
+            sup_band,
+            flights: counts,
+        }
+    }
+}
+
+/// Sums of the rollout intervals of one flight or a pool, per horizon.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RolloutUncAcc {
+    /// Per horizon (None when the flight is shorter).
+    pub horizons: [Option<HorizonSums>; 6],
+    /// Samples per flight.
+    pub samples: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// Counts and widths over the steps k < n_h, all states.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HorizonSums {
+    /// (step, state) pairs.
+    pub n: u64,
+    /// Inside the raw `centre ± z95 σ_MC` interval.
+    pub inside: u64,
+    /// Σ raw width.
+    pub width: f64,
+    /// Inside the calibrated interval (with a calibration).
+    pub cal_inside: u64,
+    /// Σ calibrated width.
+    pub cal_width: f64,
+    /// Flights whose whole trajectory to h is inside the sup-norm band.
+    pub band_inside: u64,
+    /// Flights scored.
+    pub flights: u64,
+    /// Whether calibrated values were computed.
+    pub calibrated: bool,
+    /// Whether the sup band existed.
+    pub band: bool,
+}
+
+impl RolloutUncAcc {
+    /// Scores one flight's Monte Carlo rollout against the recorded `x`.
+    pub fn from_flight(
+        x: &[[f64; 12]],
+        h: usize,
+        dt: f64,
+        mc: &McRollout,
+        set: McSettings,
+        cal: Option<&TrajectoryCalibration>,
+    ) -> RolloutUncAcc {
+        let scores = rollout_scores(x, h, mc);
+        let mut a = RolloutUncAcc {
+            samples: set.samples,
+            seed: set.seed,
+            ..Default::default()
+        };
+        for (i, (_, hs)) in HORIZONS.iter().enumerate() {
+            let nh = horizon_steps(*hs, dt);
+            if nh == 0 || scores.len() < nh {
+                continue;
+            }
+            let q = cal.and_then(|c| c.per_horizon[i].as_ref());
+            let band = cal.and_then(|c| c.sup_band[i]);
+            let mut s = HorizonSums {
+                flights: 1,
+                calibrated: q.is_some(),
+                band: band.is_some(),
+                ..Default::default()
+            };
+            let mut sup = 0.0f64;
+            for (sk, spk) in scores[..nh].iter().zip(&mc.spread) {
+                for j in 0..12 {
+                    let sc = sk[j];
+                    let sd = spk[j].max(MIN_SPREAD);
+                    s.n += 1;
+                    if sc <= Z95 {
+                        s.inside += 1;
+                    }
+                    s.width += 2.0 * Z95 * sd;
+                    if let Some(q) = q {
+                        if sc <= q[j] {
+                            s.cal_inside += 1;
+                        }
+                        s.cal_width += 2.0 * q[j] * sd;
+                    }
+                    sup = if sc.is_finite() {
+                        sup.max(sc)
+                    } else {
+                        f64::INFINITY
+                    };
+                }
+            }
+            if let Some(b) = band {
+                if sup <= b {
+                    s.band_inside = 1;
+                }
+            }
+            a.horizons[i] = Some(s);
+        }
+        a
+    }
+    /// Adds another flight.
+    pub fn merge(&mut self, o: &RolloutUncAcc) {
+        for i in 0..6 {
+            match (self.horizons[i].as_mut(), &o.horizons[i]) {
+                (Some(a), Some(b)) => {
+                    a.n += b.n;
+                    a.inside += b.inside;
+                    a.width += b.width;
+                    a.cal_inside += b.cal_inside;
+                    a.cal_width += b.cal_width;
+                    a.band_inside += b.band_inside;
+                    a.flights += b.flights;
+                    a.calibrated &= b.calibrated;
+                    a.band &= b.band;
+                }
+                (None, Some(b)) => self.horizons[i] = Some(b.clone()),
+                _ => {}
+            }
+        }
+        if self.samples == 0 {
+            self.samples = o.samples;
+            self.seed = o.seed;
+        }
+    }
+    /// The metrics (`rollout.uncertainty`).
+    pub fn summary(&self) -> RolloutUncertainty {
+        RolloutUncertainty {
+            method: "mc",
+            samples: self.samples,
+            seed: self.seed,
+            horizons: HorizonUnc(std::array::from_fn(|i| {
+                self.horizons[i].as_ref().map(|s| {
+                    let n = s.n as f64;
+                    HorizonUncertainty {
+                        picp95: Some(s.inside as f64 / n),
+                        mpiw95: Some(s.width / n).filter(|v| v.is_finite()),
+                        calibrated: s.calibrated.then(|| CalibratedHorizon {
+                            picp95: Some(s.cal_inside as f64 / n),
+                            mpiw95: Some(s.cal_width / n).filter(|v| v.is_finite()),
+                            band_coverage: s.band.then(|| s.band_inside as f64 / s.flights as f64),
+                        }),
+                        flights: s.flights,
+                    }
+                })
+            })),
+        }
+    }
+}
+
+/// `rollout.uncertainty` of report.json.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RolloutUncertainty {
+    /// "mc".
+    pub method: &'static str,
+    /// Sample trajectories per flight.
+    pub samples: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Per horizon label.
+    pub horizons: HorizonUnc,
+}
+
+/// Per-horizon values in [`HORIZONS`] order; serialises as an ordered map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HorizonUnc(pub [Option<HorizonUncertainty>; 6]);
+
+impl Serialize for HorizonUnc {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(6))?;
+        for (k, (label, _)) in HORIZONS.iter().enumerate() {
+            m.serialize_entry(label, &self.0[k])?;
+        }
+        m.end()
+    }
+}
+
+/// One horizon.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HorizonUncertainty {
+    /// Fraction of (step, state) pairs, steps k < n_h, inside `centre ± z95 σ_MC`.
+    pub picp95: Option<f64>,
+    /// Mean raw width (mixed units).
+    pub mpiw95: Option<f64>,
+    /// With a trajectory calibration: the calibrated band.
+    pub calibrated: Option<CalibratedHorizon>,
+    /// Flights that reach the horizon.
+    pub flights: u64,
+}
+
+/// Calibrated values of one horizon.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibratedHorizon {
+    /// Fraction of (step, state) pairs inside `centre ± q_{h,j} σ_MC`.
+    pub picp95: Option<f64>,
+    /// Mean calibrated width.
+    pub mpiw95: Option<f64>,
+    /// Fraction of flights whose whole trajectory to h lies inside the sup-norm band
+    /// (null when the calibration had too few flights for one).
+    pub band_coverage: Option<f64>,
+}
