@@ -119,9 +119,7 @@ fn calibration_is_applied_refused_for_another_card_and_over_width_shows() {
         bad > 3.0 * good,
         "over-wide interval score {bad} vs calibrated {good}"
     );
-    assert!(
-        uw["mpiw95"].as_f64().unwrap() > 10.0 * u["calibrated"]["mpiw95"].as_f64().unwrap()
-    );
+    assert!(uw["mpiw95"].as_f64().unwrap() > 10.0 * u["calibrated"]["mpiw95"].as_f64().unwrap());
 
     // A calibration made for another card is refused, naming the file and both hashes.
     let e2cal = td.path().join("e2.json");
@@ -186,7 +184,10 @@ fn a_damaged_calibration_file_is_refused() {
     assert!(e.to_string().contains("finite positive"), "{e}");
     std::fs::write(&cal, "{").unwrap();
     let e = ustar::conformal::Calibration::read(&cal, &sha).unwrap_err();
-    assert!(e.to_string().contains("not a ustar calibration file"), "{e}");
+    assert!(
+        e.to_string().contains("not a ustar calibration file"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -152,6 +152,7 @@ impl Checker {
                 ("mpiw95", u.mpiw95),
                 ("nll", u.nll),
                 ("calibration_error95", u.calibration_error95),
+                ("interval_score95", u.interval_score95),
             ] {
                 self.num(&format!("{what}.uncertainty.{k}"), v, &pu[k]);
             }

@@ -91,7 +91,7 @@ pub struct IntervalAcc {
 impl IntervalAcc {
     /// Adds one window: errors `e`, scales `sigma`, factors `q[l][j]` per level and state.
     pub fn push(&mut self, e: &[f64; 12], sigma: &[f64; 12], q: &[[f64; 12]; 2]) {
-        let alpha = 1.0 - REPORT_LEVELS[1];
+        let alpha = adaptive::ALPHA;
         for j in 0..12 {
             let a = e[j].abs();
             for (l, ql) in q.iter().enumerate() {

@@ -85,14 +85,15 @@ def test_load_rejects_a_tampered_card(ci_model, tmp_path):
 REPORT_KEYS = {"schema", "schema_version", "tool_version", "model", "inputs", "rollout", "warnings", "flights",
                "pooled", "paired"}
 MODEL_KEYS = {"name", "variant", "card_sha256", "dir", "history", "dt", "integrator", "has_physics", "has_logvar",
-              "tau", "training_profile"}
+              "tau", "training_profile", "calibration_sha256"}
 SUMMARY_KEYS = {"name", "samples", "windows", "one_step", "one_step_per_state", "derivative", "rollout",
                 "uncertainty", "diff_vs_persistence"}
 FLIGHT_KEYS = SUMMARY_KEYS | {"source", "split", "episode_id", "t_start", "t_end", "gate_mean", "beats_persistence"}
 GROUPS = {"all", "body_velocity", "angular_rate", "attitude", "position"}
 STATES = {"u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"}
 ROLLOUT = {"horizons", "whole_flight", "position_rmse", "normalised_curve", "diverged_at_step"}
-UNCERTAINTY = {"picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95", "calibration_curve", "groups"}
+UNCERTAINTY = {"picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95", "calibration_curve", "groups",
+               "interval_score95", "calibrated", "adaptive"}
 PAIRED = {"mean_diff", "sd", "ci95_low", "ci95_high", "t_crit", "n", "model_wins"}
 
 
@@ -103,7 +104,7 @@ def _check_summary(s: dict, keys: set) -> None:
         assert set(s["one_step"][k]) == GROUPS and set(s["one_step_per_state"][k]) == STATES
     assert set(s["derivative"]) == GROUPS | {"per_state"} and set(s["derivative"]["per_state"]) == STATES
     r = s["rollout"]
-    assert set(r) == ROLLOUT | {"persistence", "physics"}
+    assert set(r) == ROLLOUT | {"persistence", "physics", "uncertainty"}
     for part in ({k: r[k] for k in ROLLOUT}, r["persistence"], r["physics"]):
         assert set(part) == ROLLOUT and set(part["horizons"]) == {"0.2", "1", "3", "5", "10", "20"}
         assert set(part["whole_flight"]) == GROUPS

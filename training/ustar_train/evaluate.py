@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -21,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import errors
+from . import conformal, errors
 from .episodes import Episode, read_episodes
 from .errors import UserError, positive_int
 from .export import sha256_file
-from .metrics import SSE, Rollout, Uncertainty, paired_comparison, state_error
+from .metrics import SSE, Rollout, Uncertainty, paired_comparison, state_error, z_value
 from .model import UStarModel, reference_derivative
 
 
@@ -90,8 +91,25 @@ def _diff(pers: float | None, model: float | None) -> float | None:
     return None if pers is None or model is None else pers - model
 
 
+def _uncertainty(uncertainty: Uncertainty | None, cal: conformal.IntervalSums | None,
+                 ada: conformal.AdaptiveSums | None) -> dict | None:
+    """`uncertainty` of a SUMMARY: the raw intervals (null without a log-variance head) with
+    the calibrated and adaptive ones beside."""
+    if uncertainty is None and cal is None and ada is None:
+        return None
+    base = uncertainty.report() if uncertainty is not None else None
+    if base is None:
+        base = {k: None for k in ("picp90", "picp95", "mpiw90", "mpiw95", "nll", "calibration_error95",
+                                  "interval_score95")}
+        base.update(calibration_curve=[], groups={})
+    base["calibrated"] = cal.report() if cal is not None else None
+    base["adaptive"] = ada.report() if ada is not None else None
+    return base
+
+
 def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Uncertainty | None,
-             roll: dict[str, Rollout | None] | None) -> dict:
+             roll: dict[str, Rollout | None] | None, cal: conformal.IntervalSums | None = None,
+             ada: conformal.AdaptiveSums | None = None) -> dict:
     """SUMMARY of docs/report-schema.md from the accumulators of one flight or the pool."""
     ph = acc.get("physics")
     one = {"model": acc["model"].groups(), "persistence": acc["persistence"].groups(),
@@ -101,24 +119,28 @@ def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Unce
         "one_step_per_state": {"model": acc["model"].per_state(), "persistence": acc["persistence"].per_state(),
                                "physics": ph.per_state() if ph is not None else None},
         "derivative": {**acc["derivative"].groups(), "per_state": acc["derivative"].per_state()},
-        "rollout": None, "uncertainty": uncertainty.report() if uncertainty is not None else None,
+        "rollout": None, "uncertainty": _uncertainty(uncertainty, cal, ada),
         "diff_vs_persistence": _diff(one["persistence"]["all"], one["model"]["all"]),
     }
     if roll is not None:
         out["rollout"] = {**roll["model"].report(), "persistence": roll["persistence"].report(),
-                          "physics": roll["physics"].report() if roll.get("physics") is not None else None}
+                          "physics": roll["physics"].report() if roll.get("physics") is not None else None,
+                          "uncertainty": None}
     return out
 
 
 def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True,
-                      sources: list[str] | None = None, physics_rollout: bool = True) -> dict:
+                      sources: list[str] | None = None, physics_rollout: bool = True,
+                      calibration: dict | None = None, gamma: float | None = None) -> dict:
     """All metrics of docs/metrics.md for some flights, in the layout of the Rust report.json
     (docs/report-schema.md): {'warnings', 'flights', 'pooled', 'paired'}.
 
     `sources[i]` is the file episode i was read from (flight name `<file stem>#<episode_id>`,
     as `ustar replay` names it); without it the split label stands in for the stem.
     `physics_rollout=False` leaves out the physics-only rollout (`rollout.physics` null), which
-    the training-time card metrics do not use.
+    the training-time card metrics do not use. `calibration` (a file of `ustar calibrate`, see
+    `conformal.read_calibration`) adds `uncertainty.calibrated`; `gamma` adds
+    `uncertainty.adaptive` (quantile tracking, docs/metrics.md), as `ustar replay` does.
     """
     m = copy.deepcopy(model).double().eval().cpu()
     H, dt = m.cfg.history, m.cfg.dt
@@ -139,6 +161,11 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
                 "physics": Rollout(dt, x_scale) if has_phys else None}
 
     pooled, pooled_unc = accs(), (Uncertainty() if has_unc else None)
+    qcal = None if calibration is None else np.stack([conformal.factors(calibration, lv)
+                                                      for lv in conformal.REPORT_LEVELS])
+    pooled_cal = conformal.IntervalSums() if qcal is not None else None
+    pooled_ada = conformal.AdaptiveSums(gamma) if gamma is not None else None
+    q1 = qcal[1] if qcal is not None else np.full(12, z_value(0.95) if has_unc else 1.0)
     pooled_roll = rolls() if rollout else None
     flights = []
     rp_all = rollout_predictions(m, usable, physics=physics_rollout) if rollout else [None] * len(usable)
@@ -162,6 +189,14 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
         if has_unc:
             unc = Uncertainty().add(e_m, pr["logvar"])
             pooled_unc.merge(unc)
+        sigma = np.exp(pr["logvar"] / 2.0) if has_unc else np.ones_like(e_m)
+        cal = ada = None
+        if qcal is not None:
+            cal = conformal.IntervalSums().add(e_m, sigma, qcal)
+            pooled_cal.merge(cal)
+        if gamma is not None:
+            ada = conformal.AdaptiveSums(gamma).add_flight(e_m, sigma, q1, dt)
+            pooled_ada.merge(ada)
         roll = None
         if rp is not None:
             roll = rolls()
@@ -177,7 +212,7 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
                 elif k == "physics":
                     pooled_roll[k] = None
         stem = Path(sources[i]).stem if sources[i] else ep.split
-        rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll)
+        rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll, cal, ada)
         d = rec["diff_vs_persistence"]
         rec.update({"source": sources[i], "split": ep.split, "episode_id": int(ep.id),
                     "t_start": float(ep.t[0]), "t_end": float(ep.t[-1]),
@@ -191,7 +226,8 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     paired = paired_comparison([p for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None],
                                [q for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None])
     return {"warnings": warnings, "flights": flights,
-            "pooled": _summary("pooled", samples, windows, pooled, pooled_unc, pooled_roll), "paired": paired}
+            "pooled": _summary("pooled", samples, windows, pooled, pooled_unc, pooled_roll, pooled_cal, pooled_ada),
+            "paired": paired}
 
 
 def summary(result: dict) -> dict:
@@ -253,6 +289,12 @@ def print_table(doc: dict, file=sys.stdout) -> None:
         print("  uncertainty          " + " ".join(f"{k} {_fmt(u[k])}" for k in
                                                    ("picp90", "picp95", "mpiw95", "nll", "calibration_error95")),
               file=file)
+        for k in ("calibrated", "adaptive"):
+            c = u.get(k)
+            if c is not None:
+                print(f"  {k:<21}" + " ".join(f"{n} {_fmt(c.get(n))}" for n in
+                                              ("picp90", "picp95", "worst_window_picp95", "mpiw95",
+                                               "interval_score95") if n in c), file=file)
     print(f"  vs Persistence       mean_diff {_fmt(pa['mean_diff'])} 95% [{_fmt(pa['ci95_low'])}, "
           f"{_fmt(pa['ci95_high'])}], model wins {pa['model_wins']}/{pa['n']}", file=file)
     for w in doc["warnings"]:
@@ -281,6 +323,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print the JSON document on stdout instead of the summary lines")
     p.add_argument("--no-rollout", action="store_true", help="skip the recursive rollout (default: run it)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
+    p.add_argument("--calibration", default=None,
+                   help="calibration file of `ustar calibrate` for this checkpoint: adds uncertainty.calibrated "
+                        "(default: none)")
+    p.add_argument("--adaptive", action="store_true",
+                   help="adds uncertainty.adaptive: quantile tracking per state on each flight (default: off)")
+    p.add_argument("--gamma", type=float, default=None,
+                   help=f"learning rate of --adaptive on the log score (default: {conformal.DEFAULT_GAMMA})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,9 +345,18 @@ def run(args: argparse.Namespace) -> int:
     eps, sources, found = read_flights(data, args.preset)
     if not eps:
         raise UserError(f"{data}: --preset: no episodes with split {args.preset!r} (found {found})")
-    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources)
-    doc = {"schema": "ustar-evaluate-report", "schema_version": 1, "tool_version": __version__,
-           "model": model_info(model, card, Path(args.model)), "inputs": [str(args.data)], "preset": args.preset,
+    card_sha = sha256_file(Path(mdir) / "model.json")
+    cal = conformal.read_calibration(args.calibration, card_sha) if args.calibration is not None else None
+    if args.gamma is not None and not args.adaptive:
+        raise UserError("--gamma needs --adaptive")
+    gamma = (args.gamma if args.gamma is not None else conformal.DEFAULT_GAMMA) if args.adaptive else None
+    if gamma is not None and not (math.isfinite(gamma) and gamma > 0):
+        raise UserError(f"--gamma must be a positive number, got {gamma}")
+    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources, calibration=cal, gamma=gamma)
+    info = model_info(model, card, Path(args.model))
+    info["calibration_sha256"] = sha256_file(Path(args.calibration)) if cal is not None else None
+    doc = {"schema": "ustar-evaluate-report", "schema_version": 3, "tool_version": __version__,
+           "model": info, "inputs": [str(args.data)], "preset": args.preset,
            "rollout": not args.no_rollout, **res}
     text = json.dumps(doc, indent=1, allow_nan=False)
     if out is not None:

@@ -42,6 +42,12 @@ def state_error(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return e
 
 
+def interval_score(a: np.ndarray, w: np.ndarray, alpha: float) -> np.ndarray:
+    """Winkler score of the interval mu +- w at miscoverage alpha for |y - mu| = a:
+    2 w + (2 / alpha) max(0, a - w) (docs/metrics.md)."""
+    return 2.0 * w + (2.0 / alpha) * np.maximum(a - w, 0.0)
+
+
 class SSE:
     """Summed squared errors and counts per state, for pooled and grouped RMSE."""
 
@@ -83,6 +89,7 @@ class Uncertainty:
         self.inside = {p: np.zeros(12) for p in self.levels}
         self.width = {p: np.zeros(12) for p in self.levels}
         self.nll = np.zeros(12)
+        self.score95 = np.zeros(12)
         self.n = np.zeros(12)
 
     def add(self, err: np.ndarray, logvar: np.ndarray) -> "Uncertainty":
@@ -94,6 +101,7 @@ class Uncertainty:
             self.inside[p] += (e <= z * sigma).sum(0)
             self.width[p] += (2.0 * z * sigma).sum(0)
         self.nll += (0.5 * (e * e / (sigma * sigma) + s)).sum(0)
+        self.score95 += interval_score(e, z_value(0.95) * sigma, 0.05).sum(0)
         self.n += e.shape[0]
         return self
 
@@ -102,6 +110,7 @@ class Uncertainty:
             self.inside[p] += other.inside[p]
             self.width[p] += other.width[p]
         self.nll += other.nll
+        self.score95 += other.score95
         self.n += other.n
         return self
 
@@ -120,10 +129,16 @@ class Uncertainty:
             "picp95": self._picp(0.95, al), "mpiw95": self._mpiw(0.95, al),
             "nll": float(self.nll.sum() / self.n.sum()),
             "calibration_error95": abs(self._picp(0.95, al) - 0.95),
+            "interval_score95": self._score(al),
             "calibration_curve": [[p, self._picp(p, al)] for p in CALIBRATION_LEVELS],
             "groups": {g: {"picp90": self._picp(0.9, GROUPS[g]), "picp95": self._picp(0.95, GROUPS[g]),
-                           "mpiw95": self._mpiw(0.95, GROUPS[g])} for g in GROUP_ORDER if g != "all"},
+                           "mpiw95": self._mpiw(0.95, GROUPS[g]), "interval_score95": self._score(GROUPS[g])}
+                       for g in GROUP_ORDER if g != "all"},
+            "calibrated": None, "adaptive": None,
         }
+
+    def _score(self, idx) -> float:
+        return float(self.score95[idx].sum() / self.n[idx].sum())
 
 
 class Rollout:
