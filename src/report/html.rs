@@ -110,6 +110,10 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         o.push_str("<h2>Normalised recursive rollout RMSE versus horizon</h2><p class=\"note\">Errors divided by the training scaler S<sub>x</sub>; RMSE over the first h seconds and all 12 states. Thin lines: flights; thick: mean over all flights, drawn only up to the horizon every flight reaches (the shortest flight), so its population never changes; band: ± one standard deviation (lower end clipped to the smallest flight where it would be ≤ 0).</p>");
         o.push_str(&horizon_chart(r));
     }
+    if let Some(svg) = super::intervals::horizon_coverage_svg(r) {
+        o.push_str("<h2>Coverage of the rollout intervals versus horizon</h2>");
+        o.push_str(&svg);
+    }
     if r.pooled.uncertainty.is_some() {
         o.push_str("<h2>Coverage of the one-step prediction intervals</h2>");
         o.push_str(&coverage_chart(r));

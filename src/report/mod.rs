@@ -5,6 +5,7 @@
 
 mod escape;
 mod html;
+mod intervals;
 pub mod publish;
 mod svg;
 pub mod verdict;
@@ -453,6 +454,7 @@ pub fn tables(r: &Report) -> Vec<Table> {
             note: String::new(),
         });
     }
+    out.extend(intervals::tables(r));
     let header: Vec<String> = [
         "Flight",
         "Samples",
@@ -646,6 +648,8 @@ pub fn console_summary(r: &Report) -> String {
         t.title.starts_with("One-step RMSE")
             || t.title.starts_with("Per flight")
             || t.title.starts_with("Recursive")
+            || t.title.starts_with("One-step intervals: raw")
+            || t.title.starts_with("Rollout intervals")
     }) {
         let _ = writeln!(o, "{}", t.title);
         let mut w: Vec<usize> = t.header.iter().map(|h| h.chars().count()).collect();
