@@ -84,7 +84,7 @@ fn golden_console_and_markdown_on_samples() {
     golden("replay_samples_report.md", &mask(&md, &out));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(json["schema_version"], 2);
+    assert_eq!(json["schema_version"], 3);
     assert_eq!(json["verdict"]["flights"].as_array().unwrap().len(), 6);
 }
 

@@ -44,6 +44,9 @@ pub struct Args {
         requires = "rollout_samples"
     )]
     pub seed: u64,
+    /// Print the calibration file's JSON on stdout (the summary goes to stderr).
+    #[arg(long)]
+    pub json: bool,
     /// Calibration flights: episode CSVs, folders of them, or PX4 .ulg logs (flights of
     /// the same kind as those the calibration will be used on).
     #[arg(value_name = "FLIGHTS", required = true)]
@@ -93,7 +96,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     cal.write(&args.out)
         .with_context(|| format!("--out {}", args.out.display()))?;
-    println!(
+    let mut text = String::new();
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        text,
         "ustar calibrate: {} ({}) on {} flight(s), {} windows; score {}",
         cal.model_name,
         model.card().variant.as_str(),
@@ -106,18 +112,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     );
     for l in &cal.levels {
         let f: Vec<String> = l.factors.iter().map(|v| format!("{v:.4}")).collect();
-        println!("  level {}: factors {}", l.level, f.join(" "));
+        let _ = writeln!(text, "  level {}: factors {}", l.level, f.join(" "));
     }
     if let Some(t) = &cal.trajectory {
         for (i, (h, _)) in ustar::metrics::HORIZONS.iter().enumerate() {
-            println!(
+            let _ = writeln!(
+                text,
                 "  rollout {h} s: {} flight(s), sup band factor {}",
                 t.flights[i],
                 t.sup_band[i].map_or("– (too few flights)".into(), |v| format!("{v:.4}"))
             );
         }
     }
-    println!("wrote {}", args.out.display());
+    let _ = writeln!(text, "wrote {}", args.out.display());
+    if args.json {
+        eprint!("{text}");
+        println!(
+            "{}",
+            std::fs::read_to_string(&args.out)
+                .context("reading back the calibration file")?
+                .trim_end()
+        );
+    } else {
+        print!("{text}");
+    }
     Ok(ExitCode::SUCCESS)
 }
 
