@@ -210,3 +210,50 @@ fn adaptive_reports_long_run_and_worst_window_coverage() {
     // T ~ 1950 windows and a drift of a few units of ln q this is a few percent at most.
     assert!((p - 0.95).abs() < 0.03, "adaptive coverage {p}");
 }
+
+#[test]
+fn shadow_calibrated_and_adaptive_intervals_raise_a_shift_alert() {
+    // The bundled 60 s SITL capture is another airframe than the C172 model: its raw
+    // intervals miss nearly always, which the shift monitor must report, while the
+    // adaptive intervals widen to cover.
+    let td = tempfile::tempdir().unwrap();
+    let cal = td.path().join("e5.json");
+    calibrate("models/e5-default", &cal, &[sample("sim_id_test_48.csv")]);
+    let o = ustar(&[
+        "shadow".as_ref(),
+        "--connect".as_ref(),
+        "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog".as_ref(),
+        "--model".as_ref(),
+        "models/e5-default".as_ref(),
+        "--airframe".as_ref(),
+        "px4_sih_airplane".as_ref(),
+        "--calibration".as_ref(),
+        cal.as_os_str(),
+        "--adaptive".as_ref(),
+        "--json".as_ref(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let j: Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
+    let iv = &j["intervals"];
+    assert_eq!(iv["calibrated"], true);
+    let fixed = iv["fixed_picp95"].as_f64().unwrap();
+    let ada = iv["adaptive_picp95"].as_f64().unwrap();
+    assert!(fixed < 0.5 && ada > 0.85, "fixed {fixed}, adaptive {ada}");
+    assert!(iv["shift_alert_count"].as_u64().unwrap() >= 1);
+    assert!(iv["shift_alerts"][0]["miss_rate"].as_f64().unwrap() > 0.15);
+    // Another card's calibration is refused here too.
+    let e2 = td.path().join("e2.json");
+    calibrate("models/e2-gru", &e2, &[sample("sim_id_test_48.csv")]);
+    let o = ustar(&[
+        "shadow".as_ref(),
+        "--connect".as_ref(),
+        "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog".as_ref(),
+        "--model".as_ref(),
+        "models/e5-default".as_ref(),
+        "--calibration".as_ref(),
+        e2.as_os_str(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("made for model.json sha256"));
+}

@@ -67,6 +67,21 @@ pub struct Args {
     /// Follow this MAVLink component id only (with or without --target-system).
     #[arg(long, value_name = "N")]
     pub target_component: Option<u8>,
+    /// Calibration file of `ustar calibrate` for this model: the fixed 95 % interval is the
+    /// calibrated one (default: the raw z95 sigma interval).
+    #[arg(long, value_name = "FILE")]
+    pub calibration: Option<PathBuf>,
+    /// Adaptive intervals (quantile tracking) beside the fixed one; their half-widths are
+    /// republished. Default: off.
+    #[arg(long)]
+    pub adaptive: bool,
+    /// Learning rate of --adaptive on the log score. Default: 0.05.
+    #[arg(long, value_name = "G", requires = "adaptive")]
+    pub gamma: Option<f64>,
+    /// Miss rate of the fixed 95 % interval over the last 10 s that raises a shift alert
+    /// (0: off; needs --calibration or --adaptive). Default: 0.15.
+    #[arg(long, value_name = "RATE", default_value_t = ustar::shadow::intervals::DEFAULT_MISS_ALERT)]
+    pub miss_alert: f64,
 }
 
 /// Exit status when the session scored nothing (the reason is printed first).
@@ -133,7 +148,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .transpose()?;
     let model = Model::load(&args.model)
         .with_context(|| format!("loading the model from {}", args.model.display()))?;
+    if !(args.miss_alert.is_finite() && (0.0..=1.0).contains(&args.miss_alert)) {
+        bail!(
+            "--miss-alert must be a rate in [0, 1], got {}",
+            args.miss_alert
+        );
+    }
+    let settings = super::calibrate::interval_settings(
+        &model,
+        args.calibration.as_deref(),
+        args.adaptive,
+        args.gamma,
+        None,
+        0,
+        true,
+    )?;
+    if !model.has_logvar() && settings.calibration.is_none() && settings.adaptive.is_some() {
+        bail!("--adaptive: the model has no log-variance head; give --calibration FILE (absolute-error factors) too");
+    }
+    let intervals = (settings.calibration.is_some() || settings.adaptive.is_some()).then(|| {
+        ustar::shadow::intervals::IntervalConfig {
+            calibrated95: settings
+                .calibration
+                .as_ref()
+                .map(|c| c.calibration.report_factors()[1]),
+            gamma: settings.adaptive,
+            miss_alert: args.miss_alert,
+            dt: model.dt(),
+            has_sigma: model.has_logvar(),
+        }
+    });
     let cfg = Config {
+        intervals,
         connect: args.connect.clone(),
         record: args.record,
         republish: args.republish,

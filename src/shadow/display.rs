@@ -185,6 +185,17 @@ pub fn print_summary(s: &Summary, out: &mut dyn Write) -> std::io::Result<()> {
         s.alert_count,
         s.history_restarts
     )?;
+    if let Some(iv) = &s.intervals {
+        writeln!(
+            out,
+            "intervals: {} PICP95 {}, adaptive PICP95 {}, shift alerts {} (miss rate over 10 s above {})",
+            if iv.calibrated { "calibrated" } else { "raw" },
+            o(iv.fixed_picp95, 3),
+            o(iv.adaptive_picp95, 3),
+            iv.shift_alert_count,
+            iv.miss_alert
+        )?;
+    }
     writeln!(
         out,
         "latency µs: p50 {} p99 {} max {}",

@@ -14,6 +14,7 @@ mod alerts;
 pub mod assemble;
 mod display;
 mod ingest;
+pub mod intervals;
 pub mod link;
 mod recorder;
 mod republish;

@@ -71,6 +71,22 @@ impl Republisher {
         self.send(vehicle, &m);
     }
 
+    /// A shift alert as STATUSTEXT (always sent: one per rising edge of the miss rate).
+    pub fn shift_alert(&mut self, vehicle: Option<(u8, u8)>, a: &super::intervals::ShiftAlert) {
+        let text = format!(
+            "ustar: shift? 95% interval missed {:.0}% of last {:.0}s",
+            a.miss_rate * 100.0,
+            a.window_s
+        );
+        let m = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: text.as_str().into(),
+            id: 0,
+            chunk_seq: 0,
+        });
+        self.send(vehicle, &m);
+    }
+
     /// The prediction `p` for vehicle time `t_next`: means, 95 % half-widths and the last
     /// one-step errors per state, then the model's and Persistence's RMSE over all states.
     pub fn prediction(
@@ -83,8 +99,10 @@ impl Republisher {
         let mut data = [f32::NAN; 58];
         for j in 0..12 {
             data[j] = p.mean[j] as f32;
-            if let Some(s) = p.std {
-                data[12 + j] = (Z95 * s[j]) as f32;
+            match (&scorer.intervals, p.std) {
+                (Some(li), s) => data[12 + j] = li.half_widths(&s.unwrap_or([1.0; 12]))[j] as f32,
+                (None, Some(s)) => data[12 + j] = (Z95 * s[j]) as f32,
+                (None, None) => {}
             }
             if let Some(e) = self.last_error {
                 data[24 + j] = e[j] as f32;
@@ -111,11 +129,20 @@ impl Republisher {
         }
         self.last_values = Some(Instant::now());
         let tb = (last_row_t.unwrap_or(0.0) * 1e3) as u32;
-        for (name, sums) in [
-            ("rmse_mdl", &scorer.model),
-            ("rmse_pers", &scorer.persistence),
-        ] {
-            if let Some(v) = sums.group_rmse(0..12) {
+        let mut values: Vec<(&str, Option<f64>)> = vec![
+            ("rmse_mdl", scorer.model.group_rmse(0..12)),
+            ("rmse_pers", scorer.persistence.group_rmse(0..12)),
+        ];
+        if let Some(li) = &scorer.intervals {
+            let s = li.summary();
+            // names of at most 10 characters (NAMED_VALUE_FLOAT), docs/shadow-republish.md
+            values.push(("miss_rate", li.window_miss_rate()));
+            values.push(("picp_fix", s.fixed_picp95));
+            values.push(("picp_ada", s.adaptive_picp95));
+            values.push(("aci_q", li.adaptive_factor()));
+        }
+        for (name, v) in values {
+            if let Some(v) = v {
                 let m = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                     time_boot_ms: tb,
                     value: v as f32,

@@ -144,6 +144,8 @@ pub struct Step {
     pub alerts: Vec<Alert>,
     /// The prediction for the next row, made now.
     pub next: Option<Prediction>,
+    /// A shift alert raised on this row (`--calibration` / `--adaptive`).
+    pub shift: Option<super::intervals::ShiftAlert>,
 }
 
 /// The live scorer; `'p` is the lifetime of the predictor's incremental form, if any.
@@ -172,6 +174,8 @@ pub struct Scorer<'p> {
     pub alerts: Vec<Alert>,
     /// Prediction latencies, microseconds.
     pub latencies_us: Vec<f64>,
+    /// Calibrated / adaptive intervals and the shift monitor, when on.
+    pub intervals: Option<super::intervals::LiveIntervals>,
 }
 
 /// The predictor's incremental form, kept in step with the scorer's history.
@@ -209,7 +213,14 @@ impl<'p> Scorer<'p> {
             history_restarts: 0,
             alerts: Vec::new(),
             latencies_us: Vec::new(),
+            intervals: None,
         }
+    }
+
+    /// Scores the calibrated / adaptive intervals too (see [`super::intervals`]).
+    pub fn with_intervals(mut self, li: Option<super::intervals::LiveIntervals>) -> Scorer<'p> {
+        self.intervals = li;
+        self
     }
 
     /// Predicts through `stream` (the predictor's [`Predictor::stream`]; `None` keeps the
@@ -239,6 +250,9 @@ impl<'p> Scorer<'p> {
         self.pending = None;
         self.last_tick = None;
         self.run_out = [0; 12];
+        if let Some(li) = self.intervals.as_mut() {
+            li.break_window();
+        }
     }
 
     /// Takes one row: scores the prediction made for it, then predicts the next one.
@@ -274,6 +288,9 @@ impl<'p> Scorer<'p> {
                             }
                         }
                     }
+                }
+                if let Some(li) = self.intervals.as_mut() {
+                    step.shift = li.step(row.t, &e, &pred.std.unwrap_or([1.0; 12]));
                 }
                 step.predicted = Some(pred);
                 step.error = Some(e);

@@ -97,6 +97,8 @@ pub struct Config {
     pub target_system: Option<u8>,
     /// Only this component can be the vehicle. Default none.
     pub target_component: Option<u8>,
+    /// Calibrated / adaptive intervals and the shift monitor. Default none.
+    pub intervals: Option<super::intervals::IntervalConfig>,
 }
 
 impl Default for Config {
@@ -119,6 +121,7 @@ impl Default for Config {
             write_airframe: None,
             target_system: None,
             target_component: None,
+            intervals: None,
         }
     }
 }
@@ -174,7 +177,13 @@ pub fn run<P: Predictor + ?Sized>(
             dt,
             ..Default::default()
         }),
-        scorer: Scorer::new(predictor.history(), cfg.alert_steps).with_stream(predictor.stream()),
+        scorer: Scorer::new(predictor.history(), cfg.alert_steps)
+            .with_stream(predictor.stream())
+            .with_intervals(
+                cfg.intervals
+                    .clone()
+                    .map(super::intervals::LiveIntervals::new),
+            ),
         republish,
         recorder,
         display: Display::new(out, tty, cfg.quiet),
@@ -305,6 +314,17 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
                         r.alert(vehicle, a, row.t);
                     }
                 }
+                if let Some(a) = &step.shift {
+                    self.display.event(&format!(
+                        "SHIFT t={:.2} s: the 95 % interval missed {:.1} % of the last {:.0} s (nominal 5 %): the model may no longer fit this flight",
+                        a.t,
+                        a.miss_rate * 100.0,
+                        a.window_s
+                    ));
+                    if let Some(r) = &mut self.republish {
+                        r.shift_alert(vehicle, a);
+                    }
+                }
                 if let (Some(p), Some(r)) = (&step.next, &mut self.republish) {
                     r.prediction(vehicle, p, row.t + self.predictor.dt(), &self.scorer);
                 }
@@ -402,6 +422,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             persistence_rmse: self.scorer.persistence.groups().into_iter().collect(),
             picp95: self.scorer.picp95(),
             picp95_by_group: picp95_by_group(&self.scorer),
+            intervals: self.scorer.intervals.as_ref().map(|li| li.summary()),
             alert_count: self.scorer.alerts.len(),
             alerts: self.scorer.alerts.iter().take(100).cloned().collect(),
             latency_us: latency_us(&self.scorer),

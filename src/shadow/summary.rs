@@ -58,6 +58,9 @@ pub struct LinkSummary {
 pub struct Summary {
     /// Vehicle link address.
     pub link: String,
+    /// Calibrated / adaptive intervals and shift alerts (`--calibration`, `--adaptive`),
+    /// else null.
+    pub intervals: Option<super::intervals::IntervalsSummary>,
     /// Vehicle system and component id.
     pub vehicle: Option<(u8, u8)>,
     /// Wall time of the session, seconds.
