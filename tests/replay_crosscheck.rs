@@ -228,6 +228,8 @@ fn replay_matches_ustar_train_evaluate() {
                     "--out",
                 ])
                 .arg(&out)
+                // This checkout's ustar_train, whichever checkout the venv was installed from.
+                .env("PYTHONPATH", root.join("training"))
                 .status()
                 .expect("run ustar-train evaluate");
             assert!(st.success(), "ustar-train evaluate failed: {st}");
