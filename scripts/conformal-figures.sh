@@ -10,7 +10,7 @@
 # DATA_FOLDER: the output of `ustar-train datagen --preset all` (id_val.csv, id_test.csv,
 # ood_*.csv). PX4_EPISODES_FOLDER: `ustar import` outputs (the PX4 samples in data/samples
 # are always included). Environment: MODEL (default models/e5-default), SAMPLES (Monte Carlo
-# trajectories per flight, default 16; 0 skips the rollout), GAMMA (default 0.05).
+# trajectories per flight, default 16; 0 skips the rollout), GAMMA (default 0.1).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=${1:?usage: scripts/conformal-figures.sh DATA_FOLDER [OUT] [PX4_EPISODES_FOLDER...]}
@@ -18,7 +18,7 @@ out=${2:-target/conformal-figures}
 shift $(( $# >= 2 ? 2 : 1 ))
 model=${MODEL:-models/e5-default}
 samples=${SAMPLES:-16}
-gamma=${GAMMA:-0.05}
+gamma=${GAMMA:-0.1}
 bin=target/release/ustar
 [ -x "$bin" ] || cargo build --release --locked
 mkdir -p "$out"

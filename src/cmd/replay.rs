@@ -51,7 +51,7 @@ pub struct Args {
     /// tracking; docs/metrics.md). Default: off.
     #[arg(long)]
     pub adaptive: bool,
-    /// Learning rate of --adaptive on the log score. Default: 0.05.
+    /// Learning rate of --adaptive on the log score. Default: 0.1.
     #[arg(long, value_name = "G", requires = "adaptive")]
     pub gamma: Option<f64>,
     /// Monte Carlo rollout with N sampled trajectories per flight (needs a log-variance

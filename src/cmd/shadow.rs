@@ -75,7 +75,7 @@ pub struct Args {
     /// republished. Default: off.
     #[arg(long)]
     pub adaptive: bool,
-    /// Learning rate of --adaptive on the log score. Default: 0.05.
+    /// Learning rate of --adaptive on the log score. Default: 0.1.
     #[arg(long, value_name = "G", requires = "adaptive")]
     pub gamma: Option<f64>,
     /// Miss rate of the fixed 95 % interval over the last 10 s that raises a shift alert

@@ -14,7 +14,7 @@ use serde::Serialize;
 use super::interval_score;
 
 /// Default learning rate γ of `--adaptive` (on the log score).
-pub const DEFAULT_GAMMA: f64 = 0.05;
+pub const DEFAULT_GAMMA: f64 = 0.1;
 /// Nominal miscoverage α of the adaptive intervals (95 %).
 pub const ALPHA: f64 = 0.05;
 /// Length of the sliding window of the worst-window coverage, seconds.

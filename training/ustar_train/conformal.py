@@ -23,7 +23,7 @@ from .metrics import GROUP_ORDER, interval_score
 REPORT_LEVELS = (0.9, 0.95)
 ALPHA = 0.05
 WINDOW_S = 10.0
-DEFAULT_GAMMA = 0.05
+DEFAULT_GAMMA = 0.1
 
 
 def split_quantile(scores: np.ndarray, level: float) -> float | None:
