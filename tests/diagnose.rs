@@ -32,6 +32,7 @@ fn run(m: &Model, inp: &Inputs) -> DiagnoseReport {
     let opts = ReplayOptions {
         rollout: false,
         keep_traces: true,
+        ..Default::default()
     };
     let r = replay(m, inp, &opts, &|_| {});
     diagnose(m, inp, &r)

@@ -152,6 +152,7 @@ impl Checker {
                 ("mpiw95", u.mpiw95),
                 ("nll", u.nll),
                 ("calibration_error95", u.calibration_error95),
+                ("interval_score95", u.interval_score95),
             ] {
                 self.num(&format!("{what}.uncertainty.{k}"), v, &pu[k]);
             }
@@ -227,6 +228,8 @@ fn replay_matches_ustar_train_evaluate() {
                     "--out",
                 ])
                 .arg(&out)
+                // This checkout's ustar_train, whichever checkout the venv was installed from.
+                .env("PYTHONPATH", root.join("training"))
                 .status()
                 .expect("run ustar-train evaluate");
             assert!(st.success(), "ustar-train evaluate failed: {st}");
@@ -253,6 +256,7 @@ fn replay_matches_ustar_train_evaluate() {
         &ReplayOptions {
             rollout: true,
             keep_traces: false,
+            ..Default::default()
         },
         &|_| {},
     );

@@ -228,6 +228,7 @@ pub fn assemble(
             warnings: warnings.clone(),
             history: c.info.history,
             dt: c.info.dt,
+            calibration_sha256: None,
         })
         .collect();
     if out.first().is_none_or(|r| r.flights.is_empty()) {

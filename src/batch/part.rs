@@ -36,6 +36,9 @@ pub struct Batch {
     pub shards: usize,
     /// `ustar` version.
     pub tool_version: String,
+    /// SHA-256 of the `--calibration` file (never in parts: shards refuse it).
+    #[serde(skip)]
+    pub calibration_sha256: Option<String>,
 }
 
 /// One part file.

@@ -73,6 +73,30 @@ pub struct Args {
     /// Seed of the wind perturbations' random bias directions and noise. Default: 42.
     #[arg(long, value_name = "N", default_value_t = 42)]
     pub wind_seed: u64,
+    /// Calibration file of `ustar calibrate` for this checkpoint: reports the calibrated
+    /// intervals beside the raw ones (and the rollout band, with --rollout-samples).
+    /// Default: none.
+    #[arg(long, value_name = "FILE")]
+    pub calibration: Option<PathBuf>,
+    /// Adaptive intervals per state on each flight's time-ordered windows (quantile
+    /// tracking; docs/metrics.md). Default: off.
+    #[arg(long)]
+    pub adaptive: bool,
+    /// Learning rate of --adaptive on the log score. Default: 0.1.
+    #[arg(long, value_name = "G", requires = "adaptive")]
+    pub gamma: Option<f64>,
+    /// Monte Carlo rollout with N sampled trajectories per flight (needs a log-variance
+    /// head): horizon-wise intervals. Default: off.
+    #[arg(long, value_name = "N")]
+    pub rollout_samples: Option<usize>,
+    /// Seed of the Monte Carlo draws. Default: 0.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0,
+        requires = "rollout_samples"
+    )]
+    pub seed: u64,
 }
 
 /// Exit status when some input gave no flight: a named INPUT, or a file found in a folder
@@ -229,10 +253,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     ustar::report::compare::check_same_windows(&infos)?;
     let files = ustar::replay::input::expand(&inputs).context("reading the flights")?;
     let todo = batch::shard_files(&files, shard);
+    let intervals = args.calibration.is_some() || args.adaptive || args.rollout_samples.is_some();
+    if intervals && models.len() > 1 {
+        bail!("--calibration, --adaptive and --rollout-samples apply to one checkpoint: give one --model");
+    }
+    if intervals && (args.cache.is_some() || shard.is_some()) {
+        bail!("--calibration, --adaptive and --rollout-samples are not kept by --cache or --shard parts: drop those for interval runs");
+    }
+    let settings = super::calibrate::interval_settings(
+        &models[0],
+        args.calibration.as_deref(),
+        args.adaptive,
+        args.gamma,
+        args.rollout_samples,
+        args.seed,
+        !args.no_rollout,
+    )?;
     let opts = BatchOptions {
         replay: ReplayOptions {
             rollout: !args.no_rollout,
             keep_traces: shard.is_none(),
+            calibration: settings.calibration,
+            adaptive: settings.adaptive,
+            mc: settings.mc,
         },
         cache: args.cache.clone(),
         several: files.len() > 1,
@@ -284,6 +327,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         checkpoints,
         shards: shard.map_or(1, |s| s.1),
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
+        calibration_sha256: opts.replay.calibration.as_ref().map(|c| c.sha256.clone()),
     };
     if let Some((i, n)) = shard {
         let skipped = batch::files_without_flight(&done).len();
@@ -402,8 +446,9 @@ pub fn publish(
     timing: &str,
     diagnostics: Option<&Diagnostics<'_>>,
 ) -> anyhow::Result<ExitCode> {
-    let results =
+    let mut results =
         batch::assemble(&b.checkpoints, files, b.min_samples).context("reading the flights")?;
+    results[0].calibration_sha256 = b.calibration_sha256.clone();
     let mut report = batch::build_report(&b.checkpoints, &b.inputs, &results, b.rollout);
     if let Some(d) = diagnostics {
         d.attach(&mut report, &results[0], b.rollout)?;

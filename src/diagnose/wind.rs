@@ -261,6 +261,9 @@ pub fn run(
     let opts = ReplayOptions {
         rollout,
         keep_traces: false,
+        calibration: None,
+        adaptive: None,
+        mc: None,
     };
     let dt = model.dt();
     let n = inputs.flights.len();

@@ -721,6 +721,7 @@ mod tests {
             has_logvar: false,
             tau: None,
             training_profile: None,
+            calibration_sha256: None,
         }
     }
 

@@ -119,6 +119,10 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
     if let Some(s) = &r.severity {
         o.push_str(&super::severity::html(s));
     }
+    if let Some(svg) = super::intervals::horizon_coverage_svg(r) {
+        o.push_str("<h2>Coverage of the rollout intervals versus horizon</h2>");
+        o.push_str(&svg);
+    }
     if r.pooled.uncertainty.is_some() {
         o.push_str("<h2>Coverage of the one-step prediction intervals</h2>");
         o.push_str(&coverage_chart(r));

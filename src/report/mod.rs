@@ -8,6 +8,7 @@ pub mod diagnose;
 mod diagnose_html;
 mod escape;
 mod html;
+mod intervals;
 pub mod publish;
 pub mod severity;
 mod svg;
@@ -23,7 +24,8 @@ use crate::model::Model;
 use crate::replay::{InputWarning, ReplayResult, Summary};
 
 /// Version of the report.json layout (3 added the diagnostics: `envelope`, `regimes`,
-/// `gate`, `noise_floor`, `wind_sweep`, `findings`, `fault`; the checkpoint `comparison`; `severity`).
+/// `gate`, `noise_floor`, `wind_sweep`, `findings`, `fault`; the checkpoint `comparison`; `severity`; the interval keys `uncertainty.interval_score95`, `.calibrated`,
+/// `.adaptive`, `rollout.uncertainty`, `model.calibration_sha256`).
 pub const SCHEMA_VERSION: u32 = 3;
 
 /// Errors writing reports.
@@ -68,6 +70,8 @@ pub struct ModelInfo {
     pub tau: Option<f64>,
     /// Training profile from the card, when recorded.
     pub training_profile: Option<String>,
+    /// SHA-256 of the `--calibration` file applied, else null.
+    pub calibration_sha256: Option<String>,
 }
 
 /// One flight in report.json: its metrics plus where it came from.
@@ -171,6 +175,7 @@ impl ModelInfo {
                 .get("profile")
                 .and_then(|v| v.as_str())
                 .map(str::to_string),
+            calibration_sha256: None,
         }
     }
 }
@@ -233,7 +238,10 @@ impl Report {
             schema: "ustar-replay-report",
             schema_version: SCHEMA_VERSION,
             tool_version: env!("CARGO_PKG_VERSION"),
-            model,
+            model: ModelInfo {
+                calibration_sha256: result.calibration_sha256.clone(),
+                ..model
+            },
             inputs: inputs.iter().map(|p| p.display().to_string()).collect(),
             rollout,
             warnings: result.warnings.clone(),
@@ -550,6 +558,7 @@ pub fn tables(r: &Report) -> Vec<Table> {
             note: String::new(),
         });
     }
+    out.extend(intervals::tables(r));
     let header: Vec<String> = [
         "Flight",
         "Samples",
@@ -786,6 +795,8 @@ pub fn console_summary(r: &Report) -> String {
             t.title.starts_with("One-step RMSE")
                 || t.title.starts_with("Per flight")
                 || t.title.starts_with("Recursive")
+                || t.title.starts_with("One-step intervals: raw")
+                || t.title.starts_with("Rollout intervals")
         }),
     );
     let nd = diverged_notes(r);

@@ -226,6 +226,8 @@ mod tests {
             rollout: None,
             gate_mean: None,
             traces: None,
+            conformal: None,
+            rollout_uncertainty: None,
         }
     }
 
@@ -235,6 +237,7 @@ mod tests {
             warnings: Vec::new(),
             history: 50,
             dt: 0.02,
+            calibration_sha256: None,
         }
     }
 
