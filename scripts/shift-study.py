@@ -50,8 +50,8 @@ def ensure_data(work: Path) -> dict[str, Path]:
 
 
 def replay(model: str, inputs: list[Path], out: Path) -> dict:
-    r = subprocess.run([str(ROOT / "target" / "release" / "ustar"), "replay", "--model", model, "--out", str(out), "--no-diagnostics",
-                        "--json", *map(str, inputs)], check=True, capture_output=True, text=True)
+    r = subprocess.run([str(ROOT / "target" / "release" / "ustar"), "replay", "--model", model, "--out", str(out),
+                        "--no-diagnostics", "--json", *map(str, inputs)], check=True, capture_output=True, text=True)
     return json.loads(r.stdout)
 
 

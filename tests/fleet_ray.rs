@@ -67,7 +67,13 @@ fn fleet_on_a_local_ray_gives_the_one_run_bytes_and_leaves_no_process() {
     let one = td.path().join("one");
     let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
         .current_dir(root())
-        .args(["replay", "--no-rollout", "--threads", "2"])
+        .args([
+            "replay",
+            "--no-rollout",
+            "--no-diagnostics",
+            "--threads",
+            "2",
+        ])
         .args(models)
         .arg("--out")
         .arg(&one)

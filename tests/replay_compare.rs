@@ -329,7 +329,9 @@ fn four_shards_merge_to_the_one_run_bytes() {
     let b = batch_folder(td.path());
     let models = ["--model", "models/e5-default", "--model", "models/e2-gru"];
     let one = td.path().join("one");
-    let mut args = vec!["replay", "--threads", "2"];
+    // shard parts keep no per-sample series, so the one run to match is one without the
+    // diagnostics (docs/report-schema.md, "Batches, cache and shards")
+    let mut args = vec!["replay", "--threads", "2", "--no-diagnostics"];
     args.extend(models);
     args.push("--out");
     let o = ustar(&args, &[&one, &b]);

@@ -330,6 +330,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         calibration_sha256: opts.replay.calibration.as_ref().map(|c| c.sha256.clone()),
     };
     if let Some((i, n)) = shard {
+        if !args.no_diagnostics {
+            eprintln!("ustar replay: diagnostics not computed for a shard part (parts keep no per-sample series); `ustar report merge` writes the report of a --no-diagnostics run");
+        }
         let skipped = batch::files_without_flight(&done).len();
         let p = part::Part {
             format: part::PART_FORMAT.into(),
