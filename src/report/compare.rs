@@ -567,23 +567,7 @@ pub(crate) fn html(c: &Comparison) -> String {
                 .collect()
         })
         .collect();
-    let fin: Vec<f64> = vals
-        .iter()
-        .flatten()
-        .cloned()
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .collect();
-    let ymax = fin.iter().cloned().fold(0.0f64, f64::max).max(1e-12);
-    let ymin = fin.iter().cloned().fold(f64::INFINITY, f64::min).min(ymax);
-    let log_y = ymax / ymin > 20.0;
-    let y = if log_y {
-        (
-            10f64.powf(ymin.log10().floor()),
-            10f64.powf(ymax.log10().ceil()),
-        )
-    } else {
-        (0.0, ymax * 1.1)
-    };
+    let (log_y, y) = super::svg::bar_y_range(vals.iter().flatten().cloned());
     let longest = c
         .flights
         .iter()

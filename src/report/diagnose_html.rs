@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 
 use super::diagnose::{finding_lines, flight_envelope_lines, tables};
 use super::svg::{decimate, esc, legend, Axes};
-use super::{sig, Report, Table};
+use super::{sig, Report};
 use crate::diagnose::Diagnostics;
 use crate::metrics::Groups;
 use crate::replay::ReplayResult;
@@ -45,26 +45,6 @@ pub fn findings_html(r: &Report) -> String {
     o
 }
 
-fn table_html(t: &Table) -> String {
-    let mut o = String::new();
-    let _ = write!(o, "<h2>{}</h2><table><tr>", esc(&t.title));
-    for h in &t.header {
-        let _ = write!(o, "<th>{}</th>", esc(h));
-    }
-    o.push_str("</tr>");
-    for row in &t.rows {
-        o.push_str("<tr>");
-        for c in row {
-            let _ = write!(o, "<td>{}</td>", esc(c));
-        }
-        o.push_str("</tr>");
-    }
-    o.push_str("</table>");
-    if !t.note.is_empty() {
-        let _ = write!(o, "<p class=\"note\">{}</p>", esc(&t.note));
-    }
-    o
-}
 
 /// The diagnostic tables and plots (empty without diagnostics).
 pub fn sections_html(r: &Report, result: &ReplayResult) -> String {
@@ -73,7 +53,7 @@ pub fn sections_html(r: &Report, result: &ReplayResult) -> String {
     };
     let mut o = String::new();
     for t in tables(r) {
-        o.push_str(&table_html(&t));
+        o.push_str(&super::tables_html(std::slice::from_ref(&t)));
     }
     o.push_str("<h2>One-step RMSE by regime, pooled</h2><p class=\"note\">Model (blue), Persistence (grey), physics-only (green) per bin; log scale; bins without windows are absent.</p><div class=\"grid\">");
     o.push_str(&regime_plots(d));

@@ -152,23 +152,7 @@ fn bar_chart(r: &Report) -> String {
             )
         })
         .collect();
-    let fin: Vec<f64> = vals
-        .iter()
-        .flat_map(|(a, b)| [*a, *b])
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .collect();
-    let ymax = fin.iter().cloned().fold(0.0f64, f64::max).max(1e-12);
-    let ymin = fin.iter().cloned().fold(f64::INFINITY, f64::min).min(ymax);
-    // Log scale when the bars differ by more than 20x (else the small ones vanish).
-    let log_y = ymax / ymin > 20.0;
-    let y = if log_y {
-        (
-            10f64.powf(ymin.log10().floor()),
-            10f64.powf(ymax.log10().ceil()),
-        )
-    } else {
-        (0.0, ymax * 1.1)
-    };
+    let (log_y, y) = super::svg::bar_y_range(vals.iter().flat_map(|(a, b)| [*a, *b]));
     let w = (160.0 + 48.0 * n as f64).clamp(480.0, 1300.0);
     // Full flight labels, rotated: the bottom margin grows with the longest one.
     let longest = r

@@ -49,6 +49,28 @@ pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     out
 }
 
+/// The y range of a bar chart of these values (finite, positive ones count): log scale
+/// when they differ by more than 20x (else the small bars vanish), whole decades then;
+/// else from 0 to 10 % above the largest. Returns `(log_y, (lo, hi))`.
+pub fn bar_y_range(values: impl IntoIterator<Item = f64>) -> (bool, (f64, f64)) {
+    let fin: Vec<f64> = values
+        .into_iter()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    let ymax = fin.iter().cloned().fold(0.0f64, f64::max).max(1e-12);
+    let ymin = fin.iter().cloned().fold(f64::INFINITY, f64::min).min(ymax);
+    let log_y = ymax / ymin > 20.0;
+    let y = if log_y {
+        (
+            10f64.powf(ymin.log10().floor()),
+            10f64.powf(ymax.log10().ceil()),
+        )
+    } else {
+        (0.0, ymax * 1.1)
+    };
+    (log_y, y)
+}
+
 /// Short tick label.
 pub fn tick_label(v: f64) -> String {
     let a = v.abs();
