@@ -32,18 +32,9 @@ pub struct Args {
         default_value = "0.9,0.95"
     )]
     pub levels: Vec<f64>,
-    /// Also calibrate the Monte Carlo rollout band with N sampled trajectories per flight
-    /// (needs a log-variance head). Default: off.
-    #[arg(long, value_name = "N")]
-    pub rollout_samples: Option<usize>,
-    /// Seed of the Monte Carlo draws. Default: 0.
-    #[arg(
-        long,
-        value_name = "S",
-        default_value_t = 0,
-        requires = "rollout_samples"
-    )]
-    pub seed: u64,
+    /// The Monte Carlo rollout (here: also calibrate its band).
+    #[command(flatten)]
+    pub mc: McArgs,
     /// Print the calibration file's JSON on stdout (the summary goes to stderr).
     #[arg(long)]
     pub json: bool,
@@ -75,7 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("--model {}: loading the checkpoint", args.model.display()))?;
     ustar::replay::check_model_dt(&model)
         .with_context(|| format!("--model {}", args.model.display()))?;
-    let mc = check_samples(&model, args.rollout_samples, args.seed)?;
+    let mc = check_samples(&model, args.mc.rollout_samples, args.mc.seed)?;
     let inputs = read_inputs(&args.inputs, model.history() + 1).context("reading the flights")?;
     for w in &inputs.warnings {
         eprintln!("ustar calibrate: {}: {}", w.source.display(), w.message);
@@ -158,6 +149,23 @@ pub struct IntervalSettings {
     pub adaptive: Option<f64>,
     /// Monte Carlo rollout.
     pub mc: Option<McSettings>,
+}
+
+/// `--rollout-samples N [--seed S]`, shared by `calibrate` and `replay`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct McArgs {
+    /// Monte Carlo rollout with N sampled trajectories per flight, each step drawn from the
+    /// one-step Gaussian (needs a log-variance head): horizon-wise intervals. Default: off.
+    #[arg(long, value_name = "N")]
+    pub rollout_samples: Option<usize>,
+    /// Seed of the Monte Carlo draws. Default: 0.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0,
+        requires = "rollout_samples"
+    )]
+    pub seed: u64,
 }
 
 /// Checks `--calibration`, `--adaptive`/`--gamma` and `--rollout-samples`/`--seed`.

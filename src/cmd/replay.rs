@@ -85,18 +85,9 @@ pub struct Args {
     /// Learning rate of --adaptive on the log score. Default: 0.1.
     #[arg(long, value_name = "G", requires = "adaptive")]
     pub gamma: Option<f64>,
-    /// Monte Carlo rollout with N sampled trajectories per flight (needs a log-variance
-    /// head): horizon-wise intervals. Default: off.
-    #[arg(long, value_name = "N")]
-    pub rollout_samples: Option<usize>,
-    /// Seed of the Monte Carlo draws. Default: 0.
-    #[arg(
-        long,
-        value_name = "S",
-        default_value_t = 0,
-        requires = "rollout_samples"
-    )]
-    pub seed: u64,
+    /// The Monte Carlo rollout.
+    #[command(flatten)]
+    pub mc: super::calibrate::McArgs,
 }
 
 /// Exit status when some input gave no flight: a named INPUT, or a file found in a folder
@@ -253,7 +244,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     ustar::report::compare::check_same_windows(&infos)?;
     let files = ustar::replay::input::expand(&inputs).context("reading the flights")?;
     let todo = batch::shard_files(&files, shard);
-    let intervals = args.calibration.is_some() || args.adaptive || args.rollout_samples.is_some();
+    let intervals =
+        args.calibration.is_some() || args.adaptive || args.mc.rollout_samples.is_some();
     if intervals && models.len() > 1 {
         bail!("--calibration, --adaptive and --rollout-samples apply to one checkpoint: give one --model");
     }
@@ -265,8 +257,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.calibration.as_deref(),
         args.adaptive,
         args.gamma,
-        args.rollout_samples,
-        args.seed,
+        args.mc.rollout_samples,
+        args.mc.seed,
         !args.no_rollout,
     )?;
     let opts = BatchOptions {

@@ -45,7 +45,6 @@ pub fn findings_html(r: &Report) -> String {
     o
 }
 
-
 /// The diagnostic tables and plots (empty without diagnostics).
 pub fn sections_html(r: &Report, result: &ReplayResult) -> String {
     let Some(d) = &r.pooled.diagnostics else {
