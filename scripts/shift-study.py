@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -83,8 +84,11 @@ def main() -> int:
             sev = md[md.index("## Metric versus severity"):]
             text += f"\n### {Path(m).name}: metric versus severity\n" + sev.split("\n", 1)[1]
     print(text)
-    if a.out:
-        Path(a.out).write_text(text)
+    if a.out:  # written whole, then renamed into place
+        out = Path(a.out)
+        tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out)
     return 0
 
 

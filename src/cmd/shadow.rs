@@ -47,7 +47,8 @@ pub struct Args {
     /// Also write the final summary as JSON to this file.
     #[arg(long, value_name = "FILE")]
     pub summary: Option<PathBuf>,
-    /// End a live session once the link has been silent for S seconds after data.
+    /// End a live session once the link has been silent for S seconds (counted from the
+    /// last frame, or from the start when none has arrived).
     #[arg(long, value_name = "S")]
     pub exit_after_silence: Option<f64>,
     /// Plain output even on a terminal (no refreshing lines).

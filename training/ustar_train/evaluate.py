@@ -248,17 +248,24 @@ def summary(result: dict) -> dict:
     return s
 
 
-def read_flights(data: Path, preset: str) -> tuple[list[Episode], list[str], list[str]]:
-    """Episodes of split `preset` from every *.csv of `data` (sorted names, as `ustar replay`
-    reads a folder), their source files, and every split label found."""
-    eps, srcs, found = [], [], set()
+def read_by_split(data: Path) -> dict[str, tuple[list[Episode], list[str]]]:
+    """{split: (episodes, their source files)} from every *.csv of `data`, each file read
+    once (sorted names, as `ustar replay` reads a folder)."""
+    by_split: dict[str, tuple[list[Episode], list[str]]] = {}
     for f in sorted(Path(data).glob("*.csv")):
         for ep in read_episodes(f):
-            found.add(ep.split)
-            if ep.split == preset:
-                eps.append(ep)
-                srcs.append(str(f))
-    return eps, srcs, sorted(found)
+            e, s = by_split.setdefault(ep.split, ([], []))
+            e.append(ep)
+            s.append(str(f))
+    return by_split
+
+
+def read_flights(data: Path, preset: str) -> tuple[list[Episode], list[str], list[str]]:
+    """Episodes of split `preset` from every *.csv of `data`, their source files, and every
+    split label found."""
+    by_split = read_by_split(data)
+    eps, srcs = by_split.get(preset, ([], []))
+    return eps, srcs, sorted(by_split)
 
 
 def model_info(model: UStarModel, card: dict, model_dir: Path) -> dict:
@@ -387,12 +394,7 @@ def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: P
     summary each, as metric-versus-severity tables (severity.py)."""
     from . import __version__, severity
 
-    by_split: dict[str, tuple[list[Episode], list[str]]] = {}
-    for f in sorted(Path(data).glob("*.csv")):  # each file read once
-        for ep in read_episodes(f):
-            e, s = by_split.setdefault(ep.split, ([], []))
-            e.append(ep)
-            s.append(str(f))
+    by_split = read_by_split(data)
     results, found = {}, sorted(by_split)
     for split in severity.presets_needed():
         eps, sources = by_split.get(split, ([], []))
