@@ -10,7 +10,11 @@ cargo clippy --workspace --all-targets --release --locked -- -D warnings
 echo "== CI data (2 episodes per preset) and the CI-profile E5 model"
 .venv/bin/ustar-train datagen --preset all --episodes 2 --out target/ci/data --no-progress
 .venv/bin/ustar-train train --variant e5 --profile ci --data target/ci/data --out target/ci/models --name e5-ci
+# All ten id_test flights (seed 42, the bytes models/e5-default's card was evaluated on):
+# tests/diagnose.rs checks each lies inside the shipped card's training envelope.
+.venv/bin/ustar-train datagen --preset id_test --out target/ci/id_test --no-progress
 export USTAR_CI_DATA="$PWD/target/ci/data" USTAR_CI_MODEL="$PWD/target/ci/models/e5-ci"
+export USTAR_ID_TEST_DATA="$PWD/target/ci/id_test/id_test.csv"
 echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"

@@ -142,11 +142,22 @@ fn envelope_names_airspeed_on_the_px4_sitl_flight() {
     assert!(d.flights[0].noise_floor.sigma.0.iter().all(|s| s.is_some()));
 }
 
+/// Every id_test flight: `USTAR_ID_TEST_DATA` (scripts/test.sh generates all ten with
+/// `ustar-train datagen --preset id_test`), else the two bundled ones.
 #[test]
 fn id_test_flights_lie_inside_the_envelope() {
     let m = model();
-    let inp = inputs(&m, &["sim_id_test_48.csv", "sim_id_test_49.csv"]);
+    let inp = match std::env::var_os("USTAR_ID_TEST_DATA") {
+        Some(p) => read_inputs(&[PathBuf::from(p)], m.history() + 1).expect("read id_test"),
+        None => {
+            eprintln!("USTAR_ID_TEST_DATA unset: the two bundled id_test flights only");
+            inputs(&m, &["sim_id_test_48.csv", "sim_id_test_49.csv"])
+        }
+    };
     let d = run(&m, &inp);
+    if std::env::var_os("USTAR_ID_TEST_DATA").is_some() {
+        assert_eq!(d.flights.len(), 10, "id_test has ten flights");
+    }
     for (k, fl) in d.flights.iter().chain([&d.pooled]).enumerate() {
         let e = fl.envelope.as_ref().expect("envelope");
         assert_eq!(e.quantities.len(), 20);
@@ -154,7 +165,7 @@ fn id_test_flights_lie_inside_the_envelope() {
             let f = q.outside_fraction.expect("windows");
             assert!(
                 f < 0.02,
-                "flight {k}: {} outside on {:.2} %",
+                "flight {k}: {} outside the trained min–max on {:.2} %",
                 q.name,
                 f * 100.0
             );

@@ -1,7 +1,8 @@
 //! Training-envelope excursions (docs/metrics.md "Training envelope"): each flight's
 //! quantities (the model inputs and airspeed, angle of attack, sideslip, wind speed)
-//! against the 0.5–99.5 % range the card records, the fraction of windows outside, the
-//! farthest excursion, and the one-step RMSE inside versus outside.
+//! against the trained min–max the card records (outside: a value training never saw),
+//! the fraction of windows outside, the farthest excursion, the fraction in the trained
+//! tails (beyond the 0.5–99.5 % quantiles), and the one-step RMSE inside versus outside.
 
 use serde::Serialize;
 
@@ -40,11 +41,16 @@ pub const WIND_SPEED: usize = 19;
 /// Index of the angle of attack in [`QUANTITIES`].
 pub const ALPHA: usize = 17;
 
-/// A value counts as outside when it lies more than this fraction of the trained
-/// 0.5–99.5 % width beyond that range (the quantiles come from a few dozen training
-/// flights, so a quantity that is nearly constant within a flight, like trim throttle,
-/// is thinly sampled at its ends).
+/// A value counts as outside when it lies more than this many trained widths
+/// (`q99.5 − q0.5`) beyond the trained min–max. Flight-level quantities (a flight's
+/// cruise airspeed, its trim elevator) take one value per training flight, so the
+/// trained min–max of a few dozen flights is itself a sample: a new flight drawn the
+/// same way lands just beyond it about once in twenty.
 pub const MARGIN: f64 = 0.1;
+
+/// The rule that makes a value outside, as the report states it.
+pub const OUTSIDE_RULE: &str =
+    "beyond the trained min–max by more than 0.1 × the trained 0.5–99.5 % width";
 
 /// The quantities of one sample: states 0-8, controls, NED wind, airspeed `|v_r|`,
 /// `alpha = atan2(w_r, u_r)`, `beta = asin(clamp(v_r/|v_r|))` (0 at zero airspeed) and
@@ -75,19 +81,27 @@ pub fn ranges(card: &EnvelopeCard) -> [Option<EnvelopeRange>; 20] {
     std::array::from_fn(|k| card.quantities.get(QUANTITIES[k].0).map(|q| q.range))
 }
 
+/// The trained width `q99.5 − q0.5` (floored at 1e-3 of max − min and at 1e-12).
 fn width(r: &EnvelopeRange) -> f64 {
     (r.q995 - r.q005).max((r.max - r.min) * 1e-3).max(1e-12)
 }
 
-/// Excursion of `v` beyond the trained 0.5–99.5 % range in units of its width (0 inside).
+/// Excursion of `v` beyond the trained min–max in units of the trained width; 0 inside.
+/// A window is outside when it exceeds [`MARGIN`].
 pub fn excursion(r: &EnvelopeRange, v: f64) -> f64 {
-    if v > r.q995 {
-        (v - r.q995) / width(r)
-    } else if v < r.q005 {
-        (r.q005 - v) / width(r)
+    if v > r.max {
+        (v - r.max) / width(r)
+    } else if v < r.min {
+        (r.min - v) / width(r)
     } else {
         0.0
     }
+}
+
+/// Whether `v` lies in a trained tail: beyond the 0.5–99.5 % quantiles (about 1 % of the
+/// samples of a flight drawn like the training flights).
+pub fn in_tail(r: &EnvelopeRange, v: f64) -> bool {
+    v > r.q995 || v < r.q005
 }
 
 /// Per-quantity sums of one flight or the pool.
@@ -97,6 +111,8 @@ pub struct QuantityAcc {
     pub n: u64,
     /// Windows outside (excursion > [`MARGIN`]).
     pub outside: u64,
+    /// Windows in a trained tail ([`in_tail`]).
+    pub tail: u64,
     /// Smallest and largest value seen.
     pub lo: f64,
     /// Largest value seen.
@@ -110,6 +126,7 @@ impl Default for QuantityAcc {
         QuantityAcc {
             n: 0,
             outside: 0,
+            tail: 0,
             lo: f64::INFINITY,
             hi: f64::NEG_INFINITY,
             farthest: 0.0,
@@ -198,6 +215,7 @@ impl EnvelopeAcc {
             a.lo = a.lo.min(q[k]);
             a.hi = a.hi.max(q[k]);
             a.farthest = a.farthest.max(x);
+            a.tail += u64::from(in_tail(r, q[k]));
             if x > MARGIN {
                 a.outside += 1;
                 any = true;
@@ -215,6 +233,7 @@ impl EnvelopeAcc {
             let (a, b) = (&mut self.per[k], &o.per[k]);
             a.n += b.n;
             a.outside += b.outside;
+            a.tail += b.tail;
             a.lo = a.lo.min(b.lo);
             a.hi = a.hi.max(b.hi);
             a.farthest = a.farthest.max(b.farthest);
@@ -236,6 +255,7 @@ impl EnvelopeAcc {
                     trained_min_max: [r.min, r.max],
                     flight: (a.n > 0).then_some([a.lo, a.hi]),
                     outside_fraction: (a.n > 0).then(|| a.outside as f64 / a.n as f64),
+                    tail_fraction: (a.n > 0).then(|| a.tail as f64 / a.n as f64),
                     farthest_excursion: (a.n > 0).then_some(a.farthest),
                 })
             })
@@ -243,7 +263,7 @@ impl EnvelopeAcc {
         let n = self.inside.model.n + self.outside.model.n;
         let finding = finding(&quantities);
         EnvelopeReport {
-            margin: MARGIN,
+            outside_rule: OUTSIDE_RULE,
             windows: n,
             outside_any_fraction: (n > 0).then(|| self.outside.model.n as f64 / n as f64),
             one_step_inside: self.inside.summary(),
@@ -269,17 +289,20 @@ pub struct QuantityReport {
     pub trained_min_max: [f64; 2],
     /// This flight's (or the pool's) min and max.
     pub flight: Option<[f64; 2]>,
-    /// Fraction of windows outside (beyond the range by more than [`MARGIN`] widths).
+    /// Fraction of windows outside ([`OUTSIDE_RULE`]).
     pub outside_fraction: Option<f64>,
-    /// Farthest excursion beyond the range, in units of its width.
+    /// Fraction of windows in a trained tail (beyond the 0.5–99.5 % quantiles; about 1 %
+    /// on a flight drawn like the training flights).
+    pub tail_fraction: Option<f64>,
+    /// Farthest excursion beyond the trained min–max, in trained widths.
     pub farthest_excursion: Option<f64>,
 }
 
 /// report.json `envelope` of a flight or the pool.
 #[derive(Debug, Clone, Serialize)]
 pub struct EnvelopeReport {
-    /// [`MARGIN`].
-    pub margin: f64,
+    /// [`OUTSIDE_RULE`].
+    pub outside_rule: &'static str,
     /// Windows compared.
     pub windows: u64,
     /// Fraction of windows with any quantity outside.
@@ -320,7 +343,8 @@ fn fmt_unit(unit: &str) -> &str {
     }
 }
 
-/// One quantity as text: "airspeed 8.2–14.1 m/s on 100 % of samples outside; trained 43.3–59.4 m/s".
+/// One quantity as text: "airspeed 8.2–14.1 m/s (100 % of samples outside); trained 43.3–59.4 m/s"
+/// (the trained min–max).
 pub fn describe(q: &QuantityReport) -> Option<String> {
     let f = q.flight?;
     let frac = q.outside_fraction?;
@@ -336,8 +360,8 @@ pub fn describe(q: &QuantityReport) -> Option<String> {
         fmt_value(f[0], q.unit),
         fmt_value(f[1], q.unit),
         frac * 100.0,
-        fmt_value(q.trained[0], q.unit),
-        fmt_value(q.trained[1], q.unit),
+        fmt_value(q.trained_min_max[0], q.unit),
+        fmt_value(q.trained_min_max[1], q.unit),
     ))
 }
 
@@ -405,8 +429,39 @@ mod tests {
             min: -0.1,
             max: 1.1,
         };
+        // Width q99.5 − q0.5 = 1, measured beyond the trained min–max.
         assert_eq!(excursion(&r, 0.5), 0.0);
-        assert!((excursion(&r, 1.5) - 0.5).abs() < 1e-12);
-        assert!((excursion(&r, -2.0) - 2.0).abs() < 1e-12);
+        assert_eq!(excursion(&r, 1.05), 0.0);
+        assert!(in_tail(&r, 1.05) && !in_tail(&r, 0.5));
+        assert!((excursion(&r, 1.6) - 0.5).abs() < 1e-12);
+        assert!((excursion(&r, -2.1) - 2.0).abs() < 1e-12);
+    }
+
+    /// Regression: id_test flight 51 had 5.3 % of its pitch-rate samples "outside" when
+    /// outside meant 10 % of the 0.5–99.5 % width beyond those quantiles, although every
+    /// sample of a training-like flight but a tail lies within what training saw.
+    #[test]
+    fn a_value_in_the_trained_tail_is_not_outside() {
+        let r = EnvelopeRange {
+            q005: -0.055,
+            q50: 0.0,
+            q995: 0.056,
+            min: -0.134,
+            max: 0.095,
+        };
+        let mut acc = EnvelopeAcc::default();
+        let mut ranges = [None; 20];
+        ranges[4] = Some(r);
+        let e = [0.0; 12];
+        // 0.1 is beyond max 0.095 by 0.005 < 0.1 × 0.111: tail, not outside; 0.12 is out.
+        for v in [0.0, 0.07, 0.1, 0.12] {
+            let mut q = [0.0; 20];
+            q[4] = v;
+            acc.push(&ranges, &q, (&e, &e, None));
+        }
+        let s = acc.summary(&ranges);
+        let q = &s.quantities[0];
+        assert_eq!(q.outside_fraction, Some(0.25));
+        assert_eq!(q.tail_fraction, Some(0.75));
     }
 }

@@ -70,10 +70,16 @@ fn envelope_table(d: &Diagnostics, out: &mut Vec<Table>) {
                 q.name.to_string(),
                 q.unit.to_string(),
                 format!("{} – {}", sig(Some(q.trained[0])), sig(Some(q.trained[1]))),
+                format!(
+                    "{} – {}",
+                    sig(Some(q.trained_min_max[0])),
+                    sig(Some(q.trained_min_max[1]))
+                ),
                 q.flight.map_or("–".into(), |f| {
                     format!("{} – {}", sig(Some(f[0])), sig(Some(f[1])))
                 }),
                 pct(q.outside_fraction),
+                pct(q.tail_fraction),
                 sig(q.farthest_excursion),
             ]
         })
@@ -81,13 +87,13 @@ fn envelope_table(d: &Diagnostics, out: &mut Vec<Table>) {
     let (i, o) = (&e.one_step_inside, &e.one_step_outside);
     out.push(Table {
         title: "Training envelope, pooled (card envelope: 0.5–99.5 % of the training windows)".into(),
-        header: ["Quantity", "Unit", "Trained 0.5–99.5 %", "Here min – max", "Outside %", "Farthest (× trained width)"]
+        header: ["Quantity", "Unit", "Trained 0.5–99.5 %", "Trained min – max", "Here min – max", "Outside %", "Tail %", "Farthest (× trained span)"]
             .map(String::from)
             .to_vec(),
         rows,
         note: format!(
-            "Outside: more than {} × the trained width beyond it. {} windows inside every range, {} outside some (body velocity / angular rate one-step RMSE, model vs Persistence: inside {} / {} vs {} / {}; outside {} / {} vs {} / {}).{}",
-            e.margin,
+            "Outside: {} (values training never saw). Tail: beyond the trained 0.5–99.5 % (about 1 % on a flight drawn like the training flights). {} windows inside every range, {} outside some (body velocity / angular rate one-step RMSE, model vs Persistence: inside {} / {} vs {} / {}; outside {} / {} vs {} / {}).{}",
+            e.outside_rule,
             i.windows,
             o.windows,
             sig(i.model.body_velocity),
