@@ -86,8 +86,8 @@ fn envelope_table(d: &Diagnostics, out: &mut Vec<Table>) {
         .collect();
     let (i, o) = (&e.one_step_inside, &e.one_step_outside);
     out.push(Table {
-        title: "Training envelope, pooled (card envelope: 0.5–99.5 % of the training windows)".into(),
-        header: ["Quantity", "Unit", "Trained 0.5–99.5 %", "Trained min – max", "Here min – max", "Outside %", "Tail %", "Farthest (× trained span)"]
+        title: "Training envelope, pooled (card envelope: min–max and 0.5–99.5 % of the training windows)".into(),
+        header: ["Quantity", "Unit", "Trained 0.5–99.5 %", "Trained min – max", "Here min – max", "Outside %", "Tail %", "Farthest (× trained width)"]
             .map(String::from)
             .to_vec(),
         rows,
