@@ -26,6 +26,10 @@ fn ustar(args: &[&std::ffi::OsStr]) -> std::process::Output {
 }
 
 fn calibrate(model: &str, out: &Path, flights: &[PathBuf]) {
+    calibrate_with(model, out, &[], flights)
+}
+
+fn calibrate_with(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) {
     let mut a: Vec<&std::ffi::OsStr> = vec![
         "calibrate".as_ref(),
         "--model".as_ref(),
@@ -33,6 +37,7 @@ fn calibrate(model: &str, out: &Path, flights: &[PathBuf]) {
         "--out".as_ref(),
         out.as_os_str(),
     ];
+    a.extend(extra.iter().map(|s| std::ffi::OsStr::new(s)));
     a.extend(flights.iter().map(|p| p.as_os_str()));
     let o = ustar(&a);
     assert!(
@@ -72,8 +77,10 @@ fn calibration_is_applied_refused_for_another_card_and_over_width_shows() {
     calibrate("models/e5-default", &cal, &cal_flights);
     let c: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     assert_eq!(c["format"], "ustar-calibration");
-    assert_eq!(c["version"], 1);
+    assert_eq!(c["version"], 2);
     assert_eq!(c["score"], "normalised");
+    // The default local scale: 5 s at the model's 50 Hz.
+    assert_eq!(c["local_scale"]["half_life_windows"], 250.0);
     assert_eq!(c["levels"][1]["level"], 0.95);
 
     // Applied: calibrated values beside the raw ones; the file's hash in `model`.
@@ -169,7 +176,15 @@ fn a_damaged_calibration_file_is_refused() {
     let c: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     for (what, edit) in [
         ("format", ("format", Value::from("other"))),
-        ("version", ("version", Value::from(2))),
+        ("version", ("version", Value::from(3))),
+        ("version 1 has no local_scale", ("version", Value::from(1))),
+        (
+            "half_life_windows",
+            (
+                "local_scale",
+                serde_json::json!({"half_life_windows": 0.0, "prior_windows": 1.0}),
+            ),
+        ),
     ] {
         let mut d = c.clone();
         d[edit.0] = edit.1;
@@ -217,31 +232,46 @@ fn shadow_calibrated_and_adaptive_intervals_raise_a_shift_alert() {
     // intervals miss nearly always, which the shift monitor must report, while the
     // adaptive intervals widen to cover.
     let td = tempfile::tempdir().unwrap();
+    // With the plain score (`--local-half-life 0`) the fixed interval misses; with the
+    // default local scale it follows the flight's own residuals and covers.
+    let intervals = |cal: &Path| -> Value {
+        let o = ustar(&[
+            "shadow".as_ref(),
+            "--connect".as_ref(),
+            "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog".as_ref(),
+            "--model".as_ref(),
+            "models/e5-default".as_ref(),
+            "--airframe".as_ref(),
+            "px4_sih_airplane".as_ref(),
+            "--calibration".as_ref(),
+            cal.as_os_str(),
+            "--adaptive".as_ref(),
+            "--json".as_ref(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout);
+        let j: Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
+        j["intervals"].clone()
+    };
     let cal = td.path().join("e5.json");
-    calibrate("models/e5-default", &cal, &[sample("sim_id_test_48.csv")]);
-    let o = ustar(&[
-        "shadow".as_ref(),
-        "--connect".as_ref(),
-        "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog".as_ref(),
-        "--model".as_ref(),
-        "models/e5-default".as_ref(),
-        "--airframe".as_ref(),
-        "px4_sih_airplane".as_ref(),
-        "--calibration".as_ref(),
-        cal.as_os_str(),
-        "--adaptive".as_ref(),
-        "--json".as_ref(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = String::from_utf8_lossy(&o.stdout);
-    let j: Value = serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
-    let iv = &j["intervals"];
+    calibrate_with(
+        "models/e5-default",
+        &cal,
+        &["--local-half-life", "0"],
+        &[sample("sim_id_test_48.csv")],
+    );
+    let iv = intervals(&cal);
     assert_eq!(iv["calibrated"], true);
     let fixed = iv["fixed_picp95"].as_f64().unwrap();
     let ada = iv["adaptive_picp95"].as_f64().unwrap();
     assert!(fixed < 0.5 && ada > 0.85, "fixed {fixed}, adaptive {ada}");
     assert!(iv["shift_alert_count"].as_u64().unwrap() >= 1);
     assert!(iv["shift_alerts"][0]["miss_rate"].as_f64().unwrap() > 0.15);
+    let local = td.path().join("e5-local.json");
+    calibrate("models/e5-default", &local, &[sample("sim_id_test_48.csv")]);
+    let iv = intervals(&local);
+    let fixed = iv["fixed_picp95"].as_f64().unwrap();
+    assert!(fixed > 0.85, "local-scale fixed {fixed}");
     // Another card's calibration is refused here too.
     let e2 = td.path().join("e2.json");
     calibrate("models/e2-gru", &e2, &[sample("sim_id_test_48.csv")]);

@@ -12,7 +12,7 @@ use std::process::Command;
 use std::sync::Arc;
 
 use serde_json::Value;
-use ustar::conformal::{calibrate, LoadedCalibration};
+use ustar::conformal::{calibrate, LoadedCalibration, LocalScaleParams};
 use ustar::model::Model;
 use ustar::replay::{read_inputs, replay, InputFlight, Inputs, ReplayOptions, Summary};
 
@@ -115,73 +115,76 @@ fn calibrated_and_adaptive_replay_match_ustar_train_evaluate() {
         !cal_in.flights.is_empty(),
         "no id_val flights in {data_dir}"
     );
-    let cal = calibrate(&model, &cal_in, &[0.9, 0.95]).unwrap();
-    let td = tempfile::tempdir().unwrap();
-    let cal_path = td.path().join("cal.json");
-    cal.write(&cal_path).unwrap();
-    let out = td.path().join("eval.json");
-    let st = Command::new(&exe)
-        .args([
-            "evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset,
-        ])
-        .args([
-            "--no-rollout",
-            "--adaptive",
-            "--gamma",
-            "0.05",
-            "--calibration",
-        ])
-        .arg(&cal_path)
-        .arg("--out")
-        .arg(&out)
-        // This checkout's ustar_train, whichever checkout the venv was installed from.
-        .env("PYTHONPATH", root.join("training"))
-        .status()
-        .expect("run ustar-train evaluate");
-    assert!(st.success(), "ustar-train evaluate failed: {st}");
-    let py: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    assert_eq!(
-        py["model"]["calibration_sha256"].as_str(),
-        Some(
-            ustar::conformal::file::sha256_file(&cal_path)
-                .unwrap()
-                .as_str()
-        )
-    );
+    // The plain score and the local-scale one (the default of `ustar calibrate`).
+    for local in [None, Some(LocalScaleParams::from_seconds(5.0, model.dt()))] {
+        let cal = calibrate(&model, &cal_in, &[0.9, 0.95], local).unwrap();
+        let td = tempfile::tempdir().unwrap();
+        let cal_path = td.path().join("cal.json");
+        cal.write(&cal_path).unwrap();
+        let out = td.path().join("eval.json");
+        let st = Command::new(&exe)
+            .args([
+                "evaluate", "--model", &model_dir, "--data", &data_dir, "--preset", &preset,
+            ])
+            .args([
+                "--no-rollout",
+                "--adaptive",
+                "--gamma",
+                "0.05",
+                "--calibration",
+            ])
+            .arg(&cal_path)
+            .arg("--out")
+            .arg(&out)
+            // This checkout's ustar_train, whichever checkout the venv was installed from.
+            .env("PYTHONPATH", root.join("training"))
+            .status()
+            .expect("run ustar-train evaluate");
+        assert!(st.success(), "ustar-train evaluate failed: {st}");
+        let py: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        assert_eq!(
+            py["model"]["calibration_sha256"].as_str(),
+            Some(
+                ustar::conformal::file::sha256_file(&cal_path)
+                    .unwrap()
+                    .as_str()
+            )
+        );
 
-    let loaded = LoadedCalibration::read(&cal_path, model.card_sha256()).unwrap();
-    let res = replay(
-        &model,
-        &split(&all, &preset),
-        &ReplayOptions {
-            rollout: false,
-            keep_traces: false,
-            calibration: Some(Arc::new(loaded)),
-            adaptive: Some(0.05),
-            mc: None,
-        },
-        &|_| {},
-    );
-    let (mut fails, mut n) = (Vec::new(), 0usize);
-    let eps = py["flights"].as_array().expect("flights");
-    assert_eq!(eps.len(), res.flights.len());
-    for (f, s) in res.flights.iter().zip(res.flight_summaries()) {
-        let pe = eps
-            .iter()
-            .find(|e| e["episode_id"].as_i64() == Some(f.episode_id))
-            .expect("episode in python output");
-        compare(&f.name, &s, pe, &mut fails, &mut n);
+        let loaded = LoadedCalibration::read(&cal_path, model.card_sha256()).unwrap();
+        let res = replay(
+            &model,
+            &split(&all, &preset),
+            &ReplayOptions {
+                rollout: false,
+                keep_traces: false,
+                calibration: Some(Arc::new(loaded)),
+                adaptive: Some(0.05),
+                mc: None,
+            },
+            &|_| {},
+        );
+        let (mut fails, mut n) = (Vec::new(), 0usize);
+        let eps = py["flights"].as_array().expect("flights");
+        assert_eq!(eps.len(), res.flights.len());
+        for (f, s) in res.flights.iter().zip(res.flight_summaries()) {
+            let pe = eps
+                .iter()
+                .find(|e| e["episode_id"].as_i64() == Some(f.episode_id))
+                .expect("episode in python output");
+            compare(&f.name, &s, pe, &mut fails, &mut n);
+        }
+        compare("pooled", &res.pooled(), &py["pooled"], &mut fails, &mut n);
+        println!(
+            "conformal_crosscheck: {n} values agree on {} {preset} flights (local scale {local:?})",
+            res.flights.len()
+        );
+        assert!(n > 40, "too few values compared ({n})");
+        assert!(
+            fails.is_empty(),
+            "{} mismatches:\n{}",
+            fails.len(),
+            fails.join("\n")
+        );
     }
-    compare("pooled", &res.pooled(), &py["pooled"], &mut fails, &mut n);
-    println!(
-        "conformal_crosscheck: {n} values agree on {} {preset} flights",
-        res.flights.len()
-    );
-    assert!(n > 40, "too few values compared ({n})");
-    assert!(
-        fails.is_empty(),
-        "{} mismatches:\n{}",
-        fails.len(),
-        fails.join("\n")
-    );
 }

@@ -32,6 +32,11 @@ pub struct Args {
         default_value = "0.9,0.95"
     )]
     pub levels: Vec<f64>,
+    /// Half-life, seconds, of the score's local scale: each window's σ is multiplied by
+    /// the flight's running RMS of its earlier normalised residuals (docs/metrics.md
+    /// "Conformal intervals"); 0 turns it off (the plain score |e| / σ). Default: 5.
+    #[arg(long, value_name = "SECONDS", default_value_t = ustar::conformal::local::DEFAULT_HALF_LIFE_S)]
+    pub local_half_life: f64,
     /// The Monte Carlo rollout (here: also calibrate its band).
     #[command(flatten)]
     pub mc: McArgs,
@@ -71,7 +76,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for w in &inputs.warnings {
         eprintln!("ustar calibrate: {}: {}", w.source.display(), w.message);
     }
-    let mut cal = calibrate(&model, &inputs, &args.levels)?;
+    if !(args.local_half_life.is_finite() && args.local_half_life >= 0.0) {
+        bail!(
+            "--local-half-life {}: give a number of seconds >= 0 (0: no local scale)",
+            args.local_half_life
+        );
+    }
+    let local = (args.local_half_life > 0.0).then(|| {
+        ustar::conformal::LocalScaleParams::from_seconds(args.local_half_life, model.dt())
+    });
+    let mut cal = calibrate(&model, &inputs, &args.levels, local)?;
     if let Some(mc) = mc {
         let h = model.history();
         let scores: Vec<Vec<[f64; 12]>> = inputs
@@ -91,7 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     use std::fmt::Write as _;
     let _ = writeln!(
         text,
-        "ustar calibrate: {} ({}) on {} flight(s), {} windows; score {}",
+        "ustar calibrate: {} ({}) on {} flight(s), {} windows; score {}{}",
         cal.model_name,
         model.card().variant.as_str(),
         cal.flights.len(),
@@ -99,6 +113,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         match cal.score {
             ustar::conformal::ScoreKind::Normalised => "|e| / sigma",
             ustar::conformal::ScoreKind::Absolute => "|e| (no log-variance head)",
+        },
+        match &cal.local_scale {
+            Some(_) => format!(
+                ", over its local scale (half-life {} s)",
+                args.local_half_life
+            ),
+            None => String::new(),
         }
     );
     for l in &cal.levels {

@@ -177,6 +177,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             miss_alert: args.miss_alert,
             dt: model.dt(),
             has_sigma: model.has_logvar(),
+            local_scale: settings
+                .calibration
+                .as_ref()
+                .and_then(|c| c.calibration.local_scale),
         }
     });
     let cfg = Config {

@@ -1,6 +1,6 @@
 //! The calibration file of `ustar calibrate` (JSON, `format: "ustar-calibration"`,
-//! `version: 1`; docs/calibration-format.md): per level and state the split-conformal
-//! factor of the one-step conformity score, for one checkpoint (its card's SHA-256), with
+//! `version: 2`, version 1 still read; docs/calibration-format.md): per level and state
+//! the split-conformal factor of the one-step conformity score (with its local scale), for one checkpoint (its card's SHA-256), with
 //! the flights it came from. Written atomically; never part of the checkpoint folder's
 //! contents unless the user puts it there.
 
@@ -11,14 +11,17 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use super::local::{localise, LocalScaleParams};
 use super::{split_quantile, window_residuals, REPORT_LEVELS};
 use crate::model::Model;
 use crate::replay::Inputs;
 
 /// `format` of a calibration file.
 pub const FORMAT: &str = "ustar-calibration";
-/// `version` this build writes and reads.
-pub const VERSION: u32 = 1;
+/// `version` this build writes (2 added `local_scale`).
+pub const VERSION: u32 = 2;
+/// Versions this build reads (1: no local scale).
+pub const READABLE_VERSIONS: [u32; 2] = [1, 2];
 
 /// Which conformity score the factors are for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -65,6 +68,10 @@ pub struct Calibration {
     pub card_sha256: String,
     /// The conformity score.
     pub score: ScoreKind,
+    /// The local scale of the score ([`super::local`]); absent: none (version 1, or
+    /// `ustar calibrate --local-half-life 0`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub local_scale: Option<LocalScaleParams>,
     /// State names, the order of every `factors` list.
     pub states: Vec<String>,
     /// Levels calibrated, ascending.
@@ -117,6 +124,9 @@ pub enum CalibrationError {
         /// The loaded checkpoint's card hash.
         model_sha: String,
     },
+    /// The local-scale settings are unusable.
+    #[error("--local-half-life: {0}")]
+    LocalScale(String),
     /// A requested level is not in (0, 1).
     #[error("--levels: {0} is not in (0, 1)")]
     Level(f64),
@@ -204,11 +214,17 @@ impl Calibration {
                 c.format
             )));
         }
-        if c.version != VERSION {
+        if !READABLE_VERSIONS.contains(&c.version) {
             return Err(bad(format!(
-                "version {} is not supported (this ustar reads version {VERSION})",
+                "version {} is not supported (this ustar reads versions {READABLE_VERSIONS:?})",
                 c.version
             )));
+        }
+        if c.version == 1 && c.local_scale.is_some() {
+            return Err(bad("version 1 has no local_scale".into()));
+        }
+        if let Some(l) = &c.local_scale {
+            l.check().map_err(bad)?;
         }
         if c.card_sha256 != card_sha256 {
             return Err(CalibrationError::OtherCard {
@@ -288,12 +304,17 @@ impl LoadedCalibration {
 }
 
 /// Calibrates `model` on the one-step windows of `inputs` at each of `levels`
-/// (split conformal, finite-sample corrected, per state).
+/// (split conformal, finite-sample corrected, per state), with the score's local scale
+/// `local` (None: the plain score).
 pub fn calibrate(
     model: &Model,
     inputs: &Inputs,
     levels: &[f64],
+    local: Option<LocalScaleParams>,
 ) -> Result<Calibration, CalibrationError> {
+    if let Some(l) = &local {
+        l.check().map_err(CalibrationError::LocalScale)?;
+    }
     let mut levels: Vec<f64> = levels.to_vec();
     for &l in &levels {
         if !(l > 0.0 && l < 1.0) {
@@ -309,7 +330,11 @@ pub fn calibrate(
         .map(|f| {
             let ep = &f.episode;
             let os = model.one_step_flight(&ep.state, &ep.controls, &ep.wind);
-            window_residuals(&ep.state, h, &os)
+            let res = window_residuals(&ep.state, h, &os);
+            match &local {
+                Some(l) => localise(&res, l),
+                None => res,
+            }
         })
         .collect();
     let mut scores: Vec<Vec<f64>> = vec![Vec::new(); 12];
@@ -373,6 +398,7 @@ pub fn calibrate(
         } else {
             ScoreKind::Absolute
         },
+        local_scale: local,
         states: ustar_episode::STATE_NAMES
             .iter()
             .map(|s| s.to_string())

@@ -5,10 +5,13 @@
 //!
 //! The conformity score of state j in one window is `|e_j| / σ_j` (checkpoints with a
 //! log-variance head, `σ_j = exp(s_j / 2)`) or `|e_j|` (checkpoints without one: σ = 1),
-//! with `e` the wrapped error of [`crate::metrics::errors`]. Every interval is `μ ± q σ`.
+//! with `e` the wrapped error of [`crate::metrics::errors`]. Every interval is `μ ± q σ`;
+//! a calibration with a local scale ([`local`], the default of `ustar calibrate`)
+//! multiplies σ by the flight's running residual scale ŝ_t first.
 
 pub mod adaptive;
 pub mod file;
+pub mod local;
 pub mod trajectory;
 
 use std::ops::Range;
@@ -21,6 +24,7 @@ use crate::model::FlightOneStep;
 
 pub use adaptive::{AdaptiveAcc, AdaptiveUncertainty, DEFAULT_GAMMA};
 pub use file::{calibrate, Calibration, CalibrationError, LoadedCalibration, ScoreKind};
+pub use local::{localise, LocalScale, LocalScaleParams};
 
 /// The two levels every report shows (PICP90/95, MPIW90/95); the interval score is at the
 /// second.

@@ -171,6 +171,12 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
     let cal = opts.calibration.as_ref().map(|c| &c.calibration);
     let conformal = (cal.is_some() || opts.adaptive.is_some()).then(|| {
         let res = window_residuals(&ep.state, h, &os);
+        // With a local-scale calibration both the calibrated and the adaptive intervals
+        // use the localised σ (the adaptive tracker starts at the calibrated factor).
+        let res = match cal.and_then(|c| c.local_scale.as_ref()) {
+            Some(l) => crate::conformal::localise(&res, l),
+            None => res,
+        };
         let calibrated = cal.map(|c| {
             let q = c.report_factors();
             let mut a = IntervalAcc::default();

@@ -10,6 +10,7 @@ use std::collections::VecDeque;
 use serde::Serialize;
 
 use crate::conformal::adaptive::{Tracker, ALPHA, WINDOW_S};
+use crate::conformal::local::{LocalScale, LocalScaleParams};
 use crate::metrics::Z95;
 
 /// Default miss rate over [`WINDOW_S`] that raises a shift alert (3 × α).
@@ -28,6 +29,8 @@ pub struct IntervalConfig {
     pub dt: f64,
     /// The model has a log-variance head (σ); without one the scores are absolute.
     pub has_sigma: bool,
+    /// The calibration's local scale (σ × the stream's running residual scale), if any.
+    pub local_scale: Option<LocalScaleParams>,
 }
 
 /// A shift alert: the fixed interval missed too often over the last window.
@@ -46,6 +49,7 @@ pub struct ShiftAlert {
 pub struct LiveIntervals {
     cfg: IntervalConfig,
     tracker: Option<Tracker>,
+    local: Option<LocalScale>,
     window: VecDeque<u32>,
     window_misses: u64,
     window_len: usize,
@@ -70,6 +74,7 @@ impl LiveIntervals {
         let window_len = (WINDOW_S / cfg.dt).round().max(1.0) as usize;
         LiveIntervals {
             tracker: cfg.gamma.map(|g| Tracker::new(&q1, g)),
+            local: cfg.local_scale.as_ref().map(LocalScale::new),
             cfg,
             window: VecDeque::new(),
             window_misses: 0,
@@ -87,15 +92,27 @@ impl LiveIntervals {
         self.cfg.calibrated95.unwrap_or([Z95; 12])
     }
 
+    /// `σ` times the local scale (when the calibration has one).
+    fn scaled(&self, sigma: &[f64; 12]) -> [f64; 12] {
+        match &self.local {
+            Some(l) => {
+                let k = l.scale();
+                std::array::from_fn(|j| sigma[j] * k[j])
+            }
+            None => *sigma,
+        }
+    }
+
     /// The half-widths to publish with a prediction of scale `sigma`: adaptive when on,
-    /// else calibrated, else raw.
+    /// else calibrated, else raw (times the local scale when the calibration has one).
     pub fn half_widths(&self, sigma: &[f64; 12]) -> [f64; 12] {
         let q = self
             .tracker
             .as_ref()
             .map(Tracker::factors)
             .unwrap_or_else(|| self.fixed());
-        std::array::from_fn(|j| q[j] * sigma[j])
+        let s = self.scaled(sigma);
+        std::array::from_fn(|j| q[j] * s[j])
     }
 
     /// Mean adaptive factor over the states (the republished `aci_q`).
@@ -120,17 +137,21 @@ impl LiveIntervals {
     /// Scores one step at vehicle time `t` (errors `e`, scales `sigma`).
     pub fn step(&mut self, t: f64, e: &[f64; 12], sigma: &[f64; 12]) -> Option<ShiftAlert> {
         let q = self.fixed();
+        let s = self.scaled(sigma);
         let mut misses = 0u32;
         for j in 0..12 {
-            if e[j].abs() <= q[j] * sigma[j] {
+            if e[j].abs() <= q[j] * s[j] {
                 self.fixed_inside += 1;
             } else {
                 misses += 1;
             }
         }
         if let Some(tr) = self.tracker.as_mut() {
-            let (ins, _) = tr.step(e, sigma);
+            let (ins, _) = tr.step(e, &s);
             self.adaptive_inside += ins.iter().filter(|v| **v).count() as u64;
+        }
+        if let Some(l) = self.local.as_mut() {
+            l.update(e, sigma);
         }
         self.n += 1;
         self.window.push_back(misses);
@@ -208,6 +229,7 @@ mod tests {
             miss_alert: 0.15,
             dt: 0.02,
             has_sigma: true,
+            local_scale: None,
         };
         let mut li = LiveIntervals::new(cfg);
         let s = [1.0; 12];

@@ -137,9 +137,22 @@ def test_rust_calibrate_factors_match_python_on_the_same_residuals(ci_model, ci_
     scores = []
     for ep in eps:
         pr = one_step_predictions(m, ep)
-        scores.append(np.abs(state_error(pr["mean"], ep.x[H:])) / np.exp(pr["logvar"] / 2.0))
+        e = state_error(pr["mean"], ep.x[H:])
+        # The default local scale (5 s); the file records it.
+        sig = conformal.local_sigma(e, np.exp(pr["logvar"] / 2.0), cal["local_scale"])
+        scores.append(np.abs(e) / sig)
+    assert cal["local_scale"] == {"half_life_windows": 250.0, "prior_windows": 1.0}
     sc = np.concatenate(scores)
     assert cal["windows"] == len(sc)
     for lv in cal["levels"]:
         py = [conformal.split_quantile(sc[:, j], lv["level"]) for j in range(12)]
         np.testing.assert_allclose(lv["factors"], py, rtol=1e-6)
+
+
+def test_local_sigma_uses_only_earlier_windows():
+    # Half-life 1 window, prior 1: s_0 = 1, s_1^2 = (1 + 9) / 2, s_2^2 = (1 + 0.5 * 9 + 1) / 2.5.
+    err = np.array([[3.0] * 12, [2.0] * 12, [0.0] * 12])
+    sigma = np.array([[1.0] * 12, [2.0] * 12, [1.0] * 12])
+    s = conformal.local_sigma(err, sigma, {"half_life_windows": 1.0, "prior_windows": 1.0})
+    np.testing.assert_allclose(s[:, 0], [1.0, 2.0 * 5.0 ** 0.5, 2.6 ** 0.5], rtol=1e-12)
+    np.testing.assert_array_equal(conformal.local_sigma(err, sigma, None), sigma)

@@ -3,6 +3,8 @@
 
 - `split_quantile`: the finite-sample corrected split-conformal quantile.
 - `read_calibration`: a calibration file of `ustar calibrate`, checked against a card hash.
+- `local_sigma`: sigma times the flight's running residual scale (the calibration's
+  `local_scale`, src/conformal/local.rs).
 - `IntervalSums`: PICP90/95, MPIW90/95 and the 95 % interval score of mu +- q sigma.
 - `AdaptiveSums`: quantile tracking on the log score, per state, on one flight's
   time-ordered windows (long-run coverage, worst 10 s window, MPIW, interval score).
@@ -38,7 +40,7 @@ def split_quantile(scores: np.ndarray, level: float) -> float | None:
 
 
 def read_calibration(path: str | Path, card_sha256: str) -> dict:
-    """A calibration file (format ustar-calibration, version 1) for the card `card_sha256`."""
+    """A calibration file (format ustar-calibration, version 1 or 2) for the card `card_sha256`."""
     p = Path(path)
     try:
         c = json.loads(p.read_text(encoding="utf-8"))
@@ -46,8 +48,16 @@ def read_calibration(path: str | Path, card_sha256: str) -> dict:
         raise UserError(f"--calibration {p}: not a ustar calibration file: {e}") from None
     if not isinstance(c, dict) or c.get("format") != "ustar-calibration":
         raise UserError(f"--calibration {p}: format is not 'ustar-calibration'")
-    if c.get("version") != 1:
-        raise UserError(f"--calibration {p}: version {c.get('version')!r} is not supported (expected 1)")
+    if c.get("version") not in (1, 2):
+        raise UserError(f"--calibration {p}: version {c.get('version')!r} is not supported (expected 1 or 2)")
+    ls = c.get("local_scale")
+    if ls is not None:
+        ok = isinstance(ls, dict) and c.get("version") == 2 and all(
+            isinstance(ls.get(k), (int, float)) and math.isfinite(ls[k]) and ls[k] > 0
+            for k in ("half_life_windows", "prior_windows"))
+        if not ok:
+            raise UserError(f"--calibration {p}: local_scale {ls!r} is not two positive numbers "
+                            "half_life_windows, prior_windows (version 2)")
     if c.get("card_sha256") != card_sha256:
         raise UserError(f"--calibration {p}: made for model.json sha256 {c.get('card_sha256')} "
                         f"({c.get('model_name')}), but the checkpoint's model.json has sha256 {card_sha256}")
@@ -58,6 +68,26 @@ def read_calibration(path: str | Path, card_sha256: str) -> dict:
         if f is None or f.shape != (12,) or not np.all(np.isfinite(f)) or np.any(f <= 0):
             raise UserError(f"--calibration {p}: level {lv} missing or its factors are not 12 positive numbers")
     return c
+
+
+def local_sigma(err: np.ndarray, sigma: np.ndarray, params: dict | None) -> np.ndarray:
+    """sigma of one flight's time-ordered windows times its local scale: with z = |e| / sigma,
+    s_t^2 = (k + sum_{i<t} a^(t-1-i) z_i^2) / (k + sum_{i<t} a^(t-1-i)), a = 0.5^(1 / half-life);
+    sigma unchanged when `params` is None."""
+    s = np.asarray(sigma, dtype=np.float64).reshape(-1, 12)
+    if params is None:
+        return s
+    z = np.asarray(err, dtype=np.float64).reshape(-1, 12) / s
+    z2 = np.where(np.isfinite(z), z * z, 1.0)
+    a = 0.5 ** (1.0 / float(params["half_life_windows"]))
+    k = float(params["prior_windows"])
+    out = np.empty_like(s)
+    acc, w = np.zeros(12), 0.0
+    for t in range(s.shape[0]):
+        out[t] = s[t] * np.sqrt((k + acc) / (k + w))
+        w = a * w + 1.0
+        acc = a * acc + z2[t]
+    return out
 
 
 def factors(cal: dict, level: float) -> np.ndarray | None:

@@ -190,6 +190,9 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
             unc = Uncertainty().add(e_m, pr["logvar"])
             pooled_unc.merge(unc)
         sigma = np.exp(pr["logvar"] / 2.0) if has_unc else np.ones_like(e_m)
+        if calibration is not None:
+            # A local-scale calibration: both calibrated and adaptive intervals use it.
+            sigma = conformal.local_sigma(e_m, sigma, calibration.get("local_scale"))
         cal = ada = None
         if qcal is not None:
             cal = conformal.IntervalSums().add(e_m, sigma, qcal)
