@@ -985,3 +985,103 @@ fn estimator_reset_splits_the_shadow_as_the_importer_does() {
         s["assembly"]
     );
 }
+
+/// `--republish` read back by a ground station built on MAVSDK (`mavsdk` from PyPI, its
+/// bundled library, the MavlinkDirect plugin): the NAMED_VALUE_FLOAT values, the
+/// DEBUG_VECT 3-vectors, DEBUG_FLOAT_ARRAY `ustar_pred` and STATUSTEXT arrive under the
+/// vehicle's system id and ustar's component id.
+#[test]
+fn republished_values_are_read_back_by_a_mavsdk_ground_station() {
+    let Some((_, python)) = setup("republished_values_are_read_back_by_a_mavsdk_ground_station")
+    else {
+        return;
+    };
+    let dir = tmpdir("mavsdk_readback");
+    let cal = dir.join("cal.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .args(["calibrate", "--model", "models/e5-default", "--out"])
+        .arg(&cal)
+        .arg(root().join("data/samples/sim_id_test_48.csv"))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    ok(&o, "ustar calibrate");
+    let port = free_udp_port();
+    let out = dir.join("gcs.json");
+    let expect = "rmse_mdl,rmse_pers,picp_fix,picp_ada,aci_q,pred_vel,pred_rate,hw95_vel,hw95_rate";
+    let gcs = py(
+        &python,
+        "mavsdk_listener.py",
+        &[
+            "--port",
+            &port.to_string(),
+            "--out",
+            out.to_str().unwrap(),
+            "--duration",
+            "30",
+            "--expect",
+            expect,
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");
+    let sh = Command::new(env!("CARGO_BIN_EXE_ustar"))
+        .arg("shadow")
+        .arg("--connect")
+        .arg(format!("file:{}", tlog.display()))
+        .args([
+            "--model",
+            "models/e5-default",
+            "--airframe",
+            "px4_sih_airplane",
+        ])
+        .arg("--calibration")
+        .arg(&cal)
+        .args(["--adaptive", "--realtime", "--duration", "6", "--plain"])
+        .arg("--republish")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    ok(&wait(sh, 60, "ustar shadow --republish"), "ustar shadow");
+    ok(&wait(gcs, 60, "mavsdk_listener.py"), "mavsdk_listener.py");
+    let g = json(&out);
+    assert_eq!(g["system_ids"], serde_json::json!([1]), "{g}");
+    assert_eq!(g["component_ids"], serde_json::json!([191]), "{g}");
+    for name in ["rmse_mdl", "rmse_pers", "picp_fix", "picp_ada", "aci_q"] {
+        let v = num(&g, &["named", name]);
+        assert!(v.is_finite() && v > 0.0, "{name} = {v}");
+    }
+    for p in ["picp_fix", "picp_ada"] {
+        assert!(num(&g, &["named", p]) <= 1.0);
+    }
+    for name in ["pred_vel", "pred_rate", "hw95_vel", "hw95_rate"] {
+        let v = g["vectors"][name]
+            .as_array()
+            .unwrap_or_else(|| panic!("{name}: {g}"));
+        assert_eq!(v.len(), 3);
+        assert!(
+            v.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)),
+            "{name}: {v:?}"
+        );
+    }
+    // Forward speed of the SIH airplane (10-20 m/s), positive 95 % half-widths.
+    let u = g["vectors"]["pred_vel"][0].as_f64().unwrap();
+    assert!((5.0..30.0).contains(&u), "pred_vel u = {u}");
+    assert!(g["vectors"]["hw95_vel"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|x| x.as_f64().unwrap() > 0.0));
+    assert!(num(&g, &["arrays", "ustar_pred"]) > 10.0, "{g}");
+    assert!(
+        g["statustext"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|t| t.as_str().unwrap_or("").starts_with("ustar: ")),
+        "{g}"
+    );
+}

@@ -1,7 +1,8 @@
 //! Republishing on a second link (`--republish`), for a ground station or a logger: each
 //! next-step prediction as DEBUG_FLOAT_ARRAY `ustar_pred`, the running RMSE as
-//! NAMED_VALUE_FLOAT `rmse_mdl` / `rmse_pers` once a second, alerts as STATUSTEXT (at
-//! most one a second, vehicle clock), and our heartbeat. Frames carry the vehicle's
+//! NAMED_VALUE_FLOAT `rmse_mdl` / `rmse_pers` once a second, the latest prediction's
+//! 3-vectors as DEBUG_VECT (`pred_vel`, `pred_rate`, `hw95_vel`, `hw95_rate`) once a
+//! second, alerts as STATUSTEXT (at most one a second, vehicle clock), and our heartbeat. Frames carry the vehicle's
 //! system id once it is known.
 
 use std::time::{Duration, Instant};
@@ -20,7 +21,25 @@ pub struct Republisher {
     last_values: Option<Instant>,
     last_statustext: Option<f64>,
     last_error: Option<[f64; 12]>,
+    last_prediction: Option<LastPrediction>,
 }
+
+/// The latest prediction, for the once-a-second DEBUG_VECT frames.
+#[derive(Debug, Clone, Copy)]
+struct LastPrediction {
+    t_usec: u64,
+    mean: [f32; 12],
+    half: [f32; 12],
+}
+
+/// DEBUG_VECT name (at most 10 characters) and the first state index of its 3-vector:
+/// predicted body velocity u v w and rates p q r, then their 95 % half-widths.
+const VECTORS: [(&str, bool, usize); 4] = [
+    ("pred_vel", false, 0),
+    ("pred_rate", false, 3),
+    ("hw95_vel", true, 0),
+    ("hw95_rate", true, 3),
+];
 
 impl Republisher {
     /// Opens the republish link at `address`.
@@ -31,6 +50,7 @@ impl Republisher {
             last_values: None,
             last_statustext: None,
             last_error: None,
+            last_prediction: None,
         })
     }
 
@@ -108,6 +128,11 @@ impl Republisher {
                 data[24 + j] = e[j] as f32;
             }
         }
+        self.last_prediction = Some(LastPrediction {
+            t_usec: (t_next * 1e6) as u64,
+            mean: std::array::from_fn(|j| data[j]),
+            half: std::array::from_fn(|j| data[12 + j]),
+        });
         data[36] = scorer.model.group_rmse(0..12).unwrap_or(f64::NAN) as f32;
         data[37] = scorer.persistence.group_rmse(0..12).unwrap_or(f64::NAN) as f32;
         let m = MavMessage::DEBUG_FLOAT_ARRAY(DEBUG_FLOAT_ARRAY_DATA {
@@ -146,6 +171,19 @@ impl Republisher {
                 let m = MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                     time_boot_ms: tb,
                     value: v as f32,
+                    name: name.into(),
+                });
+                self.send(vehicle, &m);
+            }
+        }
+        if let Some(p) = self.last_prediction {
+            for (name, half, k) in VECTORS {
+                let v = if half { &p.half } else { &p.mean };
+                let m = MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
+                    time_usec: p.t_usec,
+                    x: v[k],
+                    y: v[k + 1],
+                    z: v[k + 2],
                     name: name.into(),
                 });
                 self.send(vehicle, &m);

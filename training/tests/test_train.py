@@ -150,5 +150,9 @@ def test_model_card_markdown_from_the_card(ci_model):
     for s in (card["name"], "`ci` profile", "Seed 42", str(card["training"]["epochs"]), "| id_test |",
               card["training"].get("data_manifest_sha256", "no manifest")):
         assert s in md, s
+    q = card["envelope"]["quantities"]["airspeed"]
+    assert f"airspeed 0.5-99.5 % {q['q005']:.3g}-{q['q995']:.3g} m/s" in md
     card["metrics"] = {}
     assert "--no-eval" in model_card_markdown(card)
+    del card["envelope"]
+    assert "ustar-train envelope" in model_card_markdown(card)

@@ -273,7 +273,25 @@ def model_card_markdown(card: dict) -> str:
     else:
         lines += ["**Metrics.** Not computed at training time (`--no-eval`); run "
                   f"`ustar-train evaluate --model <dir>/{name} --data {tr.get('data_dir')} --preset id_test`."]
+    lines += _envelope_lines(card.get("envelope"))
     return "\n".join(lines) + "\n"
+
+
+def _envelope_lines(env: dict | None) -> list[str]:
+    """The card's training envelope in words (airspeed, angle of attack, wind speed)."""
+    qs = (env or {}).get("quantities") or {}
+    if not qs:
+        return ["", "**Training envelope.** None in model.json (add one with `ustar-train envelope`)."]
+    parts = []
+    for k, unit, scale in (("airspeed", "m/s", 1.0), ("alpha", "deg", 57.29577951308232),
+                           ("wind_speed", "m/s", 1.0)):
+        q = qs.get(k)
+        if q:
+            parts.append(f"{k} 0.5-99.5 % {q['q005'] * scale:.3g}-{q['q995'] * scale:.3g} {unit} "
+                         f"(min-max {q['min'] * scale:.3g}-{q['max'] * scale:.3g})")
+    return ["", f"**Training envelope** (model.json `envelope`, {env.get('split')}, {env.get('samples')} samples): "
+            + "; ".join(parts) + ". `ustar replay` reports each flight's excursions from it "
+            "(docs/metrics.md \"Training envelope\")."]
 
 
 def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
