@@ -37,7 +37,7 @@ fn calibrate_with(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) 
         "--out".as_ref(),
         out.as_os_str(),
     ];
-    a.extend(extra.iter().map(|s| std::ffi::OsStr::new(s)));
+    a.extend(extra.iter().map(std::ffi::OsStr::new));
     a.extend(flights.iter().map(|p| p.as_os_str()));
     let o = ustar(&a);
     assert!(
