@@ -54,9 +54,12 @@ fn replay_json(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) -> 
         model.as_ref(),
         "--out".as_ref(),
         out.as_os_str(),
-        "--no-rollout".as_ref(),
         "--json".as_ref(),
     ];
+    // The rollout only where the Monte Carlo band is asked for (it is the slow part).
+    if !extra.contains(&"--rollout-samples") {
+        a.push("--no-rollout".as_ref());
+    }
     a.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
     a.extend(flights.iter().map(|p| p.as_os_str()));
     let o = ustar(&a);
@@ -286,4 +289,36 @@ fn shadow_calibrated_and_adaptive_intervals_raise_a_shift_alert() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("made for model.json sha256"));
+}
+
+#[test]
+fn rollout_band_is_calibrated_over_trajectories_and_applied_in_replay() {
+    let td = tempfile::tempdir().unwrap();
+    let cal = td.path().join("e5-mc.json");
+    calibrate_with(
+        "models/e5-default",
+        &cal,
+        &["--rollout-samples", "4", "--seed", "3"],
+        &[sample("sim_id_test_48.csv")],
+    );
+    let c: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    let t = &c["trajectory"];
+    assert_eq!(t["start_every_s"], 5.0);
+    assert_eq!(t["local_scale"], c["local_scale"]);
+    // A 40 s flight: starts at 1, 6, ..., 36 s; eight reach 0.2 s, four reach 20 s.
+    assert_eq!(t["flights"][0], 8);
+    assert_eq!(t["flights"][5], 4);
+    let r = replay_json(
+        "models/e5-default",
+        &td.path().join("r"),
+        &["--calibration", cal.to_str().unwrap(), "--rollout-samples", "4"],
+        &[sample("sim_id_test_49.csv")],
+    );
+    let h = &r["pooled"]["rollout"]["uncertainty"]["horizons"];
+    for k in ["0.2", "1", "5", "20"] {
+        let p = h[k]["calibrated"]["picp95"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{k}: {p}");
+        assert!(h[k]["calibrated"]["mpiw95"].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(h["0.2"]["flights"], 8);
 }

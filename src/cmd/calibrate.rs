@@ -10,7 +10,10 @@ use std::sync::Arc;
 use anyhow::{bail, Context};
 use rayon::prelude::*;
 
-use ustar::conformal::trajectory::{mc_rollout, rollout_scores, McSettings, TrajectoryCalibration};
+use ustar::conformal::trajectory::{
+    mc_trajectories, trajectory_scores, McSettings, TrajectoryCalibration, START_EVERY_S,
+};
+use ustar::conformal::window_residuals;
 use ustar::conformal::{calibrate, LoadedCalibration, DEFAULT_GAMMA};
 use ustar::model::Model;
 use ustar::replay::read_inputs;
@@ -88,16 +91,39 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut cal = calibrate(&model, &inputs, &args.levels, local)?;
     if let Some(mc) = mc {
         let h = model.history();
+        let local = cal.local_scale;
         let scores: Vec<Vec<[f64; 12]>> = inputs
             .flights
             .par_iter()
-            .filter_map(|f| {
+            .flat_map_iter(|f| {
                 let ep = &f.episode;
-                let r = mc_rollout(&model, &ep.name, &ep.state, &ep.controls, &ep.wind, mc)?;
-                Some(rollout_scores(&ep.state, h, &r))
+                let res = local.map(|_| {
+                    let os = model.one_step_flight(&ep.state, &ep.controls, &ep.wind);
+                    window_residuals(&ep.state, h, &os)
+                });
+                let l = local.as_ref().zip(res.as_deref());
+                let ts = mc_trajectories(
+                    &model,
+                    &ep.name,
+                    &ep.state,
+                    &ep.controls,
+                    &ep.wind,
+                    mc,
+                    Some(START_EVERY_S),
+                    l,
+                );
+                ts.iter()
+                    .map(|t| trajectory_scores(&ep.state, h, t))
+                    .collect::<Vec<_>>()
             })
             .collect();
-        cal.trajectory = Some(TrajectoryCalibration::from_scores(&scores, mc, model.dt()));
+        cal.trajectory = Some(TrajectoryCalibration::from_scores(
+            &scores,
+            mc,
+            model.dt(),
+            Some(START_EVERY_S),
+            local,
+        ));
     }
     cal.write(&args.out)
         .with_context(|| format!("--out {}", args.out.display()))?;
@@ -130,9 +156,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         for (i, (h, _)) in ustar::metrics::HORIZONS.iter().enumerate() {
             let _ = writeln!(
                 text,
-                "  rollout {h} s: {} flight(s), sup band factor {}",
+                "  rollout {h} s: {} trajectories, sup band factor {}",
                 t.flights[i],
-                t.sup_band[i].map_or("– (too few flights)".into(), |v| format!("{v:.4}"))
+                t.sup_band[i].map_or("– (too few trajectories)".into(), |v| format!("{v:.4}"))
             );
         }
     }

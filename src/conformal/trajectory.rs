@@ -9,11 +9,19 @@
 //! `|e_{k,j}| / σ_MC,k,j` of all steps k < n_h of every calibration flight, and the
 //! sup-norm band factor is the conformal quantile over flights of each flight's largest
 //! score up to h (a whole-trajectory statement, available only with enough flights).
+//!
+//! Trajectories: a rollout starts every [`START_EVERY_S`] of a flight (the first at sample
+//! H, the warm start from the recorded states before it), each up to the longest horizon;
+//! with a local scale (the calibration's, [`super::local`]) each trajectory's spread is
+//! multiplied by the flight's running one-step residual scale at its start, from the
+//! one-step windows whose targets lie before it (1 at the first start). A calibration file
+//! written before trajectories had starts (no `start_every_s`) keeps one rollout per flight.
 
 use rayon::prelude::*;
 use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
 
+use super::local::{LocalScale, LocalScaleParams};
 use super::split_quantile;
 use crate::metrics::{errors, horizon_steps, HORIZONS, Z95};
 use crate::model::fixture::SplitMix;
@@ -21,6 +29,8 @@ use crate::model::Model;
 
 /// Level of the rollout intervals and bands.
 pub const LEVEL: f64 = 0.95;
+/// A Monte Carlo rollout starts every this many seconds of a flight.
+pub const START_EVERY_S: f64 = 5.0;
 /// Smallest spread used as a scale (a state the samples never spread on).
 const MIN_SPREAD: f64 = 1e-12;
 
@@ -114,6 +124,95 @@ pub fn mc_rollout(
     Some(McRollout { centre, spread })
 }
 
+/// One Monte Carlo trajectory of a flight: its rollout from sample `start`, and the local
+/// scale its spread is multiplied by for the calibrated interval (all 1 without one).
+#[derive(Debug, Clone, PartialEq)]
+pub struct McTrajectory {
+    /// First predicted sample (the warm start is `start − H .. start − 1`).
+    pub start: usize,
+    /// The rollout.
+    pub rollout: McRollout,
+    /// Local scale per state at `start`.
+    pub scale: [f64; 12],
+}
+
+/// The Monte Carlo trajectories of one flight (`x`, `u`, `w`): a start every
+/// `start_every_s` seconds (None: one, at H), each at most the longest horizon long, and
+/// with `local`, the local scale at each start from the flight's one-step residuals `res`
+/// (window i's target is sample H + i). Empty without a log-variance head.
+#[allow(clippy::too_many_arguments)]
+pub fn mc_trajectories(
+    model: &Model,
+    name: &str,
+    x: &[[f64; 12]],
+    u: &[[f64; 4]],
+    w: &[[f64; 3]],
+    mc: McSettings,
+    start_every_s: Option<f64>,
+    local: Option<(&LocalScaleParams, &[([f64; 12], [f64; 12])])>,
+) -> Vec<McTrajectory> {
+    let h = model.history();
+    let dt = model.dt();
+    let n = x.len().min(u.len()).min(w.len());
+    let longest = horizon_steps(HORIZONS[HORIZONS.len() - 1].1, dt);
+    let every = start_every_s.map(|s| horizon_steps(s, dt).max(1));
+    let mut starts = Vec::new();
+    let mut t0 = h;
+    while t0 < n {
+        starts.push(t0);
+        match every {
+            Some(e) => t0 += e,
+            None => break,
+        }
+    }
+    // The local scale at each start, from the windows before it.
+    let mut scales = Vec::with_capacity(starts.len());
+    let mut ls = local.map(|(p, _)| LocalScale::new(p));
+    let mut next = 0usize;
+    for &t0 in &starts {
+        if let (Some(l), Some((_, res))) = (ls.as_mut(), local) {
+            while next < res.len() && h + next < t0 {
+                l.update(&res[next].0, &res[next].1);
+                next += 1;
+            }
+        }
+        scales.push(ls.as_ref().map_or([1.0; 12], LocalScale::scale));
+    }
+    starts
+        .into_iter()
+        .zip(scales)
+        .filter_map(|(t0, scale)| {
+            let end = n.min(t0 + longest);
+            let tag = if every.is_some() {
+                format!("{name}@{t0}")
+            } else {
+                name.to_string()
+            };
+            let r = mc_rollout(
+                model,
+                &tag,
+                &x[t0 - h..end],
+                &u[t0 - h..end],
+                &w[t0 - h..end],
+                mc,
+            )?;
+            Some(McTrajectory {
+                start: t0,
+                rollout: r,
+                scale,
+            })
+        })
+        .collect()
+}
+
+/// The calibrated scores of a trajectory: [`rollout_scores`] over its local scale.
+pub fn trajectory_scores(x: &[[f64; 12]], h: usize, t: &McTrajectory) -> Vec<[f64; 12]> {
+    rollout_scores(&x[t.start - h..], h, &t.rollout)
+        .into_iter()
+        .map(|s| std::array::from_fn(|j| s[j] / t.scale[j]))
+        .collect()
+}
+
 /// Normalised scores `|e_{k,j}| / σ_MC,k,j` of a Monte Carlo rollout against the
 /// recorded states (non-finite where the rollout diverged).
 pub fn rollout_scores(x: &[[f64; 12]], h: usize, mc: &McRollout) -> Vec<[f64; 12]> {
@@ -145,8 +244,16 @@ pub struct TrajectoryCalibration {
     /// Per horizon: the sup-norm band factor (largest score over steps and states), or
     /// null when too few flights reach the horizon (rank ceil((n + 1) level) > n).
     pub sup_band: Vec<Option<f64>>,
-    /// Per horizon: calibration flights reaching it.
+    /// Per horizon: calibration trajectories reaching it (one per flight without
+    /// `start_every_s`).
     pub flights: Vec<usize>,
+    /// A trajectory starts every this many seconds of a flight (absent: one per flight,
+    /// files written before starts existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_every_s: Option<f64>,
+    /// The local scale of the trajectory scores (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub local_scale: Option<LocalScaleParams>,
 }
 
 impl TrajectoryCalibration {
@@ -178,14 +285,27 @@ impl TrajectoryCalibration {
         {
             return Err("trajectory: a sup_band factor is not finite and positive".into());
         }
+        if let Some(e) = self.start_every_s {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(format!(
+                    "trajectory: start_every_s {e} is not a positive number"
+                ));
+            }
+        }
+        if let Some(l) = &self.local_scale {
+            l.check().map_err(|m| format!("trajectory: {m}"))?;
+        }
         Ok(())
     }
 
-    /// Calibrates from the scores of each calibration flight ([`rollout_scores`]).
+    /// Calibrates from the scores of each calibration trajectory ([`trajectory_scores`]),
+    /// recording how the trajectories were made.
     pub fn from_scores(
         flights: &[Vec<[f64; 12]>],
         mc: McSettings,
         dt: f64,
+        start_every_s: Option<f64>,
+        local_scale: Option<LocalScaleParams>,
     ) -> TrajectoryCalibration {
         let mut per_horizon = Vec::new();
         let mut sup_band = Vec::new();
@@ -224,6 +344,8 @@ impl TrajectoryCalibration {
             per_horizon,
             sup_band,
             flights: counts,
+            start_every_s,
+            local_scale,
         }
     }
 }
@@ -252,9 +374,9 @@ pub struct HorizonSums {
     pub cal_inside: u64,
     /// Σ calibrated width.
     pub cal_width: f64,
-    /// Flights whose whole trajectory to h is inside the sup-norm band.
+    /// Trajectories wholly inside the sup-norm band up to h.
     pub band_inside: u64,
-    /// Flights scored.
+    /// Trajectories scored.
     pub flights: u64,
     /// Whether calibrated values were computed.
     pub calibrated: bool,
@@ -263,16 +385,18 @@ pub struct HorizonSums {
 }
 
 impl RolloutUncAcc {
-    /// Scores one flight's Monte Carlo rollout against the recorded `x`.
-    pub fn from_flight(
+    /// Scores one Monte Carlo trajectory of a flight against the recorded `x` (the whole
+    /// flight): raw `centre ± z95 σ_MC`, calibrated `centre ± q σ_MC ŝ`.
+    pub fn from_trajectory(
         x: &[[f64; 12]],
         h: usize,
         dt: f64,
-        mc: &McRollout,
+        t: &McTrajectory,
         set: McSettings,
         cal: Option<&TrajectoryCalibration>,
     ) -> RolloutUncAcc {
-        let scores = rollout_scores(x, h, mc);
+        let mc = &t.rollout;
+        let scores = rollout_scores(&x[t.start - h..], h, mc);
         let mut a = RolloutUncAcc {
             samples: set.samples,
             seed: set.seed,
@@ -301,14 +425,15 @@ impl RolloutUncAcc {
                         s.inside += 1;
                     }
                     s.width += 2.0 * Z95 * sd;
+                    let cs = sc / t.scale[j];
                     if let Some(q) = q {
-                        if sc <= q[j] {
+                        if cs <= q[j] {
                             s.cal_inside += 1;
                         }
-                        s.cal_width += 2.0 * q[j] * sd;
+                        s.cal_width += 2.0 * q[j] * sd * t.scale[j];
                     }
-                    sup = if sc.is_finite() {
-                        sup.max(sc)
+                    sup = if cs.is_finite() {
+                        sup.max(cs)
                     } else {
                         f64::INFINITY
                     };
@@ -408,7 +533,7 @@ pub struct HorizonUncertainty {
     pub mpiw95: Option<f64>,
     /// With a trajectory calibration: the calibrated band.
     pub calibrated: Option<CalibratedHorizon>,
-    /// Flights that reach the horizon.
+    /// Trajectories that reach the horizon (JSON key `flights`, kept from schema 3).
     pub flights: u64,
 }
 
@@ -419,7 +544,72 @@ pub struct CalibratedHorizon {
     pub picp95: Option<f64>,
     /// Mean calibrated width.
     pub mpiw95: Option<f64>,
-    /// Fraction of flights whose whole trajectory to h lies inside the sup-norm band
-    /// (null when the calibration had too few flights for one).
+    /// Fraction of trajectories wholly inside the sup-norm band up to h (null when the
+    /// calibration had too few trajectories for one).
     pub band_coverage: Option<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conformal::window_residuals;
+    use crate::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
+
+    fn model() -> (tempfile::TempDir, Model) {
+        let td = tempfile::tempdir().unwrap();
+        write_fixture(td.path(), &FixtureSpec::default()).unwrap();
+        let m = Model::load(td.path()).unwrap();
+        (td, m)
+    }
+
+    #[test]
+    fn trajectories_start_every_five_seconds_and_are_seeded() {
+        let (_td, m) = model();
+        let h = m.history();
+        // 50 + 600 rows at 50 Hz: starts at 50, 300, 550.
+        let (x, u, w) = synthetic_flight(h + 600, 3);
+        let mc = McSettings {
+            samples: 4,
+            seed: 7,
+        };
+        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(START_EVERY_S), None);
+        assert_eq!(ts.iter().map(|t| t.start).collect::<Vec<_>>(), [50, 300, 550]);
+        // At most the longest horizon (20 s = 1000 steps) long; to the flight's end here.
+        assert_eq!(ts[0].rollout.centre.len(), 600);
+        assert_eq!(ts[2].rollout.centre.len(), 100);
+        assert!(ts.iter().all(|t| t.scale == [1.0; 12]));
+        let again = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(START_EVERY_S), None);
+        assert_eq!(ts, again);
+        // Without starts: one rollout from H over the whole flight, as files written
+        // before starts existed were made.
+        let one = mc_trajectories(&m, "f", &x, &u, &w, mc, None, None);
+        assert_eq!(one.len(), 1);
+        assert_eq!(one[0].rollout, mc_rollout(&m, "f", &x, &u, &w, mc).unwrap());
+    }
+
+    #[test]
+    fn the_local_scale_at_a_start_uses_only_earlier_one_step_windows() {
+        let (_td, m) = model();
+        let h = m.history();
+        let (x, u, w) = synthetic_flight(h + 600, 4);
+        let os = m.one_step_flight(&x, &u, &w);
+        let res = window_residuals(&x, h, &os);
+        let p = LocalScaleParams::from_seconds(5.0, m.dt());
+        let mc = McSettings {
+            samples: 3,
+            seed: 1,
+        };
+        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(5.0), Some((&p, &res)));
+        assert_eq!(ts[0].scale, [1.0; 12]);
+        // The scale at start 300: the recursion over windows 0..250 (targets 50..299).
+        let mut l = LocalScale::new(&p);
+        for (e, s) in &res[..250] {
+            l.update(e, s);
+        }
+        assert_eq!(ts[1].scale, l.scale());
+        // Scores are the raw scores over that scale.
+        let raw = rollout_scores(&x[300 - h..], h, &ts[1].rollout);
+        let sc = trajectory_scores(&x, h, &ts[1]);
+        assert!((sc[5][2] * ts[1].scale[2] - raw[5][2]).abs() <= 1e-12 * raw[5][2].abs());
+    }
 }

@@ -14,7 +14,9 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::conformal::adaptive::AdaptiveAcc;
-use crate::conformal::trajectory::{mc_rollout, McSettings, RolloutUncAcc, RolloutUncertainty};
+use crate::conformal::trajectory::{
+    mc_trajectories, McSettings, RolloutUncAcc, RolloutUncertainty, START_EVERY_S,
+};
 use crate::conformal::{window_residuals, ConformalAcc, IntervalAcc, LoadedCalibration};
 use crate::metrics::{
     paired, Groups, OneStepAcc, Paired, RolloutAcc, RolloutSummary, SqAcc, StateValues, Uncertainty,
@@ -204,16 +206,37 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
     });
     let rollout_uncertainty = match (opts.rollout, opts.mc) {
         (true, Some(mc)) => {
-            mc_rollout(model, &ep.name, &ep.state, &ep.controls, &ep.wind, mc).map(|r| {
-                RolloutUncAcc::from_flight(
-                    &ep.state,
-                    h,
-                    dt,
-                    &r,
-                    mc,
-                    cal.and_then(|c| c.trajectory.as_ref()),
-                )
-            })
+            // Trajectories as the calibration made them (else a start every
+            // START_EVERY_S, no local scale: raw intervals only).
+            let tc = cal.and_then(|c| c.trajectory.as_ref());
+            let every = tc.map_or(Some(START_EVERY_S), |t| t.start_every_s);
+            let res;
+            let local = match tc.and_then(|t| t.local_scale.as_ref()) {
+                Some(l) => {
+                    res = window_residuals(&ep.state, h, &os);
+                    Some((l, res.as_slice()))
+                }
+                None => None,
+            };
+            let ts = mc_trajectories(
+                model,
+                &ep.name,
+                &ep.state,
+                &ep.controls,
+                &ep.wind,
+                mc,
+                every,
+                local,
+            );
+            let mut acc: Option<RolloutUncAcc> = None;
+            for t in &ts {
+                let a = RolloutUncAcc::from_trajectory(&ep.state, h, dt, t, mc, tc);
+                match acc.as_mut() {
+                    Some(x) => x.merge(&a),
+                    None => acc = Some(a),
+                }
+            }
+            acc
         }
         _ => None,
     };
