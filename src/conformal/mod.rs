@@ -49,6 +49,9 @@ pub fn split_quantile(scores: &mut [f64], level: f64) -> Option<f64> {
     Some(*kth)
 }
 
+/// One window's wrapped errors and interval scales σ (see [`window_residuals`]).
+pub type Residual = ([f64; 12], [f64; 12]);
+
 /// Errors and interval scales of every one-step window of one flight: `e[i]` the wrapped
 /// error of the window ending at `h - 1 + i`, `sigma[i]` its `σ` (all 1 without a
 /// log-variance head).

@@ -149,7 +149,7 @@ pub fn mc_trajectories(
     w: &[[f64; 3]],
     mc: McSettings,
     start_every_s: Option<f64>,
-    local: Option<(&LocalScaleParams, &[([f64; 12], [f64; 12])])>,
+    local: Option<(&LocalScaleParams, &[super::Residual])>,
 ) -> Vec<McTrajectory> {
     let h = model.history();
     let dt = model.dt();
