@@ -8,6 +8,7 @@
 pub mod batch;
 pub mod conformal;
 pub mod diagnose;
+pub mod identify;
 pub mod metrics;
 pub mod model;
 pub mod replay;

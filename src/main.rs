@@ -58,6 +58,13 @@ Exit status: 0 written; 2 error (nothing written).")]
 
 Exit status: 0 something scored; 2 error; 3 nothing scored (the reason is printed first: no frames, not a tlog, no controls mapping, vehicle disarmed).")]
     Shadow(cmd::shadow::Args),
+    /// Re-identify a checkpoint's physics prior from a vehicle's own flights.
+    #[command(after_help = "Examples:
+  ustar identify --model models/e5-default --flights a.ulg b.ulg --holdout c.ulg --out models/mine-identified
+  ustar identify --model models/e5-default --flights episodes/ --airframe my_plane.toml --out id/ --json
+
+Exit status: 0 written; 2 error (nothing written).")]
+    Identify(cmd::identify::Args),
 }
 
 fn main() -> ExitCode {
@@ -68,6 +75,7 @@ fn main() -> ExitCode {
         Command::Import(a) => cmd::import::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Shadow(a) => cmd::shadow::run(a),
+        Command::Identify(a) => cmd::identify::run(a),
     };
     match result {
         Ok(code) => code,

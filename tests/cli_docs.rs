@@ -50,7 +50,14 @@ fn help(cmd: &str) -> String {
 #[test]
 fn readme_and_help_agree() {
     let common: BTreeSet<String> = ["--help", "--version"].map(String::from).into();
-    for cmd in ["replay", "report merge", "calibrate", "import", "shadow"] {
+    for cmd in [
+        "replay",
+        "report merge",
+        "calibrate",
+        "import",
+        "shadow",
+        "identify",
+    ] {
         let h = help(cmd);
         let sec = readme_section(cmd);
         let hf: BTreeSet<String> = flags(&h).difference(&common).cloned().collect();
@@ -92,7 +99,14 @@ fn readme_and_help_agree() {
 
 #[test]
 fn every_command_has_threads_or_json() {
-    for cmd in ["replay", "report merge", "calibrate", "import", "shadow"] {
+    for cmd in [
+        "replay",
+        "report merge",
+        "calibrate",
+        "import",
+        "shadow",
+        "identify",
+    ] {
         assert!(help(cmd).contains("--json"), "ustar {cmd} has no --json");
     }
     for cmd in ["replay", "import"] {

@@ -16,6 +16,8 @@
 //! trim = 0.0                         # optional, default 0
 //! [throttle]                         # optional
 //! motors = [0]                       # actuator_motors.control[] slots averaged
+//! [physics]                          # optional: physics.nominal values (SI) for `ustar identify`
+//! S = 0.18
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -50,6 +52,7 @@ struct TomlAirframe {
     params: Option<toml::Table>,
     servo: Option<Vec<TomlServo>>,
     throttle: Option<TomlThrottle>,
+    physics: Option<toml::Table>,
 }
 
 /// A parsed airframe file.
@@ -65,6 +68,9 @@ pub struct AirframeFile {
     pub servos: Option<Vec<ServoDef>>,
     /// `[throttle] motors`, when given (replaces the forward-rotor rule).
     pub throttle_motors: Option<Vec<usize>>,
+    /// `[physics]`: values of the prior's `physics.nominal` keys (SI) that `ustar identify`
+    /// uses where the log has no parameter for them; empty when the table is absent.
+    pub physics: Params,
     /// One-line notices for the user (an old layout read, say).
     pub notices: Vec<String>,
 }
@@ -102,24 +108,8 @@ impl AirframeFile {
         };
         let raw: TomlAirframe =
             toml::from_str(text).map_err(|e| bad(format!("invalid airframe TOML: {e}")))?;
-        let mut params = Params::new();
-        for (k, v) in raw.params.iter().flatten() {
-            let x = match v {
-                toml::Value::Integer(i) => *i as f64,
-                toml::Value::Float(f) => *f,
-                toml::Value::Boolean(b) => f64::from(u8::from(*b)),
-                other => {
-                    return Err(bad(format!(
-                        "params.{k}: expected a number, found {}",
-                        other.type_str()
-                    )))
-                }
-            };
-            if !x.is_finite() {
-                return Err(bad(format!("params.{k}: must be finite")));
-            }
-            params.insert(k.clone(), x);
-        }
+        let params = number_table(raw.params.as_ref(), "params", &bad)?;
+        let physics = number_table(raw.physics.as_ref(), "physics", &bad)?;
         let servos = raw.servo.map(|list| servo_list(list, &bad)).transpose()?;
         let throttle_motors = match raw.throttle {
             Some(t) => {
@@ -153,6 +143,7 @@ impl AirframeFile {
             params,
             servos,
             throttle_motors,
+            physics,
             notices,
         })
     }
@@ -193,6 +184,34 @@ impl AirframeFile {
         }
         Ok(Some(a))
     }
+}
+
+/// A TOML table of numbers (`[params]`, `[physics]`): integers, floats and booleans as
+/// numbers, each finite; `table` names it in errors.
+fn number_table(
+    raw: Option<&toml::Table>,
+    table: &str,
+    bad: &impl Fn(String) -> AirframeError,
+) -> Result<Params, AirframeError> {
+    let mut out = Params::new();
+    for (k, v) in raw.into_iter().flatten() {
+        let x = match v {
+            toml::Value::Integer(i) => *i as f64,
+            toml::Value::Float(f) => *f,
+            toml::Value::Boolean(b) => f64::from(u8::from(*b)),
+            other => {
+                return Err(bad(format!(
+                    "{table}.{k}: expected a number, found {}",
+                    other.type_str()
+                )))
+            }
+        };
+        if !x.is_finite() {
+            return Err(bad(format!("{table}.{k}: must be finite")));
+        }
+        out.insert(k.clone(), x);
+    }
+    Ok(out)
 }
 
 fn servo_list(

@@ -1,6 +1,7 @@
 //! One module per subcommand: flag parsing and validation, then a call into the library.
 
 pub mod calibrate;
+pub mod identify;
 pub mod import;
 pub mod replay;
 pub mod report;
