@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     "evaluate": ("ustar_train.evaluate", "compute the paper's metrics for a checkpoint on a preset"),
     "export": ("ustar_train.export", "export a training checkpoint to models/<name>/"),
     "fleet": ("ustar_train.fleet", "replay many flights with several checkpoints on Ray shards, then merge"),
+    "finetune": ("ustar_train.finetune", "adapt a checkpoint to a target vehicle's flights (scalers, heads, residual)"),
     "envelope": ("ustar_train.envelope_cmd", "add the training envelope to an existing checkpoint's model.json"),
 }
 
