@@ -93,13 +93,16 @@ def read_flights(paths: list[str], flag: str) -> tuple[list[Episode], list[dict]
 
 
 def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode], mode: str, seed: int,
-             epochs: int, patience: int, log=print) -> tuple[UStarModel, dict]:
+             epochs: int, patience: int, log=print, window_stride: int | None = None) -> tuple[UStarModel, dict]:
     """Refit the scalers on `train_eps` and train `mode`'s parameters; returns the model and the record."""
     if mode not in MODES:
         raise FinetuneError(f"--mode: {mode!r}, expected one of {', '.join(MODES)}")
     _seed_all(seed)
     rng = np.random.default_rng(seed)
-    prof = PROFILES[PROFILE]
+    prof = dict(PROFILES[PROFILE])
+    if window_stride is not None:
+        prof["window_stride"] = window_stride
+        prof["val_stride"] = 2 * window_stride
     H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
     for what, eps in (("--data", train_eps), ("--holdout", hold_eps)):
         if not any(len(e) > H + K for e in eps):
@@ -114,7 +117,8 @@ def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode
     stages = [Stage("F1", "S2", 1e-3)]
     if model.comp["logvar"]:
         stages.append(Stage("F2", "S5-6", 1e-3, True))
-    record: dict = {"mode": mode, "seed": seed, "profile": PROFILE, "max_epochs": epochs, "patience": patience,
+    record: dict = {"mode": mode, "seed": seed, "profile": PROFILE, "window_stride": prof["window_stride"],
+                    "val_stride": prof["val_stride"], "max_epochs": epochs, "patience": patience,
                     "train_windows": len(tset), "holdout_windows": len(vidx), "rollout_K": K,
                     "rollout_gamma": GAMMA, "torch_version": torch.__version__, "stages": []}
     t0 = time.time()
@@ -210,6 +214,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--patience", type=positive_int, default=3,
                    help="epochs without held-out improvement that end a stage (default 3)")
     p.add_argument("--name", default=None, help="name in model.json (default: the --out folder's name)")
+    p.add_argument("--window-stride", type=positive_int, default=4,
+                   help="every N-th training window per epoch, a new random phase each epoch; held-out windows "
+                        "every 2N-th (default 4)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--json", action="store_true", help='print {"finetuned": folder} as JSON on stdout')
 
@@ -230,7 +237,8 @@ def run(args: argparse.Namespace) -> int:
     if shared:
         raise FinetuneError("--data and --holdout share a file (same sha256): a flight is never both fitted and "
                             "held out")
-    model, record = finetune(model, train_eps, hold_eps, args.mode, args.seed, args.epochs, args.patience)
+    model, record = finetune(model, train_eps, hold_eps, args.mode, args.seed, args.epochs, args.patience,
+                             window_stride=args.window_stride)
     from .envelope import compute
 
     phys_src = parent.get("physics", {}).get("source", "")
