@@ -412,3 +412,28 @@ fn the_command_writes_a_checkpoint_that_loads() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("short.csv") && e.contains("refused"), "{e}");
 }
+
+#[test]
+fn the_airframe_physics_table_is_read_and_checked() {
+    let p = std::path::Path::new("plane.toml");
+    let f = ustar_airframe::AirframeFile::parse(
+        p,
+        "[params]\nCA_AIRFRAME = 1\n[physics]\nS = 0.18\nmass = 2\n",
+    )
+    .unwrap();
+    assert_eq!(f.physics["S"], 0.18);
+    assert_eq!(f.physics["mass"], 2.0);
+    let e = ustar_airframe::AirframeFile::parse(
+        p,
+        "[params]\nCA_AIRFRAME = 1\n[physics]\nS = \"big\"\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("physics.S") && e.contains("expected a number"),
+        "{e}"
+    );
+    // Files without the table still parse, with an empty one.
+    let f = ustar_airframe::AirframeFile::parse(p, "[params]\nCA_AIRFRAME = 1\n").unwrap();
+    assert!(f.physics.is_empty());
+}
