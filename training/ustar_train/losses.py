@@ -72,12 +72,21 @@ def one_step_terms(model: UStarModel, out: dict, batch: dict, consts: dict) -> d
 
 
 def rollout_terms(model: UStarModel, batch: dict, K: int, gamma: float, pos_turn: float,
-                  pos_band: float) -> dict[str, torch.Tensor]:
-    """roll (Eq. 17), pos (A.2: slope, turning point, band) and gate smoothness on a K-step rollout."""
+                  pos_band: float, one_step: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """roll (Eq. 17), pos (A.2: slope, turning point, band) and gate smoothness on a K-step rollout.
+
+    `one_step`, when given, is the model's output on the batch's windows `xw`, whose first
+    rows are the rollout's start windows `rx0` (train.py's batches): the rollout's first step
+    reuses those rows.
+    """
     s = model.scaler
     dt = model.cfg.dt
     keep = ("gate",) if model.comp["gate"] else ()
-    pred, kept = model.rollout(batch["rx0"], batch["ru"], batch["rw"], K, keep=keep)
+    first = None
+    if one_step is not None:
+        n = len(batch["rx0"])
+        first = {k: one_step[k][:n] for k in ("mean", *keep)}
+    pred, kept = model.rollout(batch["rx0"], batch["ru"], batch["rw"], K, keep=keep, first=first)
     tgt = batch["rtgt"]  # [B, K, 12] x_{t+1..t+K}
     err = state_diff(pred, tgt) / s.x_scale
     w = torch.tensor([gamma ** (k + 1) for k in range(K)], dtype=pred.dtype, device=pred.device)

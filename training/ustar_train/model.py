@@ -145,17 +145,22 @@ class UStarModel(nn.Module):
         dz = torch.cat([dz[:, :1], d], 1)
         return torch.cat([z, dz], -1)
 
-    def _F(self, x, u, w, res, alpha):
-        """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages)."""
+    def _F(self, x, u, w, res, alpha, phys=None):
+        """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages).
+
+        `phys`, when given, is `self.physics(x, u, w)` already computed (at x = x_t).
+        """
         v = self.cfg.variant
+        if v != "e2" and phys is None:
+            phys = self.physics(x, u, w)
         if v == "e1":
-            dyn = self.physics(x, u, w)
+            dyn = phys
         elif v == "e2":
             dyn = res
         elif v == "e3":
-            dyn = self.tau() * self.physics(x, u, w) + res
+            dyn = self.tau() * phys + res
         else:
-            dyn = self.tau() * self.physics(x, u, w) + alpha * res
+            dyn = self.tau() * phys + alpha * res
         return torch.cat([dyn, h_kin(x)], -1)
 
     def _integrate(self, F, xt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -172,8 +177,12 @@ class UStarModel(nn.Module):
         mu = torch.cat([mu[:, :6], wrap(mu[:, 6:7]), mu[:, 7:8], wrap(mu[:, 8:9]), mu[:, 9:]], -1)
         return mu, xdot
 
-    def forward(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One step. Returns mean, xdot, and when present res, gate, gate_raw, logvar, phys, tau."""
+    def forward(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
+                logvar: bool = True) -> dict[str, torch.Tensor]:
+        """One step. Returns mean, xdot, and when present res, gate, gate_raw, logvar, phys, tau.
+
+        `logvar=False` skips the log-variance head (the rollout loss does not use it).
+        """
         xt, ut, wt = xw[:, -1], uw[:, -1], ww[:, -1]
         out: dict[str, torch.Tensor] = {}
         res = alpha = None
@@ -189,14 +198,15 @@ class UStarModel(nn.Module):
                 raw = torch.sigmoid(self.gate_head(ec))
                 alpha = raw.clamp(min=self.cfg.gate_floor)
                 out["gate"], out["gate_raw"] = alpha, raw
-            if self.comp["logvar"]:
+            if self.comp["logvar"] and logvar:
                 lo, hi = self.cfg.logvar_clip
                 out["logvar"] = self.logvar_head(ec).clamp(lo, hi) + self.logvar_offset
         if self.comp["physics"]:
             out["phys"] = self.physics(xt, ut, wt)
         if self.comp["tau"]:
             out["tau"] = self.tau()
-        mu, xdot = self._integrate(lambda x: self._F(x, ut, wt, res, alpha), xt)
+        phys = out.get("phys")  # the prior at x_t: the first (Euler: only) stage reuses it
+        mu, xdot = self._integrate(lambda x: self._F(x, ut, wt, res, alpha, phys if x is xt else None), xt)
         out["mean"], out["xdot"] = mu, xdot
         return out
 
@@ -209,18 +219,25 @@ class UStarModel(nn.Module):
         return mu
 
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, w: torch.Tensor, steps: int,
-                keep: tuple[str, ...] = ()) -> tuple[torch.Tensor, dict[str, list[torch.Tensor]]]:
+                keep: tuple[str, ...] = (), first: dict[str, torch.Tensor] | None = None,
+                ) -> tuple[torch.Tensor, dict[str, list[torch.Tensor]]]:
         """Recursive rollout: x0 [B, H, 12] warm start, u [B, H+K, 4], w [B, H+K, 3].
 
         Returns the predicted means [B, K, 12] (indices H..H+K-1) and, for each name in
-        `keep`, the list of per-step outputs.
+        `keep`, the list of per-step outputs (the log-variance head runs only when "logvar"
+        is kept). `first`, when given, is the output of
+        `forward(x0, u[:, :H], w[:, :H])` already computed (the one-step loss has it for the
+        same windows): step 1 then reuses it instead of running the encoder again.
         """
         H = self.cfg.history
         buf = x0
         preds = []
         kept: dict[str, list[torch.Tensor]] = {k: [] for k in keep}
         for k in range(steps):
-            out = self.forward(buf[:, -H:], u[:, k:k + H], w[:, k:k + H])
+            if k == 0 and first is not None:
+                out = first
+            else:
+                out = self.forward(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep)
             mu = out["mean"]
             for name in keep:
                 kept[name].append(out[name])

@@ -173,7 +173,8 @@ def _losses(model: UStarModel, b: dict, weights: dict[str, float], stage_key: st
     terms = one_step_terms(model, out, b, consts)
     if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) and "rx0" in b:
         turn, band = POS_SUBWEIGHTS.get(stage_key, (0.0, 0.0))
-        terms.update(rollout_terms(model, b, K, GAMMA, turn, band))
+        # the rollout windows are the batch's first windows (WindowSet.batch): reuse step 1
+        terms.update(rollout_terms(model, b, K, GAMMA, turn, band, one_step=out))
     total = weighted_total(terms, weights)
     return total, {k: float(v.detach()) for k, v in terms.items()}
 
