@@ -213,6 +213,9 @@ _VARIANT_TEXT = {
     "e3": "physics + residual (E3): tau-weighted prior plus the GRU residual, no gate",
     "e4": "gated hybrid (E4): prior, GRU residual and trust gate, no uncertainty head",
     "e5": "full U-STAR-PIML (E5): prior, gated GRU residual, heteroscedastic log-variance head",
+    "e6": "operator data model (E6): the FNO encoder branch alone predicts the dynamic derivatives",
+    "e7": "operator residual model (E7): prior, gated FNO residual, trained with a 50-step rollout",
+    "e8": "operator rollout model (E8): E7 plus 250-step rollout fine-tuning",
 }
 _METRIC_COLS = [("one_step_rmse_all", "one-step all"), ("body_velocity", "body vel. m/s"),
                 ("angular_rate", "ang. rate rad/s"), ("attitude", "attitude rad"), ("position", "position m"),
@@ -234,10 +237,12 @@ def model_card_markdown(card: dict) -> str:
     arch = card.get("architecture", {})
     name, variant, profile = card.get("name"), card.get("variant"), tr.get("profile")
     comps = ", ".join(k for k, v in arch.get("components", {}).items() if v) or "none"
+    enc_text = (f"FNO encoder (width {arch.get('fno_width')}, {arch.get('fno_modes')} modes, "
+                f"{arch.get('fno_layers')} layers), embedding" if arch.get("encoder") == "fno" else "GRU hidden")
     lines = [GENERATED_MARK, "",
              f"# {name}: {_VARIANT_TEXT.get(variant, variant)}, `{profile}` profile", "",
              f"**What it is.** Variant {str(variant).upper()} ({comps}); history H = {arch.get('history')} "
-             f"samples at dt = {arch.get('dt')} s, GRU hidden {arch.get('hidden_size')}, head hidden "
+             f"samples at dt = {arch.get('dt')} s, {enc_text} {arch.get('hidden_size')}, head hidden "
              f"{arch.get('head_hidden')}, integrator {arch.get('integrator')}"
              + (f", tau = {card['tau']:.4g}" if "tau" in card else "") + ". The machine card is `model.json`; "
              "the forward pass is docs/checkpoint-format.md.", ""]
@@ -343,12 +348,21 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
                           hidden_size=int(arch["hidden_size"]), head_hidden=int(arch["head_hidden"]),
                           gate_floor=float(arch["gate_floor"]), logvar_clip=tuple(arch["logvar_clip"]),
                           integrator=arch["integrator"], tau_init=float(arch["tau_init"]),
-                          nominal=dict(card.get("physics", {}).get("nominal", {})))
+                          nominal=dict(card.get("physics", {}).get("nominal", {})),
+                          **{k: int(arch[k]) for k in ("fno_width", "fno_modes", "fno_layers") if k in arch})
     except KeyError as e:
         raise CheckpointError(f"{card_path}: missing field {e}") from None
+    except ValueError as e:
+        raise CheckpointError(f"{card_path}: {e}") from None
+    if arch.get("encoder", "gru") != cfg.encoder():
+        raise CheckpointError(f"{card_path}: architecture.encoder {arch.get('encoder', 'gru')!r} does not match "
+                              f"variant {cfg.variant} (encoder {cfg.encoder()!r})")
     if arch.get("components") != cfg.components():
         raise CheckpointError(f"{card_path}: components {arch.get('components')} do not match variant {cfg.variant}")
-    model = UStarModel(cfg)
+    try:
+        model = UStarModel(cfg)
+    except ValueError as e:
+        raise CheckpointError(f"{card_path}: architecture: {e}") from None
     sd = load_file(str(st_path))
     want = model.state_dict()
     missing = sorted(set(want) - set(sd))

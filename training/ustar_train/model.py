@@ -7,7 +7,8 @@ log-scales, a global physics coefficient tau = sigmoid(tau_logit), hard attitude
 position kinematics `h_kin`, forward Euler (or RK4) and psi/phi wrapping. The prior and the
 kinematics are in physics.py, the wrap in angles.py.
 
-The variant (e1..e5) decides which components exist; only their tensors are in the
+The variant (e1..e8) decides which components exist (e6-e8 use the Fourier neural operator
+encoder of fno.py in place of the GRU); only their tensors are in the
 state_dict. The module runs in float32 for training and in float64 (`model.double()`) for
 evaluation and export. Scalers are buffers fitted on id_train (`fit_scalers`).
 """
@@ -22,11 +23,12 @@ import torch
 from torch import nn
 
 from .angles import wrap, wrap_np
+from .fno import FNOEncoder
 from .physics import Physics, h_kin
 
 STATE_DIM, CONTROL_DIM, WIND_DIM = 12, 4, 3
 FEAT_DIM = STATE_DIM + CONTROL_DIM + WIND_DIM  # 19
-VARIANTS = ("e1", "e2", "e3", "e4", "e5")
+VARIANTS = ("e1", "e2", "e3", "e4", "e5", "e6", "e7", "e8")
 
 COMPONENTS = {
     "e1": {"physics": True, "residual": False, "gate": False, "tau": False, "logvar": False},
@@ -34,7 +36,16 @@ COMPONENTS = {
     "e3": {"physics": True, "residual": True, "gate": False, "tau": True, "logvar": False},
     "e4": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": False},
     "e5": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": True},
+    # operator variants (paper Table 4): the FNO encoder (fno.py) in place of the GRU
+    "e6": {"physics": False, "residual": True, "gate": False, "tau": False, "logvar": False},
+    "e7": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": False},
+    "e8": {"physics": True, "residual": True, "gate": True, "tau": True, "logvar": False},
 }
+#: The temporal encoder of each variant: "gru" (docs/checkpoint-format.md §3) or "fno" (§3b).
+ENCODERS = {v: ("fno" if v in ("e6", "e7", "e8") else "gru") for v in VARIANTS}
+#: How each variant fuses the branches (checkpoint-format.md §7): e6 is data-only like e2,
+#: e7/e8 gated like e4/e5.
+FUSION = {"e1": "e1", "e2": "e2", "e3": "e3", "e4": "e4", "e5": "e5", "e6": "e2", "e7": "e4", "e8": "e4"}
 
 
 @dataclass
@@ -50,7 +61,15 @@ class ModelConfig:
     logvar_clip: tuple[float, float] = (-12.0, 6.0)
     integrator: str = "euler"
     tau_init: float = 0.35
+    fno_width: int = 32
+    fno_modes: int = 8
+    fno_layers: int = 2
     nominal: dict[str, float] = field(default_factory=dict)
+
+    def encoder(self) -> str:
+        """The temporal encoder of the variant: "gru" or "fno"."""
+        self.components()
+        return ENCODERS[self.variant]
 
     def components(self) -> dict[str, bool]:
         """Which components (physics, residual, gate, tau, logvar) the variant has."""
@@ -63,6 +82,11 @@ class ModelConfig:
         d = asdict(self)
         d.pop("nominal")
         d.pop("variant")
+        if self.encoder() == "fno":  # GRU cards keep the keys they always had
+            d["encoder"] = "fno"
+        else:
+            for k in ("fno_width", "fno_modes", "fno_layers"):
+                d.pop(k)
         d["logvar_clip"] = list(self.logvar_clip)
         return {"state_dim": STATE_DIM, "control_dim": CONTROL_DIM, "wind_dim": WIND_DIM, **d,
                 "components": self.components()}
@@ -91,7 +115,7 @@ def _mlp(n_in: int, n_hidden: int, n_out: int) -> nn.Sequential:
 
 
 class UStarModel(nn.Module):
-    """E1-E5 (docs/checkpoint-format.md). `forward(xw, uw, ww)` takes windows [B, H, *]."""
+    """E1-E8 (docs/checkpoint-format.md). `forward(xw, uw, ww)` takes windows [B, H, *]."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -101,7 +125,11 @@ class UStarModel(nn.Module):
         if cfg.integrator not in ("euler", "rk4"):
             raise ValueError(f"integrator must be 'euler' or 'rk4', got {cfg.integrator!r}")
         self.scaler = Scaler()
-        if comp["residual"]:
+        if comp["residual"] and cfg.encoder() == "fno":
+            self.encoder = FNOEncoder(cfg.history, 2 * FEAT_DIM, cfg.fno_width, cfg.fno_modes, cfg.fno_layers,
+                                      cfg.hidden_size)
+            self.residual_head = _mlp(cfg.hidden_size, cfg.head_hidden, 6)
+        elif comp["residual"]:
             self.encoder = nn.GRU(2 * FEAT_DIM, cfg.hidden_size, batch_first=True)
             self.residual_head = _mlp(cfg.hidden_size, cfg.head_hidden, 6)
         if comp["gate"]:
@@ -150,7 +178,7 @@ class UStarModel(nn.Module):
 
         `phys`, when given, is `self.physics(x, u, w)` already computed (at x = x_t).
         """
-        v = self.cfg.variant
+        v = FUSION[self.cfg.variant]
         if v != "e2" and phys is None:
             phys = self.physics(x, u, w)
         if v == "e1":
@@ -188,8 +216,11 @@ class UStarModel(nn.Module):
         res = alpha = None
         if self.comp["residual"]:
             g = self.features(xw, uw, ww)
-            _, h = self.encoder(g)
-            e = h[-1]
+            if isinstance(self.encoder, FNOEncoder):
+                e = self.encoder(g)
+            else:
+                _, h = self.encoder(g)
+                e = h[-1]
             c = g[:, -1, :FEAT_DIM]
             res = self.residual_head(e) * self.scaler.xdot_scale[:6]
             out["res"] = res

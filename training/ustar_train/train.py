@@ -1,4 +1,4 @@
-"""`ustar-train train`: fit a variant E1-E5 with a profile, choose checkpoints on id_val, export.
+"""`ustar-train train`: fit a variant E1-E8 with a profile, choose checkpoints on id_val, export.
 
 Configs are data: `PROFILES` (paper / cpu / ci schedules), `STAGE_WEIGHTS` (the paper's
 Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path:
@@ -8,7 +8,9 @@ Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
-has requires_grad False and is not in the optimiser). Every random draw is seeded.
+has requires_grad False and is not in the optimiser). The operator variants E6-E8 (FNO
+encoder) train with a 50-step rollout; E8 is E7's stage followed by a 250-step rollout
+fine-tuning stage (paper §4.1, Table 4). Every random draw is seeded.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ class Stage:
     weights: str
     lr: float
     uncertainty_only: bool = False
+    #: rollout steps K of this stage's rollout loss (None: the profile's `rollout_K`)
+    rollout_K: int | None = None
 
 
 SCHEDULES: dict[str, list[Stage]] = {
@@ -66,32 +70,59 @@ SCHEDULES: dict[str, list[Stage]] = {
     "e3": [Stage("S", "single", 1e-3)],
     "e2": [Stage("S", "single", 1e-3)],
     "e1": [Stage("S", "single", 1e-2)],
+    # operator variants: 50 rollout training steps (§4.1); E8 = the E7 stage, then 250-step
+    # rollout fine-tuning from its best epoch (Table 4: 45 + 10 epochs)
+    "e6": [Stage("S", "single", 1e-3, rollout_K=50)],
+    "e7": [Stage("S", "single", 1e-3, rollout_K=50)],
+    "e8": [Stage("S", "single", 1e-3, rollout_K=50), Stage("FT", "single", 2.5e-4, rollout_K=250)],
 }
+#: operator stages' rollout batch when the profile has no `rollout_batch_long`
+OPERATOR_VARIANTS = ("e6", "e7", "e8")
 
 PROFILES: dict[str, dict] = {
     # The paper's schedule (§4.1, Table 4): batch 256, every window, K = 8 rollout on the whole batch.
-    "paper": {"epochs": {"e5": [60, 80, 40, 40, 40, 20], "e4": [100], "e3": [100], "e2": [80], "e1": [60]},
-              "batch": 256, "window_stride": 1, "rollout_batch": 256, "rollout_K": 8,
+    # E6-E8: 45, 45, 45 + 10 epochs; their long rollouts on `rollout_batch_long` windows.
+    "paper": {"epochs": {"e5": [60, 80, 40, 40, 40, 20], "e4": [100], "e3": [100], "e2": [80], "e1": [60],
+                         "e6": [45], "e7": [45], "e8": [45, 10]},
+              "batch": 256, "window_stride": 1, "rollout_batch": 256, "rollout_K": 8, "rollout_batch_long": 256,
               "val_stride": 1, "max_batches": None},
     # 2 CPU cores shared with other work: an eighth of the paper's epochs per stage (stage
     # proportions kept), every 4th window per epoch (a new random phase each epoch, so all
     # windows are seen over the run), rollout loss on 64 of the 256 windows of a batch.
     # Measured: one E5 batch 0.28 s on one idle core (about 10 min for E5); at the load
     # average of 7-10 this machine had during the run, about 40 min.
-    "cpu": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60]},
-            "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8,
+    # E6-E8: an eighth of 45 (6) and 2 of E8's 10 fine-tuning epochs; the 50- and 250-step
+    # rollouts on 16 windows of a batch (50 x 16 row-steps is about the 8 x 64 of E5).
+    "cpu": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
+                       "e6": [6], "e7": [6], "e8": [6, 2]},
+            "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
             "val_stride": 8, "max_batches": None},
     # `cpu` for a training set twice the size (e.g. id_train + wind_train): every 8th window
     # per epoch, so an epoch costs what a `cpu` epoch on 40 episodes costs.
-    "cpu2x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60]},
-              "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8,
+    "cpu2x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
+                         "e6": [6], "e7": [6], "e8": [6, 2]},
+              "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
               "val_stride": 16, "max_batches": None},
     # A few minutes, for tests.
-    "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1]},
-           "batch": 128, "window_stride": 16, "rollout_batch": 16, "rollout_K": 8,
+    "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1],
+                      "e6": [1], "e7": [1], "e8": [1, 1]},
+           "batch": 128, "window_stride": 16, "rollout_batch": 16, "rollout_K": 8, "rollout_batch_long": 4,
            "val_stride": 64, "max_batches": 12},
 }
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
+
+
+def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
+    """(K, gamma, rollout windows per batch) of a stage's rollout loss.
+
+    The profile's K (8) keeps GAMMA; a longer stage rollout (the operator variants' 50 and
+    250 steps) uses gamma = 0.5^(1/(K-1)), so that its last step weighs half its first, as
+    GAMMA does at K = 8 (0.9^7 = 0.48), and on `rollout_batch_long` windows.
+    """
+    K = stage.rollout_K or prof["rollout_K"]
+    if K == prof["rollout_K"]:
+        return K, GAMMA, prof["rollout_batch"]
+    return K, 0.5 ** (1.0 / (K - 1)), prof.get("rollout_batch_long", prof["rollout_batch"])
 
 
 class TrainError(UserError, RuntimeError):
@@ -168,13 +199,13 @@ def _seed_all(seed: int) -> None:
 
 
 def _losses(model: UStarModel, b: dict, weights: dict[str, float], stage_key: str, consts: dict,
-            K: int) -> tuple[torch.Tensor, dict[str, float]]:
+            K: int, gamma: float = GAMMA) -> tuple[torch.Tensor, dict[str, float]]:
     out = model(b["xw"], b["uw"], b["ww"])
     terms = one_step_terms(model, out, b, consts)
     if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) and "rx0" in b:
         turn, band = POS_SUBWEIGHTS.get(stage_key, (0.0, 0.0))
         # the rollout windows are the batch's first windows (WindowSet.batch): reuse step 1
-        terms.update(rollout_terms(model, b, K, GAMMA, turn, band, one_step=out))
+        terms.update(rollout_terms(model, b, K, gamma, turn, band, one_step=out))
     total = weighted_total(terms, weights)
     return total, {k: float(v.detach()) for k, v in terms.items()}
 
@@ -192,13 +223,13 @@ def _stage_weights(stage: Stage, model: UStarModel) -> dict[str, float]:
 
 
 @torch.no_grad()
-def _validate(model, vset, vidx, weights, stage_key, consts, K, device, batch, rollout_n) -> float:
+def _validate(model, vset, vidx, weights, stage_key, consts, K, device, batch, rollout_n, gamma=GAMMA) -> float:
     model.eval()
     tot, n = 0.0, 0
     for s in range(0, len(vidx), batch):
         idx = vidx[s:s + batch]
         b = vset.batch(idx, device, rollout_n)
-        loss, _ = _losses(model, b, weights, stage_key, consts, K)
+        loss, _ = _losses(model, b, weights, stage_key, consts, K, gamma)
         tot += float(loss) * len(idx)
         n += len(idx)
     model.train()
@@ -232,7 +263,7 @@ def _batches_per_epoch(n_windows: int, prof: dict) -> int:
 
 
 def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, weights: dict, stage_key: str,
-                   consts: dict) -> float:
+                   consts: dict, rollout: tuple[int, float, int] | None = None) -> float:
     """Seconds of one training batch (forward, backward) on a copy of the model.
 
     The copy and the fixed first windows draw no random numbers and change nothing, so the
@@ -241,8 +272,9 @@ def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, wei
     m = copy.deepcopy(model)
     idx = np.arange(min(prof["batch"], len(tset)))
     t = time.perf_counter()
-    b = tset.batch(idx, device, prof["rollout_batch"])
-    loss, _ = _losses(m, b, weights, stage_key, consts, prof["rollout_K"])
+    K, gamma, rb = rollout or (prof["rollout_K"], GAMMA, prof["rollout_batch"])
+    b = tset.batch(idx, device, rb)
+    loss, _ = _losses(m, b, weights, stage_key, consts, K, gamma)
     loss.backward()
     return time.perf_counter() - t
 
@@ -271,15 +303,23 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
     fit_scalers(model, groups["id_train"], dt)
     model.to(device)
-    tset = WindowSet(groups["id_train"], H, K, dt)
-    vset = WindowSet(groups["id_val"], H, K, dt)
+    stages = SCHEDULES[variant]
+    epochs = prof["epochs"][variant]
+    sets: dict[int, tuple[WindowSet, WindowSet]] = {}
+
+    def windows(k: int) -> tuple[WindowSet, WindowSet]:
+        """id_train and id_val windows with k rollout targets (a stage with a longer rollout has fewer)."""
+        if k not in sets:
+            sets[k] = (WindowSet(groups["id_train"], H, k, dt), WindowSet(groups["id_val"], H, k, dt))
+        return sets[k]
+
+    r0 = stage_rollout(stages[0], prof)
+    tset, vset = windows(r0[0])
     vidx = np.arange(0, len(vset), prof["val_stride"])
     d = tset.dx[:, [1, 3, 4, 5]]
     consts = {"s_delta_H": torch.as_tensor(np.maximum(d.std(0), 1e-12), dtype=torch.float32, device=device)}
-    epochs = prof["epochs"][variant]
-    stages = SCHEDULES[variant]
     per_batch = _measure_batch(model, tset, device, prof, _stage_weights(stages[0], model), stages[0].weights,
-                               consts)
+                               consts, r0)
     nb_epoch = _batches_per_epoch(len(tset), prof)
     n_batches = nb_epoch * sum(epochs)
     # validation: forward only over len(vidx) windows per epoch, about a third of a training window's cost
@@ -297,6 +337,9 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     t0 = time.time()
     for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
+        K, gamma, rollout_batch = stage_rollout(stage, prof)
+        tset, vset = windows(K)
+        vidx = np.arange(0, len(vset), prof["val_stride"])
         if stage.uncertainty_only:
             for p in model.parameters():
                 p.requires_grad_(False)
@@ -310,7 +353,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         for p in params:
             p.requires_grad_(True)
         opt = torch.optim.Adam(params, lr=stage.lr)
-        rollout_n = prof["rollout_batch"] if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
+        rollout_n = rollout_batch if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
         best = (math.inf, -1, None)
         ts = time.time()
         hist = []
@@ -331,7 +374,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                            file=sys.stderr, dynamic_ncols=True)
             for bi in range(nb):
                 b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
-                loss, terms = _losses(model, b, weights, stage.weights, consts, K)
+                loss, terms = _losses(model, b, weights, stage.weights, consts, K, gamma)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -344,7 +387,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     bar.set_postfix(loss=f"{sums['total'] / (bi + 1):.4g}", refresh=False)
             if bar is not None:
                 bar.close()
-            val = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512, 128 if rollout_n else 0)
+            val = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512,
+                            128 if rollout_n else 0, gamma)
             avg = {k: v / nb for k, v in sums.items()}
             hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
             if val < best[0]:
@@ -359,6 +403,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                                  "pos_subweights": list(POS_SUBWEIGHTS.get(stage.weights, (0.0, 0.0))),
                                  "lr": stage.lr, "epochs": n_ep, "best_epoch": best[1], "best_val": best[0],
                                  "uncertainty_only": stage.uncertainty_only, "wall_time_s": time.time() - ts,
+                                 "rollout_K": K, "rollout_gamma": gamma, "rollout_batch": rollout_batch,
+                                 "train_windows": len(tset), "val_windows": len(vidx),
                                  "history": hist})
     for p in model.parameters():
         p.requires_grad_(True)
@@ -381,7 +427,8 @@ EXAMPLES = [
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `ustar-train train`."""
-    p.add_argument("--variant", required=True, choices=sorted(SCHEDULES), help="E1..E5")
+    p.add_argument("--variant", required=True, choices=sorted(SCHEDULES),
+                   help="E1..E8 (e6-e8: the FNO operator variants)")
     p.add_argument("--profile", default="cpu", choices=sorted(PROFILES), help="schedule (default: cpu)")
     p.add_argument("--data", required=True, help="episode folder with id_train and id_val episodes")
     p.add_argument("--out", default="models", help="parent folder of the exported checkpoint (default: models)")
