@@ -10,7 +10,13 @@ cargo clippy --workspace --all-targets --release --locked -- -D warnings
 echo "== CI data (2 episodes per preset) and the CI-profile E5 model"
 .venv/bin/ustar-train datagen --preset all --episodes 2 --out target/ci/data --no-progress
 .venv/bin/ustar-train train --variant e5 --profile ci --data target/ci/data --out target/ci/models --name e5-ci
+# the operator variants (FNO encoder) for the Rust parity test: about a minute together
+for v in e6 e7 e8; do
+  .venv/bin/ustar-train train --variant $v --profile ci --data target/ci/data --out target/ci/models --name $v-ci \
+    --no-eval --threads 1 --no-progress
+done
 export USTAR_CI_DATA="$PWD/target/ci/data" USTAR_CI_MODEL="$PWD/target/ci/models/e5-ci"
+export USTAR_PARITY_EXTRA="$PWD/target/ci/models/e6-ci:$PWD/target/ci/models/e7-ci:$PWD/target/ci/models/e8-ci"
 echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"

@@ -110,6 +110,12 @@ pub enum Variant {
     E4,
     /// Gated fusion with uncertainty (full U-STAR-PIML).
     E5,
+    /// Operator data model: the FNO encoder's residual alone (fused like e2).
+    E6,
+    /// Operator residual model: prior plus gated FNO residual (fused like e4).
+    E7,
+    /// Operator rollout model: e7 after rollout fine-tuning (fused like e4).
+    E8,
 }
 
 impl Variant {
@@ -121,9 +127,34 @@ impl Variant {
             Variant::E3 => "e3",
             Variant::E4 => "e4",
             Variant::E5 => "e5",
+            Variant::E6 => "e6",
+            Variant::E7 => "e7",
+            Variant::E8 => "e8",
+        }
+    }
+
+    /// The temporal encoder the variant uses.
+    pub fn encoder(&self) -> EncoderKind {
+        match self {
+            Variant::E6 | Variant::E7 | Variant::E8 => EncoderKind::Fno,
+            _ => EncoderKind::Gru,
         }
     }
 }
+
+/// The temporal encoder (`architecture.encoder`; absent means `gru`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderKind {
+    /// One-layer GRU (docs/checkpoint-format.md §3).
+    #[default]
+    Gru,
+    /// Fourier neural operator (§3b).
+    Fno,
+}
+
+/// Largest `architecture.fno_layers` accepted.
+pub const MAX_FNO_LAYERS: usize = 16;
 
 /// `architecture` of the card.
 #[derive(Debug, Clone, Deserialize, serde::Serialize)]
@@ -155,6 +186,18 @@ pub struct Architecture {
     pub tau_init: Option<f64>,
     /// Which parts exist.
     pub components: Components,
+    /// The temporal encoder (default `gru`: cards before the operator variants have no key).
+    #[serde(default)]
+    pub encoder: EncoderKind,
+    /// FNO channel width (`encoder` = `fno`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fno_width: Option<usize>,
+    /// FNO kept Fourier modes (`encoder` = `fno`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fno_modes: Option<usize>,
+    /// FNO spectral layers (`encoder` = `fno`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fno_layers: Option<usize>,
 }
 
 fn default_clip() -> [f64; 2] {
@@ -375,7 +418,7 @@ impl ModelCard {
                 c.physics && !c.residual && !c.gate && !c.tau,
                 "needs physics and no residual, gate or tau",
             )?,
-            Variant::E2 => need(
+            Variant::E2 | Variant::E6 => need(
                 c.residual && !c.gate && !c.tau,
                 "needs residual and no gate or tau",
             )?,
@@ -383,11 +426,12 @@ impl ModelCard {
                 c.physics && c.residual && c.tau && !c.gate,
                 "needs physics, residual and tau and no gate",
             )?,
-            Variant::E4 | Variant::E5 => need(
+            Variant::E4 | Variant::E5 | Variant::E7 | Variant::E8 => need(
                 c.physics && c.residual && c.tau && c.gate,
                 "needs physics, residual, tau and gate",
             )?,
         }
+        self.check_encoder(path)?;
         need(
             !c.logvar || c.residual,
             "has a logvar head, which needs the encoder (residual)",
@@ -497,6 +541,51 @@ impl ModelCard {
         }
         if let Some(e) = &self.envelope {
             e.check(path)?;
+        }
+        Ok(())
+    }
+
+    /// `architecture.encoder` against the variant, and the FNO sizes (§3b) when it is `fno`.
+    fn check_encoder(&self, path: &Path) -> Result<(), ModelError> {
+        let a = &self.architecture;
+        let want = self.variant.encoder();
+        if a.encoder != want {
+            return Err(card_err(
+                path,
+                "architecture.encoder",
+                format!(
+                    "variant {} uses the {want:?} encoder, found {:?}",
+                    self.variant.as_str(),
+                    a.encoder
+                ),
+            ));
+        }
+        if want != EncoderKind::Fno {
+            return Ok(());
+        }
+        let max_modes = (a.history.saturating_sub(1)) / 2;
+        for (field, v, max) in [
+            ("architecture.fno_width", a.fno_width, MAX_HIDDEN),
+            ("architecture.fno_modes", a.fno_modes, max_modes),
+            ("architecture.fno_layers", a.fno_layers, MAX_FNO_LAYERS),
+        ] {
+            match v {
+                Some(v) if (1..=max).contains(&v) => {}
+                Some(v) => {
+                    return Err(card_err(
+                        path,
+                        field,
+                        format!("must be in 1..={max}, found {v}"),
+                    ))
+                }
+                None => {
+                    return Err(card_err(
+                        path,
+                        field,
+                        "missing (architecture.encoder is fno)",
+                    ))
+                }
+            }
         }
         Ok(())
     }

@@ -10,12 +10,19 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
 use super::card::Components;
-use super::tensors::{Layout, Role};
+use super::tensors::{FnoSizes, Layout, Role};
+
+/// The FNO sizes of the operator-variant fixtures (e6-e8): width 8, 4 modes, 2 layers.
+pub const FIXTURE_FNO: (usize, usize, usize) = (8, 4, 2);
+
+fn is_operator(variant: &str) -> bool {
+    matches!(variant, "e6" | "e7" | "e8")
+}
 
 /// What to build. Defaults: `e5`, Euler, hidden 16, head 16, history 50, seed 1.
 #[derive(Debug, Clone)]
 pub struct FixtureSpec {
-    /// `e1` .. `e5`.
+    /// `e1` .. `e8` (e6-e8 with the FNO encoder of [`FIXTURE_FNO`]).
     pub variant: String,
     /// `euler` or `rk4`.
     pub integrator: String,
@@ -27,7 +34,7 @@ pub struct FixtureSpec {
     pub history: usize,
     /// Seed of the weights.
     pub seed: u64,
-    /// Include a log-variance head (e2-e5).
+    /// Include a log-variance head (e2-e5; never for e6-e8, which have none).
     pub logvar: bool,
 }
 
@@ -116,7 +123,7 @@ pub fn nominal_c172() -> BTreeMap<String, f64> {
 pub fn components_for(variant: &str, logvar: bool) -> Components {
     let (physics, residual, gate, tau) = match variant {
         "e1" => (true, false, false, false),
-        "e2" => (false, true, false, false),
+        "e2" | "e6" => (false, true, false, false),
         "e3" => (true, true, false, true),
         _ => (true, true, true, true),
     };
@@ -125,7 +132,7 @@ pub fn components_for(variant: &str, logvar: bool) -> Components {
         residual,
         gate,
         tau,
-        logvar: logvar && residual,
+        logvar: logvar && residual && !is_operator(variant),
     }
 }
 
@@ -160,7 +167,19 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     let mut tensors: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();
     let tau_logit: f32 = -0.4;
     let log_scales: Vec<f32> = (0..7).map(|_| (0.05 * rng.uniform()) as f32).collect();
-    for t in Layout::new(&comps, nh, hh).all() {
+    let mut layout = Layout::new(&comps, nh, hh);
+    let (fw, fm, fl) = FIXTURE_FNO;
+    if is_operator(&spec.variant) {
+        layout = layout.with_fno(
+            FnoSizes {
+                width: fw,
+                modes: fm,
+                layers: fl,
+            },
+            nh,
+        );
+    }
+    for t in layout.all() {
         let len: usize = t.shape.iter().product();
         let vals: Vec<f32> = match t.role {
             Role::Scaler { index, mean } => {
@@ -227,6 +246,13 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     });
     if comps.tau {
         card["tau"] = serde_json::json!(tau);
+    }
+    if is_operator(&spec.variant) {
+        let a = &mut card["architecture"];
+        a["encoder"] = serde_json::json!("fno");
+        a["fno_width"] = serde_json::json!(fw);
+        a["fno_modes"] = serde_json::json!(fm);
+        a["fno_layers"] = serde_json::json!(fl);
     }
     if comps.physics {
         card["physics"] = serde_json::json!({

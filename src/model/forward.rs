@@ -229,10 +229,12 @@ impl Model {
         let mut res = [0.0; 6];
         let mut gate = None;
         let mut logvar = None;
-        if let (Some(e), Some(enc)) = (e, self.encoder.as_ref()) {
-            let nh = enc.gru.nh;
+        let residual_head = (self.encoder.as_ref().map(|enc| &enc.residual_head))
+            .or_else(|| self.fno.as_ref().map(|f| &f.residual_head));
+        if let (Some(e), Some(residual_head)) = (e, residual_head) {
+            let nh = e.len();
             hs.fit(nh, self.card.architecture.head_hidden);
-            enc.residual_head.forward(e, &mut hs.tmp, &mut res);
+            residual_head.forward(e, &mut hs.tmp, &mut res);
             for (r, s) in res.iter_mut().zip(&self.norm.xdot_scale) {
                 *r *= s;
             }
@@ -263,9 +265,9 @@ impl Model {
         }
         let d = match self.variant {
             Variant::E1 => Dyn::Physics,
-            Variant::E2 => Dyn::Learned(res),
+            Variant::E2 | Variant::E6 => Dyn::Learned(res),
             Variant::E3 => Dyn::Fused(self.tau.expect("e3 has tau"), res),
-            Variant::E4 | Variant::E5 => {
+            Variant::E4 | Variant::E5 | Variant::E7 | Variant::E8 => {
                 let a = gate.expect("gated variant has a gate");
                 Dyn::Fused(
                     self.tau.expect("gated variant has tau"),
@@ -292,6 +294,9 @@ pub(crate) fn predict_one(
     u: &[[f64; 4]],
     w: &[[f64; 3]],
 ) -> StepOutput {
+    if let Some(f) = m.fno.as_ref() {
+        return m.fno_predict(f, |k| (&x[k], &u[k], &w[k]));
+    }
     let hlen = x.len();
     let t = hlen - 1;
     SCRATCH.with(|cell| {
@@ -454,6 +459,9 @@ impl Model {
         u: &[[f64; 4]],
         w: &[[f64; 3]],
     ) -> FlightOneStep {
+        if let Some(f) = self.fno.as_ref() {
+            return self.fno_one_step_flight(f, x, u, w);
+        }
         let n = x.len().min(u.len()).min(w.len());
         let hlen = self.history;
         if n <= hlen {
@@ -580,6 +588,9 @@ impl Model {
         w: &[[f64; 3]],
         steps: Option<usize>,
     ) -> RolloutOutput {
+        if let Some(f) = self.fno.as_ref() {
+            return self.fno_rollout(f, x, u, w, steps);
+        }
         let n = x.len().min(u.len()).min(w.len());
         let hlen = self.history;
         if n <= hlen {

@@ -10,10 +10,12 @@ use std::path::{Path, PathBuf};
 use safetensors::{Dtype, SafeTensors};
 use sha2::{Digest, Sha256};
 
+use super::card::EncoderKind;
 use super::card::ModelCard;
+use super::fno::Fno;
 use super::layers::{Gru, Mlp};
 use super::physics::Physics;
-use super::tensors::{Layout, Tensor, SCALERS};
+use super::tensors::{FnoSizes, Layout, Tensor, SCALERS};
 use super::{Encoder, Model, ModelError, Norm};
 
 /// A safetensors file read into F64 vectors by name, with its path for error messages.
@@ -176,7 +178,15 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     let a = &card.architecture;
     let c = a.components;
     let (nh, hh) = (a.hidden_size, a.head_hidden);
-    let layout = Layout::new(&c, nh, hh);
+    let fno_sizes = (a.encoder == EncoderKind::Fno).then(|| FnoSizes {
+        width: a.fno_width.expect("checked by the card parser"),
+        modes: a.fno_modes.expect("checked by the card parser"),
+        layers: a.fno_layers.expect("checked by the card parser"),
+    });
+    let layout = match fno_sizes {
+        Some(f) => Layout::new(&c, nh, hh).with_fno(f, nh),
+        None => Layout::new(&c, nh, hh),
+    };
     let names: BTreeSet<&str> = layout.all().map(|t| t.name.as_str()).collect();
     for name in tf.tensors.keys() {
         if !names.contains(name.as_str()) {
@@ -245,6 +255,10 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         }),
         _ => None,
     };
+    let fno = match (&layout.fno_encoder, &layout.residual_head, fno_sizes) {
+        (Some(t), Some(r), Some(f)) => Some(Fno::new(&tf, t, f, a.history, nh, mlp(&tf, r)?)?),
+        _ => None,
+    };
     let gate_head = layout.gate_head.as_ref().map(|t| mlp(&tf, t)).transpose()?;
     let logvar_head = match (&layout.logvar_head, &layout.logvar_offset) {
         (Some(l), Some(off)) => Some((mlp(&tf, l)?, arr(tf.tensor(off)?))),
@@ -297,6 +311,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         logvar_clip: a.logvar_clip,
         norm,
         encoder,
+        fno,
         gate_head,
         logvar_head,
         tau,

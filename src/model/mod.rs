@@ -18,7 +18,8 @@
 //!
 //! Modules: `card` parses `model.json`; `tensors` declares every tensor of
 //! `model.safetensors` once; `load` reads and checks a checkpoint against both; `layers`
-//! holds the GRU and the heads; `envelope` the card's training envelope (and the one loop over a window's steps); `forward` is
+//! holds the GRU and the heads; `fno` the operator variants' FNO encoder and its entry
+//! points; `envelope` the card's training envelope (and the one loop over a window's steps); `forward` is
 //! the forward pass behind the entry points above, `stream` the streaming predictor,
 //! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
 //! check against PyTorch, `fixture` small random checkpoints for tests.
@@ -26,6 +27,7 @@
 mod card;
 pub mod envelope;
 pub mod fixture;
+mod fno;
 mod forward;
 pub mod golden;
 mod layers;
@@ -38,8 +40,9 @@ mod tensors;
 use std::path::PathBuf;
 
 pub use card::{
-    Architecture, Components, Integrator, MeanScale, ModelCard, PhysicsCard, Scalers, Variant,
-    FORMAT_VERSION, MAX_HIDDEN, MAX_HISTORY, MIN_FORMAT_VERSION, NOMINAL_KEYS, SCALE_NAMES,
+    Architecture, Components, EncoderKind, Integrator, MeanScale, ModelCard, PhysicsCard, Scalers,
+    Variant, FORMAT_VERSION, MAX_FNO_LAYERS, MAX_HIDDEN, MAX_HISTORY, MIN_FORMAT_VERSION,
+    NOMINAL_KEYS, SCALE_NAMES,
 };
 pub use forward::{FlightOneStep, RolloutOutput};
 pub use stream::StreamPredictor;
@@ -175,6 +178,8 @@ pub struct Model {
     logvar_clip: [f64; 2],
     norm: Norm,
     encoder: Option<Encoder>,
+    /// The FNO encoder and residual head (e6-e8; `encoder` is then None).
+    fno: Option<fno::Fno>,
     gate_head: Option<Mlp>,
     logvar_head: Option<(Mlp, [f64; 12])>,
     tau: Option<f64>,

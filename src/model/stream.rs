@@ -132,6 +132,13 @@ impl StreamPredictor<'_> {
         }
         let t = (self.n - 1) % hl;
         let (xt, ut, wt) = (self.x[t], self.u[t], self.w[t]);
+        if let Some(f) = m.fno.as_ref() {
+            let (first, xs, us, ws) = (self.n - hl, &self.x, &self.u, &self.w);
+            return Some(m.fno_predict(f, |k| {
+                let s = (first + k) % hl;
+                (&xs[s], &us[s], &ws[s])
+            }));
+        }
         let Some(enc) = m.encoder.as_ref() else {
             return Some(m.finish(None, &xt, &ut, &wt, &mut self.heads));
         };

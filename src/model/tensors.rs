@@ -64,13 +64,48 @@ fn mlp(prefix: &str, inp: usize, hid: usize, out: usize) -> [Tensor; 4] {
     ]
 }
 
+/// The sizes of an FNO encoder (`architecture.fno_*`, docs/checkpoint-format.md §3b).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct FnoSizes {
+    /// Channel width W.
+    pub width: usize,
+    /// Kept Fourier modes M.
+    pub modes: usize,
+    /// Spectral layers L.
+    pub layers: usize,
+}
+
+/// The tensors of the FNO encoder with embedding width `hidden`, in load order:
+/// `lift.weight` `[W, 38]`, `lift.bias`; per layer l `spectral.l.weight_re`,
+/// `spectral.l.weight_im` `[M, W, W]` (mode, in, out), `pointwise.l.weight` `[W, W]`,
+/// `pointwise.l.bias`; `proj.weight` `[hidden, W]`, `proj.bias`.
+pub(crate) fn fno(prefix: &str, f: FnoSizes, hidden: usize) -> Vec<Tensor> {
+    let t = |n: String, shape: Vec<usize>| tensor(format!("{prefix}.{n}"), shape, Role::Layer);
+    let (w, m) = (f.width, f.modes);
+    let mut v = vec![
+        t("lift.weight".into(), vec![w, GRU_IN]),
+        t("lift.bias".into(), vec![w]),
+    ];
+    for l in 0..f.layers {
+        v.push(t(format!("spectral.{l}.weight_re"), vec![m, w, w]));
+        v.push(t(format!("spectral.{l}.weight_im"), vec![m, w, w]));
+        v.push(t(format!("pointwise.{l}.weight"), vec![w, w]));
+        v.push(t(format!("pointwise.{l}.bias"), vec![w]));
+    }
+    v.push(t("proj.weight".into(), vec![hidden, w]));
+    v.push(t("proj.bias".into(), vec![hidden]));
+    v
+}
+
 /// Every tensor a checkpoint's components call for, grouped by what uses it.
 #[derive(Debug, Clone)]
 pub(crate) struct Layout {
     /// `[mean, scale]` per scaler, in [`SCALERS`] order.
     pub scalers: [[Tensor; 2]; 4],
-    /// The GRU (`components.residual`).
+    /// The GRU (`components.residual` with the GRU encoder).
     pub encoder: Option<[Tensor; 4]>,
+    /// The FNO encoder (`components.residual` with `architecture.encoder` = `fno`).
+    pub fno_encoder: Option<Vec<Tensor>>,
     /// The residual head, embedding → 6 (`components.residual`).
     pub residual_head: Option<[Tensor; 4]>,
     /// The gate head, `[embedding, c]` → 6 (`components.gate`).
@@ -100,6 +135,7 @@ impl Layout {
         Layout {
             scalers: std::array::from_fn(|i| [scaler(i, true), scaler(i, false)]),
             encoder: c.residual.then(|| gru("encoder", hidden)),
+            fno_encoder: None,
             residual_head: c.residual.then(|| mlp("residual_head", hidden, head, 6)),
             gate_head: c.gate.then(|| mlp("gate_head", hidden + FEAT, head, 6)),
             logvar_head: c
@@ -117,8 +153,17 @@ impl Layout {
         }
     }
 
-    /// Every tensor, in a fixed order: scalers, encoder, residual head, gate head,
-    /// log-variance head and offset, `tau_logit`, `physics.log_scales`.
+    /// The same layout with the FNO encoder of sizes `f` in place of the GRU (nothing
+    /// changes without `components.residual`).
+    pub fn with_fno(mut self, f: FnoSizes, hidden: usize) -> Layout {
+        if self.encoder.take().is_some() {
+            self.fno_encoder = Some(fno("encoder", f, hidden));
+        }
+        self
+    }
+
+    /// Every tensor, in a fixed order: scalers, encoder (GRU or FNO), residual head, gate
+    /// head, log-variance head and offset, `tau_logit`, `physics.log_scales`.
     pub fn all(&self) -> impl Iterator<Item = &Tensor> {
         let layers = [
             &self.encoder,
@@ -129,6 +174,7 @@ impl Layout {
         self.scalers
             .iter()
             .flatten()
+            .chain(self.fno_encoder.iter().flatten())
             .chain(layers.into_iter().flatten().flatten())
             .chain(
                 [
