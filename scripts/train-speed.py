@@ -12,7 +12,9 @@ process each:
   old and the new code, whose per-epoch validation losses and chosen epochs are printed side
   by side (the same-seed selection check).
 
-The machine may be shared: the minimum over the repeats is the figure reported.
+The machine may be shared: the minimum over the repeats is the figure reported, for the
+wall time and for the CPU time of the epoch (on a loaded machine the CPU time is the
+steadier of the two).
 
   .venv/bin/python scripts/train-speed.py --data DIR [--old REF] [--variants e1,e2,e3,e4,e5]
       [--repeats 3] [--train-episodes 20] [--threads 1] [--curves] [--out FILE.md]
@@ -56,9 +58,10 @@ def worker(code: str, mode: str, variant: str, data: str, n_train: int, threads:
         T.SCHEDULES[variant] = [stage]
         cpu["epochs"] = {variant: [1]}
         T.PROFILES["speed"] = cpu
-        c0 = time.process_time()
-        _, rec = T.train_model(variant, "speed", groups, seed=42, device=torch.device("cpu"), log=lambda s: None)
-        cpu_s = time.process_time() - c0
+        marks: list[float] = []  # process CPU time at the start-up line and at the epoch line
+        _, rec = T.train_model(variant, "speed", groups, seed=42, device=torch.device("cpu"),
+                               log=lambda s: marks.append(time.process_time()))
+        cpu_s = marks[-1] - marks[0]
         st = rec["stages"][0]
         return {"stage": st["stage"], "epoch_s": st["wall_time_s"], "process_cpu_s": cpu_s,
                 "train_windows": rec["train_windows"]}
@@ -118,12 +121,16 @@ def main() -> int:
                     print(f"curves {v} {k} done", file=sys.stderr, flush=True)
     lines = [f"Old code: `{args.old}`; new: the working tree. {args.train_episodes} id_train episodes, "
              f"`cpu` profile batches, {args.threads} thread(s), minimum of {args.repeats} interleaved repeats.", "",
-             "| variant | stage | windows | old epoch s | new epoch s | speed-up |", "|---|---|---|---|---|---|"]
+             "| variant | stage | windows | old epoch s | new epoch s | speed-up | old CPU s | new CPU s | CPU ratio |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for v in variants:
         o = min(r["epoch_s"] for r in times[(v, "old")])
         n = min(r["epoch_s"] for r in times[(v, "new")])
+        oc = min(r["process_cpu_s"] for r in times[(v, "old")])
+        nc = min(r["process_cpu_s"] for r in times[(v, "new")])
         r0 = times[(v, "new")][0]
-        lines.append(f"| {v} | {r0['stage']} | {r0['train_windows']} | {o:.2f} | {n:.2f} | {o / n:.2f}x |")
+        lines.append(f"| {v} | {r0['stage']} | {r0['train_windows']} | {o:.2f} | {n:.2f} | {o / n:.2f}x | "
+                     f"{oc:.2f} | {nc:.2f} | {oc / nc:.2f}x |")
     if curves:
         lines += ["", "Same seed (42), validation loss per epoch (old / new) and the chosen epoch of each stage:", "",
                   "| variant | stage | val old | val new | best old | best new |", "|---|---|---|---|---|---|"]

@@ -76,8 +76,6 @@ SCHEDULES: dict[str, list[Stage]] = {
     "e7": [Stage("S", "single", 1e-3, rollout_K=50)],
     "e8": [Stage("S", "single", 1e-3, rollout_K=50), Stage("FT", "single", 2.5e-4, rollout_K=250)],
 }
-#: operator stages' rollout batch when the profile has no `rollout_batch_long`
-OPERATOR_VARIANTS = ("e6", "e7", "e8")
 
 PROFILES: dict[str, dict] = {
     # The paper's schedule (§4.1, Table 4): batch 256, every window, K = 8 rollout on the whole batch.
