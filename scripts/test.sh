@@ -13,8 +13,14 @@ echo "== CI data (2 episodes per preset) and the CI-profile E5 model"
 # All ten id_test flights (seed 42, the bytes models/e5-default's card was evaluated on):
 # tests/diagnose.rs checks each lies inside the shipped card's training envelope.
 .venv/bin/ustar-train datagen --preset id_test --out target/ci/id_test --no-progress
+# the operator variants (FNO encoder) for the Rust parity test: about a minute together
+for v in e6 e7 e8; do
+  .venv/bin/ustar-train train --variant $v --profile ci --data target/ci/data --out target/ci/models --name $v-ci \
+    --no-eval --threads 1 --no-progress
+done
 export USTAR_CI_DATA="$PWD/target/ci/data" USTAR_CI_MODEL="$PWD/target/ci/models/e5-ci"
 export USTAR_ID_TEST_DATA="$PWD/target/ci/id_test/id_test.csv"
+export USTAR_PARITY_EXTRA="$PWD/target/ci/models/e6-ci:$PWD/target/ci/models/e7-ci:$PWD/target/ci/models/e8-ci"
 echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"
