@@ -104,3 +104,55 @@ fn golden_parity_with_pytorch() {
         failures.join("\n")
     );
 }
+
+/// `--precision f32`: the batched one-step path at float32 against PyTorch float32 on the
+/// same golden windows (`f32.*` tensors) within 1e-4 relative, and the rollout within
+/// 1e-3. Every bundled checkpoint's golden file must carry the float32 outputs
+/// (scripts/add-f32-golden.py), so this cannot pass by finding none.
+#[test]
+fn golden_parity_with_pytorch_float32() {
+    let cps = checkpoints();
+    if cps.is_empty() {
+        println!("SKIP: no models/*/golden.safetensors and USTAR_CI_MODEL not set");
+        return;
+    }
+    let mut failures = Vec::new();
+    for dir in &cps {
+        let m = Model::load(dir)
+            .unwrap()
+            .with_precision(ustar::model::Precision::F32);
+        let g = Golden::read(&dir.join("golden.safetensors"), m.history()).unwrap();
+        let Some(worst) = ustar::model::golden::compare_f32(&m, &g, FLOOR) else {
+            failures.push(format!(
+                "{}: golden.safetensors has no f32.* outputs (scripts/add-f32-golden.py)",
+                dir.display()
+            ));
+            continue;
+        };
+        assert!(
+            worst.iter().any(|w| w.output == "mean") && worst.iter().any(|w| w.output == "rollout")
+        );
+        for w in &worst {
+            let tol = if w.output == "rollout" { 1e-3 } else { 1e-4 };
+            let line = format!(
+                "{} f32 {:<8} worst rel err {:.3e} (window/step {}, component {}: rust {} torch {})",
+                dir.display(),
+                w.output,
+                w.error,
+                w.index,
+                w.component,
+                w.rust,
+                w.torch
+            );
+            println!("{line}");
+            if w.error > tol {
+                failures.push(line);
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "float32 parity failed:\n{}",
+        failures.join("\n")
+    );
+}

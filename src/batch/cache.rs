@@ -26,6 +26,9 @@ pub struct ModelKey {
     pub card_sha256: String,
     /// SHA-256 of model.safetensors (empty when unreadable).
     pub weights_sha256: String,
+    /// The model's [`Precision`](crate::model::Precision) (keyed only when not float64,
+    /// so float64 entries keep their keys).
+    pub precision: crate::model::Precision,
 }
 
 impl ModelKey {
@@ -36,6 +39,7 @@ impl ModelKey {
             weights_sha256: std::fs::read(model.dir().join("model.safetensors"))
                 .map(|b| hex(&Sha256::digest(&b)))
                 .unwrap_or_default(),
+            precision: model.precision(),
         }
     }
 }
@@ -121,9 +125,13 @@ impl Store {
 
     fn key(&self, m: &ModelKey) -> String {
         format!(
-            "ustar-replay-cache v{ENTRY_VERSION}\ncard {}\nweights {}\ninput {}\ninput_sha256 {}\n{}\n",
+            "ustar-replay-cache v{ENTRY_VERSION}\ncard {}\nweights {}{}\ninput {}\ninput_sha256 {}\n{}\n",
             m.card_sha256,
             m.weights_sha256,
+            match m.precision {
+                crate::model::Precision::F64 => String::new(),
+                p => format!("\nprecision {}", p.as_str()),
+            },
             self.input.display(),
             self.input_sha256,
             self.options

@@ -88,6 +88,11 @@ pub struct Args {
     /// The Monte Carlo rollout.
     #[command(flatten)]
     pub mc: super::calibrate::McArgs,
+    /// Float type of the GRU encoder in the one-step replay: f64 (the parity reference)
+    /// or f32 (faster; metrics within 1e-4 relative). Heads, physics, integration and the
+    /// rollout stay float64. Default: f64.
+    #[arg(long, value_name = "P", default_value = "f64", value_parser = ["f64", "f32"])]
+    pub precision: String,
 }
 
 /// Exit status when some input gave no flight: a named INPUT, or a file found in a folder
@@ -233,8 +238,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let mut models = Vec::new();
     for d in &model_dirs {
-        let model =
+        let mut model =
             Model::load(d).with_context(|| format!("loading the checkpoint {}", d.display()))?;
+        if args.precision == "f32" {
+            model.set_precision(ustar::model::Precision::F32);
+        }
         ustar::replay::check_model_dt(&model)
             .with_context(|| format!("--model {}", d.display()))?;
         models.push(model);

@@ -5,10 +5,10 @@
 //! window) and `dz_0 = 0`. So for a whole flight we project every sample once,
 //! `P_i = W_z z_i + b_ih` (positions relative to the flight's first sample) and
 //! `Q_i = W_dz dz_i`, and a window ending at t uses `P_{s+k} - C_t + [k > 0] Q_{s+k}` with
-//! `C_t = W_z[:, 9..12] (x_t - x_0)[9..12] / scale`. The recurrence of a batch of windows
-//! is a matrix-matrix product per time step (`matrixmultiply::dgemm`). Every path runs
-//! its windows through the one window loop, `Gru::run_windows` (in `layers`), and forms
-//! only the step inputs itself.
+//! `C_t = W_z[:, 9..12] (x_t - x_0)[9..12] / scale`. [`Model::one_step_flight`] runs the
+//! windows of a flight in lockstep through `gru_kernel` (the flight part is in `batched`);
+//! the batch-1 paths run their windows through the one window loop, `Gru::run_windows`
+//! (in `layers`), and form only the step inputs themselves.
 
 use std::cell::RefCell;
 
@@ -20,9 +20,6 @@ use super::physics::h_kin;
 use super::simd::dispatch;
 use super::{Model, StepOutput};
 use ustar_episode::frames::wrap_angle;
-
-/// Windows per batch in [`Model::one_step_flight`].
-const BATCH: usize = 64;
 
 #[inline]
 fn sigmoid(x: f64) -> f64 {
@@ -474,18 +471,11 @@ impl Model {
                 })
                 .collect(),
             Some(enc) => {
-                let gru = &enc.gru;
-                let pref = [x[0][9], x[0][10], x[0][11]];
-                let (p, q) = project_samples(self, gru, &x[..n], &u[..n], &w[..n], &pref);
-                let starts: Vec<usize> = (0..nw).step_by(BATCH).collect();
-                let chunks: Vec<Vec<StepOutput>> = starts
-                    .into_par_iter()
-                    .map(|w0| {
-                        let b = BATCH.min(nw - w0);
-                        self.batch_windows(gru, &p, &q, &pref, x, u, w, w0, b)
-                    })
-                    .collect();
-                chunks.into_iter().flatten().collect()
+                let (gru, x, u, w) = (&enc.gru, &x[..n], &u[..n], &w[..n]);
+                match self.precision {
+                    super::Precision::F64 => self.lockstep_flight(&gru.lock64, gru, x, u, w),
+                    super::Precision::F32 => self.lockstep_flight(&gru.lock32, gru, x, u, w),
+                }
             }
         };
         let mut o = FlightOneStep {
@@ -511,63 +501,6 @@ impl Model {
             );
         }
         o
-    }
-
-    /// Windows `w0 .. w0 + b` (window i starts at sample i) as one batch.
-    #[allow(clippy::too_many_arguments)]
-    fn batch_windows(
-        &self,
-        gru: &Gru,
-        p: &[f64],
-        q: &[f64],
-        pref: &[f64; 3],
-        x: &[[f64; 12]],
-        u: &[[f64; 4]],
-        w: &[[f64; 3]],
-        w0: usize,
-        b: usize,
-    ) -> Vec<StepOutput> {
-        let hlen = self.history;
-        let (nh, g3) = (gru.nh, 3 * gru.nh);
-        let mut c = vec![0.0; b * g3];
-        for bi in 0..b {
-            let t = w0 + bi + hlen - 1;
-            position_shift(self, gru, &x[t], pref, &mut c[bi * g3..(bi + 1) * g3]);
-        }
-        let mut hs = vec![0.0; b * nh];
-        let mut gh = vec![0.0; b * g3];
-        let mut gi = vec![0.0; g3];
-        dispatch(
-            #[inline(always)]
-            || {
-                gru.run_windows(
-                    Hidden::Batch(b),
-                    hlen,
-                    &mut gi,
-                    &mut gh,
-                    &mut hs,
-                    #[inline(always)]
-                    |k, bi, gi| {
-                        let i = w0 + bi + k;
-                        let qi = (k > 0).then(|| &q[i * g3..(i + 1) * g3]);
-                        shifted_input(gi, &p[i * g3..(i + 1) * g3], &c[bi * g3..(bi + 1) * g3], qi);
-                    },
-                );
-            },
-        );
-        let mut heads = HeadScratch::default();
-        (0..b)
-            .map(|bi| {
-                let t = w0 + bi + hlen - 1;
-                self.finish(
-                    Some(&hs[bi * nh..(bi + 1) * nh]),
-                    &x[t],
-                    &u[t],
-                    &w[t],
-                    &mut heads,
-                )
-            })
-            .collect()
     }
 
     /// Recursive rollout over one flight (docs/metrics.md "Recursive rollout"): warm start

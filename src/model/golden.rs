@@ -37,6 +37,24 @@ pub struct Golden {
     pub rollout_w: Vec<[f64; 3]>,
     /// PyTorch rollout means `[K]`.
     pub rollout_mean: Vec<[f64; 12]>,
+    /// The PyTorch float32 outputs on the same inputs (`f32.*`), when the file has them.
+    pub f32: Option<GoldenF32>,
+}
+
+/// The `f32.*` tensors of a golden file: PyTorch run in float32 on the inputs rounded to
+/// float32 (docs/checkpoint-format.md), the reference of [`Precision::F32`](super::Precision).
+#[derive(Debug, Clone)]
+pub struct GoldenF32 {
+    /// Means `[N]`.
+    pub mean: Vec<[f64; 12]>,
+    /// Derivatives `[N]`.
+    pub xdot: Vec<[f64; 12]>,
+    /// Log-variances, when present.
+    pub logvar: Option<Vec<[f64; 12]>>,
+    /// Gates, when present.
+    pub gate: Option<Vec<[f64; 6]>>,
+    /// Rollout means `[K]`.
+    pub rollout_mean: Vec<[f64; 12]>,
 }
 
 fn rows<const D: usize>(v: &[f64]) -> Vec<[f64; D]> {
@@ -94,7 +112,19 @@ impl Golden {
             }
         };
         let k = leading(&tf, "rollout.mean", &[12])?;
+        let f32 = if tf.tensors.contains_key("f32.windows.mean") {
+            Some(GoldenF32 {
+                mean: rows(tf.get("f32.windows.mean", &[n, 12])?),
+                xdot: rows(tf.get("f32.windows.xdot", &[n, 12])?),
+                logvar: opt("f32.windows.logvar", 12)?.map(|v| rows(&v)),
+                gate: opt("f32.windows.gate", 6)?.map(|v| rows(&v)),
+                rollout_mean: rows(tf.get("f32.rollout.mean", &[k, 12])?),
+            })
+        } else {
+            None
+        };
         Ok(Golden {
+            f32,
             x,
             u,
             w,
@@ -145,6 +175,97 @@ fn error(a: f64, b: f64, floor: f64, angle: bool) -> f64 {
     } else {
         e
     }
+}
+
+/// The one-step outputs of each golden window through [`Model::one_step_flight`] at the
+/// model's precision (each window as a flight of H + 1 samples, the last one a copy: it
+/// is only the target).
+pub fn batched_outputs(model: &Model, g: &Golden) -> Vec<super::StepOutput> {
+    let one = |v: &[[f64; 12]]| -> Vec<[f64; 12]> {
+        let mut v = v.to_vec();
+        v.push(*v.last().expect("a window"));
+        v
+    };
+    g.x.iter()
+        .zip(&g.u)
+        .zip(&g.w)
+        .map(|((x, u), w)| {
+            let mut u = u.clone();
+            u.push(*u.last().expect("a window"));
+            let mut w = w.clone();
+            w.push(*w.last().expect("a window"));
+            let o = model.one_step_flight(&one(x), &u, &w);
+            super::StepOutput {
+                mean: o.mean[0],
+                xdot: o.xdot[0],
+                logvar: o.logvar.map(|v| v[0]),
+                gate: o.gate.map(|v| v[0]),
+                physics_mean: o.physics_mean.map(|v| v[0]),
+            }
+        })
+        .collect()
+}
+
+/// Compares [`batched_outputs`] of the model (run it at [`Precision::F32`](super::Precision))
+/// with the file's PyTorch float32 outputs, and the model's rollout with the float32
+/// rollout; the worst case per output (`mean`, `xdot`, `logvar`, `gate`, `rollout`).
+/// None when the file has no `f32.*` outputs.
+pub fn compare_f32(model: &Model, g: &Golden, floor: f64) -> Option<Vec<Worst>> {
+    let r = g.f32.as_ref()?;
+    let outs = batched_outputs(model, g);
+    let mut worst: Vec<Worst> = Vec::new();
+    let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
+        let e = error(a, b, floor, angle);
+        if let Some(w) = worst.iter_mut().find(|w| w.output == name) {
+            if w.error >= e {
+                return;
+            }
+            *w = Worst {
+                output: name.into(),
+                index: idx,
+                component: comp,
+                rust: a,
+                torch: b,
+                error: e,
+            };
+        } else {
+            worst.push(Worst {
+                output: name.into(),
+                index: idx,
+                component: comp,
+                rust: a,
+                torch: b,
+                error: e,
+            });
+        }
+    };
+    for (i, o) in outs.iter().enumerate() {
+        for j in 0..12 {
+            track("mean", i, j, o.mean[j], r.mean[i][j], (6..9).contains(&j));
+            track("xdot", i, j, o.xdot[j], r.xdot[i][j], false);
+            if let (Some(l), Some(gl)) = (o.logvar, &r.logvar) {
+                track("logvar", i, j, l[j], gl[i][j], false);
+            }
+        }
+        if let (Some(a), Some(gg)) = (o.gate, &r.gate) {
+            for j in 0..6 {
+                track("gate", i, j, a[j], gg[i][j], false);
+            }
+        }
+    }
+    let k = r.rollout_mean.len();
+    let mut x = g.rollout_x.clone();
+    x.extend(std::iter::repeat_n([0.0; 12], k));
+    let ro = model.rollout(&x, &g.rollout_u, &g.rollout_w, Some(k));
+    for (i, (a, b)) in ro.mean.iter().zip(&r.rollout_mean).enumerate() {
+        for j in 0..12 {
+            track("rollout", i, j, a[j], b[j], (6..9).contains(&j));
+        }
+    }
+    if ro.mean.len() != k || outs.len() != r.mean.len() {
+        track("length", 0, 0, f64::NAN, 0.0, false);
+    }
+    Some(worst)
 }
 
 /// Compares the model with the golden outputs; returns the worst case per output. Angles

@@ -3,10 +3,12 @@
 //!
 //! Weights are held transposed (one row per input), so that a product streams the rows
 //! past a block of outputs held in registers. [`Gru::run_windows`] is the one loop over
-//! a window's steps: every path of the forward pass (one window, a batch of windows, the
-//! rollout, the stream) runs its windows through it and differs only in how it forms a
-//! step's input projection.
+//! a window's steps at batch 1: the one-window, rollout and stream paths run their
+//! windows through it and differ only in how they form a step's input projection. The
+//! windows of a flight run in lockstep instead, through the packed copies of `W_hh` the
+//! GRU holds for `gru_kernel` (float64 and float32).
 
+use super::gru_kernel::Lockstep;
 use super::simd::{dispatch, sigmoid_fast, tanh_fast};
 
 /// Input width of the GRU: `[z, dz]`.
@@ -71,16 +73,18 @@ pub(crate) struct Gru {
     pub b_ih: Vec<f64>,
     /// `bias_hh_l0`.
     b_hh: Vec<f64>,
+    /// `W_hh`, `b_hh` packed for the lockstep kernel at float64 (`gru_kernel`).
+    pub lock64: Lockstep<f64>,
+    /// The same at float32.
+    pub lock32: Lockstep<f32>,
 }
 
-/// How [`Gru::run_windows`] forms the hidden projection `b_hh + W_hh h` of a step.
+/// How [`Gru::run_windows`] forms the hidden projection `b_hh + W_hh h` of a step (the
+/// batched windows of a flight run in `gru_kernel` instead).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Hidden {
     /// One window: a matrix-vector product, the bias first.
     One,
-    /// This many windows at once: one matrix-matrix product (`dgemm`) over every
-    /// window's hidden state, the bias added to each row after.
-    Batch(usize),
 }
 
 impl Gru {
@@ -93,13 +97,21 @@ impl Gru {
         b_ih: &[f64],
         b_hh: &[f64],
     ) -> Gru {
+        let w_hh_t = transpose(w_hh, 3 * nh, nh);
         Gru {
             nh,
             w_ih_t: transpose(w_ih, 3 * nh, inp),
-            w_hh_t: transpose(w_hh, 3 * nh, nh),
+            lock64: Lockstep::new(nh, &w_hh_t, b_hh),
+            lock32: Lockstep::new(nh, &w_hh_t, b_hh),
+            w_hh_t,
             b_ih: b_ih.to_vec(),
             b_hh: b_hh.to_vec(),
         }
+    }
+
+    /// `bias_hh_l0`.
+    pub fn b_hh(&self) -> &[f64] {
+        &self.b_hh
     }
 
     /// `out = [b_ih +] W_ih[:, col0..col0 + v.len()] v`.
@@ -158,7 +170,6 @@ impl Gru {
         h: &mut [f64],
         mut input: impl FnMut(usize, usize, &mut [f64]),
     ) {
-        let (nh, g3) = (self.nh, 3 * self.nh);
         h.fill(0.0);
         for k in 0..steps {
             match hidden {
@@ -166,37 +177,6 @@ impl Gru {
                     input(k, 0, gi);
                     self.hidden_proj(h, gh);
                     self.cell(gi, gh, h);
-                }
-                Hidden::Batch(b) => {
-                    // gh = H · W_hhᵀ (b × 3 nh); the bias is added per row below.
-                    // SAFETY: `h` holds b × nh values, `gh` b × 3 nh, `w_hh_t` nh × 3 nh,
-                    // all row-major with the strides given.
-                    unsafe {
-                        matrixmultiply::dgemm(
-                            b,
-                            nh,
-                            g3,
-                            1.0,
-                            h.as_ptr(),
-                            nh as isize,
-                            1,
-                            self.w_hh_t.as_ptr(),
-                            g3 as isize,
-                            1,
-                            0.0,
-                            gh.as_mut_ptr(),
-                            g3 as isize,
-                            1,
-                        );
-                    }
-                    for bi in 0..b {
-                        input(k, bi, gi);
-                        let ghr = &mut gh[bi * g3..(bi + 1) * g3];
-                        for (v, bb) in ghr.iter_mut().zip(&self.b_hh) {
-                            *v += bb;
-                        }
-                        self.cell(gi, ghr, &mut h[bi * nh..(bi + 1) * nh]);
-                    }
                 }
             }
         }

@@ -301,6 +301,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         logvar_head,
         tau,
         physics,
+        precision: super::Precision::F64,
         card_sha256,
         dir: dir.to_path_buf(),
         card,

@@ -23,11 +23,13 @@
 //! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
 //! check against PyTorch, `fixture` small random checkpoints for tests.
 
+mod batched;
 mod card;
 pub mod envelope;
 pub mod fixture;
 mod forward;
 pub mod golden;
+mod gru_kernel;
 mod layers;
 mod load;
 pub mod physics;
@@ -179,6 +181,30 @@ pub struct Model {
     logvar_head: Option<(Mlp, [f64; 12])>,
     tau: Option<f64>,
     physics: Option<Physics>,
+    precision: Precision,
+}
+
+/// The float type the GRU encoder of [`Model::one_step_flight`] runs in (`ustar replay
+/// --precision`). The heads, the physics prior and the integration always run in
+/// float64; so do [`Model::rollout`], [`Model::predict_one`] and [`Model::stream`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// float64: the default and the parity reference.
+    #[default]
+    F64,
+    /// float32 (the checkpoint's own precision): faster; within 1e-4 relative of float64
+    /// (tests/model_parity.rs, tests/precision.rs).
+    F32,
+}
+
+impl Precision {
+    /// `"f64"` or `"f32"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
 }
 
 impl Model {
@@ -226,6 +252,19 @@ impl Model {
     /// The variant.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+    /// The encoder's float type for the batched paths ([`Precision`]; default float64).
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+    /// Sets [`Model::precision`].
+    pub fn set_precision(&mut self, p: Precision) {
+        self.precision = p;
+    }
+    /// This model at precision `p`.
+    pub fn with_precision(mut self, p: Precision) -> Model {
+        self.precision = p;
+        self
     }
 
     /// One window, oldest first, each slice of length [`Model::history`]; the current

@@ -179,7 +179,48 @@ def golden_tensors(model: UStarModel, episodes: list[Episode], n_windows: int = 
         rx, ru, rw = t(ep.x[:H]), t(ep.u[:H + k_rollout]), t(ep.w[:H + k_rollout])
         pred, _ = m.rollout(rx[None], ru[None], rw[None], k_rollout)
         g["rollout.x"], g["rollout.u"], g["rollout.w"], g["rollout.mean"] = rx, ru, rw, pred[0]
+    g.update(golden_f32_tensors(model, g))
     return {k: v.contiguous() for k, v in g.items()}
+
+
+def golden_f32_tensors(model: UStarModel, g: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The `f32.*` outputs of a golden file: the same inputs (`g`, float64) rounded to
+    float32 and run through the model in float32 (the reference of `ustar replay
+    --precision f32`), stored widened to float64 (exactly)."""
+    m = copy.deepcopy(model).float().eval().cpu()
+    def f(name: str) -> torch.Tensor:
+        return g[name].to(torch.float32)
+
+    out32: dict[str, torch.Tensor] = {}
+    with torch.no_grad():
+        out = m(f("windows.x"), f("windows.u"), f("windows.w"))
+        for k in ("mean", "xdot", "logvar", "gate"):
+            if k in out:
+                out32[f"f32.windows.{k}"] = out[k]
+        pred, _ = m.rollout(f("rollout.x")[None], f("rollout.u")[None], f("rollout.w")[None],
+                            g["rollout.mean"].shape[0])
+        out32["f32.rollout.mean"] = pred[0]
+    return {k: v.to(torch.float64).contiguous() for k, v in out32.items()}
+
+
+def add_f32_golden(ckpt: str | os.PathLike) -> Path:
+    """Adds (or replaces) the `f32.*` outputs of `<ckpt>/golden.safetensors`, keeping its
+    inputs and float64 outputs; written to a temporary file and renamed into place."""
+    ckpt = Path(ckpt)
+    model, _ = load_checkpoint(ckpt)
+    path = ckpt / "golden.safetensors"
+    g = {k: v for k, v in load_file(str(path)).items() if not k.startswith("f32.")}
+    g.update(golden_f32_tensors(model, g))
+    fd, tmp = tempfile.mkstemp(prefix=".golden.", suffix=".tmp", dir=ckpt)
+    os.close(fd)
+    try:
+        save_file(g, tmp, metadata={"format": FORMAT, "format_version": str(FORMAT_VERSION)})
+        canonical_header(Path(tmp))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
 
 
 def state_dict_f32(model: UStarModel) -> dict[str, torch.Tensor]:
