@@ -2,23 +2,44 @@
 //! thread count, measured in one run; prints the ratios.
 //!
 //! (a) one-step replay throughput: `Model::one_step_flight` over every window of the
-//!     flights vs `ustar_train.evaluate.one_step_predictions` (torch float64, batch 256);
+//!     flights, at float64 and at float32 (`Precision`), vs PyTorch at its best of the
+//!     same precision (benches/replay_vs_torch.py: inference mode, batch sweep 256..8192,
+//!     and `torch.compile` at float32), and vs `ustar-train evaluate`'s own float64 path;
 //! (b) rollout per-step latency at batch 1: `Model::rollout` vs `UStarModel.rollout`
-//!     (torch eager).
+//!     (torch eager, float64).
+//!
+//! The 1-minute load average is read before anything runs; when it is above
+//! [`QUIET_LOAD_PER_CORE`] per core the ratios are withheld ("ratio withheld: load X"),
+//! since PyTorch's threads collapse on a busy machine (its batch-1 rollout went from
+//! 1.9 ms to 60 ms per step while another process held a core).
 //!
 //! `cargo bench --bench replay_vs_torch`. Environment (defaults in brackets):
 //! `USTAR_BENCH_MODEL` [models/e5-default], `USTAR_BENCH_DATA` (an episode CSV) [data/samples/sim_id_test_48.csv, else the first
 //! CSV in data/samples/, else a synthetic 40 s flight], `USTAR_BENCH_THREADS` [2],
 //! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3]; `USTAR_BENCH_NO_TORCH`
-//! skips the peer (for profiling the Rust side alone).
+//! skips the peer (for profiling the Rust side alone), `USTAR_BENCH_NO_COMPILE` skips the
+//! `torch.compile` attempt (it compiles for about 20 s).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use ustar::model::fixture::synthetic_episode;
-use ustar::model::Model;
+use ustar::model::{Model, Precision};
 use ustar_episode::{read_episodes, write_episodes, ReadOptions};
+
+/// Above this 1-minute load average per core (at the start), ratios are not printed.
+const QUIET_LOAD_PER_CORE: f64 = 0.5;
+
+/// The 1-minute load average (`/proc/loadavg`), when readable.
+fn load1() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
 
 fn env_or<T: std::str::FromStr>(k: &str, d: T) -> T {
     std::env::var(k)
@@ -61,6 +82,8 @@ fn main() {
     let threads: usize = env_or("USTAR_BENCH_THREADS", 2);
     let steps: usize = env_or("USTAR_BENCH_ROLLOUT_STEPS", 100);
     let repeats: usize = env_or("USTAR_BENCH_REPEATS", 3);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let load_start = load1();
     let model = match Model::load(&model_dir) {
         Ok(m) => m,
         Err(e) => {
@@ -87,20 +110,24 @@ fn main() {
         .num_threads(threads)
         .build()
         .expect("pool");
-    // (a) one-step.
-    let mut best = f64::INFINITY;
+    // (a) one-step, both precisions.
     let mut sink = 0.0;
-    for _ in 0..repeats {
-        let t0 = Instant::now();
-        pool.install(|| {
-            for e in &eps {
-                let o = model.one_step_flight(&e.state, &e.controls, &e.wind);
-                sink += o.mean[0][0];
-            }
-        });
-        best = best.min(t0.elapsed().as_secs_f64());
-    }
-    let rust_wps = windows as f64 / best;
+    let mut one_step = |m: &Model| -> f64 {
+        let mut best = f64::INFINITY;
+        for _ in 0..repeats {
+            let t0 = Instant::now();
+            pool.install(|| {
+                for e in &eps {
+                    let o = m.one_step_flight(&e.state, &e.controls, &e.wind);
+                    sink += o.mean[0][0];
+                }
+            });
+            best = best.min(t0.elapsed().as_secs_f64());
+        }
+        best / windows as f64 * 1e3
+    };
+    let rust_ms_f64 = one_step(&model);
+    let rust_ms_f32 = one_step(&model.clone().with_precision(Precision::F32));
     // (b) rollout at batch 1, single thread (it is sequential).
     let e = eps.iter().max_by_key(|e| e.len()).expect("a flight");
     let k = steps.min(e.len() - h);
@@ -123,15 +150,33 @@ fn main() {
     let p1_ms = t0.elapsed().as_secs_f64() / n1 as f64 * 1e3;
     std::hint::black_box(sink);
 
-    println!(
-        "  rust  one-step: {:.0} windows/s ({:.4} ms per window, best of {repeats})",
-        rust_wps,
-        1e3 / rust_wps
-    );
-    println!("  rust  rollout : {rust_step_ms:.4} ms per step at batch 1 ({k} steps)");
+    for (p, ms) in [("f64", rust_ms_f64), ("f32", rust_ms_f32)] {
+        println!(
+            "  rust  one-step {p}: {ms:.4} ms per window ({:.0} windows/s, best of {repeats}); paper 0.0266 ms (E5, RTX 4070, batch 256): {:.2}x that",
+            1e3 / ms,
+            ms / 0.0266
+        );
+    }
+    println!("  rust  rollout : {rust_step_ms:.4} ms per step at batch 1 ({k} steps, float64)");
     println!("  rust  predict_one (shadow path): {p1_ms:.4} ms per call");
-    println!("  paper: 0.0266 ms per one-step forward (E5, RTX 4070, batch 256); rust per-window time here is {:.2}x that", (1e3 / rust_wps) / 0.0266);
-
+    let threshold = QUIET_LOAD_PER_CORE * cores as f64;
+    let quiet = match load_start {
+        Some(l) => {
+            println!("  load average (1 min) at start: {l:.2} on {cores} core(s); ratios need <= {threshold:.2} ({QUIET_LOAD_PER_CORE} per core)");
+            l <= threshold
+        }
+        None => {
+            println!("  load average unreadable (/proc/loadavg): ratios withheld");
+            false
+        }
+    };
+    let ratio = |r: f64, target: &str| -> String {
+        if quiet {
+            format!("{r:.1}x (target {target})")
+        } else {
+            format!("ratio withheld: load {:.2}", load_start.unwrap_or(f64::NAN))
+        }
+    };
     let py = root.join(".venv/bin/python");
     if std::env::var_os("USTAR_BENCH_NO_TORCH").is_some() {
         println!("  torch peer skipped (USTAR_BENCH_NO_TORCH set)");
@@ -158,6 +203,7 @@ fn main() {
             "--repeats",
             &repeats.to_string(),
         ])
+        .args(std::env::var_os("USTAR_BENCH_NO_COMPILE").map(|_| "--no-compile"))
         .output()
         .expect("run the torch peer");
     if !out.status.success() {
@@ -173,30 +219,52 @@ fn main() {
         .unwrap_or("")
         .to_string();
     let j: serde_json::Value = serde_json::from_str(&line).expect("torch peer JSON");
-    let t_wps = j["one_step_windows_per_s"]
-        .as_f64()
-        .expect("one_step_windows_per_s");
-    let t_step = j["rollout_step_ms"].as_f64().expect("rollout_step_ms");
     assert_eq!(
         j["windows"].as_u64(),
         Some(windows as u64),
         "both sides must see the same windows"
     );
+    let ms = |v: &serde_json::Value| v["ms_per_window"].as_f64();
+    let evaluate = ms(&j["evaluate_f64"]).expect("evaluate_f64");
+    let t64 = ms(&j["f64"]).expect("f64");
+    let t32_eager = ms(&j["f32"]).expect("f32");
+    let compiled = ms(&j["f32_compiled"]);
+    println!("  torch {}: one-step f64 {t64:.4} ms per window (best batch {}, inference mode); `ustar-train evaluate` path {evaluate:.4} (batch 256)", j["torch"], j["f64"]["batch"]);
     println!(
-        "  torch one-step: {:.0} windows/s ({:.4} ms per window, batch {}, torch {})",
-        t_wps,
-        1e3 / t_wps,
-        j["batch"],
-        j["torch"]
+        "  torch one-step f32 eager: {t32_eager:.4} ms per window (best batch {})",
+        j["f32"]["batch"]
     );
-    println!("  torch rollout : {t_step:.4} ms per step at batch 1 (eager)");
+    match compiled {
+        Some(c) => println!(
+            "  torch one-step f32 torch.compile: {c:.4} ms per window (batch {}, compile {:.1} s)",
+            j["f32_compiled"]["batch"],
+            j["f32_compiled"]["compile_s"].as_f64().unwrap_or(f64::NAN)
+        ),
+        None => println!(
+            "  torch one-step f32 torch.compile: not used ({})",
+            j["f32_compiled"]["error"].as_str().unwrap_or("?")
+        ),
+    }
+    let t32 = compiled.map_or(t32_eager, |c| c.min(t32_eager));
+    let t_step = j["rollout_step_ms_f64"]
+        .as_f64()
+        .expect("rollout_step_ms_f64");
+    println!("  torch rollout : {t_step:.4} ms per step at batch 1 (eager, f64)");
     println!(
-        "(a) one-step throughput ratio rust/torch: {:.1}x (target >= 5x)",
-        rust_wps / t_wps
+        "(a) one-step f64 ratio rust/torch-best: {}",
+        ratio(t64 / rust_ms_f64, ">= 5x")
     );
     println!(
-        "(b) rollout per-step latency ratio torch/rust: {:.1}x (target >= 20x)",
-        t_step / rust_step_ms
+        "(a) one-step f32 ratio rust/torch-best: {}",
+        ratio(t32 / rust_ms_f32, ">= 5x")
+    );
+    println!(
+        "(a) one-step f64 ratio rust/`ustar-train evaluate`: {}",
+        ratio(evaluate / rust_ms_f64, "-")
+    );
+    println!(
+        "(b) rollout per-step latency ratio torch/rust: {}",
+        ratio(t_step / rust_step_ms, ">= 25x")
     );
     let _ = std::fs::remove_dir_all(&tmp);
 }
