@@ -407,17 +407,30 @@ fn run_generic<T: Real, const L: usize, const J: usize, const F: bool>(
             let out = &mut gi[g * L..(g + 1) * L];
             let base = &b.base[g * L..(g + 1) * L];
             let p = &b.pt[g * n + s..g * n + s + b.used];
-            if step == 0 {
-                for l in 0..b.used {
-                    out[l] = T::of(p[l] + base[l]);
+            let q = &b.qt[g * n + s..g * n + s + b.used];
+            if b.used == L {
+                // Fixed length: vectorised without a scalar remainder loop.
+                let (p, q, base): (&[f64; L], &[f64; L], &[f64; L]) = (
+                    p.try_into().expect("L lanes"),
+                    q.try_into().expect("L lanes"),
+                    base.try_into().expect("L lanes"),
+                );
+                let out: &mut [T; L] = out.try_into().expect("L lanes");
+                if step == 0 {
+                    for l in 0..L {
+                        out[l] = T::of(p[l] + base[l]);
+                    }
+                } else {
+                    for l in 0..L {
+                        out[l] = T::of(p[l] + q[l] + base[l]);
+                    }
                 }
             } else {
-                let q = &b.qt[g * n + s..g * n + s + b.used];
                 for l in 0..b.used {
-                    out[l] = T::of(p[l] + q[l] + base[l]);
+                    out[l] = T::of(p[l] + if step == 0 { 0.0 } else { q[l] } + base[l]);
                 }
+                out[b.used..].fill(T::ZERO);
             }
-            out[b.used..].fill(T::ZERO);
         }
         let mut j0 = 0;
         while j0 + J <= nh {

@@ -9,7 +9,7 @@
 //! GRU holds for `gru_kernel` (float64 and float32).
 
 use super::gru_kernel::Lockstep;
-use super::simd::{dispatch, sigmoid_fast, tanh_fast};
+use super::simd::{avx2, avx512, dispatch, sigmoid_fast, tanh_fast};
 
 /// Input width of the GRU: `[z, dz]`.
 pub(crate) const GRU_IN: usize = 38;
@@ -29,12 +29,31 @@ fn transpose(w: &[f64], rows: usize, cols: usize) -> Vec<f64> {
 }
 
 /// `out = bias + Wᵀ x` for `w_t` holding `W` transposed (`x.len()` rows of `n`):
-/// register-blocked over 32 outputs (8 AVX2 accumulators), so each output block stays
-/// in registers while the rows stream past. Plain multiply and add (no `mul_add`: where
-/// the FMA feature is not enabled at compile time it would become a slow library call).
+/// register-blocked over `BLK` outputs, so each output block stays in registers while the
+/// rows stream past: 64 on AVX-512 (8 accumulators of 8), else 32. Fused multiply-adds
+/// where the CPU has FMA ([`avx2`]; called inside [`dispatch`], the FMA branch is only
+/// taken in the AVX2/AVX-512 builds), multiply then add elsewhere (where `mul_add` would
+/// be a slow library call).
 #[inline(always)]
 fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: usize) {
-    const BLK: usize = 32;
+    if avx512() {
+        matvec_blk::<64, true>(out, bias, x, w_t, n)
+    } else if avx2() {
+        matvec_blk::<32, true>(out, bias, x, w_t, n)
+    } else {
+        matvec_blk::<32, false>(out, bias, x, w_t, n)
+    }
+}
+
+#[inline(always)]
+fn matvec_blk<const BLK: usize, const F: bool>(
+    out: &mut [f64],
+    bias: Option<&[f64]>,
+    x: &[f64],
+    w_t: &[f64],
+    n: usize,
+) {
+    let fma = |a: f64, b: f64, c: f64| if F { a.mul_add(b, c) } else { a * b + c };
     let full = n / BLK * BLK;
     let mut c0 = 0;
     while c0 < full {
@@ -43,9 +62,11 @@ fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: us
             acc.copy_from_slice(&b[c0..c0 + BLK]);
         }
         for (k, &xk) in x.iter().enumerate() {
-            let row = &w_t[k * n + c0..k * n + c0 + BLK];
+            let row: &[f64; BLK] = w_t[k * n + c0..k * n + c0 + BLK]
+                .try_into()
+                .expect("BLK values");
             for l in 0..BLK {
-                acc[l] += xk * row[l];
+                acc[l] = fma(xk, row[l], acc[l]);
             }
         }
         out[c0..c0 + BLK].copy_from_slice(&acc);
@@ -54,7 +75,7 @@ fn matvec_t(out: &mut [f64], bias: Option<&[f64]>, x: &[f64], w_t: &[f64], n: us
     for c in full..n {
         let mut a = bias.map_or(0.0, |b| b[c]);
         for (k, &xk) in x.iter().enumerate() {
-            a += xk * w_t[k * n + c];
+            a = fma(xk, w_t[k * n + c], a);
         }
         out[c] = a;
     }

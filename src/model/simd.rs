@@ -73,8 +73,15 @@ pub fn avx2() -> bool {
     }
 }
 
-/// Runs `f` compiled for AVX2 when the CPU has it, else as plain code (the same IEEE
-/// operations in the same order either way: Rust never contracts `a * b + c` into an FMA).
+/// True when the CPU has AVX-512F as well as AVX2 and FMA (checked once).
+#[inline]
+pub fn avx512() -> bool {
+    super::gru_kernel::isa() == super::gru_kernel::Isa::Avx512
+}
+
+/// Runs `f` compiled for AVX-512 (with AVX2 and FMA) or AVX2+FMA when the CPU has them,
+/// else as plain code. Code that wants fused multiply-adds checks [`avx2`] at run time
+/// (see `layers::matvec_t`): in the plain build that branch is never taken.
 ///
 /// Only code inlined into the `target_feature` wrapper is generated with AVX2, so pass a
 /// closure marked `#[inline(always)]` (`dispatch(#[inline(always)] || ...)`): an unmarked
@@ -84,9 +91,17 @@ pub fn avx2() -> bool {
 pub fn dispatch<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
     {
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        unsafe fn run512<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
         #[target_feature(enable = "avx2,fma")]
         unsafe fn run<R>(f: impl FnOnce() -> R) -> R {
             f()
+        }
+        if avx512() {
+            // SAFETY: the CPU supports the features enabled on `run512`.
+            return unsafe { run512(f) };
         }
         if avx2() {
             // SAFETY: the CPU supports the features enabled on `run`.
