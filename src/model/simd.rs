@@ -1,4 +1,4 @@
-//! Fast elementwise math for the GRU gates and a runtime switch to AVX2 code paths.
+//! Fast elementwise math for the GRU gates and a runtime switch to AVX-512 and AVX2 code paths.
 //!
 //! `exp_fast` is branch-free (so loops over it vectorise) and accurate to a few ulp on
 //! the whole double range it is used on: range reduction `x = k ln2 + r` with a two-part
