@@ -311,7 +311,12 @@ fn rollout_band_is_calibrated_over_trajectories_and_applied_in_replay() {
     let r = replay_json(
         "models/e5-default",
         &td.path().join("r"),
-        &["--calibration", cal.to_str().unwrap(), "--rollout-samples", "4"],
+        &[
+            "--calibration",
+            cal.to_str().unwrap(),
+            "--rollout-samples",
+            "4",
+        ],
         &[sample("sim_id_test_49.csv")],
     );
     let h = &r["pooled"]["rollout"]["uncertainty"]["horizons"];

@@ -573,7 +573,10 @@ mod tests {
             seed: 7,
         };
         let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(START_EVERY_S), None);
-        assert_eq!(ts.iter().map(|t| t.start).collect::<Vec<_>>(), [50, 300, 550]);
+        assert_eq!(
+            ts.iter().map(|t| t.start).collect::<Vec<_>>(),
+            [50, 300, 550]
+        );
         // At most the longest horizon (20 s = 1000 steps) long; to the flight's end here.
         assert_eq!(ts[0].rollout.centre.len(), 600);
         assert_eq!(ts[2].rollout.centre.len(), 100);
