@@ -121,22 +121,7 @@ impl Model {
     ) -> (Vec<f64>, Vec<f64>) {
         let n = x.len();
         let g3 = 3 * gru.nh;
-        let mut za = vec![0.0; n * FEAT];
-        let mut dz = vec![0.0; n * FEAT];
-        for i in 0..n {
-            self.z_rel(&x[i], &u[i], &w[i], pref, &mut za[i * FEAT..(i + 1) * FEAT]);
-            if i > 0 {
-                self.dz(
-                    &x[i - 1],
-                    &u[i - 1],
-                    &w[i - 1],
-                    &x[i],
-                    &u[i],
-                    &w[i],
-                    &mut dz[i * FEAT..(i + 1) * FEAT],
-                );
-            }
-        }
+        let (za, dz) = super::forward::sample_features(self, x, u, w, pref);
         let mut pt = vec![0.0; g3 * n];
         for (row, b) in pt.chunks_exact_mut(n).zip(&gru.b_ih) {
             row.fill(*b);

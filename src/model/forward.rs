@@ -345,18 +345,16 @@ pub(crate) fn predict_one(
     })
 }
 
-/// Per-sample input projections of a sequence: `P_i = W_z z_i + b_ih` (positions
-/// relative to `pref`) and `Q_i = W_dz dz_i` (row-major, `3 nh` per sample).
-fn project_samples(
+/// The per-sample GRU input features of a sequence, row-major `FEAT` per sample: `z_i`
+/// (positions relative to `pref`) and `dz_i` (zero for the first sample).
+pub(crate) fn sample_features(
     m: &Model,
-    gru: &Gru,
     x: &[[f64; 12]],
     u: &[[f64; 4]],
     w: &[[f64; 3]],
     pref: &[f64; 3],
 ) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
-    let g3 = 3 * gru.nh;
     let mut za = vec![0.0; n * FEAT];
     let mut dz = vec![0.0; n * FEAT];
     for i in 0..n {
@@ -373,6 +371,22 @@ fn project_samples(
             );
         }
     }
+    (za, dz)
+}
+
+/// Per-sample input projections of a sequence: `P_i = W_z z_i + b_ih` (positions
+/// relative to `pref`) and `Q_i = W_dz dz_i` (row-major, `3 nh` per sample).
+fn project_samples(
+    m: &Model,
+    gru: &Gru,
+    x: &[[f64; 12]],
+    u: &[[f64; 4]],
+    w: &[[f64; 3]],
+    pref: &[f64; 3],
+) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    let g3 = 3 * gru.nh;
+    let (za, dz) = sample_features(m, x, u, w, pref);
     let mut p = vec![0.0; n * g3];
     for row in p.chunks_exact_mut(g3) {
         row.copy_from_slice(&gru.b_ih);

@@ -206,6 +206,31 @@ pub fn batched_outputs(model: &Model, g: &Golden) -> Vec<super::StepOutput> {
         .collect()
 }
 
+/// Keeps, per output name, the case with the largest error (the first of equal ones).
+fn keep_worst(
+    worst: &mut Vec<Worst>,
+    name: &str,
+    index: usize,
+    component: usize,
+    rust: f64,
+    torch: f64,
+    error: f64,
+) {
+    let w = Worst {
+        output: name.into(),
+        index,
+        component,
+        rust,
+        torch,
+        error,
+    };
+    match worst.iter_mut().find(|w| w.output == name) {
+        Some(old) if old.error >= error => {}
+        Some(old) => *old = w,
+        None => worst.push(w),
+    }
+}
+
 /// Compares [`batched_outputs`] of the model (run it at [`Precision::F32`](super::Precision))
 /// with the file's PyTorch float32 outputs, and the model's rollout with the float32
 /// rollout; the worst case per output (`mean`, `xdot`, `logvar`, `gate`, `rollout`).
@@ -215,29 +240,7 @@ pub fn compare_f32(model: &Model, g: &Golden, floor: f64) -> Option<Vec<Worst>> 
     let outs = batched_outputs(model, g);
     let mut worst: Vec<Worst> = Vec::new();
     let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
-        let e = error(a, b, floor, angle);
-        if let Some(w) = worst.iter_mut().find(|w| w.output == name) {
-            if w.error >= e {
-                return;
-            }
-            *w = Worst {
-                output: name.into(),
-                index: idx,
-                component: comp,
-                rust: a,
-                torch: b,
-                error: e,
-            };
-        } else {
-            worst.push(Worst {
-                output: name.into(),
-                index: idx,
-                component: comp,
-                rust: a,
-                torch: b,
-                error: e,
-            });
-        }
+        keep_worst(&mut worst, name, idx, comp, a, b, error(a, b, floor, angle));
     };
     for (i, o) in outs.iter().enumerate() {
         for j in 0..12 {
@@ -279,28 +282,7 @@ pub fn compare(model: &Model, g: &Golden, floor: f64) -> Vec<Worst> {
             .collect();
     let mut worst: Vec<Worst> = Vec::new();
     let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {
-        let e = error(a, b, floor, angle);
-        match worst.iter_mut().find(|w| w.output == name) {
-            Some(w) if w.error >= e => {}
-            Some(w) => {
-                *w = Worst {
-                    output: name.into(),
-                    index: idx,
-                    component: comp,
-                    rust: a,
-                    torch: b,
-                    error: e,
-                }
-            }
-            None => worst.push(Worst {
-                output: name.into(),
-                index: idx,
-                component: comp,
-                rust: a,
-                torch: b,
-                error: e,
-            }),
-        }
+        keep_worst(&mut worst, name, idx, comp, a, b, error(a, b, floor, angle));
     };
     for (i, o) in outs.iter().enumerate() {
         for j in 0..12 {
