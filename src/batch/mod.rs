@@ -232,22 +232,7 @@ pub fn assemble(
         })
         .collect();
     if out.first().is_none_or(|r| r.flights.is_empty()) {
-        let detail = if warnings.is_empty() {
-            String::new()
-        } else {
-            format!(
-                ": {}",
-                warnings
-                    .iter()
-                    .map(|w| format!("{}: {}", w.source.display(), w.message))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )
-        };
-        return Err(InputError::NoFlights {
-            needed: min_samples,
-            detail,
-        });
+        return Err(InputError::no_flights(min_samples, &warnings));
     }
     Ok(out)
 }

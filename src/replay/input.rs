@@ -65,6 +65,25 @@ pub enum InputError {
     Recorded { path: PathBuf, message: String },
 }
 
+impl InputError {
+    /// No usable flight: [`InputError::NoFlights`] with every skipped file's warning.
+    pub fn no_flights(needed: usize, warnings: &[InputWarning]) -> InputError {
+        let detail = if warnings.is_empty() {
+            String::new()
+        } else {
+            format!(
+                ": {}",
+                warnings
+                    .iter()
+                    .map(|w| format!("{}: {}", w.source.display(), w.message))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        };
+        InputError::NoFlights { needed, detail }
+    }
+}
+
 fn kind(p: &Path) -> Option<&'static str> {
     match p
         .extension()
@@ -184,23 +203,7 @@ pub fn read_inputs(paths: &[PathBuf], min_samples: usize) -> Result<Inputs, Inpu
         }
     }
     if inputs.flights.is_empty() {
-        let detail = if inputs.warnings.is_empty() {
-            String::new()
-        } else {
-            format!(
-                ": {}",
-                inputs
-                    .warnings
-                    .iter()
-                    .map(|w| format!("{}: {}", w.source.display(), w.message))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )
-        };
-        return Err(InputError::NoFlights {
-            needed: min_samples,
-            detail,
-        });
+        return Err(InputError::no_flights(min_samples, &inputs.warnings));
     }
     Ok(inputs)
 }
