@@ -171,13 +171,20 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         s.map(|v| v / g.len() as f64)
     });
     let cal = opts.calibration.as_ref().map(|c| &c.calibration);
+    let tc = cal.and_then(|c| c.trajectory.as_ref());
+    let traj_local = tc
+        .and_then(|t| t.local_scale.as_ref())
+        .filter(|_| opts.rollout && opts.mc.is_some());
+    // The one-step residuals, once, for the intervals and the trajectories' local scale.
+    let raw_res = (cal.is_some() || opts.adaptive.is_some() || traj_local.is_some())
+        .then(|| window_residuals(&ep.state, h, &os));
     let conformal = (cal.is_some() || opts.adaptive.is_some()).then(|| {
-        let res = window_residuals(&ep.state, h, &os);
+        let raw = raw_res.as_deref().unwrap_or(&[]);
         // With a local-scale calibration both the calibrated and the adaptive intervals
         // use the localised σ (the adaptive tracker starts at the calibrated factor).
         let res = match cal.and_then(|c| c.local_scale.as_ref()) {
-            Some(l) => crate::conformal::localise(&res, l),
-            None => res,
+            Some(l) => crate::conformal::localise(raw, l),
+            None => raw.to_vec(),
         };
         let calibrated = cal.map(|c| {
             let q = c.report_factors();
@@ -208,16 +215,8 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         (true, Some(mc)) => {
             // Trajectories as the calibration made them (else a start every
             // START_EVERY_S, no local scale: raw intervals only).
-            let tc = cal.and_then(|c| c.trajectory.as_ref());
             let every = tc.map_or(Some(START_EVERY_S), |t| t.start_every_s);
-            let res;
-            let local = match tc.and_then(|t| t.local_scale.as_ref()) {
-                Some(l) => {
-                    res = window_residuals(&ep.state, h, &os);
-                    Some((l, res.as_slice()))
-                }
-                None => None,
-            };
+            let local = traj_local.zip(raw_res.as_deref());
             let ts = mc_trajectories(
                 model,
                 &ep.name,
