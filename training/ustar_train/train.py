@@ -101,6 +101,12 @@ PROFILES: dict[str, dict] = {
                          "e6": [6], "e7": [6], "e8": [6, 2]},
               "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
               "val_stride": 16, "max_batches": None},
+    # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
+    # time) within 150 min: the estimate and how it was measured are in PROTOCOL.md "The study profile".
+    "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
+                         "e6": [6], "e7": [6], "e8": [6, 2]},
+              "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
+              "val_stride": 8, "max_batches": None},
     # A few minutes, for tests.
     "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1],
                       "e6": [1], "e7": [1], "e8": [1, 1]},
