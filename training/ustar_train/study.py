@@ -57,7 +57,11 @@ EXAMPLES = [
 
 
 class StudyError(UserError):
-    """The study's options, data or a trial's outcome are unusable."""
+    """The study's options or data are unusable (exit status 2)."""
+
+
+class TrialError(RuntimeError):
+    """A trial failed or did not finish (exit status 1; its log names the cause)."""
 
 
 @dataclass(frozen=True)
@@ -234,7 +238,7 @@ def run_trials(pending: list[Trial], cfg: dict, address: str | None, max_concurr
         failed = [r for r in grid if r.error is not None]
         if failed:
             first = failed[0]
-            raise StudyError(f"{len(failed)} trial(s) failed; first: {first.config['config']['variant']}-s"
+            raise TrialError(f"{len(failed)} trial(s) failed; first: {first.config['config']['variant']}-s"
                              f"{first.config['config']['seed']}: {str(first.error).strip().splitlines()[-1]} "
                              f"(log: {cfg['log_dir']})")
     finally:
@@ -268,7 +272,7 @@ def evaluate(ustar: str, trials: list[Trial], checkpoints: Path, data: Path, pre
     then each checkpoint's pooled numbers from a replay served by that cache."""
     cache = out / ".replay-cache"
     models = [str(checkpoints / t.name) for t in trials]
-    out: dict[str, dict] = {}
+    res: dict[str, dict] = {}
     for preset in presets:
         t0 = time.time()
         inp = str(data / f"{preset}.csv")
@@ -277,14 +281,14 @@ def evaluate(ustar: str, trials: list[Trial], checkpoints: Path, data: Path, pre
         for m in models:
             cmd += ["--model", m]
         _replay(cmd + ["--", inp], f"replay of {preset}")
-        out[preset] = {}
+        res[preset] = {}
         with tempfile.TemporaryDirectory(prefix=".ustar-study-") as tmp:
             for t, m in zip(trials, models, strict=True):
                 p = _replay([ustar, "replay", "--no-diagnostics", "--threads", str(threads), "--cache", str(cache),
                              "--json", "--out", tmp, "--model", m, "--", inp], f"replay of {t.name} on {preset}")
-                out[preset][t.name] = replay_metrics(json.loads(p.stdout))
+                res[preset][t.name] = replay_metrics(json.loads(p.stdout))
         say(f"study: replayed {len(models)} checkpoint(s) on {preset} ({time.time() - t0:.0f} s)")
-    return out
+    return res
 
 
 class _Lock:
@@ -388,7 +392,7 @@ def run(args: argparse.Namespace) -> int:
                 run_trials(pending, cfg, args.address, max_conc, out / "tune", say)
             missing = [t.name for t in trials if finished(checkpoints / t.name) is None]
             if missing:
-                raise StudyError(f"{checkpoints}: trial(s) {', '.join(missing)} did not finish")
+                raise TrialError(f"{checkpoints}: trial(s) {', '.join(missing)} did not finish")
             t_train = time.time() - t0
             with contextlib.suppress(OSError):
                 (checkpoints / PARTIAL).rmdir()  # empty once every trial has been renamed into place

@@ -1,7 +1,7 @@
 """The report of `ustar-train study`: Tables 9 and 10 beside the paper's, seed-wise winners, Figure 14.
 
 `build_report` turns the per-checkpoint replay numbers into one JSON document
-(`schema: ustar-study-report`, see docs/report-schema.md "Study report"); `write_report`
+(`schema: ustar-study-report`, see docs/study-report.md); `write_report`
 writes study.json, study.md and study.html (inline SVG, no scripts) into the report folder,
 each through a temporary file and a rename. The paper's values come from
 `data/paper_tables.json` (transcribed from Tables 9 and 10 and §4.5). Table 10 statistics:
@@ -254,8 +254,8 @@ def _svg_panel(rows10: list[dict], m: str, x0: float, w: float, h: float, zero: 
     lo, hi = (lo if zero else lo - pad), hi + pad
     top, bot, left = 30.0, h - 30.0, x0 + 60.0
 
-    def y(v: float) -> float:
-        return bot - (v - lo) / (hi - lo) * (bot - top)
+    def y(v: float) -> float:  # clipped to the panel (a t interval may reach below zero)
+        return bot - (min(max(v, lo), hi) - lo) / (hi - lo) * (bot - top)
 
     s = [f'<text x="{x0 + w / 2:.1f}" y="16" text-anchor="middle" font-size="13">{html.escape(LABELS[m])}</text>',
          f'<line x1="{left}" y1="{top}" x2="{left}" y2="{bot}" stroke="#333"/>',

@@ -102,7 +102,7 @@ PROFILES: dict[str, dict] = {
               "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
               "val_stride": 16, "max_batches": None},
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
-    # time) within 150 min: the estimate and how it was measured are in PROTOCOL.md "The study profile".
+    # time): the `cpu` schedule, measured to take about 107 min there (PROTOCOL.md "The study profile").
     "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
                          "e6": [6], "e7": [6], "e8": [6, 2]},
               "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
