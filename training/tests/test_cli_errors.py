@@ -119,7 +119,7 @@ def test_debug_prints_the_traceback(bad):
 
 
 def test_every_help_ends_with_examples_and_exit_codes():
-    for cmd in ("datagen", "train", "evaluate", "export"):
+    for cmd in ("datagen", "train", "evaluate", "export", "study"):
         r = cli(cmd, "--help")
         assert r.returncode == 0
         text = r.stdout

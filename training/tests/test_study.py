@@ -196,10 +196,12 @@ def test_killed_study_resumes_without_retraining(study_data, tmp_path):
     left = _wait_gone(tag, 60)
     assert not left, f"Ray processes left after the kill: {left}"
 
-    run2 = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=400)
+    run2 = subprocess.run(cmd + ["--json"], env=env, capture_output=True, text=True, timeout=400)
     assert run2.returncode == 0, run2.stdout + run2.stderr
-    assert f"study: skipped {first.name}: finished earlier" in run2.stdout
-    assert re.search(r"study: 3 trial\(s\) on Ray", run2.stdout), run2.stdout
+    assert f"study: skipped {first.name}: finished earlier" in run2.stderr
+    assert re.search(r"study: 3 trial\(s\) on Ray", run2.stderr), run2.stderr
+    result = json.loads(run2.stdout)  # --json: only the result on stdout, Tune's output on stderr
+    assert result["skipped"] == [first.name] and len(result["trained"]) == 3
     after = (model.stat().st_mtime_ns, study.finished(first), (out / "logs" / f"{first.name}.log").stat().st_mtime_ns)
     assert after == before, "the finished trial was trained again"
     assert not list((ck / study.PARTIAL).glob("*")), "the killed trial's partial folder was not cleaned"

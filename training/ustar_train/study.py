@@ -339,6 +339,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="threads of each `ustar replay` (default: the CPU cores)")
     p.add_argument("--ustar", default=None,
                    help="the ustar binary (default: $USTAR_BIN, else target/release/ustar, else PATH)")
+    p.add_argument("--json", action="store_true",
+                   help="print the result (report files, trials trained and skipped) as JSON on stdout; "
+                   "log lines and Tune's output go to stderr")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -367,8 +370,10 @@ def run(args: argparse.Namespace) -> int:
     trials = plan(variants, seeds)
     checkpoints = out / "checkpoints"
 
+    log = sys.stderr if args.json else sys.stdout
+
     def say(text: str) -> None:
-        print(text, flush=True)
+        print(text, file=log, flush=True)
 
     old = signal.signal(signal.SIGTERM, _sigterm)
     try:
@@ -389,7 +394,8 @@ def run(args: argparse.Namespace) -> int:
             cfg = {"profile": args.profile, "data": str(data), "checkpoints": str(checkpoints),
                    "log_dir": str(out / "logs")}
             if pending:
-                run_trials(pending, cfg, args.address, max_conc, out / "tune", say)
+                with contextlib.redirect_stdout(log):  # Tune's tables too: stdout is for --json
+                    run_trials(pending, cfg, args.address, max_conc, out / "tune", say)
             missing = [t.name for t in trials if finished(checkpoints / t.name) is None]
             if missing:
                 raise TrialError(f"{checkpoints}: trial(s) {', '.join(missing)} did not finish")
@@ -405,6 +411,11 @@ def run(args: argparse.Namespace) -> int:
             paths = write_report(doc, out / "report")
             say(f"study: {len(trials)} trial(s) ({len(pending)} trained now, {len(trials) - len(pending)} skipped); "
                 f"report: {', '.join(str(p) for p in paths)}")
+            if args.json:
+                print(json.dumps({"report": [str(p) for p in paths], "trials": [t.name for t in trials],
+                                  "trained": [t.name for t in pending],
+                                  "skipped": [t.name for t in trials if t not in pending],
+                                  "wall_time_s": doc["header"]["wall_time_s"]}, indent=1))
     finally:
         signal.signal(signal.SIGTERM, old)
     return 0
