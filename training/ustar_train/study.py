@@ -216,6 +216,9 @@ def run_trials(pending: list[Trial], cfg: dict, address: str | None, max_concurr
                  configure_logging=False)
     else:
         ray.init(address=address, log_to_driver=False)
+    # ray.init installs a SIGTERM handler that aborts the driver; ours makes SIGTERM a
+    # KeyboardInterrupt, so that the `finally` below shuts the local Ray down
+    signal.signal(signal.SIGTERM, _sigterm)
     try:
         say(f"study: {len(pending)} trial(s) on Ray {ray.__version__} "
             f"({'local, ' + str(_cores()) + ' CPUs' if started_here else address}), at most {max_concurrent} at once: "
@@ -313,6 +316,7 @@ class _Lock:
 
 
 def _sigterm(signum, frame):
+    """SIGTERM as Ctrl-C: unwinds through the `finally` blocks (Ray shut down, lock released)."""
     raise KeyboardInterrupt
 
 
