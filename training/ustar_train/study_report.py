@@ -26,6 +26,8 @@ LABELS = {"one_step_rmse": "One-step RMSE", "rollout_position_rmse": "Rollout po
           "rollout_rmse_20s": "20 s RMSE", "picp95": "PICP 95"}
 DIGITS = {"one_step_rmse": 6, "rollout_position_rmse": 2, "rollout_rmse_20s": 3, "picp95": 4}
 SCHEMA_VERSION = 1
+WINNER_NOTE = ("§4.5 names seed-wise winners for the two rollout metrics only; for the one-step RMSE it says "
+               "that E5's is below E2's at all five seeds.")
 
 
 def paper_tables() -> dict:
@@ -228,6 +230,7 @@ def markdown(doc: dict) -> str:
             "(n - 1 degrees of freedom). Paper: mean ± SD over seeds 42, 142, 242, 342, 442.", ""]
     out += ["## Seed-wise lowest-error variant (§4.5)", ""]
     out += _md_table(*winner_rows(doc))
+    out += ["", WINNER_NOTE]
     for p, rows in doc["shift"].items():
         out += ["", f"## Shift preset `{p}`: E2-E8 over the seeds", ""]
         out += _md_table(*table10_rows(rows, False))
@@ -310,7 +313,8 @@ def html_page(doc: dict) -> str:
     parts += [f"<h2>Table 9: ID test, seed {doc['header']['seeds'][0]}</h2>", _html_table(*table9_rows(doc))]
     parts += ["<h2>Table 10: ID test, E2-E8 over the seeds</h2>", _html_table(*table10_rows(doc["table10"], True))]
     parts += ["<h2>Figure 14: ID test over the seeds</h2>", figure14_svg(doc["table10"])]
-    parts += ["<h2>Seed-wise lowest-error variant (§4.5)</h2>", _html_table(*winner_rows(doc))]
+    parts += ["<h2>Seed-wise lowest-error variant (§4.5)</h2>", _html_table(*winner_rows(doc)),
+              f"<p>{e(WINNER_NOTE)}</p>"]
     for p, rows in doc["shift"].items():
         parts += [f"<h2>Shift preset {e(p)}</h2>", _html_table(*table10_rows(rows, False)), figure14_svg(rows)]
     parts.append("</body></html>\n")
