@@ -234,3 +234,24 @@ def test_killed_study_resumes_without_retraining(study_data, tmp_path):
     assert "<svg" in (out / "report" / "study.html").read_text()
     left = _wait_gone(tag, 60)
     assert not left, f"Ray processes left after the study: {left}"
+
+
+@pytest.mark.skipif(_ustar_bin() is None, reason="needs target/release/ustar (cargo build --release) or USTAR_BIN")
+@pytest.mark.skipif(not Path("/proc/self/environ").is_file(), reason="finds Ray's processes through /proc")
+def test_failed_trial_exits_1_and_shuts_ray_down(tmp_path):
+    import synth
+
+    data = tmp_path / "data"
+    synth.make_dataset(data, samples=300)
+    (data / "id_val.csv").unlink()  # the trial's training needs id_val: it fails inside Ray
+    tag = uuid.uuid4().hex
+    env = dict(os.environ, USTAR_STUDY_TEST_TAG=tag, USTAR_BIN=str(_ustar_bin()),
+               PYTHONPATH=os.pathsep.join([str(REPO / "training"), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-m", "ustar_train.cli", "study", "--variants", "e2", "--seeds", "1",
+                        "--profile", "ci", "--data", str(data), "--out", str(tmp_path / "o"), "--presets", "id_test"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "1 trial(s) failed; first: e2-s1" in r.stderr and "no id_val episodes" in r.stderr, r.stderr
+    assert study.finished(tmp_path / "o" / "checkpoints" / "e2-s1") is None
+    left = _wait_gone(tag, 60)
+    assert not left, f"Ray processes left after the failed study: {left}"
