@@ -14,7 +14,8 @@ stopping. Needs at least three flights.
         ../shared/data/ulog/fw_sitl_sih_px4v1.16_mission_03_windpatch.ulg \
         ../shared/data/mavlink/fw_sitl_sih_px4v1.16_mission_05.ulg
 
-Slow (a fine-tune per flight): minutes per flight on two CPU cores; not part of the tests.
+Slow (a fine-tune per flight): about 5 minutes per flight on two shared CPU cores with the
+defaults; not part of the tests.
 """
 
 from __future__ import annotations
@@ -73,8 +74,14 @@ def main() -> int:
     ap.add_argument("--parent", default="models/e5-default", help="zero-shot checkpoint (default models/e5-default)")
     ap.add_argument("--work", default="target/loo-adapt", help="work folder (default target/loo-adapt)")
     ap.add_argument("--mode", default="residual", choices=["heads", "residual", "full"], help="finetune --mode")
-    ap.add_argument("--epochs", default="10", help="finetune --epochs (default 10)")
+    ap.add_argument("--epochs", default="30", help="finetune --epochs (default 30, as models/e5-px4-sih)")
+    ap.add_argument("--patience", default="4", help="finetune --patience (default 4)")
+    ap.add_argument("--window-stride", default="4", help="finetune --window-stride (default 4)")
+    ap.add_argument("--threads", default="1",
+                    help="finetune --threads (default 1: on a machine shared with other jobs, more torch threads "
+                         "than free cores made one fine-tune 10x slower)")
     ap.add_argument("--seed", default="42", help="finetune --seed (default 42)")
+    ap.add_argument("--airframe", default="px4_sih_airplane", help="finetune --airframe (default px4_sih_airplane)")
     ap.add_argument("--ustar", default=str(ROOT / "target/release/ustar"), help="the ustar binary")
     ap.add_argument("--python", default=sys.executable, help="Python with ustar_train's requirements")
     a = ap.parse_args()
@@ -97,7 +104,8 @@ def main() -> int:
         data = [str(c) for o in others[:-1] for c in csvs[o]]
         hold = [str(c) for c in csvs[others[-1]]]
         sh([a.python, "-m", "ustar_train.cli", "finetune", "--model", str(ident), "--data", *data, "--holdout", *hold,
-            "--out", str(tuned), "--mode", a.mode, "--epochs", a.epochs, "--seed", a.seed], log)
+            "--out", str(tuned), "--mode", a.mode, "--epochs", a.epochs, "--seed", a.seed, "--patience", a.patience,
+            "--window-stride", a.window_stride, "--threads", a.threads, "--airframe", a.airframe], log)
         lines = []
         for name, m in (("zero-shot", Path(a.parent)), ("identified", ident), ("fine-tuned", tuned)):
             p = replay(a.ustar, m, f, d / f"replay-{name}", log)

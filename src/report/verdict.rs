@@ -176,6 +176,21 @@ pub fn model_airframe(training: &serde_json::Value) -> (String, bool) {
     }
 }
 
+/// Whether the model's airframe name says it is of the vehicle type `vehicle` ("PX4"): a
+/// card adapted to a PX4 vehicle (`training.airframe` e.g. `px4_sih_airplane`) is not
+/// flagged as another airframe on PX4 logs.
+fn same_vehicle_type(model_airframe: &str, vehicle: &str) -> bool {
+    model_airframe
+        .to_ascii_lowercase()
+        .contains(&vehicle.to_ascii_lowercase())
+}
+
+/// The parent airframe of an adapted card (`training.adapted_from`, written by
+/// `ustar-train finetune`), if any.
+pub fn adapted_from(training: &serde_json::Value) -> Option<&str> {
+    training.get("adapted_from").and_then(|v| v.as_str())
+}
+
 /// Whether a flight is a logged vehicle (PX4) rather than the simulator the model was
 /// trained on: split `real`, or the file or flight name says PX4.
 pub fn flight_vehicle(split: &str, source: &str, name: &str) -> Option<&'static str> {
@@ -237,12 +252,14 @@ pub fn flight_verdict(
     let picp95 = s.uncertainty.as_ref().and_then(|u| u.picp95);
     let intervals_trustworthy = picp95.map(|p| (PICP95_LOW..=PICP95_HIGH).contains(&p));
     let airframe_mismatch = meta.and_then(|m| {
-        flight_vehicle(m.split, m.source, &s.name).map(|v| {
-            format!(
-                "model trained on {model_airframe}, flight is a {v} vehicle (split {}): another airframe",
-                m.split
-            )
-        })
+        flight_vehicle(m.split, m.source, &s.name)
+            .filter(|v| !same_vehicle_type(model_airframe, v))
+            .map(|v| {
+                format!(
+                    "model trained on {model_airframe}, flight is a {v} vehicle (split {}): another airframe",
+                    m.split
+                )
+            })
     });
 
     fn label(k: &'static str) -> &'static str {
@@ -402,8 +419,12 @@ pub fn verdicts(
         .map(|f| f.name.as_str())
         .collect();
     if !other.is_empty() {
+        let how = match adapted_from(training) {
+            Some(parent) => format!("adapted to {airframe} (from {parent})"),
+            None => format!("trained on {airframe}"),
+        };
         headline.push(format!(
-            "  Model trained on {airframe}{}; {} flight(s) are another vehicle type (PX4 logs): {}.",
+            "  Model {how}{}; {} flight(s) are another vehicle type (PX4 logs): {}.",
             if assumed {
                 " (assumed: model.json names no airframe; ustar-train cards are trained on JSBSim c172x)"
             } else {
@@ -411,6 +432,10 @@ pub fn verdicts(
             },
             other.len(),
             other.join(", ")
+        ));
+    } else if let Some(parent) = adapted_from(training) {
+        headline.push(format!(
+            "  Model adapted to {airframe} (from {parent}; model.json training.airframe)."
         ));
     }
     Verdicts {
@@ -457,6 +482,15 @@ mod tests {
             ("x8".to_string(), false)
         );
         assert_eq!(flight_vehicle("real", "a.csv", "a#0"), Some("PX4"));
+        assert!(same_vehicle_type("px4_sih_airplane", "PX4"));
+        assert!(!same_vehicle_type("c172x", "PX4"));
+        assert_eq!(
+            adapted_from(
+                &serde_json::json!({"airframe": "px4_sih_airplane", "adapted_from": "c172x"})
+            ),
+            Some("c172x")
+        );
+        assert_eq!(adapted_from(&serde_json::json!({})), None);
         assert_eq!(flight_vehicle("id_test", "sim.csv", "sim#1"), None);
         assert_eq!(
             flight_vehicle("id_test", "logs/px4_sitl.csv", "x#1"),

@@ -32,8 +32,12 @@ def flights(ci_data, tmp_path_factory):
 
 
 def _run(ci_model, flights, out, mode):
+    # train.py's central-difference target and refit wind scaler: with them one epoch on this
+    # short CI flight improves the held-out loss, so the best epoch is the trained one (these
+    # tests are about which parameters learn)
     return main(["finetune", "--model", str(ci_model), "--data", str(flights / "fit.csv"), "--holdout",
-                 str(flights / "hold.csv"), "--out", str(out), "--mode", mode, "--epochs", "1", "--seed", "3"])
+                 str(flights / "hold.csv"), "--out", str(out), "--mode", mode, "--epochs", "1", "--seed", "3",
+                 "--derivative-target", "central", "--wind-scaler", "refit"])
 
 
 def test_heads_mode_writes_a_checkpoint_that_names_its_parent(ci_model, flights, tmp_path):
@@ -43,6 +47,7 @@ def test_heads_mode_writes_a_checkpoint_that_names_its_parent(ci_model, flights,
     assert card["parent_sha256"] == sha256_file(ci_model / "model.json")
     ft = card["finetune"]
     assert ft["mode"] == "heads" and ft["seed"] == 3
+    assert card["training"]["stages"][0]["best_epoch"] == 1
     assert "residual_head" in ft["refit"] and "encoder" not in ft["refit"]
     assert ft["data"][0]["sha256"] == sha256_file(flights / "fit.csv")
     assert (out / "golden.safetensors").is_file()
@@ -77,3 +82,44 @@ def test_the_same_flight_as_data_and_holdout_is_refused(ci_model, flights, tmp_p
     assert rc == 2
     assert "never both fitted and held out" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_forward_reference_is_the_one_step_increment(ci_data):
+    from ustar_train.finetune import forward_reference
+    from ustar_train.train import WindowSet
+
+    eps = read_episodes(ci_data / "id_test.csv")[:1]
+    ws = WindowSet(eps, 50, 8, 0.02)
+    forward_reference(ws, 0.02)
+    t = ws.ends[:100]
+    x = ws.x
+    # x_t + dt * xdot_ref is x_{t+1} (angles up to the wrap)
+    step = x[t] + 0.02 * ws.xdot[t]
+    assert abs(step[:, :6] - x[t + 1][:, :6]).max() < 1e-9
+    assert abs(step[:, 9:] - x[t + 1][:, 9:]).max() < 1e-9
+
+
+def _without_wind(src, dst):
+    eps = [dataclasses.replace(e, w=0.0 * e.w) for e in read_episodes(src)]
+    write_episodes(dst, eps)
+
+
+def test_wind_scaler_is_kept_from_the_parent_when_the_data_have_no_wind(ci_model, flights, tmp_path):
+    calm = tmp_path / "calm.csv"
+    _without_wind(flights / "fit.csv", calm)
+    a = load_file(str(ci_model / "model.safetensors"))
+    for how, kept in (("auto", True), ("refit", False)):
+        out = tmp_path / f"ft-{how}"
+        assert main(["finetune", "--model", str(ci_model), "--data", str(calm), "--holdout",
+                     str(flights / "hold.csv"), "--out", str(out), "--mode", "heads", "--epochs", "1",
+                     "--wind-scaler", how, "--airframe", "px4_test_vehicle"]) == 0
+        b = load_file(str(out / "model.safetensors"))
+        _, card = load_checkpoint(out)
+        assert card["training"]["wind_scaler_kept"] is kept
+        assert torch.equal(a["scaler.w_scale"], b["scaler.w_scale"]) is kept
+        assert card["training"]["derivative_target"] == "forward"
+        # what the card says it was adapted to, and from what (the report's verdict names both)
+        assert card["training"]["airframe"] == "px4_test_vehicle"
+        assert card["training"]["adapted_from"] == "c172x"
+    # a refit scale of windless data is the floor: the reason auto keeps the parent's
+    assert float(b["scaler.w_scale"].max()) <= 1e-3 + 1e-9

@@ -10,6 +10,13 @@ head alone (the S5-6 column), also early-stopped. Modes:
   scales stay the parent's);
 - `residual`: every network parameter and tau (the physics scales stay the parent's);
 - `full`: everything, the physics scales included.
+`--derivative-target` (default `forward`) sets the reference derivative of the derivative
+terms (der, fast, res): `forward` is the one-step increment (x_{t+1} - x_t) / dt, the very
+quantity the model's Euler step predicts; `central` is train.py's central difference
+(x_{t+1} - x_{t-1}) / 2dt. On recorded flights whose rates carry white measurement noise
+(the PX4 SITL logs: lag-1 autocorrelation of the rate increments about -0.55) the central
+difference is a different target from the one-step one and pulls the one-step prediction
+away from it (docs/identification.md, "Why one-step").
 Every random draw is seeded (`--seed`). The result is a normal checkpoint (export.py, with
 golden windows from the held-out flights for the Rust parity test) whose card records the
 parent's model.json sha256 (`parent_sha256`) and what was refit (`finetune`).
@@ -46,6 +53,15 @@ from .train import (
 )
 
 MODES = ("heads", "residual", "full")
+DERIVATIVE_TARGETS = ("forward", "central")
+WIND_SCALERS = ("auto", "refit", "parent")
+#: The airframe of a parent card without `training.airframe` (ustar-train cards are trained
+#: on JSBSim c172x; the report assumes the same).
+DEFAULT_PARENT_AIRFRAME = "c172x"
+#: Horizontal wind std (m/s, the larger of north and east) under which `--wind-scaler auto`
+#: keeps the parent's S_w: data without wind cannot scale it (a refit scale of a few cm/s
+#: puts a flight's real wind tens of scales out of range).
+WIND_STD_MIN = 0.5
 # Window stride per epoch, batch and rollout sizes: the `cpu` profile's.
 PROFILE = "cpu"
 
@@ -93,10 +109,22 @@ def read_flights(paths: list[str], flag: str) -> tuple[list[Episode], list[dict]
 
 
 def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode], mode: str, seed: int,
-             epochs: int, patience: int, log=print, window_stride: int | None = None) -> tuple[UStarModel, dict]:
-    """Refit the scalers on `train_eps` and train `mode`'s parameters; returns the model and the record."""
+             epochs: int, patience: int, log=print, window_stride: int | None = None,
+             derivative_target: str = "forward", wind_scaler: str = "auto") -> tuple[UStarModel, dict]:
+    """Refit the scalers on `train_eps` and train `mode`'s parameters; returns the model and the record.
+
+    `derivative_target` is the reference derivative of the der, fast and res terms
+    (module docs): "forward" (x_{t+1} - x_t) / dt or "central" (train.py's). `wind_scaler`:
+    "refit", "parent" (keep the parent's S_w) or "auto" (the parent's when the horizontal wind
+    of `train_eps` has a std under WIND_STD_MIN, else refit).
+    """
+    if wind_scaler not in WIND_SCALERS:
+        raise FinetuneError(f"--wind-scaler: {wind_scaler!r}, expected one of {', '.join(WIND_SCALERS)}")
     if mode not in MODES:
         raise FinetuneError(f"--mode: {mode!r}, expected one of {', '.join(MODES)}")
+    if derivative_target not in DERIVATIVE_TARGETS:
+        raise FinetuneError(f"--derivative-target: {derivative_target!r}, expected one of "
+                            f"{', '.join(DERIVATIVE_TARGETS)}")
     _seed_all(seed)
     rng = np.random.default_rng(seed)
     prof = dict(PROFILES[PROFILE])
@@ -107,9 +135,21 @@ def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode
     for what, eps in (("--data", train_eps), ("--holdout", hold_eps)):
         if not any(len(e) > H + K for e in eps):
             raise FinetuneError(f"{what}: no episode longer than H + K = {H + K} samples")
+    parent_w = (model.scaler.w_mean.detach().clone(), model.scaler.w_scale.detach().clone())
     scalers = fit_scalers(model, train_eps, dt)
+    wind_std = float(np.concatenate([e.w for e in train_eps])[:, :2].std(0).max())
+    keep_w = wind_scaler == "parent" or (wind_scaler == "auto" and wind_std < WIND_STD_MIN)
+    if keep_w:
+        model.scaler.w_mean.copy_(parent_w[0])
+        model.scaler.w_scale.copy_(parent_w[1])
+        scalers.pop("w")
+        log(f"[finetune {mode}] wind scaler kept from the parent (--wind-scaler {wind_scaler}; horizontal wind "
+            f"std of --data {wind_std:.3g} m/s)")
     tset = WindowSet(train_eps, H, K, dt)
     vset = WindowSet(hold_eps, H, K, dt)
+    if derivative_target == "forward":
+        for ws in (tset, vset):
+            forward_reference(ws, dt)
     vidx = np.arange(0, len(vset), prof["val_stride"])
     d = tset.dx[:, [1, 3, 4, 5]]
     consts = {"s_delta_H": torch.as_tensor(np.maximum(d.std(0), 1e-12), dtype=torch.float32)}
@@ -119,7 +159,9 @@ def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode
         stages.append(Stage("F2", "S5-6", 1e-3, True))
     record: dict = {"mode": mode, "seed": seed, "profile": PROFILE, "window_stride": prof["window_stride"],
                     "val_stride": prof["val_stride"], "max_epochs": epochs, "patience": patience,
-                    "train_windows": len(tset), "holdout_windows": len(vidx), "rollout_K": K,
+                    "derivative_target": derivative_target, "wind_scaler": wind_scaler,
+                    "wind_std_data": wind_std, "wind_scaler_kept": keep_w, "train_windows": len(tset),
+                    "holdout_windows": len(vidx), "rollout_K": K,
                     "rollout_gamma": GAMMA, "torch_version": torch.__version__, "stages": []}
     t0 = time.time()
     log(f"[finetune {mode}] {len(train_eps)} episode(s), {len(tset)} windows; held out {len(hold_eps)} "
@@ -177,6 +219,16 @@ def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode
     return model, record
 
 
+def forward_reference(ws: WindowSet, dt: float) -> None:
+    """Replace the window set's reference derivative by the one-step increment dx / dt.
+
+    `ws.dx` holds x_{t+1} - x_t (angles wrapped) for every row but each episode's last, which
+    no window ends on; the model's Euler step is mean = x_t + dt xdot, so this reference is
+    the xdot that predicts x_{t+1} exactly.
+    """
+    ws.xdot = ws.dx / dt
+
+
 def card_markdown(card: dict) -> str:
     """A short MODEL_CARD.md for a fine-tuned checkpoint: parent, mode, flights, stages."""
     ft = card["finetune"]
@@ -217,6 +269,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window-stride", type=positive_int, default=4,
                    help="every N-th training window per epoch, a new random phase each epoch; held-out windows "
                         "every 2N-th (default 4)")
+    p.add_argument("--derivative-target", choices=DERIVATIVE_TARGETS, default="forward",
+                   help="reference derivative of the der/fast/res loss terms: forward = (x[t+1] - x[t]) / dt, "
+                        "the one-step increment; central = train.py's (x[t+1] - x[t-1]) / 2dt (default forward)")
+    p.add_argument("--wind-scaler", choices=WIND_SCALERS, default="auto",
+                   help="wind scaler S_w: refit to --data, kept from the parent, or auto = the parent's when the "
+                        f"--data horizontal wind std is under {WIND_STD_MIN} m/s (default auto)")
+    p.add_argument("--airframe", default=None,
+                   help="what the checkpoint is adapted to, written to training.airframe (the report's verdict "
+                        "names it; a name containing px4 marks a PX4 vehicle), e.g. px4_sih_airplane (default: "
+                        "'the vehicle of' and the --data file names)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--json", action="store_true", help='print {"finetuned": folder} as JSON on stdout')
 
@@ -237,17 +299,24 @@ def run(args: argparse.Namespace) -> int:
     if shared:
         raise FinetuneError("--data and --holdout share a file (same sha256): a flight is never both fitted and "
                             "held out")
+    parent_airframe = (parent.get("training") or {}).get("airframe") or DEFAULT_PARENT_AIRFRAME
+    airframe = args.airframe or "the vehicle of " + ", ".join(r["file"] for r in train_rec)
     model, record = finetune(model, train_eps, hold_eps, args.mode, args.seed, args.epochs, args.patience,
-                             window_stride=args.window_stride)
+                             window_stride=args.window_stride, derivative_target=args.derivative_target,
+                             wind_scaler=args.wind_scaler)
     from .envelope import compute
+
+    # what the checkpoint is adapted to: the report's verdict names it (src/report/verdict.rs)
+    record["airframe"], record["adapted_from"] = airframe, parent_airframe
 
     phys_src = parent.get("physics", {}).get("source", "")
     card = build_card(model, name, training=record, metrics={}, physics_source=phys_src,
                       envelope=compute(train_eps, model.cfg.history, "finetune"))
     card["parent_sha256"] = sha256_file(mdir / "model.json")
     card["finetune"] = {"parent_name": parent.get("name"), "parent_sha256": card["parent_sha256"],
-                        "mode": args.mode, "seed": args.seed,
-                        "refit": ["scalers x, u, w, xdot (on --data)"]
+                        "mode": args.mode, "seed": args.seed, "derivative_target": args.derivative_target,
+                        "refit": [f"scalers {', '.join(record['scalers_refit'])} (on --data)"
+                                  + ("; scaler w kept from the parent" if record["wind_scaler_kept"] else "")]
                         + {"heads": ["residual_head", "gate_head"],
                            "residual": ["encoder", "residual_head", "gate_head", "tau"],
                            "full": ["encoder", "residual_head", "gate_head", "tau", "physics.log_scales"]}[args.mode]
