@@ -7,15 +7,16 @@
 //! `Q_i = W_dz dz_i`, and a window ending at t uses `P_{s+k} - C_t + [k > 0] Q_{s+k}` with
 //! `C_t = W_z[:, 9..12] (x_t - x_0)[9..12] / scale`. [`Model::one_step_flight`] runs the
 //! windows of a flight in lockstep through `gru_kernel` (the flight part is in `batched`);
-//! the batch-1 paths run their windows through the one window loop, `Gru::run_windows`
-//! (in `layers`), and form only the step inputs themselves.
+//! the batch-1 paths run their windows through the batch-1 kernel, `gru_one::run_window`,
+//! at the model's precision, and form only the step inputs themselves.
 
 use std::cell::RefCell;
 
 use rayon::prelude::*;
 
 use super::card::{Integrator, Variant};
-use super::layers::{Gru, Hidden, FEAT, GRU_IN};
+use super::gru_one::{run_window, WindowScratch};
+use super::layers::{Gru, FEAT, GRU_IN};
 use super::physics::h_kin;
 use super::simd::dispatch;
 use super::{Model, StepOutput};
@@ -37,9 +38,7 @@ fn axpy(out: &mut [f64], a: f64, row: &[f64]) {
 /// Per-thread working memory, so that [`Model::predict_one`] does not allocate.
 #[derive(Default)]
 struct Scratch {
-    gi: Vec<f64>,
-    gh: Vec<f64>,
-    h: Vec<f64>,
+    gru: WindowScratch,
     heads: HeadScratch,
 }
 
@@ -303,45 +302,34 @@ pub(crate) fn predict_one(
             return m.finish(None, &x[t], &u[t], &w[t], &mut s.heads);
         };
         let gru = &enc.gru;
-        let (nh, g3) = (gru.nh, 3 * gru.nh);
-        s.gi.resize(g3, 0.0);
-        s.gh.resize(g3, 0.0);
-        s.h.resize(nh, 0.0);
         let pref = [x[t][9], x[t][10], x[t][11]];
         let mut g = [0.0; GRU_IN];
-        let (gi, gh, hh) = (&mut s.gi, &mut s.gh, &mut s.h);
-        dispatch(
+        // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
+        let h = run_window(
+            gru,
+            m.precision,
+            hlen,
+            &mut s.gru,
             #[inline(always)]
-            || {
-                // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
-                gru.run_windows(
-                    Hidden::One,
-                    hlen,
-                    gi,
-                    gh,
-                    hh,
-                    #[inline(always)]
-                    |k, _, gi| {
-                        m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
-                        if k == 0 {
-                            g[FEAT..].fill(0.0);
-                        } else {
-                            m.dz(
-                                &x[k - 1],
-                                &u[k - 1],
-                                &w[k - 1],
-                                &x[k],
-                                &u[k],
-                                &w[k],
-                                &mut g[FEAT..],
-                            );
-                        }
-                        gru.project(0, &g, gi, true);
-                    },
-                );
+            |k, gi| {
+                m.z_rel(&x[k], &u[k], &w[k], &pref, &mut g[..FEAT]);
+                if k == 0 {
+                    g[FEAT..].fill(0.0);
+                } else {
+                    m.dz(
+                        &x[k - 1],
+                        &u[k - 1],
+                        &w[k - 1],
+                        &x[k],
+                        &u[k],
+                        &w[k],
+                        &mut g[FEAT..],
+                    );
+                }
+                gru.project(0, &g, gi, true);
             },
         );
-        m.finish(Some(&s.h), &x[t], &u[t], &w[t], &mut s.heads)
+        m.finish(Some(h), &x[t], &u[t], &w[t], &mut s.heads)
     })
 }
 
@@ -560,39 +548,31 @@ impl Model {
             }
             Some(enc) => {
                 let gru = &enc.gru;
-                let (nh, g3) = (gru.nh, 3 * gru.nh);
+                let g3 = 3 * gru.nh;
                 let pref = [x[0][9], x[0][10], x[0][11]];
                 // Ring of the window's projections: slot i % H holds sample i.
                 let (mut p, mut q) =
                     project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
                 let mut c = vec![0.0; g3];
-                let mut gi = vec![0.0; g3];
-                let mut gh = vec![0.0; g3];
-                let mut h = vec![0.0; nh];
+                let mut sc = WindowScratch::new(gru.nh);
                 let mut z = [0.0; FEAT];
                 let mut d = [0.0; FEAT];
                 for k in 0..kmax {
                     let t = hlen - 1 + k;
                     position_shift(self, gru, &buf[t], &pref, &mut c);
-                    dispatch(
+                    let h = run_window(
+                        gru,
+                        self.precision,
+                        hlen,
+                        &mut sc,
                         #[inline(always)]
-                        || {
-                            gru.run_windows(
-                                Hidden::One,
-                                hlen,
-                                &mut gi,
-                                &mut gh,
-                                &mut h,
-                                #[inline(always)]
-                                |kk, _, gi| {
-                                    let slot = (k + kk) % hlen;
-                                    let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
-                                    shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
-                                },
-                            );
+                        |kk, gi| {
+                            let slot = (k + kk) % hlen;
+                            let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
+                            shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
                         },
                     );
-                    let o = self.finish(Some(&h), &buf[t], &u[t], &w[t], &mut hs);
+                    let o = self.finish(Some(h), &buf[t], &u[t], &w[t], &mut hs);
                     buf.push(o.mean);
                     // Project the new sample into the slot of the one leaving the window.
                     let i = t + 1;

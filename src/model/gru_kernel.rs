@@ -44,7 +44,8 @@ pub(crate) fn isa() -> Isa {
     })
 }
 
-fn detect() -> Isa {
+/// The best [`Isa`] of this CPU, without the `USTAR_ISA` cap.
+pub(crate) fn detect() -> Isa {
     #[cfg(target_arch = "x86_64")]
     {
         let fma = std::is_x86_feature_detected!("fma");
@@ -94,7 +95,7 @@ pub(crate) trait Real:
 
 /// `a * b + c`, fused when `F` (FMA enabled in the calling context), else multiply then add.
 #[inline(always)]
-fn madd<T: Real, const F: bool>(a: T, b: T, c: T) -> T {
+pub(crate) fn madd<T: Real, const F: bool>(a: T, b: T, c: T) -> T {
     if F {
         a.fused(b, c)
     } else {

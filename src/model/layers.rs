@@ -2,14 +2,14 @@
 //! heads of docs/checkpoint-format.md §3-5, with their widths.
 //!
 //! Weights are held transposed (one row per input), so that a product streams the rows
-//! past a block of outputs held in registers. [`Gru::run_windows`] is the one loop over
-//! a window's steps at batch 1: the one-window, rollout and stream paths run their
-//! windows through it and differ only in how they form a step's input projection. The
-//! windows of a flight run in lockstep instead, through the packed copies of `W_hh` the
-//! GRU holds for `gru_kernel` (float64 and float32).
+//! past a block of outputs held in registers. The GRU's recurrence runs in the packed
+//! copies of `W_hh` it holds, float64 and float32: the windows of a flight in lockstep
+//! (`gru_kernel`), one window at batch 1 (`gru_one`: the one-window, rollout and stream
+//! paths, which differ only in how they form a step's input projection).
 
 use super::gru_kernel::Lockstep;
-use super::simd::{avx2, avx512, dispatch, sigmoid_fast, tanh_fast};
+use super::gru_one::OneStep;
+use super::simd::{avx2, avx512, dispatch, tanh_fast};
 
 /// Input width of the GRU: `[z, dz]`.
 pub(crate) const GRU_IN: usize = 38;
@@ -88,8 +88,6 @@ pub(crate) struct Gru {
     pub nh: usize,
     /// `weight_ih_l0` transposed: `[GRU_IN][3 nh]`.
     pub w_ih_t: Vec<f64>,
-    /// `weight_hh_l0` transposed: `[nh][3 nh]`.
-    w_hh_t: Vec<f64>,
     /// `bias_ih_l0`.
     pub b_ih: Vec<f64>,
     /// `bias_hh_l0`.
@@ -98,14 +96,10 @@ pub(crate) struct Gru {
     pub lock64: Lockstep<f64>,
     /// The same at float32.
     pub lock32: Lockstep<f32>,
-}
-
-/// How [`Gru::run_windows`] forms the hidden projection `b_hh + W_hh h` of a step (the
-/// batched windows of a flight run in `gru_kernel` instead).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Hidden {
-    /// One window: a matrix-vector product, the bias first.
-    One,
+    /// `W_hh`, `b_hh` packed for the batch-1 kernel at float64 (`gru_one`).
+    pub one64: OneStep<f64>,
+    /// The same at float32.
+    pub one32: OneStep<f32>,
 }
 
 impl Gru {
@@ -124,7 +118,8 @@ impl Gru {
             w_ih_t: transpose(w_ih, 3 * nh, inp),
             lock64: Lockstep::new(nh, &w_hh_t, b_hh),
             lock32: Lockstep::new(nh, &w_hh_t, b_hh),
-            w_hh_t,
+            one64: OneStep::new(nh, &w_hh_t, b_hh),
+            one32: OneStep::new(nh, &w_hh_t, b_hh),
             b_ih: b_ih.to_vec(),
             b_hh: b_hh.to_vec(),
         }
@@ -147,60 +142,6 @@ impl Gru {
             w,
             g3,
         );
-    }
-
-    /// `out = b_hh + W_hh h` at batch 1.
-    #[inline(always)]
-    fn hidden_proj(&self, h: &[f64], out: &mut [f64]) {
-        matvec_t(out, Some(&self.b_hh), h, &self.w_hh_t, 3 * self.nh);
-    }
-
-    /// The gate update for one sample: `gi` input projection (bias included), `gh`
-    /// hidden projection (bias included), `h` updated in place.
-    #[inline(always)]
-    fn cell(&self, gi: &[f64], gh: &[f64], h: &mut [f64]) {
-        let nh = self.nh;
-        let (gir, rest) = gi.split_at(nh);
-        let (giz, gin) = rest.split_at(nh);
-        let (ghr, rest) = gh.split_at(nh);
-        let (ghz, ghn) = rest.split_at(nh);
-        let (gin, ghn, h) = (&gin[..nh], &ghn[..nh], &mut h[..nh]);
-        for j in 0..nh {
-            let r = sigmoid_fast(gir[j] + ghr[j]);
-            let z = sigmoid_fast(giz[j] + ghz[j]);
-            let n = tanh_fast(gin[j] + r * ghn[j]);
-            h[j] = (1.0 - z) * n + z * h[j];
-        }
-    }
-
-    /// Runs windows of `steps` samples from `h_0 = 0`, the one window loop of the
-    /// forward pass. At each step `k`, for each window `b` (in order), `input(k, b, gi)`
-    /// writes the step's input projection `b_ih + W_ih g_k` into `gi` (`3 nh`), then the
-    /// window's hidden state (`h[b nh..(b + 1) nh]`) takes the gate update with the
-    /// hidden projection formed as `hidden` says. `gh` holds `3 nh` per window.
-    ///
-    /// Allocates nothing; `#[inline(always)]` so that it is compiled into the caller's
-    /// [`dispatch`] (AVX2) context with `input` inlined.
-    #[inline(always)]
-    pub fn run_windows(
-        &self,
-        hidden: Hidden,
-        steps: usize,
-        gi: &mut [f64],
-        gh: &mut [f64],
-        h: &mut [f64],
-        mut input: impl FnMut(usize, usize, &mut [f64]),
-    ) {
-        h.fill(0.0);
-        for k in 0..steps {
-            match hidden {
-                Hidden::One => {
-                    input(k, 0, gi);
-                    self.hidden_proj(h, gh);
-                    self.cell(gi, gh, h);
-                }
-            }
-        }
     }
 }
 

@@ -32,6 +32,7 @@ mod fno;
 mod forward;
 pub mod golden;
 mod gru_kernel;
+mod gru_one;
 mod layers;
 mod load;
 pub mod physics;
@@ -189,9 +190,10 @@ pub struct Model {
     precision: Precision,
 }
 
-/// The float type the GRU encoder of [`Model::one_step_flight`] runs in (`ustar replay
-/// --precision`). The heads, the physics prior and the integration always run in
-/// float64; so do [`Model::rollout`], [`Model::predict_one`] and [`Model::stream`].
+/// The float type the GRU encoder runs in (`ustar replay --precision`, `ustar shadow
+/// --precision`): in [`Model::one_step_flight`], [`Model::rollout`],
+/// [`Model::predict_one`] and [`Model::stream`] alike. The input projections, the heads,
+/// the physics prior and the integration always run in float64.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
     /// float64: the default and the parity reference.
@@ -258,7 +260,7 @@ impl Model {
     pub fn variant(&self) -> Variant {
         self.variant
     }
-    /// The encoder's float type for the batched paths ([`Precision`]; default float64).
+    /// The encoder's float type ([`Precision`]; default float64).
     pub fn precision(&self) -> Precision {
         self.precision
     }

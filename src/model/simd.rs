@@ -37,7 +37,9 @@ pub fn exp_fast(x: f64) -> f64 {
     p * scale
 }
 
-/// Logistic sigmoid.
+/// Logistic sigmoid (the batch-1 GRU's gates are `gru_kernel::sigmoid_lanes`, bit for
+/// bit this at float64: tested in `gru_one`).
+#[cfg_attr(not(test), allow(dead_code))]
 #[inline(always)]
 pub fn sigmoid_fast(x: f64) -> f64 {
     1.0 / (1.0 + exp_fast(-x))

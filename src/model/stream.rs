@@ -15,7 +15,8 @@
 //! relative).
 
 use super::forward::HeadScratch;
-use super::layers::{Hidden, FEAT};
+use super::gru_one::{run_window, WindowScratch};
+use super::layers::FEAT;
 use super::simd::dispatch;
 use super::{Model, StepOutput};
 
@@ -37,9 +38,7 @@ pub struct StreamPredictor<'m> {
     p: Vec<f64>,
     /// `Q_i` per slot (`3 nh` each; unused for the first row after a reset).
     q: Vec<f64>,
-    gi: Vec<f64>,
-    gh: Vec<f64>,
-    h: Vec<f64>,
+    gru: WindowScratch,
     heads: HeadScratch,
 }
 
@@ -61,9 +60,7 @@ impl Model {
             w: vec![[0.0; 3]; hl],
             p: vec![0.0; ring],
             q: vec![0.0; ring],
-            gi: vec![0.0; g3],
-            gh: vec![0.0; g3],
-            h: vec![0.0; nh],
+            gru: WindowScratch::new(nh),
             heads: HeadScratch::default(),
         }
     }
@@ -148,43 +145,35 @@ impl StreamPredictor<'_> {
         let scale = [m.norm.x_scale[9], m.norm.x_scale[10], m.norm.x_scale[11]];
         let wpos = &gru.w_ih_t[9 * g3..12 * g3];
         let (p, q, xs) = (&self.p, &self.q, &self.x);
-        let (gi, gh, h) = (&mut self.gi, &mut self.gh, &mut self.h);
-        dispatch(
+        let h = run_window(
+            gru,
+            m.precision,
+            hl,
+            &mut self.gru,
             #[inline(always)]
-            || {
-                gru.run_windows(
-                    Hidden::One,
-                    hl,
-                    gi,
-                    gh,
-                    h,
-                    #[inline(always)]
-                    |k, _, gi| {
-                        let slot = (first + k) % hl;
-                        let pi = &p[slot * g3..(slot + 1) * g3];
-                        if k == 0 {
-                            gi.copy_from_slice(pi);
-                        } else {
-                            let qi = &q[slot * g3..(slot + 1) * g3];
-                            for g in 0..g3 {
-                                gi[g] = pi[g] + qi[g];
-                            }
-                        }
-                        if slot != t {
-                            // (p_k - p_t) / scale, as step 1 forms it; zero for the current row.
-                            let xk = &xs[slot];
-                            let v: [f64; 3] =
-                                std::array::from_fn(|j| (xk[9 + j] - xt[9 + j]) / scale[j]);
-                            let (w0, rest) = wpos.split_at(g3);
-                            let (w1, w2) = rest.split_at(g3);
-                            for g in 0..g3 {
-                                gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
-                            }
-                        }
-                    },
-                );
+            |k, gi| {
+                let slot = (first + k) % hl;
+                let pi = &p[slot * g3..(slot + 1) * g3];
+                if k == 0 {
+                    gi.copy_from_slice(pi);
+                } else {
+                    let qi = &q[slot * g3..(slot + 1) * g3];
+                    for g in 0..g3 {
+                        gi[g] = pi[g] + qi[g];
+                    }
+                }
+                if slot != t {
+                    // (p_k - p_t) / scale, as step 1 forms it; zero for the current row.
+                    let xk = &xs[slot];
+                    let v: [f64; 3] = std::array::from_fn(|j| (xk[9 + j] - xt[9 + j]) / scale[j]);
+                    let (w0, rest) = wpos.split_at(g3);
+                    let (w1, w2) = rest.split_at(g3);
+                    for g in 0..g3 {
+                        gi[g] += v[0] * w0[g] + v[1] * w1[g] + v[2] * w2[g];
+                    }
+                }
             },
         );
-        Some(m.finish(Some(&self.h), &xt, &ut, &wt, &mut self.heads))
+        Some(m.finish(Some(h), &xt, &ut, &wt, &mut self.heads))
     }
 }
