@@ -6,7 +6,7 @@
 //!     same precision (benches/replay_vs_torch.py: inference mode, batch sweep 256..8192,
 //!     and `torch.compile` at float32), and vs `ustar-train evaluate`'s own float64 path;
 //! (b) rollout per-step latency at batch 1: `Model::rollout` vs `UStarModel.rollout`
-//!     (torch eager, float64).
+//!     (torch eager), at float64 and at float32 (`Precision` against the float32 model).
 //!
 //! The 1-minute load average is read before anything runs; when it is above
 //! [`QUIET_LOAD_PER_CORE`] per core the ratios are withheld ("ratio withheld: load X"),
@@ -16,7 +16,8 @@
 //! `cargo bench --bench replay_vs_torch`. Environment (defaults in brackets):
 //! `USTAR_BENCH_MODEL` [models/e5-default], `USTAR_BENCH_DATA` (an episode CSV) [data/samples/sim_id_test_48.csv, else the first
 //! CSV in data/samples/, else a synthetic 40 s flight], `USTAR_BENCH_THREADS` [2],
-//! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3]; `USTAR_BENCH_NO_TORCH`
+//! `USTAR_BENCH_ROLLOUT_STEPS` [100], `USTAR_BENCH_REPEATS` [3], `USTAR_BENCH_ROLLOUT_REPEATS`
+//! (timed rollouts per precision) [`USTAR_BENCH_REPEATS`]; `USTAR_BENCH_NO_TORCH`
 //! skips the peer (for profiling the Rust side alone), `USTAR_BENCH_NO_COMPILE` skips the
 //! `torch.compile` attempt (it compiles for about 20 s).
 
@@ -128,18 +129,23 @@ fn main() {
     };
     let rust_ms_f64 = one_step(&model);
     let rust_ms_f32 = one_step(&model.clone().with_precision(Precision::F32));
-    // (b) rollout at batch 1, single thread (it is sequential).
+    // (b) rollout at batch 1, single thread (it is sequential), both precisions.
     let e = eps.iter().max_by_key(|e| e.len()).expect("a flight");
     let k = steps.min(e.len() - h);
-    let _ = model.rollout(&e.state, &e.controls, &e.wind, Some(2));
-    let mut rbest = f64::INFINITY;
-    for _ in 0..repeats {
-        let t0 = Instant::now();
-        let r = model.rollout(&e.state, &e.controls, &e.wind, Some(k));
-        rbest = rbest.min(t0.elapsed().as_secs_f64());
-        sink += r.mean[k - 1][0];
-    }
-    let rust_step_ms = rbest / k as f64 * 1e3;
+    let rollout_repeats: usize = env_or("USTAR_BENCH_ROLLOUT_REPEATS", repeats);
+    let mut rollout = |m: &Model| -> f64 {
+        let _ = m.rollout(&e.state, &e.controls, &e.wind, Some(2));
+        let mut rbest = f64::INFINITY;
+        for _ in 0..rollout_repeats {
+            let t0 = Instant::now();
+            let r = m.rollout(&e.state, &e.controls, &e.wind, Some(k));
+            rbest = rbest.min(t0.elapsed().as_secs_f64());
+            sink += r.mean[k - 1][0];
+        }
+        rbest / k as f64 * 1e3
+    };
+    let rust_step_ms = rollout(&model);
+    let rust_step_ms_f32 = rollout(&model.clone().with_precision(Precision::F32));
     // predict_one (the live shadow path), batch 1.
     let n1 = 200.min(e.len() - h);
     let t0 = Instant::now();
@@ -157,7 +163,8 @@ fn main() {
             ms / 0.0266
         );
     }
-    println!("  rust  rollout : {rust_step_ms:.4} ms per step at batch 1 ({k} steps, float64)");
+    println!("  rust  rollout f64: {rust_step_ms:.4} ms per step at batch 1 ({k} steps, best of {rollout_repeats})");
+    println!("  rust  rollout f32: {rust_step_ms_f32:.4} ms per step at batch 1 ({k} steps, best of {rollout_repeats})");
     println!("  rust  predict_one (shadow path): {p1_ms:.4} ms per call");
     let threshold = QUIET_LOAD_PER_CORE * cores as f64;
     let quiet = match load_start {
@@ -249,7 +256,11 @@ fn main() {
     let t_step = j["rollout_step_ms_f64"]
         .as_f64()
         .expect("rollout_step_ms_f64");
-    println!("  torch rollout : {t_step:.4} ms per step at batch 1 (eager, f64)");
+    let t_step32 = j["rollout_step_ms_f32"]
+        .as_f64()
+        .expect("rollout_step_ms_f32");
+    println!("  torch rollout f64: {t_step:.4} ms per step at batch 1 (eager)");
+    println!("  torch rollout f32: {t_step32:.4} ms per step at batch 1 (eager)");
     println!(
         "(a) one-step f64 ratio rust/torch-best: {}",
         ratio(t64 / rust_ms_f64, ">= 5x")
@@ -263,8 +274,12 @@ fn main() {
         ratio(evaluate / rust_ms_f64, "-")
     );
     println!(
-        "(b) rollout per-step latency ratio torch/rust: {}",
+        "(b) rollout f64 per-step latency ratio torch/rust: {}",
         ratio(t_step / rust_step_ms, ">= 25x")
+    );
+    println!(
+        "(b) rollout f32 per-step latency ratio torch/rust: {}",
+        ratio(t_step32 / rust_step_ms_f32, ">= 25x")
     );
     let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -230,7 +230,7 @@ pub(crate) fn run_window<'s>(
 }
 
 /// The unit blocks `(j0, jb)` of `nh` units: `nh / u` blocks of `u`, then single units.
-fn blocks(nh: usize, u: usize) -> impl DoubleEndedIterator<Item = (usize, usize)> {
+fn blocks(nh: usize, u: usize) -> impl Iterator<Item = (usize, usize)> {
     let full = nh / u;
     (0..full)
         .map(move |b| (b * u, u))
@@ -260,17 +260,23 @@ fn one_generic<T: Real, const U: usize, const F: bool, const G: bool, I>(
             *o = T::of(*v);
         }
         let first = step == 0;
-        let mut go = |(j0, jb): (usize, usize)| {
-            if jb == U {
-                unit_block::<T, U, F, G>(k, j0, first, gi, ha, hb);
-            } else {
-                unit_block::<T, 1, F, G>(k, j0, first, gi, ha, hb);
-            }
-        };
+        // Plain loops, no closure: a closure called through `for_each` was left out of
+        // line, outside the `target_feature` code (and `mul_add` became a libm call).
+        let full = nh / U;
         if step % 2 == 0 {
-            blocks(nh, U).for_each(&mut go);
+            for b in 0..full {
+                unit_block::<T, U, F, G>(k, b * U, first, gi, ha, hb);
+            }
+            for j in full * U..nh {
+                unit_block::<T, 1, F, G>(k, j, first, gi, ha, hb);
+            }
         } else {
-            blocks(nh, U).rev().for_each(&mut go);
+            for j in (full * U..nh).rev() {
+                unit_block::<T, 1, F, G>(k, j, first, gi, ha, hb);
+            }
+            for b in (0..full).rev() {
+                unit_block::<T, U, F, G>(k, b * U, first, gi, ha, hb);
+            }
         }
         std::mem::swap(&mut ha, &mut hb);
     }
@@ -291,18 +297,15 @@ fn unit_block<T: Real, const J: usize, const F: bool, const G: bool>(
     hb: &mut [T],
 ) {
     let nh = k.nh;
-    let row = |s: &[T], o: usize| -> [T; J] {
-        let mut a = [T::ZERO; J];
-        a.copy_from_slice(&s[o..o + J]);
-        a
-    };
-    let (mut ar, mut az, mut an) = (row(&k.b, j0), row(&k.b, nh + j0), row(&k.b, 2 * nh + j0));
+    let (mut ar, mut az, mut an): ([T; J], [T; J], [T; J]) =
+        (row(&k.b, j0), row(&k.b, nh + j0), row(&k.b, 2 * nh + j0));
     if !first {
         let w = &k.w[3 * nh * j0..3 * nh * (j0 + J)];
         (ar, az, an) = accumulate::<T, J, F>(ar, az, an, w, ha);
     }
-    let (gr, gz, gn) = (row(gi, j0), row(gi, nh + j0), row(gi, 2 * nh + j0));
-    let hold = row(ha, j0);
+    let (gr, gz, gn): ([T; J], [T; J], [T; J]) =
+        (row(gi, j0), row(gi, nh + j0), row(gi, 2 * nh + j0));
+    let hold: [T; J] = row(ha, j0);
     for j in 0..J {
         ar[j] = gr[j] + ar[j];
         az[j] = gz[j] + az[j];
@@ -325,6 +328,14 @@ fn unit_block<T: Real, const J: usize, const F: bool, const G: bool>(
             (T::ONE - az[j]) * an[j] + az[j] * hold[j]
         };
     }
+}
+
+/// `s[o .. o + J]` as an array.
+#[inline(always)]
+fn row<T: Real, const J: usize>(s: &[T], o: usize) -> [T; J] {
+    let mut a = [T::ZERO; J];
+    a.copy_from_slice(&s[o..o + J]);
+    a
 }
 
 /// `acc += W_block h` over the `nh` inputs, in input order (accumulators by value, as
