@@ -1,5 +1,5 @@
 //! `ustar shadow` speed: prediction latency (p50, p99) of `predict_one` and of the
-//! streaming predictor the shadow uses, against the 1 ms target and the 20 ms real-time
+//! streaming predictor the shadow uses (at float64 and float32, `--precision`), against the 1 ms target and the 20 ms real-time
 //! budget, the replay rate through `file:`, and the fastest sustained UDP replay rate
 //! with no lost frames (the PX4 capture in tests/data/mavlink sent over
 //! loopback by a sender thread at increasing multiples of its recorded pace).
@@ -13,7 +13,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use ustar::model::Model;
+use ustar::model::{Model, Precision};
 use ustar::shadow::score::percentile;
 use ustar::shadow::{self, Config, Predictor};
 
@@ -98,30 +98,35 @@ fn main() {
         20_000.0 / p50
     );
 
-    // 1b. the streaming predictor the shadow uses: one push + predict per row, same windows
-    let mut st = model.stream();
-    for k in 0..h - 1 {
-        st.push(&x[k], &u[k], &w[k]);
+    // 1b. the streaming predictor the shadow uses: one push + predict per row, same
+    // windows, at each `--precision`.
+    for prec in [Precision::F64, Precision::F32] {
+        let m = model.clone().with_precision(prec);
+        let mut st = m.stream();
+        for k in 0..h - 1 {
+            st.push(&x[k], &u[k], &w[k]);
+        }
+        let mut lat_s = Vec::with_capacity(3000);
+        for k in 0..3000 {
+            let t = k + h - 1;
+            let t0 = Instant::now();
+            st.push(&x[t], &u[t], &w[t]);
+            std::hint::black_box(st.predict());
+            lat_s.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        let (s50, s99) = (
+            percentile(&lat_s, 50.0).unwrap(),
+            percentile(&lat_s, 99.0).unwrap(),
+        );
+        let p = prec.as_str();
+        println!("streaming prediction {p} (push + predict, as in the shadow --precision {p}): p50 {s50:.1} µs, p99 {s99:.1} µs over {} rows", lat_s.len());
+        println!(
+            "  predict_one p50 / streaming p50 = {:.2}x; p99 / 1 ms target = {:.3} ({})",
+            p50 / s50,
+            s99 / 1000.0,
+            if s99 < 1000.0 { "met" } else { "NOT met" }
+        );
     }
-    let mut lat_s = Vec::with_capacity(3000);
-    for k in 0..3000 {
-        let t = k + h - 1;
-        let t0 = Instant::now();
-        st.push(&x[t], &u[t], &w[t]);
-        std::hint::black_box(st.predict());
-        lat_s.push(t0.elapsed().as_secs_f64() * 1e6);
-    }
-    let (s50, s99) = (
-        percentile(&lat_s, 50.0).unwrap(),
-        percentile(&lat_s, 99.0).unwrap(),
-    );
-    println!("streaming prediction (push + predict, as in the shadow): p50 {s50:.1} µs, p99 {s99:.1} µs over {} rows", lat_s.len());
-    println!(
-        "  predict_one p50 / streaming p50 = {:.2}x; p99 / 1 ms target = {:.3} ({})",
-        p50 / s50,
-        s99 / 1000.0,
-        if s99 < 1000.0 { "met" } else { "NOT met" }
-    );
 
     // 2. replay through file: as fast as possible
     let tlog = root().join("tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog");

@@ -88,9 +88,9 @@ pub struct Args {
     /// The Monte Carlo rollout.
     #[command(flatten)]
     pub mc: super::calibrate::McArgs,
-    /// Float type of the GRU encoder in the one-step replay: f64 (the parity reference)
-    /// or f32 (faster; metrics within 1e-4 relative). Heads, physics, integration and the
-    /// rollout stay float64. Default: f64.
+    /// Float type of the GRU encoder, one-step and rollout: f64 (the parity reference)
+    /// or f32 (faster; one-step metrics within 1e-4 relative). Heads, physics and
+    /// integration stay float64. Default: f64.
     #[arg(long, value_name = "P", default_value = "f64", value_parser = ["f64", "f32"])]
     pub precision: String,
 }

@@ -83,6 +83,10 @@ pub struct Args {
     /// (0: off; needs --calibration or --adaptive). Default: 0.15.
     #[arg(long, value_name = "RATE", default_value_t = ustar::shadow::intervals::DEFAULT_MISS_ALERT)]
     pub miss_alert: f64,
+    /// Float type of the GRU encoder of the live predictor: f64 (the parity reference) or
+    /// f32 (faster; benches/shadow_bench.rs). Default: f64.
+    #[arg(long, value_name = "P", default_value = "f64", value_parser = ["f64", "f32"])]
+    pub precision: String,
 }
 
 /// Exit status when the session scored nothing (the reason is printed first).
@@ -147,8 +151,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .as_deref()
         .map(super::read_airframe)
         .transpose()?;
-    let model = Model::load(&args.model)
+    let mut model = Model::load(&args.model)
         .with_context(|| format!("loading the model from {}", args.model.display()))?;
+    if args.precision == "f32" {
+        model.set_precision(ustar::model::Precision::F32);
+    }
     if !(args.miss_alert.is_finite() && (0.0..=1.0).contains(&args.miss_alert)) {
         bail!(
             "--miss-alert must be a rate in [0, 1], got {}",
