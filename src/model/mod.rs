@@ -21,7 +21,9 @@
 //! holds the GRU and the heads; `fno` the operator variants' FNO encoder and its entry
 //! points; `envelope` the card's training envelope (and the one loop over a window's steps); `forward` is
 //! the forward pass behind the entry points above, `stream` the streaming predictor,
-//! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
+//! `simd` the fast elementwise math,
+//! `gru_kernel` the lockstep GRU of a flight's windows and `gru_one` the batch-1 GRU of
+//! the other entry points (each at float64 or float32, [`Precision`]); `physics` is the 6DoF prior, `golden` the parity
 //! check against PyTorch, `fixture` small random checkpoints for tests.
 
 mod batched;
