@@ -21,7 +21,9 @@
 //! holds the GRU and the heads; `fno` the operator variants' FNO encoder and its entry
 //! points; `envelope` the card's training envelope (and the one loop over a window's steps); `forward` is
 //! the forward pass behind the entry points above, `stream` the streaming predictor,
-//! `simd` the fast elementwise math; `physics` is the 6DoF prior, `golden` the parity
+//! `simd` the fast elementwise math,
+//! `gru_kernel` the lockstep GRU of a flight's windows and `gru_one` the batch-1 GRU of
+//! the other entry points (each at float64 or float32, [`Precision`]); `physics` is the 6DoF prior, `golden` the parity
 //! check against PyTorch, `fixture` small random checkpoints for tests.
 
 mod batched;
@@ -32,6 +34,7 @@ mod fno;
 mod forward;
 pub mod golden;
 mod gru_kernel;
+mod gru_one;
 mod layers;
 mod load;
 pub mod physics;
@@ -189,9 +192,10 @@ pub struct Model {
     precision: Precision,
 }
 
-/// The float type the GRU encoder of [`Model::one_step_flight`] runs in (`ustar replay
-/// --precision`). The heads, the physics prior and the integration always run in
-/// float64; so do [`Model::rollout`], [`Model::predict_one`] and [`Model::stream`].
+/// The float type the GRU encoder runs in (`ustar replay --precision`, `ustar shadow
+/// --precision`): in [`Model::one_step_flight`], [`Model::rollout`],
+/// [`Model::predict_one`] and [`Model::stream`] alike. The input projections, the heads,
+/// the physics prior and the integration always run in float64.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Precision {
     /// float64: the default and the parity reference.
@@ -258,7 +262,7 @@ impl Model {
     pub fn variant(&self) -> Variant {
         self.variant
     }
-    /// The encoder's float type for the batched paths ([`Precision`]; default float64).
+    /// The encoder's float type ([`Precision`]; default float64).
     pub fn precision(&self) -> Precision {
         self.precision
     }
