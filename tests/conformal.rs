@@ -26,10 +26,15 @@ fn ustar(args: &[&std::ffi::OsStr]) -> std::process::Output {
 }
 
 fn calibrate(model: &str, out: &Path, flights: &[PathBuf]) {
-    calibrate_with(model, out, &[], flights)
+    calibrate_with(model, out, &[], flights);
 }
 
-fn calibrate_with(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) {
+fn calibrate_with(
+    model: &str,
+    out: &Path,
+    extra: &[&str],
+    flights: &[PathBuf],
+) -> std::process::Output {
     let mut a: Vec<&std::ffi::OsStr> = vec![
         "calibrate".as_ref(),
         "--model".as_ref(),
@@ -45,6 +50,7 @@ fn calibrate_with(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) 
         "calibrate failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
+    o
 }
 
 fn replay_json(model: &str, out: &Path, extra: &[&str], flights: &[PathBuf]) -> Value {
@@ -295,19 +301,28 @@ fn shadow_calibrated_and_adaptive_intervals_raise_a_shift_alert() {
 fn rollout_band_is_calibrated_over_trajectories_and_applied_in_replay() {
     let td = tempfile::tempdir().unwrap();
     let cal = td.path().join("e5-mc.json");
-    calibrate_with(
+    let o = calibrate_with(
         "models/e5-default",
         &cal,
         &["--rollout-samples", "4", "--seed", "3"],
         &[sample("sim_id_test_48.csv")],
     );
+    // It says what the band was calibrated on, and that one flight is too few.
+    assert!(String::from_utf8_lossy(&o.stdout).contains("rollout band: 1 flight(s)"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("warning") && err.contains("fewer than 20"),
+        "{err}"
+    );
     let c: Value = serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
     let t = &c["trajectory"];
     assert_eq!(t["start_every_s"], 5.0);
     assert_eq!(t["local_scale"], c["local_scale"]);
-    // A 40 s flight: starts at 1, 6, ..., 36 s; eight reach 0.2 s, four reach 20 s.
-    assert_eq!(t["flights"][0], 8);
-    assert_eq!(t["flights"][5], 4);
+    // A 40 s flight: starts at 1, 6, ..., 36 s; the first is only the second's past
+    // (previous_scale), so seven are scored at 0.2 s and three reach 20 s.
+    assert_eq!(t["previous_scale"], true);
+    assert_eq!(t["flights"][0], 7);
+    assert_eq!(t["flights"][5], 3);
     let r = replay_json(
         "models/e5-default",
         &td.path().join("r"),
@@ -325,5 +340,5 @@ fn rollout_band_is_calibrated_over_trajectories_and_applied_in_replay() {
         assert!((0.0..=1.0).contains(&p), "{k}: {p}");
         assert!(h[k]["calibrated"]["mpiw95"].as_f64().unwrap() > 0.0);
     }
-    assert_eq!(h["0.2"]["flights"], 8);
+    assert_eq!(h["0.2"]["flights"], 7);
 }

@@ -11,7 +11,8 @@ use anyhow::{bail, Context};
 use rayon::prelude::*;
 
 use ustar::conformal::trajectory::{
-    mc_trajectories, trajectory_scores, McSettings, TrajectoryCalibration, START_EVERY_S,
+    mc_trajectories, trajectory_scores, McSettings, TrajectoryCalibration, TrajectoryLayout,
+    MIN_CALIBRATION_FLIGHTS, START_EVERY_S,
 };
 use ustar::conformal::window_residuals;
 use ustar::conformal::{calibrate, LoadedCalibration, DEFAULT_GAMMA};
@@ -101,7 +102,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     let os = model.one_step_flight(&ep.state, &ep.controls, &ep.wind);
                     window_residuals(&ep.state, h, &os)
                 });
-                let l = local.as_ref().zip(res.as_deref());
+                let layout = TrajectoryLayout {
+                    start_every_s: Some(START_EVERY_S),
+                    local: local.as_ref().zip(res.as_deref()),
+                    previous: true,
+                };
                 let ts = mc_trajectories(
                     &model,
                     &ep.name,
@@ -109,8 +114,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     &ep.controls,
                     &ep.wind,
                     mc,
-                    Some(START_EVERY_S),
-                    l,
+                    layout,
                 );
                 ts.iter()
                     .map(|t| trajectory_scores(&ep.state, h, t))
@@ -123,6 +127,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             model.dt(),
             Some(START_EVERY_S),
             local,
+            true,
         ));
     }
     cal.write(&args.out)
@@ -153,6 +158,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let _ = writeln!(text, "  level {}: factors {}", l.level, f.join(" "));
     }
     if let Some(t) = &cal.trajectory {
+        let flights = inputs.flights.len();
+        let _ = writeln!(
+            text,
+            "  rollout band: {flights} flight(s), a trajectory every {START_EVERY_S} s from the second start, scaled by the previous one's scores"
+        );
+        if flights < MIN_CALIBRATION_FLIGHTS {
+            eprintln!(
+                "ustar calibrate: warning: the rollout band is calibrated on {flights} flight(s), fewer than {MIN_CALIBRATION_FLIGHTS}: flights, not time steps, are its exchangeable units, and with few of them its coverage on new flights varies by several points (docs/metrics.md \"Rollout uncertainty\")"
+            );
+        }
         for (i, (h, _)) in ustar::metrics::HORIZONS.iter().enumerate() {
             let _ = writeln!(
                 text,

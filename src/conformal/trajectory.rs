@@ -14,8 +14,13 @@
 //! H, the warm start from the recorded states before it), each up to the longest horizon;
 //! with a local scale (the calibration's, [`super::local`]) each trajectory's spread is
 //! multiplied by the flight's running one-step residual scale at its start, from the
-//! one-step windows whose targets lie before it (1 at the first start). A calibration file
-//! written before trajectories had starts (no `start_every_s`) keeps one rollout per flight.
+//! one-step windows whose targets lie before it (1 at the first start). With the previous
+//! trajectory's scale ([`previous_scale`], the default of `ustar calibrate`) that scale is
+//! further multiplied, per state, by the RMS of the calibrated scores of the flight's
+//! trajectory that started one start earlier, over its first `start_every_s` (the part
+//! already observed at the new start); the flight's first trajectory then only serves as
+//! that past and is not scored. A calibration file written before trajectories had starts
+//! (no `start_every_s`) keeps one rollout per flight.
 
 use rayon::prelude::*;
 use serde::ser::{SerializeMap, Serializer};
@@ -31,6 +36,10 @@ use crate::model::Model;
 pub const LEVEL: f64 = 0.95;
 /// A Monte Carlo rollout starts every this many seconds of a flight.
 pub const START_EVERY_S: f64 = 5.0;
+/// `ustar calibrate` warns when the rollout band is calibrated on fewer flights: flights
+/// are its exchangeable units, and with few of them (8 id_val flights) its coverage on new
+/// flights moves by several points from one calibration set to another.
+pub const MIN_CALIBRATION_FLIGHTS: usize = 20;
 /// Smallest spread used as a scale (a state the samples never spread on).
 const MIN_SPREAD: f64 = 1e-12;
 
@@ -136,11 +145,22 @@ pub struct McTrajectory {
     pub scale: [f64; 12],
 }
 
-/// The Monte Carlo trajectories of one flight (`x`, `u`, `w`): a start every
-/// `start_every_s` seconds (None: one, at H), each at most the longest horizon long, and
-/// with `local`, the local scale at each start from the flight's one-step residuals `res`
-/// (window i's target is sample H + i). Empty without a log-variance head.
-#[allow(clippy::too_many_arguments)]
+/// How the trajectories of a flight are laid out and scaled.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TrajectoryLayout<'a> {
+    /// A trajectory starts every this many seconds (None: one, at H).
+    pub start_every_s: Option<f64>,
+    /// The one-step local scale and the flight's one-step residuals (window i's target is
+    /// sample H + i).
+    pub local: Option<(&'a LocalScaleParams, &'a [super::Residual])>,
+    /// Multiply each trajectory's scale by the previous trajectory's ([`previous_scale`]);
+    /// needs `start_every_s`. The first trajectory is then only that past (its rollout
+    /// `start_every_s` long) and is not returned.
+    pub previous: bool,
+}
+
+/// The Monte Carlo trajectories of one flight (`x`, `u`, `w`) as `layout` says, each at
+/// most the longest horizon long. Empty without a log-variance head.
 pub fn mc_trajectories(
     model: &Model,
     name: &str,
@@ -148,9 +168,13 @@ pub fn mc_trajectories(
     u: &[[f64; 4]],
     w: &[[f64; 3]],
     mc: McSettings,
-    start_every_s: Option<f64>,
-    local: Option<(&LocalScaleParams, &[super::Residual])>,
+    layout: TrajectoryLayout<'_>,
 ) -> Vec<McTrajectory> {
+    let TrajectoryLayout {
+        start_every_s,
+        local,
+        previous,
+    } = layout;
     let h = model.history();
     let dt = model.dt();
     let n = x.len().min(u.len()).min(w.len());
@@ -178,11 +202,19 @@ pub fn mc_trajectories(
         }
         scales.push(ls.as_ref().map_or([1.0; 12], LocalScale::scale));
     }
-    starts
+    let previous = previous && every.is_some();
+    let ts: Vec<McTrajectory> = starts
         .into_iter()
         .zip(scales)
-        .filter_map(|(t0, scale)| {
-            let end = n.min(t0 + longest);
+        .enumerate()
+        .filter_map(|(i, (t0, scale))| {
+            // With the previous trajectory's scale, the first trajectory is only the past of
+            // the second: its first `every` steps are all that is used.
+            let len = match every {
+                Some(e) if previous && i == 0 => e,
+                _ => longest,
+            };
+            let end = n.min(t0 + len);
             let tag = if every.is_some() {
                 format!("{name}@{t0}")
             } else {
@@ -202,7 +234,43 @@ pub fn mc_trajectories(
                 scale,
             })
         })
-        .collect()
+        .collect();
+    match every {
+        Some(e) if previous => {
+            let past: Vec<[f64; 12]> = ts.iter().map(|t| previous_scale(x, h, t, e)).collect();
+            // Trajectory i + 1 (starting `e` steps after trajectory i) takes past[i].
+            ts.into_iter()
+                .skip(1)
+                .zip(past)
+                .map(|(mut t, r)| {
+                    t.scale = std::array::from_fn(|j| t.scale[j] * r[j]);
+                    t
+                })
+                .collect()
+        }
+        _ => ts,
+    }
+}
+
+/// The previous-trajectory scale a trajectory `t` passes on to the one starting `every`
+/// steps after it: per state, the RMS of its calibrated scores ([`trajectory_scores`], so
+/// over its own local scale) over its first `every` steps, the part observed by that start
+/// (non-finite scores skipped; 1 when none is finite; at least [`f64::MIN_POSITIVE`]).
+pub fn previous_scale(x: &[[f64; 12]], h: usize, t: &McTrajectory, every: usize) -> [f64; 12] {
+    let sc = trajectory_scores(x, h, t);
+    let seen = &sc[..sc.len().min(every)];
+    std::array::from_fn(|j| {
+        let (sum, n) = seen
+            .iter()
+            .map(|r| r[j])
+            .filter(|v| v.is_finite())
+            .fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
+        if n == 0 {
+            1.0
+        } else {
+            (sum / n as f64).sqrt().max(f64::MIN_POSITIVE)
+        }
+    })
 }
 
 /// The calibrated scores of a trajectory: [`rollout_scores`] over its local scale.
@@ -254,9 +322,23 @@ pub struct TrajectoryCalibration {
     /// The local scale of the trajectory scores (absent: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub local_scale: Option<LocalScaleParams>,
+    /// Whether each trajectory's scale is multiplied by the previous trajectory's
+    /// ([`previous_scale`]; absent: false, files written before it existed).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub previous_scale: bool,
 }
 
 impl TrajectoryCalibration {
+    /// The layout the calibration trajectories had, for a flight with one-step residuals
+    /// `res` (used only with a local scale).
+    pub fn layout<'a>(&'a self, res: Option<&'a [super::Residual]>) -> TrajectoryLayout<'a> {
+        TrajectoryLayout {
+            start_every_s: self.start_every_s,
+            local: self.local_scale.as_ref().zip(res),
+            previous: self.previous_scale,
+        }
+    }
+
     /// Checks the shape (at read time).
     pub fn check(&self) -> Result<(), String> {
         let n = HORIZONS.len();
@@ -295,17 +377,22 @@ impl TrajectoryCalibration {
         if let Some(l) = &self.local_scale {
             l.check().map_err(|m| format!("trajectory: {m}"))?;
         }
+        if self.previous_scale && self.start_every_s.is_none() {
+            return Err("trajectory: previous_scale needs start_every_s".into());
+        }
         Ok(())
     }
 
     /// Calibrates from the scores of each calibration trajectory ([`trajectory_scores`]),
-    /// recording how the trajectories were made.
+    /// recording how the trajectories were made (`start_every_s`, `local_scale`,
+    /// `previous_scale`).
     pub fn from_scores(
         flights: &[Vec<[f64; 12]>],
         mc: McSettings,
         dt: f64,
         start_every_s: Option<f64>,
         local_scale: Option<LocalScaleParams>,
+        previous_scale: bool,
     ) -> TrajectoryCalibration {
         let mut per_horizon = Vec::new();
         let mut sup_band = Vec::new();
@@ -346,6 +433,7 @@ impl TrajectoryCalibration {
             flights: counts,
             start_every_s,
             local_scale,
+            previous_scale,
         }
     }
 }
@@ -572,7 +660,11 @@ mod tests {
             samples: 4,
             seed: 7,
         };
-        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(START_EVERY_S), None);
+        let every = TrajectoryLayout {
+            start_every_s: Some(START_EVERY_S),
+            ..Default::default()
+        };
+        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, every);
         assert_eq!(
             ts.iter().map(|t| t.start).collect::<Vec<_>>(),
             [50, 300, 550]
@@ -581,11 +673,11 @@ mod tests {
         assert_eq!(ts[0].rollout.centre.len(), 600);
         assert_eq!(ts[2].rollout.centre.len(), 100);
         assert!(ts.iter().all(|t| t.scale == [1.0; 12]));
-        let again = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(START_EVERY_S), None);
+        let again = mc_trajectories(&m, "f", &x, &u, &w, mc, every);
         assert_eq!(ts, again);
         // Without starts: one rollout from H over the whole flight, as files written
         // before starts existed were made.
-        let one = mc_trajectories(&m, "f", &x, &u, &w, mc, None, None);
+        let one = mc_trajectories(&m, "f", &x, &u, &w, mc, TrajectoryLayout::default());
         assert_eq!(one.len(), 1);
         assert_eq!(one[0].rollout, mc_rollout(&m, "f", &x, &u, &w, mc).unwrap());
     }
@@ -602,7 +694,12 @@ mod tests {
             samples: 3,
             seed: 1,
         };
-        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, Some(5.0), Some((&p, &res)));
+        let layout = TrajectoryLayout {
+            start_every_s: Some(5.0),
+            local: Some((&p, &res)),
+            previous: false,
+        };
+        let ts = mc_trajectories(&m, "f", &x, &u, &w, mc, layout);
         assert_eq!(ts[0].scale, [1.0; 12]);
         // The scale at start 300: the recursion over windows 0..250 (targets 50..299).
         let mut l = LocalScale::new(&p);
@@ -614,5 +711,64 @@ mod tests {
         let raw = rollout_scores(&x[300 - h..], h, &ts[1].rollout);
         let sc = trajectory_scores(&x, h, &ts[1]);
         assert!((sc[5][2] * ts[1].scale[2] - raw[5][2]).abs() <= 1e-12 * raw[5][2].abs());
+    }
+
+    #[test]
+    fn the_previous_trajectory_scales_the_next_and_is_not_scored() {
+        let (_td, m) = model();
+        let h = m.history();
+        let (x, u, w) = synthetic_flight(h + 600, 5);
+        let os = m.one_step_flight(&x, &u, &w);
+        let res = window_residuals(&x, h, &os);
+        let p = LocalScaleParams::from_seconds(5.0, m.dt());
+        let mc = McSettings {
+            samples: 3,
+            seed: 2,
+        };
+        let base = TrajectoryLayout {
+            start_every_s: Some(5.0),
+            local: Some((&p, &res)),
+            previous: false,
+        };
+        let plain = mc_trajectories(&m, "f", &x, &u, &w, mc, base);
+        let prev = mc_trajectories(
+            &m,
+            "f",
+            &x,
+            &u,
+            &w,
+            mc,
+            TrajectoryLayout {
+                previous: true,
+                ..base
+            },
+        );
+        // Starts 50, 300, 550: the first is only the past of the second.
+        assert_eq!(prev.iter().map(|t| t.start).collect::<Vec<_>>(), [300, 550]);
+        for (k, t) in prev.iter().enumerate() {
+            let before = &plain[k];
+            let now = &plain[k + 1];
+            // Same draws as without the previous scale; the scale is the local one times the
+            // RMS of the previous trajectory's calibrated scores over its first 250 steps.
+            assert_eq!(t.rollout, now.rollout);
+            let sc = trajectory_scores(&x, h, before);
+            for j in [0, 4, 11] {
+                let rms = (sc[..250].iter().map(|r| r[j] * r[j]).sum::<f64>() / 250.0).sqrt();
+                let want = now.scale[j] * rms;
+                assert!(
+                    (t.scale[j] - want).abs() <= 1e-12 * want,
+                    "{j}: {} vs {want}",
+                    t.scale[j]
+                );
+            }
+        }
+        // The past trajectory's scale reads only its first `every` steps.
+        let mut cut = plain[0].clone();
+        cut.rollout.centre.truncate(250);
+        cut.rollout.spread.truncate(250);
+        assert_eq!(
+            previous_scale(&x, h, &cut, 250),
+            previous_scale(&x, h, &plain[0], 250)
+        );
     }
 }

@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::conformal::adaptive::AdaptiveAcc;
 use crate::conformal::trajectory::{
-    mc_trajectories, McSettings, RolloutUncAcc, RolloutUncertainty, START_EVERY_S,
+    mc_trajectories, McSettings, RolloutUncAcc, RolloutUncertainty, TrajectoryLayout, START_EVERY_S,
 };
 use crate::conformal::{window_residuals, ConformalAcc, IntervalAcc, LoadedCalibration};
 use crate::metrics::{
@@ -215,8 +215,13 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         (true, Some(mc)) => {
             // Trajectories as the calibration made them (else a start every
             // START_EVERY_S, no local scale: raw intervals only).
-            let every = tc.map_or(Some(START_EVERY_S), |t| t.start_every_s);
-            let local = traj_local.zip(raw_res.as_deref());
+            let layout = match tc {
+                Some(t) => t.layout(raw_res.as_deref()),
+                None => TrajectoryLayout {
+                    start_every_s: Some(START_EVERY_S),
+                    ..Default::default()
+                },
+            };
             let ts = mc_trajectories(
                 model,
                 &ep.name,
@@ -224,8 +229,7 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
                 &ep.controls,
                 &ep.wind,
                 mc,
-                every,
-                local,
+                layout,
             );
             let mut acc: Option<RolloutUncAcc> = None;
             for t in &ts {
