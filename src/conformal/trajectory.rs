@@ -771,4 +771,31 @@ mod tests {
             previous_scale(&x, h, &plain[0], 250)
         );
     }
+
+    #[test]
+    fn files_without_previous_scale_read_as_before_and_it_needs_starts() {
+        let mc = McSettings {
+            samples: 4,
+            seed: 0,
+        };
+        let scores = vec![vec![[1.0; 12]; 1000]; 20];
+        let cal = TrajectoryCalibration::from_scores(&scores, mc, 0.02, Some(5.0), None, true);
+        assert_eq!(cal.check(), Ok(()));
+        let mut v = serde_json::to_value(&cal).unwrap();
+        assert_eq!(v["previous_scale"], true);
+        // A file written before the field existed: no previous scale.
+        v.as_object_mut().unwrap().remove("previous_scale");
+        let old: TrajectoryCalibration = serde_json::from_value(v).unwrap();
+        assert!(!old.previous_scale);
+        assert!(!old.layout(None).previous);
+        // The previous trajectory is one start earlier, so it needs starts.
+        let bad = TrajectoryCalibration {
+            start_every_s: None,
+            ..cal
+        };
+        assert!(bad
+            .check()
+            .unwrap_err()
+            .contains("previous_scale needs start_every_s"));
+    }
 }
