@@ -505,6 +505,8 @@ def run(args: argparse.Namespace) -> int:
             "id_train": [e for sp in train_splits for e in groups[sp]],
             "id_val": [e for sp in val_splits for e in groups[sp]]}
         say(f"[{name}] fitting on {', '.join(train_splits)}; choosing checkpoints on {', '.join(val_splits)}")
+    # the code that trains: read before training, not at export (a checkout may move meanwhile)
+    commit, dirty = code_commit(), code_dirty()
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty())
@@ -512,8 +514,8 @@ def run(args: argparse.Namespace) -> int:
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
     record["data_dir"] = str(args.data)
-    record["code_commit"] = code_commit()
-    record["code_dirty"] = code_dirty()
+    record["code_commit"] = commit
+    record["code_dirty"] = dirty
     metrics = {}
     if args.no_eval:
         say(f"[{name}] --no-eval: card metrics skipped")
