@@ -99,7 +99,7 @@ fn calibration_is_applied_refused_for_another_card_and_over_width_shows() {
         &["--calibration", cal.to_str().unwrap()],
         &test_flights,
     );
-    assert_eq!(r["schema_version"], 3);
+    assert_eq!(r["schema_version"], 4);
     let sha = ustar::conformal::file::sha256_file(&cal).unwrap();
     assert_eq!(r["model"]["calibration_sha256"], Value::String(sha));
     let u = &r["pooled"]["uncertainty"];

@@ -161,6 +161,7 @@ fn calibrated_and_adaptive_replay_match_ustar_train_evaluate() {
                 calibration: Some(Arc::new(loaded)),
                 adaptive: Some(0.05),
                 mc: None,
+                ensemble: None,
             },
             &|_| {},
         );

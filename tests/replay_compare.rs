@@ -60,7 +60,7 @@ fn pairwise_interval_equals_numpy_on_the_per_flight_values() {
     let cmp_at = html.find("<h2>Checkpoint comparison</h2>").unwrap();
     assert!(cmp_at < html.find("<h2>Verdict</h2>").unwrap());
     let r = json(&out.join("report.json"));
-    assert_eq!(r["schema_version"], 3);
+    assert_eq!(r["schema_version"], 4);
     let c = &r["comparison"];
     let labels: Vec<&str> = c["models"]
         .as_array()

@@ -83,7 +83,7 @@ fn golden_console_and_markdown_on_samples() {
     golden("replay_samples_report.md", &mask(&md, &out));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert_eq!(json["schema_version"], 3);
+    assert_eq!(json["schema_version"], 4);
     for k in ["envelope", "regimes", "gate", "noise_floor"] {
         assert!(json["pooled"].get(k).is_some(), "pooled.{k}");
         assert!(json["flights"][0].get(k).is_some(), "flights[0].{k}");

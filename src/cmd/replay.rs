@@ -32,6 +32,12 @@ pub struct Args {
     /// with the comparison). Default: models/e5-default.
     #[arg(long, value_name = "DIR", default_value = DEFAULT_MODEL)]
     pub model: Vec<PathBuf>,
+    /// Replay an ensemble of checkpoints instead of --model: a checkpoint folder, or a
+    /// folder whose sub-folders are checkpoints (all of them); repeatable. One-step: the
+    /// mixture of the members' Gaussians; rollout: the members' rollouts, mean and SD
+    /// (docs/metrics.md). Default: none.
+    #[arg(long, value_name = "DIR")]
+    pub ensemble: Vec<PathBuf>,
     /// Output folder for flights.csv, report.json, report.md and report.html (created if
     /// missing; existing reports there are replaced); with --shard, the folder the part
     /// file part-I-of-N.json is written to.
@@ -168,7 +174,27 @@ pub fn file_bar(n: usize) -> indicatif::ProgressBar {
 /// Runs `ustar replay`.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut model_dirs = Vec::new();
-    for m in &args.model {
+    let mut member_dirs = Vec::new();
+    for m in &args.ensemble {
+        for d in checkpoint_dirs(m) {
+            check_model_dir(&d, true).with_context(|| format!("--ensemble {}", m.display()))?;
+            member_dirs.push(d);
+        }
+    }
+    if !member_dirs.is_empty() {
+        if args.model.iter().any(|m| m != Path::new(DEFAULT_MODEL)) {
+            bail!("--ensemble replaces --model: give one or the other");
+        }
+        if args.calibration.is_some()
+            || args.adaptive
+            || args.mc.rollout_samples.is_some()
+            || args.cache.is_some()
+            || args.shard.is_some()
+        {
+            bail!("--ensemble does not combine with --calibration, --adaptive, --rollout-samples, --cache or --shard in this version");
+        }
+    }
+    for m in args.model.iter().filter(|_| member_dirs.is_empty()) {
         let given = m != Path::new(DEFAULT_MODEL);
         for d in checkpoint_dirs(&resolve_default(m, given)) {
             check_model_dir(&d, given)?;
@@ -237,7 +263,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
 
     let mut models = Vec::new();
-    for d in &model_dirs {
+    for d in model_dirs.iter().chain(&member_dirs) {
         let mut model =
             Model::load(d).with_context(|| format!("loading the checkpoint {}", d.display()))?;
         if args.precision == "f32" {
@@ -247,7 +273,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("--model {}", d.display()))?;
         models.push(model);
     }
-    let checkpoints: Vec<Checkpoint> = models.iter().map(Checkpoint::of).collect();
+    // An ensemble replays as its first member carrying the ensemble in the options.
+    let ensemble = if member_dirs.is_empty() {
+        None
+    } else {
+        let e = ustar::model::ensemble::Ensemble::new(std::mem::take(&mut models))?;
+        models.push(e.members()[0].clone());
+        Some(std::sync::Arc::new(e))
+    };
+    let mut checkpoints: Vec<Checkpoint> = models.iter().map(Checkpoint::of).collect();
+    if let Some(e) = &ensemble {
+        checkpoints[0].info.ensemble = Some(e.member_infos());
+        eprintln!(
+            "ustar replay: ensemble of {} member(s); the diagnostics are the first member's",
+            e.members().len()
+        );
+    }
     let infos: Vec<_> = checkpoints.iter().map(|c| c.info.clone()).collect();
     ustar::report::compare::check_same_windows(&infos)?;
     let files = ustar::replay::input::expand(&inputs).context("reading the flights")?;
@@ -276,6 +317,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             calibration: settings.calibration,
             adaptive: settings.adaptive,
             mc: settings.mc,
+            ensemble,
         },
         cache: args.cache.clone(),
         several: files.len() > 1,

@@ -447,6 +447,8 @@ pub struct RolloutUncAcc {
     pub samples: usize,
     /// Seed.
     pub seed: u64,
+    /// The spread is an ensemble's (`samples` = members), not Monte Carlo draws.
+    pub ensemble: bool,
 }
 
 /// Counts and widths over the steps k < n_h, all states.
@@ -558,12 +560,13 @@ impl RolloutUncAcc {
         if self.samples == 0 {
             self.samples = o.samples;
             self.seed = o.seed;
+            self.ensemble = o.ensemble;
         }
     }
     /// The metrics (`rollout.uncertainty`).
     pub fn summary(&self) -> RolloutUncertainty {
         RolloutUncertainty {
-            method: "mc",
+            method: if self.ensemble { "ensemble" } else { "mc" },
             samples: self.samples,
             seed: self.seed,
             horizons: HorizonUnc(std::array::from_fn(|i| {
@@ -588,7 +591,7 @@ impl RolloutUncAcc {
 /// `rollout.uncertainty` of report.json.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RolloutUncertainty {
-    /// "mc".
+    /// "mc", or "ensemble" (`--ensemble`: the members' rollouts, `samples` = members).
     pub method: &'static str,
     /// Sample trajectories per flight.
     pub samples: usize,

@@ -264,6 +264,7 @@ pub fn run(
         calibration: None,
         adaptive: None,
         mc: None,
+        ensemble: None,
     };
     let dt = model.dt();
     let n = inputs.flights.len();

@@ -28,6 +28,7 @@
 
 mod batched;
 mod card;
+pub mod ensemble;
 pub mod envelope;
 pub mod fixture;
 mod fno;

@@ -38,6 +38,9 @@ pub struct ReplayOptions {
     pub adaptive: Option<f64>,
     /// Monte Carlo rollout (`--rollout-samples N`, with `rollout`). Default none.
     pub mc: Option<McSettings>,
+    /// Replay this ensemble instead of the model passed (`--ensemble`; the model is then
+    /// its first member). Default none.
+    pub ensemble: Option<Arc<crate::model::ensemble::Ensemble>>,
 }
 
 impl Default for ReplayOptions {
@@ -48,6 +51,7 @@ impl Default for ReplayOptions {
             calibration: None,
             adaptive: None,
             mc: None,
+            ensemble: None,
         }
     }
 }
@@ -151,7 +155,15 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
     let ep = &f.episode;
     let h = model.history();
     let dt = model.dt();
-    let os = model.one_step_flight(&ep.state, &ep.controls, &ep.wind);
+    let ens = opts.ensemble.as_deref();
+    let os = match ens {
+        Some(e) => e.one_step_flight(&ep.state, &ep.controls, &ep.wind),
+        None => model.one_step_flight(&ep.state, &ep.controls, &ep.wind),
+    };
+    // The ensemble rollout (centre, spread, first member's physics), once.
+    let ens_ro = ens
+        .filter(|_| opts.rollout)
+        .map(|e| e.rollout(&ep.state, &ep.controls, &ep.wind));
     let acc = OneStepAcc::from_flight(
         &ep.state,
         h,
@@ -211,8 +223,15 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
             adaptive,
         }
     });
-    let rollout_uncertainty = match (opts.rollout, opts.mc) {
-        (true, Some(mc)) => {
+    let rollout_uncertainty = match (opts.rollout, opts.mc, &ens_ro) {
+        (_, _, Some((centre_spread, _))) => Some(crate::model::ensemble::rollout_acc(
+            &ep.state,
+            h,
+            dt,
+            centre_spread,
+            ens.map_or(1, |e| e.members().len()),
+        )),
+        (true, Some(mc), None) => {
             // Trajectories as the calibration made them (else a start every
             // START_EVERY_S, no local scale: raw intervals only).
             let layout = match tc {
@@ -244,7 +263,13 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         _ => None,
     };
     let (rollout, ro) = if opts.rollout {
-        let r = model.rollout(&ep.state, &ep.controls, &ep.wind, None);
+        let r = match ens_ro {
+            Some((c, physics_mean)) => RolloutOutput {
+                mean: c.centre,
+                physics_mean,
+            },
+            None => model.rollout(&ep.state, &ep.controls, &ep.wind, None),
+        };
         let scale = model.x_scale();
         let pers = vec![ep.state[h - 1]; r.mean.len()];
         let accs = RolloutAccs {

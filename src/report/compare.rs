@@ -706,6 +706,7 @@ mod tests {
             tau: None,
             training_profile: None,
             calibration_sha256: None,
+            ensemble: None,
         }
     }
 

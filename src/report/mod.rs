@@ -26,7 +26,7 @@ use crate::replay::{InputWarning, ReplayResult, Summary};
 /// Version of the report.json layout (3 added the diagnostics: `envelope`, `regimes`,
 /// `gate`, `noise_floor`, `wind_sweep`, `findings`, `fault`; the checkpoint `comparison`; `severity`; the interval keys `uncertainty.interval_score95`, `.calibrated`,
 /// `.adaptive`, `rollout.uncertainty`, `model.calibration_sha256`).
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// Errors writing reports.
 #[derive(Debug, thiserror::Error)]
@@ -72,6 +72,10 @@ pub struct ModelInfo {
     pub training_profile: Option<String>,
     /// SHA-256 of the `--calibration` file applied, else null.
     pub calibration_sha256: Option<String>,
+    /// With `--ensemble`: the members (name, dir, card_sha256); the other keys are then
+    /// the first member's. Else null.
+    #[serde(default)]
+    pub ensemble: Option<Vec<crate::model::ensemble::MemberInfo>>,
 }
 
 /// One flight in report.json: its metrics plus where it came from.
@@ -176,6 +180,7 @@ impl ModelInfo {
                 .and_then(|v| v.as_str())
                 .map(str::to_string),
             calibration_sha256: None,
+            ensemble: None,
         }
     }
 }
