@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import conformal, errors
+from . import conformal, errors, trajectory
 from .episodes import Episode, read_episodes
 from .errors import UserError, positive_int
 from .export import sha256_file
@@ -109,7 +109,8 @@ def _uncertainty(uncertainty: Uncertainty | None, cal: conformal.IntervalSums | 
 
 def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Uncertainty | None,
              roll: dict[str, Rollout | None] | None, cal: conformal.IntervalSums | None = None,
-             ada: conformal.AdaptiveSums | None = None) -> dict:
+             ada: conformal.AdaptiveSums | None = None,
+             mc: trajectory.RolloutUncSums | None = None) -> dict:
     """SUMMARY of docs/report-schema.md from the accumulators of one flight or the pool."""
     ph = acc.get("physics")
     one = {"model": acc["model"].groups(), "persistence": acc["persistence"].groups(),
@@ -125,13 +126,14 @@ def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Unce
     if roll is not None:
         out["rollout"] = {**roll["model"].report(), "persistence": roll["persistence"].report(),
                           "physics": roll["physics"].report() if roll.get("physics") is not None else None,
-                          "uncertainty": None}
+                          "uncertainty": mc.report() if mc is not None else None}
     return out
 
 
 def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True,
                       sources: list[str] | None = None, physics_rollout: bool = True,
-                      calibration: dict | None = None, gamma: float | None = None) -> dict:
+                      calibration: dict | None = None, gamma: float | None = None,
+                      mc: tuple[int, int] | None = None) -> dict:
     """All metrics of docs/metrics.md for some flights, in the layout of the Rust report.json
     (docs/report-schema.md): {'warnings', 'flights', 'pooled', 'paired'}.
 
@@ -141,6 +143,9 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     the training-time card metrics do not use. `calibration` (a file of `ustar calibrate`, see
     `conformal.read_calibration`) adds `uncertainty.calibrated`; `gamma` adds
     `uncertainty.adaptive` (quantile tracking, docs/metrics.md), as `ustar replay` does.
+    `mc` = (samples, seed) adds `rollout.uncertainty`: the Monte Carlo rollout of
+    `ustar replay --rollout-samples N --seed S` with the same draws, calibrated by the
+    calibration's `trajectory` part when it has one (trajectory.py).
     """
     m = copy.deepcopy(model).double().eval().cpu()
     H, dt = m.cfg.history, m.cfg.dt
@@ -167,6 +172,9 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     pooled_ada = conformal.AdaptiveSums(gamma) if gamma is not None else None
     q1 = qcal[1] if qcal is not None else np.full(12, z_value(0.95) if has_unc else 1.0)
     pooled_roll = rolls() if rollout else None
+    mc_on = mc is not None and rollout and has_unc
+    traj_cal = calibration.get("trajectory") if calibration is not None else None
+    pooled_mc = trajectory.RolloutUncSums(*mc) if mc_on else None
     flights = []
     rp_all = rollout_predictions(m, usable, physics=physics_rollout) if rollout else [None] * len(usable)
     pers_all, model_all = [], []
@@ -190,6 +198,14 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
             unc = Uncertainty().add(e_m, pr["logvar"])
             pooled_unc.merge(unc)
         sigma = np.exp(pr["logvar"] / 2.0) if has_unc else np.ones_like(e_m)
+        stem = Path(sources[i]).stem if sources[i] else ep.split
+        mcs = None
+        if mc_on:
+            mcs = trajectory.RolloutUncSums(*mc)
+            for t in trajectory.trajectories(m, f"{stem}#{ep.id}", ep.x, ep.u, ep.w, mc[0], mc[1],
+                                             traj_cal, e_m, sigma):
+                mcs.add_trajectory(ep.x, dt, t, traj_cal)
+            pooled_mc.merge(mcs)
         if calibration is not None:
             # A local-scale calibration: both calibrated and adaptive intervals use it.
             sigma = conformal.local_sigma(e_m, sigma, calibration.get("local_scale"))
@@ -214,8 +230,7 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
                     pooled_roll[k].merge(r)
                 elif k == "physics":
                     pooled_roll[k] = None
-        stem = Path(sources[i]).stem if sources[i] else ep.split
-        rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll, cal, ada)
+        rec = _summary(f"{stem}#{ep.id}", len(ep), len(tgt), acc, unc, roll, cal, ada, mcs)
         d = rec["diff_vs_persistence"]
         rec.update({"source": sources[i], "split": ep.split, "episode_id": int(ep.id),
                     "t_start": float(ep.t[0]), "t_end": float(ep.t[-1]),
@@ -229,7 +244,8 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     paired = paired_comparison([p for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None],
                                [q for p, q in zip(pers_all, model_all, strict=True) if p is not None and q is not None])
     return {"warnings": warnings, "flights": flights,
-            "pooled": _summary("pooled", samples, windows, pooled, pooled_unc, pooled_roll, pooled_cal, pooled_ada),
+            "pooled": _summary("pooled", samples, windows, pooled, pooled_unc, pooled_roll, pooled_cal, pooled_ada,
+                               pooled_mc),
             "paired": paired}
 
 
@@ -343,6 +359,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="adds uncertainty.adaptive: quantile tracking per state on each flight (default: off)")
     p.add_argument("--gamma", type=float, default=None,
                    help=f"learning rate of --adaptive on the log score (default: {conformal.DEFAULT_GAMMA})")
+    p.add_argument("--rollout-samples", type=int, default=None, metavar="N",
+                   help="Monte Carlo rollout with N sampled trajectories (needs a log-variance head): "
+                        "rollout.uncertainty, horizon-wise intervals as `ustar replay --rollout-samples N`, "
+                        "calibrated with --calibration's trajectory part (default: off)")
+    p.add_argument("--rollout-seed", type=int, default=None, metavar="S",
+                   help="seed of the Monte Carlo draws, as `ustar replay --seed S` (default: 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -367,7 +389,9 @@ def run(args: argparse.Namespace) -> int:
     gamma = (args.gamma if args.gamma is not None else conformal.DEFAULT_GAMMA) if args.adaptive else None
     if gamma is not None and not (math.isfinite(gamma) and gamma > 0):
         raise UserError(f"--gamma must be a positive number, got {gamma}")
-    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources, calibration=cal, gamma=gamma)
+    mc = _mc_settings(args, model)
+    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources, calibration=cal, gamma=gamma,
+                            mc=mc)
     info = model_info(model, card, Path(args.model))
     info["calibration_sha256"] = sha256_file(Path(args.calibration)) if cal is not None else None
     doc = {"schema": "ustar-evaluate-report", "schema_version": 3, "tool_version": __version__,
@@ -382,6 +406,25 @@ def run(args: argparse.Namespace) -> int:
         if out is not None:
             print(f"wrote {out}")
     return 0
+
+
+def _mc_settings(args: argparse.Namespace, model: UStarModel) -> tuple[int, int] | None:
+    """(samples, seed) of --rollout-samples/--rollout-seed, checked as `ustar replay` does."""
+    n, seed = getattr(args, "rollout_samples", None), getattr(args, "rollout_seed", None)
+    if n is None:
+        if seed is not None:
+            raise UserError("--rollout-seed needs --rollout-samples")
+        return None
+    if n < 2:
+        raise UserError("--rollout-samples must be at least 2")
+    if not model.comp["logvar"]:
+        raise UserError("--rollout-samples: the checkpoint has no log-variance head, so there is nothing to sample")
+    if args.no_rollout:
+        raise UserError("--rollout-samples needs the rollout: drop --no-rollout")
+    seed = 0 if seed is None else seed
+    if not 0 <= seed < 2**64:
+        raise UserError(f"--rollout-seed must be in 0 ..= 2^64 - 1, got {seed}")
+    return n, seed
 
 
 def _write(out: Path | None, text: str) -> None:
