@@ -44,3 +44,29 @@ def test_local_scales_start_at_one_and_use_earlier_windows_only():
     assert np.all(ls[0] == 1.0)
     assert np.allclose(ls[1], math.sqrt(5.0))
     assert np.all(T.local_scales(e, s, None) == 1.0)
+
+
+def test_rollout_flags_are_checked_as_replay_checks_them():
+    import argparse
+    from types import SimpleNamespace
+
+    import pytest
+
+    from ustar_train.errors import UserError
+    from ustar_train.evaluate import _mc_settings
+
+    m = SimpleNamespace(comp={"logvar": True})
+
+    def ns(**kw):
+        return argparse.Namespace(**{"rollout_samples": None, "rollout_seed": None, "no_rollout": False, **kw})
+
+    assert _mc_settings(ns(), m) is None
+    assert _mc_settings(ns(rollout_samples=4), m) == (4, 0)
+    assert _mc_settings(ns(rollout_samples=4, rollout_seed=9), m) == (4, 9)
+    for bad, msg in [(ns(rollout_samples=1), "at least 2"), (ns(rollout_seed=3), "needs --rollout-samples"),
+                     (ns(rollout_samples=4, no_rollout=True), "drop --no-rollout"),
+                     (ns(rollout_samples=4, rollout_seed=-1), "--rollout-seed")]:
+        with pytest.raises(UserError, match=msg):
+            _mc_settings(bad, m)
+    with pytest.raises(UserError, match="no log-variance head"):
+        _mc_settings(ns(rollout_samples=4), SimpleNamespace(comp={"logvar": False}))
