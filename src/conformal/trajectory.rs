@@ -62,6 +62,30 @@ pub struct McRollout {
     pub spread: Vec<[f64; 12]>,
 }
 
+impl McRollout {
+    /// Per step and state the mean and the standard deviation (denominator N - 1; 0 for
+    /// one path) of N paths, over the steps all of them reach.
+    pub fn from_paths(paths: &[Vec<[f64; 12]>]) -> McRollout {
+        let k = paths.iter().map(Vec::len).min().unwrap_or(0);
+        let nf = paths.len() as f64;
+        let mut centre = vec![[0.0; 12]; k];
+        let mut spread = vec![[0.0; 12]; k];
+        for step in 0..k {
+            for j in 0..12 {
+                let m = paths.iter().map(|p| p[step][j]).sum::<f64>() / nf;
+                let v = if paths.len() > 1 {
+                    paths.iter().map(|p| (p[step][j] - m).powi(2)).sum::<f64>() / (nf - 1.0)
+                } else {
+                    0.0
+                };
+                centre[step][j] = m;
+                spread[step][j] = v.sqrt();
+            }
+        }
+        McRollout { centre, spread }
+    }
+}
+
 /// A standard normal draw (Box-Muller on SplitMix64).
 fn normal(r: &mut SplitMix) -> f64 {
     let u1 = ((r.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
@@ -119,18 +143,7 @@ pub fn mc_rollout(
             out
         })
         .collect();
-    let nf = mc.samples as f64;
-    let mut centre = vec![[0.0; 12]; k];
-    let mut spread = vec![[0.0; 12]; k];
-    for step in 0..k {
-        for j in 0..12 {
-            let m = paths.iter().map(|p| p[step][j]).sum::<f64>() / nf;
-            let v = paths.iter().map(|p| (p[step][j] - m).powi(2)).sum::<f64>() / (nf - 1.0);
-            centre[step][j] = m;
-            spread[step][j] = v.sqrt();
-        }
-    }
-    Some(McRollout { centre, spread })
+    Some(McRollout::from_paths(&paths))
 }
 
 /// One Monte Carlo trajectory of a flight: its rollout from sample `start`, and the local

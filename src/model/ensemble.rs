@@ -184,23 +184,7 @@ impl Ensemble {
             .collect();
         let physics = outs.first_mut().and_then(|o| o.physics_mean.take());
         let rs: Vec<Vec<[f64; 12]>> = outs.into_iter().map(|o| o.mean).collect();
-        let k = rs.iter().map(Vec::len).min().unwrap_or(0);
-        let m = rs.len() as f64;
-        let mut centre = vec![[0.0; 12]; k];
-        let mut spread = vec![[0.0; 12]; k];
-        for s in 0..k {
-            for j in 0..12 {
-                let c = rs.iter().map(|r| r[s][j]).sum::<f64>() / m;
-                let v = if rs.len() > 1 {
-                    rs.iter().map(|r| (r[s][j] - c).powi(2)).sum::<f64>() / (m - 1.0)
-                } else {
-                    0.0
-                };
-                centre[s][j] = c;
-                spread[s][j] = v.sqrt();
-            }
-        }
-        (McRollout { centre, spread }, physics)
+        (McRollout::from_paths(&rs), physics)
     }
 }
 
