@@ -24,6 +24,7 @@ from torch import nn
 
 from .angles import wrap, wrap_np
 from .fno import FNOEncoder
+from .gru_fused import gru_last
 from .physics import Physics, h_kin
 
 STATE_DIM, CONTROL_DIM, WIND_DIM = 12, 4, 3
@@ -219,8 +220,7 @@ class UStarModel(nn.Module):
             if isinstance(self.encoder, FNOEncoder):
                 e = self.encoder(g)
             else:
-                _, h = self.encoder(g)
-                e = h[-1]
+                e = gru_last(self.encoder, g)
             c = g[:, -1, :FEAT_DIM]
             res = self.residual_head(e) * self.scaler.xdot_scale[:6]
             out["res"] = res
