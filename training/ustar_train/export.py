@@ -304,7 +304,10 @@ def model_card_markdown(card: dict) -> str:
               f"{tr.get('epochs')} ({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per "
               f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}. "
               f"Seed {tr.get('seed')}, "
-              f"device {tr.get('device')}, torch {tr.get('torch_version')}, wall time "
+              f"device {tr.get('device')}, torch {tr.get('torch_version')}"
+              + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",
+                  "pytorch": " (GRU recurrence: PyTorch's nn.GRU)"}.get(tr.get("gru_recurrence"), ""))
+              + ", wall time "
               f"{tr.get('wall_time_s', 0):.0f} s, code {commit or 'unknown'}"
               + (" (with uncommitted changes)" if tr.get("code_dirty") else "") + ".", ""]
     metrics = card.get("metrics") or {}

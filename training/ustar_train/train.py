@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from . import errors
+from . import errors, gru_fused
 from .angles import wrap, wrap_np
 from .episodes import Episode, read_dir
 from .errors import UserError, positive_int
@@ -322,6 +322,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     vidx = np.arange(0, len(vset), prof["val_stride"])
     d = tset.dx[:, [1, 3, 4, 5]]
     consts = {"s_delta_H": torch.as_tensor(np.maximum(d.std(0), 1e-12), dtype=torch.float32, device=device)}
+    uses_gru = isinstance(getattr(model, "encoder", None), torch.nn.GRU)
     per_batch = _measure_batch(model, tset, device, prof, _stage_weights(stages[0], model), stages[0].weights,
                                consts, r0)
     nb_epoch = _batches_per_epoch(len(tset), prof)
@@ -332,12 +333,14 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         f"{len(groups['id_val'])} episodes, {len(vidx)} validation windows; threads {torch.get_num_threads()}, "
         f"device {device}; profile {profile}: {len(stages)} stage(s), epochs {list(epochs)} = {sum(epochs)}, "
         f"{nb_epoch} batches of {prof['batch']} per epoch; one batch {per_batch:.2f} s (measured now), "
-        f"expected about {_duration(est)}")
+        f"expected about {_duration(est)}" + (f"; {gru_fused.describe()}" if uses_gru else ""))
     record: dict = {"profile": profile, "seed": seed, "epochs": list(epochs), "device": str(device),
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
                     "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
                     "val_windows": len(vidx), "stages": []}
+    if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
+        record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
     t0 = time.time()
     for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
