@@ -12,21 +12,27 @@ process each:
   old and the new code, whose per-epoch validation losses and chosen epochs are printed side
   by side (the same-seed selection check).
 
-The machine may be shared: the minimum over the repeats is the figure reported, for the
-wall time and for the CPU time of the epoch (on a loaded machine the CPU time is the
-steadier of the two).
+The minimum over the repeats is the figure reported, for the wall time and for the CPU
+time of the epoch. The 1-minute load average is read before the first run and after each;
+when it was above 0.5 per core before the first run, or above that plus the one core this
+script's own run holds at any later reading, the ratios are withheld ("ratio withheld: load
+X") unless `--allow-load` is given, and then they are marked as measured under load.
 
-  .venv/bin/python scripts/train-speed.py --data DIR [--old REF] [--variants e1,e2,e3,e4,e5]
-      [--repeats 3] [--train-episodes 20] [--threads 1] [--curves] [--out FILE.md]
+  .venv/bin/python scripts/train-speed.py --data DIR [--old REF] [--old-operator REF]
+      [--variants e1,e2,e3,e4,e5] [--repeats 3] [--train-episodes 20] [--threads 1] [--curves]
+      [--allow-load] [--out FILE.md]
 
-Defaults: --old 1423827 (the last commit before the speed-up), all five variants, 3 repeats,
-the first 20 id_train episodes, 1 thread, no curves, Markdown on stdout.
+Defaults: --old 1423827 (the last commit before the speed-ups), --old-operator a4e00a6 (the
+operator variants E6-E8, which 1423827 does not have: the last commit before the C GRU
+kernel, which they do not use), variants e1-e5, 3 repeats, the first 20 id_train episodes,
+1 thread, no curves, Markdown on stdout.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -35,10 +41,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 VARIANTS = ["e1", "e2", "e3", "e4", "e5"]
-# the measured stage of each variant (index into train.SCHEDULES[variant])
-TIMED_STAGE = {"e5": 2}
+OPERATOR = {"e6", "e7", "e8"}
+# the measured stage of each variant (index into train.SCHEDULES[variant]): E5's S3 and E8's
+# 250-step fine-tuning are their most expensive stages
+TIMED_STAGE = {"e5": 2, "e8": 1}
 # --curves: epochs per stage, at most 8 batches of 256 per epoch (same seed, old and new)
-CURVE_EPOCHS = {"e5": [2, 2, 2, 2, 1, 1], "e4": [4], "e3": [4], "e2": [4], "e1": [4]}
+CURVE_EPOCHS = {"e5": [2, 2, 2, 2, 1, 1], "e4": [4], "e3": [4], "e2": [4], "e1": [4], "e6": [4], "e7": [4],
+                "e8": [2, 1]}
 
 
 def worker(code: str, mode: str, variant: str, data: str, n_train: int, threads: int) -> dict:
@@ -87,7 +96,11 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="episode folder with id_train and id_val")
     p.add_argument("--old", default="1423827", help="git ref of the code before the speed-up (default: 1423827)")
+    p.add_argument("--old-operator", default="a4e00a6",
+                   help="git ref of the old code for e6-e8 (default: a4e00a6)")
     p.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated (default: e1,...,e5)")
+    p.add_argument("--allow-load", action="store_true",
+                   help="print the ratios even when the machine was not quiet, marked so (default: withheld)")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats, minimum reported (default: 3)")
     p.add_argument("--train-episodes", type=int, default=20, help="first N id_train episodes (default: 20)")
     p.add_argument("--threads", type=int, default=1, help="torch threads in each run (default: 1)")
@@ -100,27 +113,43 @@ def main() -> int:
         print(json.dumps(worker(code, mode, variant, args.data, args.train_episodes, args.threads)))
         return 0
     variants = [v for v in args.variants.split(",") if v]
+    cores = os.cpu_count() or 1
+    loads = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp:
-        arch = subprocess.run(["git", "-C", str(ROOT), "archive", args.old, "training/ustar_train"],
-                              capture_output=True, check=True).stdout
-        subprocess.run(["tar", "-x", "-C", tmp], input=arch, check=True)
-        codes = {"old": str(Path(tmp) / "training"), "new": str(ROOT / "training")}
-        times: dict = {(v, k): [] for v in variants for k in codes}
+        olds = {}
+        for ref in {args.old, args.old_operator}:
+            arch = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "training/ustar_train"],
+                                  capture_output=True, check=True).stdout
+            (Path(tmp) / ref).mkdir()
+            subprocess.run(["tar", "-x", "-C", str(Path(tmp) / ref)], input=arch, check=True)
+            olds[ref] = str(Path(tmp) / ref / "training")
+
+        def codes(v: str) -> dict[str, str]:
+            return {"old": olds[args.old_operator if v in OPERATOR else args.old], "new": str(ROOT / "training")}
+
+        times: dict = {(v, k): [] for v in variants for k in ("old", "new")}
         for rep in range(args.repeats):
             for v in variants:
-                for k, code in codes.items():
+                for k, code in codes(v).items():
                     r = child(code, "epoch", v, args)
                     times[(v, k)].append(r)
-                    print(f"repeat {rep + 1} {v} {k}: epoch {r['epoch_s']:.2f} s (CPU {r['process_cpu_s']:.2f} s)",
-                          file=sys.stderr, flush=True)
+                    loads.append(os.getloadavg()[0])
+                    print(f"repeat {rep + 1} {v} {k}: epoch {r['epoch_s']:.2f} s (CPU {r['process_cpu_s']:.2f} s), "
+                          f"load {loads[-1]:.2f}", file=sys.stderr, flush=True)
         curves = {}
         if args.curves:
             for v in variants:
-                for k, code in codes.items():
+                for k, code in codes(v).items():
                     curves[(v, k)] = child(code, "curve", v, args)
                     print(f"curves {v} {k} done", file=sys.stderr, flush=True)
-    lines = [f"Old code: `{args.old}`; new: the working tree. {args.train_episodes} id_train episodes, "
-             f"`cpu` profile batches, {args.threads} thread(s), minimum of {args.repeats} interleaved repeats.", "",
+    busy = loads[0] > 0.5 * cores or max(loads[1:], default=0.0) > 0.5 * cores + args.threads
+    peak = max(loads[1:], default=0.0)
+    load_note = (f"1-minute load average {loads[0]:.2f} before the first run, at most {peak:.2f} after a run"
+                 f"  (this script's own run holds {args.threads} of the {cores} cores)")
+    old_refs = f"`{args.old}`" + (f" (e6-e8: `{args.old_operator}`)" if OPERATOR & set(variants) else "")
+    lines = [f"Old code: {old_refs}; new: the working tree. {args.train_episodes} id_train episodes, "
+             f"`cpu` profile batches, {args.threads} thread(s), minimum of {args.repeats} interleaved repeats; "
+             f"{load_note}" + (": **measured under load**" if busy and args.allow_load else "") + ".", "",
              "| variant | stage | windows | old epoch s | new epoch s | speed-up | old CPU s | new CPU s | CPU ratio |",
              "|---|---|---|---|---|---|---|---|---|"]
     for v in variants:
@@ -129,8 +158,11 @@ def main() -> int:
         oc = min(r["process_cpu_s"] for r in times[(v, "old")])
         nc = min(r["process_cpu_s"] for r in times[(v, "new")])
         r0 = times[(v, "new")][0]
-        lines.append(f"| {v} | {r0['stage']} | {r0['train_windows']} | {o:.2f} | {n:.2f} | {o / n:.2f}x | "
-                     f"{oc:.2f} | {nc:.2f} | {oc / nc:.2f}x |")
+        withheld = f"ratio withheld: load {max(loads):.2f}"
+        ratio, cratio = ((withheld, withheld) if busy and not args.allow_load
+                         else (f"{o / n:.2f}x", f"{oc / nc:.2f}x"))
+        lines.append(f"| {v} | {r0['stage']} | {r0['train_windows']} | {o:.2f} | {n:.2f} | {ratio} | "
+                     f"{oc:.2f} | {nc:.2f} | {cratio} |")
     if curves:
         lines += ["", "Same seed (42), validation loss per epoch (old / new) and the chosen epoch of each stage:", "",
                   "| variant | stage | val old | val new | best old | best new |", "|---|---|---|---|---|---|"]
