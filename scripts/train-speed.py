@@ -142,10 +142,10 @@ def main() -> int:
                 for k, code in codes(v).items():
                     curves[(v, k)] = child(code, "curve", v, args)
                     print(f"curves {v} {k} done", file=sys.stderr, flush=True)
-    busy = loads[0] > 0.5 * cores or max(loads[1:], default=0.0) > 0.5 * cores + args.threads
     peak = max(loads[1:], default=0.0)
+    busy = loads[0] > 0.5 * cores or peak > 0.5 * cores + args.threads
     load_note = (f"1-minute load average {loads[0]:.2f} before the first run, at most {peak:.2f} after a run"
-                 f"  (this script's own run holds {args.threads} of the {cores} cores)")
+                 f" (this script's own run holds {args.threads} of the {cores} cores)")
     old_refs = f"`{args.old}`" + (f" (e6-e8: `{args.old_operator}`)" if OPERATOR & set(variants) else "")
     lines = [f"Old code: {old_refs}; new: the working tree. {args.train_episodes} id_train episodes, "
              f"`cpu` profile batches, {args.threads} thread(s), minimum of {args.repeats} interleaved repeats; "
