@@ -4,10 +4,12 @@
 Extracts `training/ustar_train` of an older commit (`--old`, by `git archive`) next to the
 working tree's, then, interleaved (old, new, old, new, ...) and repeated, runs in a fresh
 process each:
-- one epoch of one stage per variant with the `cpu` profile's batch settings (E5: stage S3,
-  the most expensive one, rollout loss with gate and L_pos sub-terms; E1-E4: their single
-  stage); the epoch time is the stage's wall time as train.py records it (batches and the
-  validation pass), and the process CPU time of the epoch is printed beside it;
+- two epochs of one stage per variant with the `cpu` profile's batch settings (E5: stage S3,
+  the most expensive one, rollout loss with gate and L_pos sub-terms; E8: its 250-step
+  fine-tuning; the others: their single stage); the epoch time is the second epoch's wall
+  time (batches and the validation pass), with its process CPU time beside it; the first
+  epoch's, which holds `torch.compile`'s one-off compilation where the new code compiles
+  (E6-E8: `compile_mode="on"`, what `--compile auto` does in a study's runs), is printed too;
 - with `--curves`, a short multi-epoch training of each variant from the same seed with the
   old and the new code, whose per-epoch validation losses and chosen epochs are printed side
   by side (the same-seed selection check).
@@ -31,6 +33,7 @@ kernel, which they do not use), variants e1-e5, 3 repeats, the first 20 id_train
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import subprocess
@@ -62,22 +65,26 @@ def worker(code: str, mode: str, variant: str, data: str, n_train: int, threads:
     groups = read_dir(data)
     groups = {"id_train": groups["id_train"][:n_train], "id_val": groups["id_val"]}
     cpu = dict(T.PROFILES["cpu"])
+    kw = {}
+    if "compile_mode" in inspect.signature(T.train_model).parameters:
+        # the operator variants' runs in a study are long enough for `--compile auto` to compile
+        kw["compile_mode"] = "on" if variant in OPERATOR else "off"
     if mode == "epoch":
         stage = T.SCHEDULES[variant][TIMED_STAGE.get(variant, 0)]
         T.SCHEDULES[variant] = [stage]
-        cpu["epochs"] = {variant: [1]}
+        cpu["epochs"] = {variant: [2]}
         T.PROFILES["speed"] = cpu
-        marks: list[float] = []  # process CPU time at the start-up line and at the epoch line
+        marks: list[tuple[float, float]] = []  # (wall, process CPU) at the start-up line and each epoch line
         _, rec = T.train_model(variant, "speed", groups, seed=42, device=torch.device("cpu"),
-                               log=lambda s: marks.append(time.process_time()))
-        cpu_s = marks[-1] - marks[0]
+                               log=lambda s: marks.append((time.perf_counter(), time.process_time())), **kw)
+        (w0, c0), (w1, c1), (w2, c2) = marks[-3:]
         st = rec["stages"][0]
-        return {"stage": st["stage"], "epoch_s": st["wall_time_s"], "process_cpu_s": cpu_s,
-                "train_windows": rec["train_windows"]}
+        return {"stage": st["stage"], "epoch_s": w2 - w1, "process_cpu_s": c2 - c1, "first_epoch_s": w1 - w0,
+                "train_windows": rec["train_windows"], "compiled": bool(rec.get("compiled_step"))}
     cpu["epochs"] = {variant: CURVE_EPOCHS[variant]}
     cpu["max_batches"] = 8
     T.PROFILES["speed"] = cpu
-    _, rec = T.train_model(variant, "speed", groups, seed=42, device=torch.device("cpu"), log=lambda s: None)
+    _, rec = T.train_model(variant, "speed", groups, seed=42, device=torch.device("cpu"), log=lambda s: None, **kw)
     return {"stages": [{"stage": s["stage"], "best_epoch": s["best_epoch"],
                         "val": [h["val_total"] for h in s["history"]]} for s in rec["stages"]],
             "wall_time_s": rec["wall_time_s"]}
@@ -150,8 +157,9 @@ def main() -> int:
     lines = [f"Old code: {old_refs}; new: the working tree. {args.train_episodes} id_train episodes, "
              f"`cpu` profile batches, {args.threads} thread(s), minimum of {args.repeats} interleaved repeats; "
              f"{load_note}" + (": **measured under load**" if busy and args.allow_load else "") + ".", "",
-             "| variant | stage | windows | old epoch s | new epoch s | speed-up | old CPU s | new CPU s | CPU ratio |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| variant | stage | windows | old epoch s | new epoch s | speed-up | old CPU s | new CPU s | CPU ratio "
+             "| first epoch old / new s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for v in variants:
         o = min(r["epoch_s"] for r in times[(v, "old")])
         n = min(r["epoch_s"] for r in times[(v, "new")])
@@ -161,8 +169,11 @@ def main() -> int:
         withheld = f"ratio withheld: load {max(loads):.2f}"
         ratio, cratio = ((withheld, withheld) if busy and not args.allow_load
                          else (f"{o / n:.2f}x", f"{oc / nc:.2f}x"))
+        fo = min(r["first_epoch_s"] for r in times[(v, "old")])
+        fn = min(r["first_epoch_s"] for r in times[(v, "new")])
         lines.append(f"| {v} | {r0['stage']} | {r0['train_windows']} | {o:.2f} | {n:.2f} | {ratio} | "
-                     f"{oc:.2f} | {nc:.2f} | {cratio} |")
+                     f"{oc:.2f} | {nc:.2f} | {cratio} | {fo:.1f} / {fn:.1f}"
+                     + (" (compiles)" if r0.get("compiled") else "") + " |")
     if curves:
         lines += ["", "Same seed (42), validation loss per epoch (old / new) and the chosen epoch of each stage:", "",
                   "| variant | stage | val old | val new | best old | best new |", "|---|---|---|---|---|---|"]

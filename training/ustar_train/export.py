@@ -307,6 +307,7 @@ def model_card_markdown(card: dict) -> str:
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",
                   "pytorch": " (GRU recurrence: PyTorch's nn.GRU)"}.get(tr.get("gru_recurrence"), ""))
+              + (" (training step compiled by torch.compile)" if tr.get("compiled_step") else "")
               + ", wall time "
               f"{tr.get('wall_time_s', 0):.0f} s, code {commit or 'unknown'}"
               + (" (with uncommitted changes)" if tr.get("code_dirty") else "") + ".", ""]

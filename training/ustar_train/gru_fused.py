@@ -150,8 +150,13 @@ def applies(gru: nn.GRU, g: torch.Tensor) -> bool:
             and gru.hidden_size % _BLK == 0 and _load() is not None)
 
 
+@torch.compiler.disable
 def gru_last(gru: nn.GRU, g: torch.Tensor) -> torch.Tensor:
-    """The last hidden state [B, H] of `gru` over `g` [B, T, I] from h_0 = 0."""
+    """The last hidden state [B, H] of `gru` over `g` [B, T, I] from h_0 = 0.
+
+    Never traced by `torch.compile` (the C call writes through data pointers, which a traced
+    graph's placeholder tensors do not have): a compiled model runs it eagerly.
+    """
     if not applies(gru, g):
         _, h = gru(g)
         return h[-1]

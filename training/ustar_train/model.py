@@ -241,6 +241,15 @@ class UStarModel(nn.Module):
         out["mean"], out["xdot"] = mu, xdot
         return out
 
+    def step(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
+             logvar: bool = True) -> dict[str, torch.Tensor]:
+        """`forward`, through `train_forward` (train.py's `torch.compile` of it) when that is set
+        and gradients are on; without gradients (validation, evaluation, export) always eager."""
+        f = self.__dict__.get("train_forward")
+        if f is not None and torch.is_grad_enabled():
+            return f(xw, uw, ww, logvar=logvar)
+        return self.forward(xw, uw, ww, logvar=logvar)
+
     def physics_step(self, xt: torch.Tensor, ut: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
         """Physics-only baseline step (checkpoint-format.md §9): dyn = f6dof, learned scales, no tau."""
         def F(x: torch.Tensor) -> torch.Tensor:
@@ -268,7 +277,7 @@ class UStarModel(nn.Module):
             if k == 0 and first is not None:
                 out = first
             else:
-                out = self.forward(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep)
+                out = self.step(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep)
             mu = out["mean"]
             for name in keep:
                 kept[name].append(out[name])

@@ -204,7 +204,7 @@ def _seed_all(seed: int) -> None:
 
 def _losses(model: UStarModel, b: dict, weights: dict[str, float], stage_key: str, consts: dict,
             K: int, gamma: float = GAMMA) -> tuple[torch.Tensor, dict[str, float]]:
-    out = model(b["xw"], b["uw"], b["ww"])
+    out = model.step(b["xw"], b["uw"], b["ww"])
     terms = one_step_terms(model, out, b, consts)
     if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) and "rx0" in b:
         turn, band = POS_SUBWEIGHTS.get(stage_key, (0.0, 0.0))
@@ -283,17 +283,30 @@ def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, wei
     return time.perf_counter() - t
 
 
+#: `--compile auto` compiles the operator variants' (E6-E8) training step on CPU when the run
+#: is estimated above this many seconds: compiling takes about a minute, then a batch of
+#: their 50- and 250-step rollouts costs about half (PROTOCOL.md "Training speed"). The GRU
+#: variants gain nothing from it (the C recurrence, which the compiler does not trace, is
+#: most of their batch), E1's batches are too cheap to pay for it.
+COMPILE_PAYS_S = 120.0
+COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s; on: always; off: never. "
+                "Validation, evaluation and export always run the eager model.")
+
+
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, log=print,
-                on_stage_end=None, progress: bool = False) -> tuple[UStarModel, dict]:
+                on_stage_end=None, progress: bool = False, compile_mode: str = "auto") -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
     one line per epoch; `progress` shows a tqdm bar per epoch on stderr (it draws no random
     numbers). `on_stage_end(stage_name, model)`, when given, is called after each stage's best
     epoch has been restored (the tests use it to check that stages 5-6 leave the mean
-    predictor alone).
+    predictor alone). `compile_mode` (auto, on, off): whether the training steps run a
+    `torch.compile` of the one-step forward (`COMPILE_NOTE`).
     """
+    if compile_mode not in ("auto", "on", "off"):
+        raise TrainError(f"compile mode must be auto, on or off, got {compile_mode!r}")
     if profile not in PROFILES:
         raise TrainError(f"unknown profile {profile!r}; expected one of {sorted(PROFILES)}")
     prof = PROFILES[profile]
@@ -329,11 +342,14 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     n_batches = nb_epoch * sum(epochs)
     # validation: forward only over len(vidx) windows per epoch, about a third of a training window's cost
     est = per_batch * (n_batches + sum(epochs) * len(vidx) / prof["batch"] / 3)
+    compiled = compile_mode == "on" or (compile_mode == "auto" and model.cfg.encoder() == "fno"
+                                        and device.type == "cpu" and est > COMPILE_PAYS_S)
     log(f"[{variant} {profile}] id_train {len(groups['id_train'])} episodes, {len(tset)} windows; id_val "
         f"{len(groups['id_val'])} episodes, {len(vidx)} validation windows; threads {torch.get_num_threads()}, "
         f"device {device}; profile {profile}: {len(stages)} stage(s), epochs {list(epochs)} = {sum(epochs)}, "
         f"{nb_epoch} batches of {prof['batch']} per epoch; one batch {per_batch:.2f} s (measured now), "
-        f"expected about {_duration(est)}" + (f"; {gru_fused.describe()}" if uses_gru else ""))
+        f"expected about {_duration(est)}" + (f"; {gru_fused.describe()}" if uses_gru else "")
+        + ("; torch.compile of the training step (the first batch compiles it)" if compiled else ""))
     record: dict = {"profile": profile, "seed": seed, "epochs": list(epochs), "device": str(device),
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
@@ -341,6 +357,9 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "val_windows": len(vidx), "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
+    record["compiled_step"] = compiled
+    if compiled:  # after _measure_batch: its deep copy must not share the compiled function
+        model.train_forward = torch.compile(model.forward, dynamic=True)
     t0 = time.time()
     for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
@@ -415,6 +434,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                                  "history": hist})
     for p in model.parameters():
         p.requires_grad_(True)
+    model.__dict__.pop("train_forward", None)
     record["wall_time_s"] = time.time() - t0
     model.cpu()
     return model, record
@@ -448,6 +468,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
+                   help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
     p.add_argument("--no-eval", action="store_true",
                    help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
     p.add_argument("--no-progress", action="store_true",
@@ -512,7 +534,7 @@ def run(args: argparse.Namespace) -> int:
     commit, dirty = code_commit(), code_dirty()
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, log=say,
-                                progress=not args.no_progress and sys.stderr.isatty())
+                                progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
