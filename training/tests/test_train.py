@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import torch
 from safetensors.torch import load_file
 
 import synth
 from ustar_train.export import CheckpointError, load_checkpoint
-from ustar_train.train import train_model
+from ustar_train.train import TrainError, train_model
 
 
 def test_stages_5_6_leave_mean_predictor_unchanged():
@@ -156,3 +157,33 @@ def test_model_card_markdown_from_the_card(ci_model):
     assert "--no-eval" in model_card_markdown(card)
     del card["envelope"]
     assert "ustar-train envelope" in model_card_markdown(card)
+
+
+def test_compiled_training_step_is_used_only_with_gradients_and_never_leaves_training():
+    """`UStarModel.step` dispatches to `train_forward` (train.py's torch.compile) only with gradients on."""
+    from ustar_train.model import build_model
+
+    m = build_model("e6")
+    calls = []
+
+    def fake(xw, uw, ww, logvar=True):
+        calls.append(torch.is_grad_enabled())
+        return m.forward(xw, uw, ww, logvar=logvar)
+
+    xw, uw, ww = torch.zeros(2, m.cfg.history, 12), torch.zeros(2, m.cfg.history, 4), torch.zeros(2, m.cfg.history, 3)
+    m.train_forward = fake
+    m.step(xw, uw, ww)
+    with torch.no_grad():
+        m.step(xw, uw, ww)
+        m.rollout(xw, uw.repeat(1, 2, 1), ww.repeat(1, 2, 1), 2)
+    m.rollout(xw, uw.repeat(1, 2, 1), ww.repeat(1, 2, 1), 2)
+    assert calls == [True, True, True]
+
+    eps = synth.make_episodes(2, 160, "id_train", seed=21) + synth.make_episodes(1, 160, "id_val", seed=22, first_id=2)
+    groups = {"id_train": eps[:2], "id_val": eps[2:]}
+    torch.set_num_threads(1)
+    for mode in ("auto", "off"):  # a ci run is far below the 120 s at which auto compiles
+        model, rec = train_model("e6", "ci", groups, seed=5, log=lambda s: None, compile_mode=mode)
+        assert rec["compiled_step"] is False and "train_forward" not in model.__dict__
+    with pytest.raises(TrainError, match="auto, on or off"):
+        train_model("e6", "ci", groups, log=lambda s: None, compile_mode="yes")
