@@ -36,6 +36,8 @@ mod forward;
 pub mod golden;
 mod gru_kernel;
 mod gru_one;
+#[doc(hidden)]
+pub mod kernel_bench;
 mod layers;
 mod load;
 pub mod physics;

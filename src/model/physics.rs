@@ -1,6 +1,10 @@
 //! The hard physics of the model: the compact 6DoF prior `f6dof` (paper Appendix A.1)
 //! and the rigid-body kinematics `h_kin`, exactly as docs/checkpoint-format.md writes them.
+//! The rigid-body equations of `f6dof` (wind and gravity into the body frame, `ω × v`,
+//! `J⁻¹ (M - ω × J ω)`) are nalgebra's `Rotation3`, `Matrix3` and `Vector3`
+//! (`benches/frames_bench.rs` times them against the former hand-written lines).
 
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use std::collections::BTreeMap;
 
 /// Nominal aircraft parameters with the learned scales folded in.
@@ -8,8 +12,8 @@ use std::collections::BTreeMap;
 pub struct Physics {
     mass: f64,
     // J and J^-1 (x-z block plus Iyy).
-    j: [[f64; 3]; 3],
-    jinv: [[f64; 3]; 3],
+    j: Matrix3<f64>,
+    jinv: Matrix3<f64>,
     s: f64,
     b: f64,
     c: f64,
@@ -53,12 +57,19 @@ impl Physics {
         let n = |k: &str| nominal[k];
         let (ixx, iyy, izz, ixz) = (n("Ixx"), n("Iyy"), n("Izz"), n("Ixz"));
         let det = ixx * izz - ixz * ixz;
-        let j = [[ixx, 0.0, -ixz], [0.0, iyy, 0.0], [-ixz, 0.0, izz]];
-        let jinv = [
-            [izz / det, 0.0, ixz / det],
-            [0.0, 1.0 / iyy, 0.0],
-            [ixz / det, 0.0, ixx / det],
-        ];
+        let j = Matrix3::new(ixx, 0.0, -ixz, 0.0, iyy, 0.0, -ixz, 0.0, izz);
+        // The closed-form inverse of the x-z block and Iyy (as docs/checkpoint-format.md).
+        let jinv = Matrix3::new(
+            izz / det,
+            0.0,
+            ixz / det,
+            0.0,
+            1.0 / iyy,
+            0.0,
+            ixz / det,
+            0.0,
+            ixx / det,
+        );
         Physics {
             mass: n("mass"),
             j,
@@ -117,17 +128,15 @@ impl Physics {
         let da = surf(u[1], self.da);
         let dr = surf(u[2], self.dr);
         let dt = u[3];
-        let (uu, vv, ww, p, q, r) = (x[0], x[1], x[2], x[3], x[4], x[5]);
-        let (phi, theta, psi) = (x[6], x[7], x[8]);
-        let rm = dcm(phi, theta, psi);
+        let v = Vector3::new(x[0], x[1], x[2]);
+        let om = Vector3::new(x[3], x[4], x[5]);
+        let (p, q, r) = (om.x, om.y, om.z);
+        let rot = Rotation3::from_euler_angles(x[6], x[7], x[8]);
         // R^T w_ned: body components of the wind.
-        let wb = [
-            rm[0][0] * w[0] + rm[1][0] * w[1] + rm[2][0] * w[2],
-            rm[0][1] * w[0] + rm[1][1] * w[1] + rm[2][1] * w[2],
-            rm[0][2] * w[0] + rm[1][2] * w[1] + rm[2][2] * w[2],
-        ];
-        let (ur, vr, wr) = (uu - wb[0], vv - wb[1], ww - wb[2]);
-        let va = (ur * ur + vr * vr + wr * wr).sqrt().max(1.0);
+        let wb = rot.inverse_transform_vector(&Vector3::from(*w));
+        let rel = v - wb;
+        let (ur, vr, wr) = (rel.x, rel.y, rel.z);
+        let va = rel.norm().max(1.0);
         let alpha = wr.atan2(ur);
         let beta = (vr / va).clamp(-1.0, 1.0).asin();
         let qbar = 0.5 * self.rho * va * va;
@@ -147,40 +156,17 @@ impl Physics {
         let thrust = l[3] * dt * (self.t0 + self.t1 * va);
         let (sa, ca) = alpha.sin_cos();
         let qs = qbar * self.s;
-        let fx = qs * (cl * sa - cd * ca) + thrust;
-        let fy = qs * cy;
-        let fz = qs * (-cl * ca - cd * sa);
-        let mom = [qs * self.b * croll, qs * self.c * cm, qs * self.b * cn];
-        let (st, ct) = theta.sin_cos();
-        let (sf, cf) = phi.sin_cos();
-        let m = self.mass;
-        let g = self.g;
-        // omega x v
-        let wxv = [q * ww - r * vv, r * uu - p * ww, p * vv - q * uu];
-        let vdot = [
-            fx / m - wxv[0] - g * st,
-            fy / m - wxv[1] + g * ct * sf,
-            fz / m - wxv[2] + g * ct * cf,
-        ];
-        let j = &self.j;
-        let jw = [
-            j[0][0] * p + j[0][1] * q + j[0][2] * r,
-            j[1][0] * p + j[1][1] * q + j[1][2] * r,
-            j[2][0] * p + j[2][1] * q + j[2][2] * r,
-        ];
-        let wxjw = [
-            q * jw[2] - r * jw[1],
-            r * jw[0] - p * jw[2],
-            p * jw[1] - q * jw[0],
-        ];
-        let rhs = [mom[0] - wxjw[0], mom[1] - wxjw[1], mom[2] - wxjw[2]];
-        let ji = &self.jinv;
-        let wdot = [
-            ji[0][0] * rhs[0] + ji[0][1] * rhs[1] + ji[0][2] * rhs[2],
-            ji[1][0] * rhs[0] + ji[1][1] * rhs[1] + ji[1][2] * rhs[2],
-            ji[2][0] * rhs[0] + ji[2][1] * rhs[1] + ji[2][2] * rhs[2],
-        ];
-        [vdot[0], vdot[1], vdot[2], wdot[0], wdot[1], wdot[2]]
+        let force = Vector3::new(
+            qs * (cl * sa - cd * ca) + thrust,
+            qs * cy,
+            qs * (-cl * ca - cd * sa),
+        );
+        let mom = Vector3::new(qs * self.b * croll, qs * self.c * cm, qs * self.b * cn);
+        // Gravity in the body frame: R^T (0, 0, g).
+        let grav = rot.inverse_transform_vector(&Vector3::new(0.0, 0.0, self.g));
+        let vdot = force / self.mass - om.cross(&v) + grav;
+        let wdot = self.jinv * (mom - om.cross(&(self.j * om)));
+        [vdot.x, vdot.y, vdot.z, wdot.x, wdot.y, wdot.z]
     }
 }
 
