@@ -6,7 +6,7 @@
 //!
 //! Run: `cargo bench --bench frames_bench` (about ten seconds).
 
-use nalgebra::{Quaternion, UnitQuaternion};
+use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
@@ -275,6 +275,163 @@ impl HandPrior {
     }
 }
 
+/// `Physics::f6dof` as physics.rs has it now (rigid-body equations in nalgebra), copied
+/// so that it is compiled in the same crate as [`HandPrior`] (inlining and code layout
+/// alike); the production `Physics::f6dof` is timed too.
+#[derive(Debug, Clone)]
+struct NaPrior {
+    mass: f64,
+    // J and J^-1 (x-z block plus Iyy).
+    j: Matrix3<f64>,
+    jinv: Matrix3<f64>,
+    s: f64,
+    b: f64,
+    c: f64,
+    rho: f64,
+    g: f64,
+    cl0: f64,
+    cla: f64,
+    clq: f64,
+    clde: f64,
+    cd0: f64,
+    cdk: f64,
+    cyb: f64,
+    cydr: f64,
+    clb: f64,
+    clp: f64,
+    clr: f64,
+    clda: f64,
+    cldr: f64,
+    cm0: f64,
+    cma: f64,
+    cmq: f64,
+    cmde: f64,
+    cnb: f64,
+    cnp: f64,
+    cnr: f64,
+    cnda: f64,
+    cndr: f64,
+    t0: f64,
+    t1: f64,
+    de: [f64; 2],
+    da: [f64; 2],
+    dr: [f64; 2],
+    /// `exp(log_scales)`: lift, drag, side, thrust, roll, pitch, yaw.
+    lambda: [f64; 7],
+}
+
+impl NaPrior {
+    fn new(nominal: &BTreeMap<String, f64>, log_scales: [f64; 7]) -> NaPrior {
+        let n = |k: &str| nominal[k];
+        let (ixx, iyy, izz, ixz) = (n("Ixx"), n("Iyy"), n("Izz"), n("Ixz"));
+        let det = ixx * izz - ixz * ixz;
+        let j = Matrix3::new(ixx, 0.0, -ixz, 0.0, iyy, 0.0, -ixz, 0.0, izz);
+        // The closed-form inverse of the x-z block and Iyy (as docs/checkpoint-format.md).
+        let jinv = Matrix3::new(
+            izz / det,
+            0.0,
+            ixz / det,
+            0.0,
+            1.0 / iyy,
+            0.0,
+            ixz / det,
+            0.0,
+            ixx / det,
+        );
+        NaPrior {
+            mass: n("mass"),
+            j,
+            jinv,
+            s: n("S"),
+            b: n("b"),
+            c: n("c"),
+            rho: n("rho"),
+            g: n("g"),
+            cl0: n("CL0"),
+            cla: n("CLa"),
+            clq: n("CLq"),
+            clde: n("CLde"),
+            cd0: n("CD0"),
+            cdk: n("CDk"),
+            cyb: n("CYb"),
+            cydr: n("CYdr"),
+            clb: n("Clb"),
+            clp: n("Clp"),
+            clr: n("Clr"),
+            clda: n("Clda"),
+            cldr: n("Cldr"),
+            cm0: n("Cm0"),
+            cma: n("Cma"),
+            cmq: n("Cmq"),
+            cmde: n("Cmde"),
+            cnb: n("Cnb"),
+            cnp: n("Cnp"),
+            cnr: n("Cnr"),
+            cnda: n("Cnda"),
+            cndr: n("Cndr"),
+            t0: n("T0"),
+            t1: n("T1"),
+            de: [n("de_max_pos"), n("de_max_neg")],
+            da: [n("da_max_pos"), n("da_max_neg")],
+            dr: [n("dr_max_pos"), n("dr_max_neg")],
+            lambda: log_scales.map(f64::exp),
+        }
+    }
+
+    fn f6dof(&self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) -> [f64; 6] {
+        let surf = |cmd: f64, lim: [f64; 2]| {
+            if cmd >= 0.0 {
+                cmd * lim[0]
+            } else {
+                cmd * lim[1]
+            }
+        };
+        let de = surf(u[0], self.de);
+        let da = surf(u[1], self.da);
+        let dr = surf(u[2], self.dr);
+        let dt = u[3];
+        let v = Vector3::new(x[0], x[1], x[2]);
+        let om = Vector3::new(x[3], x[4], x[5]);
+        let (p, q, r) = (om.x, om.y, om.z);
+        let rot = Rotation3::from_euler_angles(x[6], x[7], x[8]);
+        // R^T w_ned: body components of the wind.
+        let wb = rot.inverse_transform_vector(&Vector3::from(*w));
+        let rel = v - wb;
+        let (ur, vr, wr) = (rel.x, rel.y, rel.z);
+        let va = rel.norm().max(1.0);
+        let alpha = wr.atan2(ur);
+        let beta = (vr / va).clamp(-1.0, 1.0).asin();
+        let qbar = 0.5 * self.rho * va * va;
+        let ph = p * self.b / (2.0 * va);
+        let qh = q * self.c / (2.0 * va);
+        let rh = r * self.b / (2.0 * va);
+        let l = &self.lambda;
+        let cln = self.cl0 + self.cla * alpha + self.clq * qh + self.clde * de;
+        let cl = l[0] * cln;
+        let cd = l[1] * (self.cd0 + self.cdk * cln * cln);
+        let cy = l[2] * (self.cyb * beta + self.cydr * dr);
+        let croll = l[4]
+            * (self.clb * beta + self.clp * ph + self.clr * rh + self.clda * da + self.cldr * dr);
+        let cm = l[5] * (self.cm0 + self.cma * alpha + self.cmq * qh + self.cmde * de);
+        let cn = l[6]
+            * (self.cnb * beta + self.cnp * ph + self.cnr * rh + self.cnda * da + self.cndr * dr);
+        let thrust = l[3] * dt * (self.t0 + self.t1 * va);
+        let (sa, ca) = alpha.sin_cos();
+        let qs = qbar * self.s;
+        let force = Vector3::new(
+            qs * (cl * sa - cd * ca) + thrust,
+            qs * cy,
+            qs * (-cl * ca - cd * sa),
+        );
+        let mom = Vector3::new(qs * self.b * croll, qs * self.c * cm, qs * self.b * cn);
+        // Gravity in the body frame: R^T (0, 0, g).
+        let grav = rot.inverse_transform_vector(&Vector3::new(0.0, 0.0, self.g));
+        let vdot = force / self.mass - om.cross(&v) + grav;
+        let wdot = self.jinv * (mom - om.cross(&(self.j * om)));
+        [vdot.x, vdot.y, vdot.z, wdot.x, wdot.y, wdot.z]
+    }
+}
+
 /// Seeded inputs (a 64-bit LCG): uniform in [-1, 1).
 fn uniform(n: usize, seed: u64) -> Vec<f64> {
     let mut x = seed;
@@ -419,7 +576,8 @@ fn main() {
     let nominal = nominal_c172();
     let scales = [0.05, -0.1, 0.02, 0.0, 0.1, -0.05, 0.03];
     let hand = HandPrior::new(&nominal, scales);
-    let na = Physics::new(&nominal, scales);
+    let na = NaPrior::new(&nominal, scales);
+    let prod = Physics::new(&nominal, scales);
     let states: Vec<([f64; 12], [f64; 4], [f64; 3])> = (0..n)
         .map(|i| {
             let q = &r[12 * i..12 * i + 12];
@@ -449,16 +607,23 @@ fn main() {
     let mut worst = 0.0f64;
     for (x, u, w) in &states {
         let a = hand.f6dof(x, u, w);
-        let b = na.f6dof(x, u, w);
+        let b = prod.f6dof(x, u, w);
+        assert_eq!(b, na.f6dof(x, u, w), "the bench copy is physics.rs");
         for i in 0..6 {
             worst = worst.max((a[i] - b[i]).abs() / a[i].abs().max(1e-3));
         }
     }
     pair(
-        "Physics::f6dof",
+        "f6dof (both in bench)",
         &states,
         |(x, u, w)| hand.f6dof(&x, &u, &w),
         |(x, u, w)| na.f6dof(&x, &u, &w),
+    );
+    pair(
+        "f6dof (nalgebra: lib)",
+        &states,
+        |(x, u, w)| hand.f6dof(&x, &u, &w),
+        |(x, u, w)| prod.f6dof(&x, &u, &w),
     );
     println!("  f6dof nalgebra against hand: worst relative difference {worst:.1e}");
     match load {
