@@ -108,7 +108,8 @@ def main() -> int:
     p.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated (default: e1,...,e5)")
     p.add_argument("--allow-load", action="store_true",
                    help="print the ratios even when the machine was not quiet, marked so (default: withheld)")
-    p.add_argument("--repeats", type=int, default=3, help="interleaved repeats, minimum reported (default: 3)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="interleaved repeats, minimum reported; 0: only the --curves (default: 3)")
     p.add_argument("--train-episodes", type=int, default=20, help="first N id_train episodes (default: 20)")
     p.add_argument("--threads", type=int, default=1, help="torch threads in each run (default: 1)")
     p.add_argument("--curves", action="store_true", help="also the same-seed validation curves, old and new")
@@ -160,7 +161,10 @@ def main() -> int:
              "| variant | stage | windows | old epoch s | new epoch s | speed-up | old CPU s | new CPU s | CPU ratio "
              "| first epoch old / new s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for v in variants:
+    if args.repeats == 0:  # the curves only
+        lines = [f"Old code: {old_refs}; new: the working tree. {args.train_episodes} id_train episodes, "
+                 "`cpu` profile batches, at most 8 per epoch (the curves, no timings)."]
+    for v in variants if args.repeats > 0 else []:
         o = min(r["epoch_s"] for r in times[(v, "old")])
         n = min(r["epoch_s"] for r in times[(v, "new")])
         oc = min(r["process_cpu_s"] for r in times[(v, "old")])
