@@ -43,7 +43,8 @@ def study_section(study: dict, trial: str, variant: str, name: str, study_label:
     cols = [c for c in COLS if any(study["metrics"][p].get(trial, {}).get(c[0]) is not None for p in presets)]
     h = study["header"]
     lines = [f"**Study evaluation** (`ustar replay` through the study's evaluation, pooled over each preset's "
-             f"flights; `{study_label}/report/study.md`, committed as `reports/study/study.md`; profile `{h['profile']}`, created {h['created']}; "
+             f"flights; `{study_label}/report/study.md`, committed as `reports/study/study.md`; "
+             f"profile `{h['profile']}`, created {h['created']}; "
              f"reproduce one row with `target/release/ustar replay --model models/{name} {data_label}/id_test.csv`):",
              "", "| preset | " + " | ".join(c[1] for c in cols) + " |", "|---|" + "---|" * len(cols)]
     for p in presets:
