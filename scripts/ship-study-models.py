@@ -38,12 +38,14 @@ def _fmt(v, f: str) -> str:
     return "–" if v is None else f.format(v)
 
 
-def study_section(study: dict, trial: str, variant: str, name: str, study_label: str, data_label: str) -> list[str]:
+def study_section(study: dict, trial: str, variant: str, name: str, study_label: str, data_label: str,
+                  committed: bool) -> list[str]:
     presets = list(study["metrics"])
     cols = [c for c in COLS if any(study["metrics"][p].get(trial, {}).get(c[0]) is not None for p in presets)]
     h = study["header"]
     lines = [f"**Study evaluation** (`ustar replay` through the study's evaluation, pooled over each preset's "
-             f"flights; `{study_label}/report/study.md`, committed as `reports/study/study.md`; "
+             f"flights; `{study_label}/report/study.md`"
+             + (", committed as `reports/study/study.md`; " if committed else "; ") +
              f"profile `{h['profile']}`, created {h['created']}; "
              f"reproduce one row with `target/release/ustar replay --model models/{name} {data_label}/id_test.csv`):",
              "", "| preset | " + " | ".join(c[1] for c in cols) + " |", "|---|" + "---|" * len(cols)]
@@ -78,7 +80,11 @@ def main() -> int:
     from ustar_train.export import GENERATED_MARK, model_card_markdown
 
     study_dir = Path(args.study)
-    study = json.loads((study_dir / "report" / "study.json").read_text())
+    study_bytes = (study_dir / "report" / "study.json").read_bytes()
+    study = json.loads(study_bytes)
+    committed_report = ROOT / "reports" / "study" / "study.json"
+    # the card names the committed copy only when it is this study's report
+    committed = committed_report.is_file() and committed_report.read_bytes() == study_bytes
     sha = {t["checkpoint"]: t.get("model_safetensors_sha256") for t in study["trials"]}
     for pair in args.ship.split(","):
         variant, name = pair.split("=")
@@ -93,8 +99,8 @@ def main() -> int:
         card["name"] = name
         card["training"]["data_dir"] = args.data_label
         text = model_card_markdown(card).replace(GENERATED_MARK + "\n\n", "", 1)  # composed here, kept as is
-        text = text.rstrip("\n") + "\n\n" + "\n".join(study_section(study, trial, variant, name, args.study_label,
-                                                                     args.data_label))
+        section = study_section(study, trial, variant, name, args.study_label, args.data_label, committed)
+        text = text.rstrip("\n") + "\n\n" + "\n".join(section)
         for note in args.note:
             text += note.strip() + "\n\n"
         dest = Path(args.out) / name
