@@ -5,7 +5,7 @@ same checkpoint, windows and thread count, and prints one JSON line.
     - `evaluate_f64`: `ustar_train.evaluate.one_step_predictions` as `ustar-train evaluate`
       runs it (float64, batch 256);
     - per precision (`f64`, `f32`): the same computation under `torch.inference_mode()`
-      at each batch size of `--batches` (default 256..8192), the best one kept;
+      at each batch size of `--batches` (default 64..8192), the best one kept;
     - `f32_compiled`: the float32 model through `torch.compile` at the best float32 batch
       (windows padded to whole batches so one graph serves, the padding counted; under
       `torch.no_grad()`, as dynamo's guards fail under inference mode here); when
@@ -65,7 +65,7 @@ def main() -> None:
     ap.add_argument("--model", required=True)
     ap.add_argument("--data", required=True, help="one episode CSV")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--batches", default="256,512,1024,2048,4096,8192", help="batch sizes swept")
+    ap.add_argument("--batches", default="64,128,256,512,1024,2048,4096,8192", help="batch sizes swept")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--rollout-steps", type=int, default=100)
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile attempt")

@@ -3,7 +3,7 @@
 //!
 //! (a) one-step replay throughput: `Model::one_step_flight` over every window of the
 //!     flights, at float64 and at float32 (`Precision`), vs PyTorch at its best of the
-//!     same precision (benches/replay_vs_torch.py: inference mode, batch sweep 256..8192,
+//!     same precision (benches/replay_vs_torch.py: inference mode, batch sweep 64..8192,
 //!     and `torch.compile` at float32), and vs `ustar-train evaluate`'s own float64 path;
 //! (b) rollout per-step latency at batch 1: `Model::rollout` vs `UStarModel.rollout`
 //!     (torch eager), at float64 and at float32 (`Precision` against the float32 model).

@@ -15,11 +15,12 @@ use std::cell::RefCell;
 use rayon::prelude::*;
 
 use super::card::{Integrator, Variant};
-use super::gru_one::{run_window, WindowScratch};
+use super::gru_one::{run_window, OneReal, WindowScratch};
+use super::gru_pair::{with_pair, Pair, Ring};
 use super::layers::{Gru, FEAT, GRU_IN};
 use super::physics::h_kin;
 use super::simd::dispatch;
-use super::{Model, StepOutput};
+use super::{Model, Precision, StepOutput};
 use ustar_episode::frames::wrap_angle;
 
 #[inline]
@@ -449,6 +450,123 @@ fn position_shift(m: &Model, gru: &Gru, x: &[f64; 12], pref: &[f64; 3], c: &mut 
     }
 }
 
+/// Rollout steps from which [`Model::rollout`] runs the GRU on two threads
+/// (`gru_pair`; starting the helper costs about as much as one step).
+const PAIR_MIN_STEPS: usize = 8;
+
+/// Whether a rollout of `kmax` steps runs its GRU on two threads: when the caller is not
+/// itself one of rayon's workers (a replay of several flights already runs one flight
+/// per thread), rayon's pool (`--threads`) has at least two threads, and the rollout is
+/// long enough to pay for the helper.
+fn use_pair(kmax: usize) -> bool {
+    kmax >= PAIR_MIN_STEPS
+        && rayon::current_thread_index().is_none()
+        && rayon::current_num_threads() >= 2
+}
+
+/// Where the rollout's windows run: one thread or the pair.
+trait Windows {
+    /// The window inputs, between windows.
+    fn ring(&mut self) -> &mut Ring;
+    /// The final hidden state of the window at ring offset `off`.
+    fn window(&mut self, off: usize) -> &[f64];
+}
+
+impl<T: OneReal> Windows for Pair<'_, T> {
+    fn ring(&mut self) -> &mut Ring {
+        Pair::ring(self)
+    }
+    fn window(&mut self, off: usize) -> &[f64] {
+        Pair::window(self, off)
+    }
+}
+
+/// The rollout's windows on the calling thread (`gru_one`).
+struct OneThread<'a> {
+    gru: &'a Gru,
+    precision: Precision,
+    hlen: usize,
+    ring: Ring,
+    sc: WindowScratch,
+}
+
+impl Windows for OneThread<'_> {
+    fn ring(&mut self) -> &mut Ring {
+        &mut self.ring
+    }
+    fn window(&mut self, off: usize) -> &[f64] {
+        let (hlen, g3) = (self.hlen, 3 * self.gru.nh);
+        let ring = &self.ring;
+        run_window(
+            self.gru,
+            self.precision,
+            hlen,
+            &mut self.sc,
+            #[inline(always)]
+            |kk, gi| {
+                let slot = (off + kk) % hlen;
+                let qi = (kk > 0).then(|| &ring.q[slot * g3..(slot + 1) * g3]);
+                shifted_input(gi, &ring.p[slot * g3..(slot + 1) * g3], &ring.c, qi);
+            },
+        )
+    }
+}
+
+/// The recorded inputs and the growing state buffer of a rollout.
+struct RolloutIo<'a> {
+    u: &'a [[f64; 4]],
+    w: &'a [[f64; 3]],
+    pref: [f64; 3],
+    kmax: usize,
+    /// The warm-start states, then each prediction.
+    buf: &'a mut Vec<[f64; 12]>,
+    hs: &'a mut HeadScratch,
+}
+
+impl Model {
+    /// The rollout's steps with the GRU encoder: per step the window's shift, its GRU
+    /// (`win`), the heads; then the new sample projected into the ring slot of the one
+    /// leaving the window.
+    fn rollout_gru(&self, gru: &Gru, io: &mut RolloutIo<'_>, win: &mut impl Windows) {
+        let hlen = self.history;
+        let g3 = 3 * gru.nh;
+        let (u, w, pref) = (io.u, io.w, io.pref);
+        let mut z = [0.0; FEAT];
+        let mut d = [0.0; FEAT];
+        for k in 0..io.kmax {
+            let t = hlen - 1 + k;
+            position_shift(self, gru, &io.buf[t], &pref, &mut win.ring().c);
+            let h = win.window(k);
+            let o = self.finish(Some(h), &io.buf[t], &u[t], &w[t], io.hs);
+            io.buf.push(o.mean);
+            // Project the new sample into the slot of the one leaving the window.
+            let i = t + 1;
+            if k + 1 < io.kmax {
+                let slot = i % hlen;
+                let buf = &*io.buf;
+                self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
+                self.dz(
+                    &buf[i - 1],
+                    &u[i - 1],
+                    &w[i - 1],
+                    &buf[i],
+                    &u[i],
+                    &w[i],
+                    &mut d,
+                );
+                let ring = win.ring();
+                dispatch(
+                    #[inline(always)]
+                    || {
+                        gru.project(0, &z, &mut ring.p[slot * g3..(slot + 1) * g3], true);
+                        gru.project(FEAT, &d, &mut ring.q[slot * g3..(slot + 1) * g3], false);
+                    },
+                );
+            }
+        }
+    }
+}
+
 impl Model {
     /// Every one-step window of one flight (`x`, `u`, `w` of equal length N): windows end
     /// at t = H-1 .. N-2 (N - H of them; none when N <= H). Batched and parallel.
@@ -548,54 +666,40 @@ impl Model {
             }
             Some(enc) => {
                 let gru = &enc.gru;
-                let g3 = 3 * gru.nh;
                 let pref = [x[0][9], x[0][10], x[0][11]];
                 // Ring of the window's projections: slot i % H holds sample i.
-                let (mut p, mut q) =
-                    project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
-                let mut c = vec![0.0; g3];
-                let mut sc = WindowScratch::new(gru.nh);
-                let mut z = [0.0; FEAT];
-                let mut d = [0.0; FEAT];
-                for k in 0..kmax {
-                    let t = hlen - 1 + k;
-                    position_shift(self, gru, &buf[t], &pref, &mut c);
-                    let h = run_window(
+                let (p, q) = project_samples(self, gru, &x[..hlen], &u[..hlen], &w[..hlen], &pref);
+                let ring = Ring {
+                    p,
+                    q,
+                    c: vec![0.0; 3 * gru.nh],
+                };
+                let mut io = RolloutIo {
+                    u,
+                    w,
+                    pref,
+                    kmax,
+                    buf: &mut buf,
+                    hs: &mut hs,
+                };
+                match (use_pair(kmax), self.precision) {
+                    (true, Precision::F64) => with_pair(&gru.one64, hlen, ring, |pair| {
+                        self.rollout_gru(gru, &mut io, pair)
+                    }),
+                    (true, Precision::F32) => with_pair(&gru.one32, hlen, ring, |pair| {
+                        self.rollout_gru(gru, &mut io, pair)
+                    }),
+                    (false, p) => self.rollout_gru(
                         gru,
-                        self.precision,
-                        hlen,
-                        &mut sc,
-                        #[inline(always)]
-                        |kk, gi| {
-                            let slot = (k + kk) % hlen;
-                            let qi = (kk > 0).then(|| &q[slot * g3..(slot + 1) * g3]);
-                            shifted_input(gi, &p[slot * g3..(slot + 1) * g3], &c, qi);
+                        &mut io,
+                        &mut OneThread {
+                            gru,
+                            precision: p,
+                            hlen,
+                            ring,
+                            sc: WindowScratch::new(gru.nh),
                         },
-                    );
-                    let o = self.finish(Some(h), &buf[t], &u[t], &w[t], &mut hs);
-                    buf.push(o.mean);
-                    // Project the new sample into the slot of the one leaving the window.
-                    let i = t + 1;
-                    if k + 1 < kmax {
-                        let slot = i % hlen;
-                        self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
-                        self.dz(
-                            &buf[i - 1],
-                            &u[i - 1],
-                            &w[i - 1],
-                            &buf[i],
-                            &u[i],
-                            &w[i],
-                            &mut d,
-                        );
-                        dispatch(
-                            #[inline(always)]
-                            || {
-                                gru.project(0, &z, &mut p[slot * g3..(slot + 1) * g3], true);
-                                gru.project(FEAT, &d, &mut q[slot * g3..(slot + 1) * g3], false);
-                            },
-                        );
-                    }
+                    ),
                 }
             }
         }

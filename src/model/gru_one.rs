@@ -34,12 +34,15 @@ pub(crate) trait OneReal: Real {
     );
     /// Units per block.
     const UNITS: usize;
+    /// Whether the gate math is fused too (the kernel's `G`).
+    const FUSED_GATES: bool;
 }
 
 impl OneReal for f64 {
     // Measured (standalone copy, one thread, min of 20000 windows): blocks of 8 units
     // 1.25 µs per step against 1.29 (16), 1.33 (32) and 1.56 for the unfused product.
     const UNITS: usize = 8;
+    const FUSED_GATES: bool = false;
     #[inline(always)]
     fn run_one<I: FnMut(usize, &mut [f64])>(
         k: &OneStep<f64>,
@@ -61,6 +64,7 @@ impl OneReal for f64 {
 impl OneReal for f32 {
     // Measured as for f64: blocks of 32 units 0.27 µs per step (16: 0.41, 64: 0.52).
     const UNITS: usize = 32;
+    const FUSED_GATES: bool = true;
     #[inline(always)]
     fn run_one<I: FnMut(usize, &mut [f64])>(
         k: &OneStep<f32>,
@@ -116,7 +120,7 @@ unsafe fn one_avx2<
 /// `W_hh` and `b_hh` of a GRU packed for the batch-1 kernel.
 #[derive(Debug, Clone)]
 pub(crate) struct OneStep<T> {
-    nh: usize,
+    pub(super) nh: usize,
     /// Units in blocks of [`OneReal::UNITS`], the last `nh % UNITS` singly: the block at
     /// unit `j0` of `jb` units holds, for each input `kk`, the `3 jb` weights
     /// `W_hh[gate nh + j0 + j][kk]` (gate r, z, n outer; j inner) at `3 nh j0 + 3 jb kk`.
@@ -124,7 +128,7 @@ pub(crate) struct OneStep<T> {
     /// `b_hh` (r, z, n).
     b: Vec<T>,
     /// The code path.
-    isa: Isa,
+    pub(super) isa: Isa,
 }
 
 /// Working memory of [`OneStep::run`]; [`OneScratch::h`] is the result.
@@ -288,7 +292,7 @@ fn one_generic<T: Real, const U: usize, const F: bool, const G: bool, I>(
 /// The gate rows of units `j0 .. j0 + J` and their update: reads `ha` (the state before
 /// the step; all zero when `first`, and the product is then skipped), writes `hb`.
 #[inline(always)]
-fn unit_block<T: Real, const J: usize, const F: bool, const G: bool>(
+pub(super) fn unit_block<T: Real, const J: usize, const F: bool, const G: bool>(
     k: &OneStep<T>,
     j0: usize,
     first: bool,

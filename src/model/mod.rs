@@ -36,6 +36,7 @@ mod forward;
 pub mod golden;
 mod gru_kernel;
 mod gru_one;
+mod gru_pair;
 #[doc(hidden)]
 pub mod kernel_bench;
 mod layers;

@@ -305,22 +305,25 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
     }
 }
 
-/// Replays every flight in parallel; `on_done` is called after each flight.
+/// Replays every flight in parallel; `on_done` is called after each flight. A single
+/// flight is replayed on the calling thread, so that its one-step windows spread over
+/// rayon's pool and its rollout runs the GRU on two threads (`Model::rollout`).
 pub fn replay(
     model: &Model,
     inputs: &Inputs,
     opts: &ReplayOptions,
     on_done: &(dyn Fn(&FlightResult) + Sync),
 ) -> ReplayResult {
-    let flights: Vec<FlightResult> = inputs
-        .flights
-        .par_iter()
-        .map(|f| {
-            let r = replay_flight(model, f, opts);
-            on_done(&r);
-            r
-        })
-        .collect();
+    let one = |f: &InputFlight| {
+        let r = replay_flight(model, f, opts);
+        on_done(&r);
+        r
+    };
+    let flights: Vec<FlightResult> = if inputs.flights.len() == 1 {
+        inputs.flights.iter().map(one).collect()
+    } else {
+        inputs.flights.par_iter().map(one).collect()
+    };
     ReplayResult {
         flights,
         warnings: inputs.warnings.clone(),
