@@ -411,21 +411,25 @@ fn run_generic<T: Real, const L: usize, const J: usize, const F: bool>(
             let q = &b.qt[g * n + s..g * n + s + b.used];
             if b.used == L {
                 // Fixed length: vectorised without a scalar remainder loop.
-                let (p, q, base): (&[f64; L], &[f64; L], &[f64; L]) = (
+                // Loaded into locals first: with loads and stores interleaved through
+                // the slices LLVM could not rule out that `out` overlaps them and left
+                // the loop scalar (a tenth of the kernel's time).
+                let (p, q, base): ([f64; L], [f64; L], [f64; L]) = (
                     p.try_into().expect("L lanes"),
                     q.try_into().expect("L lanes"),
                     base.try_into().expect("L lanes"),
                 );
-                let out: &mut [T; L] = out.try_into().expect("L lanes");
+                let mut o = [T::ZERO; L];
                 if step == 0 {
                     for l in 0..L {
-                        out[l] = T::of(p[l] + base[l]);
+                        o[l] = T::of(p[l] + base[l]);
                     }
                 } else {
                     for l in 0..L {
-                        out[l] = T::of(p[l] + q[l] + base[l]);
+                        o[l] = T::of(p[l] + q[l] + base[l]);
                     }
                 }
+                out.copy_from_slice(&o);
             } else {
                 for l in 0..b.used {
                     out[l] = T::of(p[l] + if step == 0 { 0.0 } else { q[l] } + base[l]);
