@@ -17,9 +17,10 @@
 
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use super::gru_kernel::{Isa, Real};
-use super::gru_one::{unit_block, OneReal, OneStep};
+use super::gru_one::{unit_block, OneReal, OneScratch, OneStep};
 
 /// The inputs of the rollout's windows: a ring of `H` per-sample projections (slot
 /// `i % H` holds sample `i`), `P` (`b_ih + W_z z`) and `Q` (`W_dz dz`), `3 nh` each, and
@@ -272,13 +273,33 @@ fn window<T: OneReal>(
     }
 }
 
+/// Windows timed each way before [`Pair::window`] settles on the faster.
+const PROBE_WINDOWS: usize = 3;
+
+/// How [`Pair::window`] runs the next window.
+#[derive(Debug, Clone, Copy)]
+enum Mode {
+    /// Alternating pair and one thread, keeping the fastest window time of each.
+    Probe {
+        n: usize,
+        pair: Duration,
+        alone: Duration,
+    },
+    /// On both threads.
+    Pair,
+    /// On the main thread alone (the helper has been stopped).
+    Alone,
+}
+
 /// The main thread's end of a running pair: see [`with_pair`].
 pub(crate) struct Pair<'a, T> {
     k: &'a OneStep<T>,
     sh: &'a Shared<T>,
     hlen: usize,
     half: Half<T>,
+    one: OneScratch<T>,
     posted: usize,
+    mode: Mode,
     h: Vec<f64>,
 }
 
@@ -292,8 +313,45 @@ impl<T: OneReal> Pair<'_, T> {
     }
 
     /// Runs the window at ring offset `off` over `H` steps from `h_0 = 0`; returns its
-    /// final hidden state (float64).
+    /// final hidden state (float64). Both ways give the same bits, so the first windows
+    /// are timed each way and the rest run the faster: on a virtual machine the two
+    /// vCPUs may share a physical core, and the pair is then slower than one thread.
     pub fn window(&mut self, off: usize) -> &[f64] {
+        match self.mode {
+            Mode::Pair => self.window_pair(off),
+            Mode::Alone => self.window_alone(off),
+            Mode::Probe { n, pair, alone } => {
+                let t0 = Instant::now();
+                if n % 2 == 0 {
+                    self.window_pair(off);
+                } else {
+                    self.window_alone(off);
+                }
+                let dt = t0.elapsed();
+                let (pair, alone) = if n % 2 == 0 {
+                    (pair.min(dt), alone)
+                } else {
+                    (pair, alone.min(dt))
+                };
+                self.mode = if n + 1 < 2 * PROBE_WINDOWS {
+                    Mode::Probe {
+                        n: n + 1,
+                        pair,
+                        alone,
+                    }
+                } else if pair < alone {
+                    Mode::Pair
+                } else {
+                    self.sh.posted.store(STOP, Ordering::Release);
+                    Mode::Alone
+                };
+            }
+        }
+        &self.h
+    }
+
+    /// The window on both threads, the result in `self.h`.
+    fn window_pair(&mut self, off: usize) {
         self.sh.offset.store(off, Ordering::Relaxed);
         self.posted += 1;
         self.sh.posted.store(self.posted, Ordering::Release);
@@ -301,7 +359,32 @@ impl<T: OneReal> Pair<'_, T> {
         for (o, v) in self.h.iter_mut().zip(&self.half.ha) {
             *o = v.to_f64();
         }
-        &self.h
+    }
+
+    /// The window on this thread alone (`gru_one`), the result in `self.h`.
+    fn window_alone(&mut self, off: usize) {
+        let hlen = self.hlen;
+        // SAFETY: the helper is waiting for a post (or stopped): it does not read the ring.
+        let ring = unsafe { &*self.sh.ring.get() };
+        let g3 = ring.c.len();
+        self.k.run(
+            hlen,
+            &mut self.one,
+            #[inline(always)]
+            |kk, gi| {
+                let slot = (off + kk) % hlen;
+                let (p, q) = (&ring.p[slot * g3..(slot + 1) * g3], &ring.q[slot * g3..]);
+                for (g, o) in gi.iter_mut().enumerate() {
+                    // As `forward::shifted_input`.
+                    *o = if kk == 0 {
+                        p[g] - ring.c[g]
+                    } else {
+                        p[g] - ring.c[g] + q[g]
+                    };
+                }
+            },
+        );
+        self.h.copy_from_slice(&self.one.h);
     }
 }
 
@@ -338,7 +421,13 @@ pub(crate) fn with_pair<T: OneReal, R>(
             sh: &sh,
             hlen,
             half: Half::new(nh),
+            one: OneScratch::default(),
             posted: 0,
+            mode: Mode::Probe {
+                n: 0,
+                pair: Duration::MAX,
+                alone: Duration::MAX,
+            },
             h: vec![0.0; nh],
         };
         let r = body(&mut pair);
@@ -350,7 +439,6 @@ pub(crate) fn with_pair<T: OneReal, R>(
 #[cfg(test)]
 mod tests {
     use super::super::gru_kernel::detect;
-    use super::super::gru_one::OneScratch;
     use super::*;
 
     /// Step `kk`'s input of the window at ring offset `off`, as `forward::shifted_input`.
@@ -367,9 +455,13 @@ mod tests {
         }
     }
 
+    /// Windows per check: the probe (both ways) and then the chosen way.
+    const WINDOWS: usize = 2 * PROBE_WINDOWS + 3;
+
     /// Every path this CPU has, both precisions, hidden sizes with and without single
     /// units, odd and even window lengths, several windows (mailbox parity across
-    /// windows): the pair gives bit for bit the one-thread kernel.
+    /// windows; the probe's alternation and the way chosen after it): the pair gives bit
+    /// for bit the one-thread kernel.
     #[test]
     fn pair_matches_one_thread() {
         let mut seed = 4242u64;
@@ -404,7 +496,7 @@ mod tests {
                 ) {
                     let k = OneStep::<T>::new_for(isa, nh, w, b);
                     let mut s = OneScratch::<T>::default();
-                    let want: Vec<Vec<f64>> = (0..5)
+                    let want: Vec<Vec<f64>> = (0..WINDOWS)
                         .map(|w| {
                             let mut r = ring.clone();
                             r.c.iter_mut().for_each(|c| *c += 0.1 * w as f64);
@@ -413,7 +505,7 @@ mod tests {
                         })
                         .collect();
                     let got = with_pair(&k, hlen, ring.clone(), |pair| {
-                        (0..5)
+                        (0..WINDOWS)
                             .map(|w| {
                                 pair.ring().c = ring.c.iter().map(|c| c + 0.1 * w as f64).collect();
                                 pair.window(3 * w).to_vec()
