@@ -520,6 +520,31 @@ fn accumulate<T: Real, const L: usize, const J: usize, const F: bool>(
     (ar, az, an)
 }
 
+/// Helpers of the kernels' tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::{detect, Isa};
+
+    /// A seeded uniform draw in [-0.3, 0.3) (an LCG: the same numbers everywhere).
+    pub fn rng(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.6
+        }
+    }
+
+    /// Every code path this CPU runs, the scalar one first.
+    pub fn paths() -> &'static [Isa] {
+        match detect() {
+            Isa::Avx512 => &[Isa::Scalar, Isa::Avx2, Isa::Avx512],
+            Isa::Avx2 => &[Isa::Scalar, Isa::Avx2],
+            Isa::Scalar => &[Isa::Scalar],
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -594,13 +619,7 @@ mod tests {
     /// that is not a multiple of the unit block and a partly used block.
     #[test]
     fn lockstep_matches_plain_gru() {
-        let mut seed = 12345u64;
-        let mut rnd = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.6
-        };
+        let mut rnd = testing::rng(12345);
         for nh in [7usize, 8] {
             let g3 = 3 * nh;
             let steps = 5;

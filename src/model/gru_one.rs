@@ -365,7 +365,7 @@ fn accumulate<T: Real, const J: usize, const F: bool>(
 
 #[cfg(test)]
 mod tests {
-    use super::super::gru_kernel::detect;
+    use super::super::gru_kernel::testing;
     use super::super::simd::{sigmoid_fast, tanh_fast};
     use super::*;
 
@@ -404,18 +404,8 @@ mod tests {
     /// multiple of the unit blocks, odd and even step counts (both walk orders).
     #[test]
     fn one_step_matches_plain_gru() {
-        let mut seed = 777u64;
-        let mut rnd = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.6
-        };
-        let paths: &[Isa] = match detect() {
-            Isa::Avx512 => &[Isa::Scalar, Isa::Avx2, Isa::Avx512],
-            Isa::Avx2 => &[Isa::Scalar, Isa::Avx2],
-            Isa::Scalar => &[Isa::Scalar],
-        };
+        let mut rnd = testing::rng(777);
+        let paths = testing::paths();
         for (nh, steps) in [(64usize, 7usize), (37, 6), (5, 3)] {
             let g3 = 3 * nh;
             let w_hh_t: Vec<f64> = (0..nh * g3).map(|_| rnd()).collect();

@@ -438,7 +438,7 @@ pub(crate) fn with_pair<T: OneReal, R>(
 
 #[cfg(test)]
 mod tests {
-    use super::super::gru_kernel::detect;
+    use super::super::gru_kernel::testing;
     use super::*;
 
     /// Step `kk`'s input of the window at ring offset `off`, as `forward::shifted_input`.
@@ -464,18 +464,8 @@ mod tests {
     /// for bit the one-thread kernel.
     #[test]
     fn pair_matches_one_thread() {
-        let mut seed = 4242u64;
-        let mut rnd = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.6
-        };
-        let paths: &[Isa] = match detect() {
-            Isa::Avx512 => &[Isa::Scalar, Isa::Avx2, Isa::Avx512],
-            Isa::Avx2 => &[Isa::Scalar, Isa::Avx2],
-            Isa::Scalar => &[Isa::Scalar],
-        };
+        let mut rnd = testing::rng(4242);
+        let paths = testing::paths();
         for (nh, hlen) in [(64usize, 7usize), (64, 50), (37, 6), (5, 3)] {
             let g3 = 3 * nh;
             let w_hh_t: Vec<f64> = (0..nh * g3).map(|_| rnd()).collect();
