@@ -422,7 +422,7 @@ fn project_samples(
 /// Step input of a window from per-sample projections: `gi = p - c + q`, with `q`
 /// left out at the window's first step (where `dz = 0`).
 #[inline(always)]
-fn shifted_input(gi: &mut [f64], p: &[f64], c: &[f64], q: Option<&[f64]>) {
+pub(super) fn shifted_input(gi: &mut [f64], p: &[f64], c: &[f64], q: Option<&[f64]>) {
     let g3 = gi.len();
     let (p, c) = (&p[..g3], &c[..g3]);
     match q {
@@ -495,19 +495,14 @@ impl Windows for OneThread<'_> {
         &mut self.ring
     }
     fn window(&mut self, off: usize) -> &[f64] {
-        let (hlen, g3) = (self.hlen, 3 * self.gru.nh);
-        let ring = &self.ring;
+        let (hlen, ring) = (self.hlen, &self.ring);
         run_window(
             self.gru,
             self.precision,
             hlen,
             &mut self.sc,
             #[inline(always)]
-            |kk, gi| {
-                let slot = (off + kk) % hlen;
-                let qi = (kk > 0).then(|| &ring.q[slot * g3..(slot + 1) * g3]);
-                shifted_input(gi, &ring.p[slot * g3..(slot + 1) * g3], &ring.c, qi);
-            },
+            |kk, gi| ring.step_input(hlen, off, kk, gi),
         )
     }
 }

@@ -19,6 +19,7 @@ use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use super::forward::shifted_input;
 use super::gru_kernel::{Isa, Real};
 use super::gru_one::{unit_block, OneReal, OneScratch, OneStep};
 
@@ -34,6 +35,18 @@ pub(crate) struct Ring {
     pub q: Vec<f64>,
     /// `C`, `3 nh`.
     pub c: Vec<f64>,
+}
+
+impl Ring {
+    /// Step `kk`'s input of the window at ring offset `off` (`3 nh` values), by
+    /// `forward::shifted_input`; `window_generic` forms the same rows for one side only.
+    #[inline(always)]
+    pub fn step_input(&self, hlen: usize, off: usize, kk: usize, gi: &mut [f64]) {
+        let g3 = self.c.len();
+        let slot = (off + kk) % hlen;
+        let q = (kk > 0).then(|| &self.q[slot * g3..(slot + 1) * g3]);
+        shifted_input(gi, &self.p[slot * g3..(slot + 1) * g3], &self.c, q);
+    }
 }
 
 /// `posted` value that ends the helper.
@@ -167,7 +180,7 @@ fn window_generic<T: Real, const U: usize, const F: bool, const G: bool>(
         );
         for gate in 0..3 {
             for g in gate * nh + lo..gate * nh + hi {
-                // As `forward::shifted_input`, then to `T` (as `gru_one`).
+                // `Ring::step_input` for this side's rows, then to `T` (as `gru_one`).
                 let v = if step == 0 {
                     p[g] - ring.c[g]
                 } else {
@@ -366,23 +379,11 @@ impl<T: OneReal> Pair<'_, T> {
         let hlen = self.hlen;
         // SAFETY: the helper is waiting for a post (or stopped): it does not read the ring.
         let ring = unsafe { &*self.sh.ring.get() };
-        let g3 = ring.c.len();
         self.k.run(
             hlen,
             &mut self.one,
             #[inline(always)]
-            |kk, gi| {
-                let slot = (off + kk) % hlen;
-                let (p, q) = (&ring.p[slot * g3..(slot + 1) * g3], &ring.q[slot * g3..]);
-                for (g, o) in gi.iter_mut().enumerate() {
-                    // As `forward::shifted_input`.
-                    *o = if kk == 0 {
-                        p[g] - ring.c[g]
-                    } else {
-                        p[g] - ring.c[g] + q[g]
-                    };
-                }
-            },
+            |kk, gi| ring.step_input(hlen, off, kk, gi),
         );
         self.h.copy_from_slice(&self.one.h);
     }
@@ -441,20 +442,6 @@ mod tests {
     use super::super::gru_kernel::testing;
     use super::*;
 
-    /// Step `kk`'s input of the window at ring offset `off`, as `forward::shifted_input`.
-    fn ring_input(r: &Ring, hlen: usize, off: usize, kk: usize, gi: &mut [f64]) {
-        let g3 = r.c.len();
-        let slot = (off + kk) % hlen;
-        let (p, q) = (&r.p[slot * g3..], &r.q[slot * g3..]);
-        for (g, o) in gi.iter_mut().enumerate() {
-            *o = if kk == 0 {
-                p[g] - r.c[g]
-            } else {
-                p[g] - r.c[g] + q[g]
-            };
-        }
-    }
-
     /// Windows per check: the probe (both ways) and then the chosen way.
     const WINDOWS: usize = 2 * PROBE_WINDOWS + 3;
 
@@ -490,7 +477,7 @@ mod tests {
                         .map(|w| {
                             let mut r = ring.clone();
                             r.c.iter_mut().for_each(|c| *c += 0.1 * w as f64);
-                            k.run(hlen, &mut s, |kk, gi| ring_input(&r, hlen, 3 * w, kk, gi));
+                            k.run(hlen, &mut s, |kk, gi| r.step_input(hlen, 3 * w, kk, gi));
                             s.h.clone()
                         })
                         .collect();
