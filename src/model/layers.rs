@@ -53,32 +53,55 @@ fn matvec_blk<const BLK: usize, const F: bool>(
     w_t: &[f64],
     n: usize,
 ) {
-    let fma = |a: f64, b: f64, c: f64| if F { a.mul_add(b, c) } else { a * b + c };
-    let full = n / BLK * BLK;
     let mut c0 = 0;
-    while c0 < full {
-        let mut acc = [0.0; BLK];
-        if let Some(b) = bias {
-            acc.copy_from_slice(&b[c0..c0 + BLK]);
-        }
-        for (k, &xk) in x.iter().enumerate() {
-            let row: &[f64; BLK] = w_t[k * n + c0..k * n + c0 + BLK]
-                .try_into()
-                .expect("BLK values");
-            for l in 0..BLK {
-                acc[l] = fma(xk, row[l], acc[l]);
-            }
-        }
-        out[c0..c0 + BLK].copy_from_slice(&acc);
+    while c0 + BLK <= n {
+        outputs::<BLK, F>(out, bias, x, w_t, n, c0);
         c0 += BLK;
     }
-    for c in full..n {
-        let mut a = bias.map_or(0.0, |b| b[c]);
-        for (k, &xk) in x.iter().enumerate() {
-            a = fma(xk, w_t[k * n + c], a);
-        }
-        out[c] = a;
+    // The rest (all of the 6- and 12-wide output layers of the heads) in register blocks
+    // of 8, 4, 2, 1: one output after the other waited on each FMA's latency, half the
+    // heads' time. Each output's order of terms, so its bits, stays the same.
+    while c0 + 8 <= n {
+        outputs::<8, F>(out, bias, x, w_t, n, c0);
+        c0 += 8;
     }
+    if c0 + 4 <= n {
+        outputs::<4, F>(out, bias, x, w_t, n, c0);
+        c0 += 4;
+    }
+    if c0 + 2 <= n {
+        outputs::<2, F>(out, bias, x, w_t, n, c0);
+        c0 += 2;
+    }
+    if c0 < n {
+        outputs::<1, F>(out, bias, x, w_t, n, c0);
+    }
+}
+
+/// Outputs `c0 .. c0 + W` of [`matvec_blk`], accumulated in registers over the inputs.
+#[inline(always)]
+fn outputs<const W: usize, const F: bool>(
+    out: &mut [f64],
+    bias: Option<&[f64]>,
+    x: &[f64],
+    w_t: &[f64],
+    n: usize,
+    c0: usize,
+) {
+    let fma = |a: f64, b: f64, c: f64| if F { a.mul_add(b, c) } else { a * b + c };
+    let mut acc = [0.0; W];
+    if let Some(b) = bias {
+        acc.copy_from_slice(&b[c0..c0 + W]);
+    }
+    for (k, &xk) in x.iter().enumerate() {
+        let row: &[f64; W] = w_t[k * n + c0..k * n + c0 + W]
+            .try_into()
+            .expect("W values");
+        for l in 0..W {
+            acc[l] = fma(xk, row[l], acc[l]);
+        }
+    }
+    out[c0..c0 + W].copy_from_slice(&acc);
 }
 
 /// A one-layer GRU with PyTorch's gate order (r, z, n).
@@ -193,5 +216,50 @@ impl Mlp {
                 matvec_t(out, Some(&self.b2), tmp, &self.w2_t, self.out);
             },
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::simd::{avx2, dispatch};
+    use super::matvec_t;
+
+    /// The output blocks (64 or 32 wide, then 8, 4, 2, 1 for the rest) keep every
+    /// output's sum in its old order: `bias` first, then the inputs in turn, fused where
+    /// the CPU has FMA. So each output is bit for bit the plain sequential sum, for
+    /// widths that exercise every block size (the heads' 6 and 12 among them).
+    #[test]
+    fn matvec_tail_blocks_keep_each_sum_order() {
+        let mut rnd = super::super::gru_kernel::testing::rng(99);
+        for &(k, n) in &[
+            (64, 6),
+            (64, 12),
+            (83, 64),
+            (19, 1),
+            (7, 3),
+            (70, 77),
+            (5, 135),
+        ] {
+            let x: Vec<f64> = (0..k).map(|_| rnd()).collect();
+            let w_t: Vec<f64> = (0..k * n).map(|_| rnd()).collect();
+            let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
+            let mut out = vec![0.0; n];
+            dispatch(
+                #[inline(always)]
+                || matvec_t(&mut out, Some(&b), &x, &w_t, n),
+            );
+            let fused = avx2();
+            for c in 0..n {
+                let mut a = b[c];
+                for (kk, &xk) in x.iter().enumerate() {
+                    a = if fused {
+                        xk.mul_add(w_t[kk * n + c], a)
+                    } else {
+                        xk * w_t[kk * n + c] + a
+                    };
+                }
+                assert_eq!(out[c].to_bits(), a.to_bits(), "k {k} n {n} output {c}");
+            }
+        }
     }
 }
