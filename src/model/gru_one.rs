@@ -39,9 +39,12 @@ pub(crate) trait OneReal: Real {
 }
 
 impl OneReal for f64 {
-    // Measured (standalone copy, one thread, min of 20000 windows): blocks of 8 units
-    // 1.25 µs per step against 1.29 (16), 1.33 (32) and 1.56 for the unfused product.
-    const UNITS: usize = 8;
+    // Blocks of 16 units: 6 accumulator chains per input instead of 3 (8 units), so
+    // the FMA latency is hidden. Zen 5 (AVX-512), one-thread rollout per step: 16 units
+    // 0.038 ms, 8 units 0.046, 32 units 0.050. The AVX-512 machine of 2026-12-15 had
+    // 8 units 1.25 µs per GRU step against 1.29 (16) and 1.33 (32): a 3 % loss there
+    // against 17 % gained here.
+    const UNITS: usize = 16;
     const FUSED_GATES: bool = false;
     #[inline(always)]
     fn run_one<I: FnMut(usize, &mut [f64])>(
@@ -53,10 +56,10 @@ impl OneReal for f64 {
         match k.isa {
             // SAFETY: `isa()` found the features these kernels are compiled for.
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { one_avx512::<f64, 8, true, false, I>(k, steps, s, input) },
+            Isa::Avx512 => unsafe { one_avx512::<f64, 16, true, false, I>(k, steps, s, input) },
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { one_avx2::<f64, 8, true, false, I>(k, steps, s, input) },
-            _ => one_generic::<f64, 8, false, false, I>(k, steps, s, input),
+            Isa::Avx2 => unsafe { one_avx2::<f64, 16, true, false, I>(k, steps, s, input) },
+            _ => one_generic::<f64, 16, false, false, I>(k, steps, s, input),
         }
     }
 }

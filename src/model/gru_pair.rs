@@ -280,7 +280,7 @@ fn window<T: OneReal>(
         };
     }
     match (T::UNITS, T::FUSED_GATES) {
-        (8, false) => go!(8, false),
+        (16, false) => go!(16, false),
         (32, true) => go!(32, true),
         _ => unreachable!("gru_pair: unit block {} not compiled", T::UNITS),
     }
