@@ -11,7 +11,7 @@ same checkpoint, windows and thread count, and prints one JSON line.
       `torch.no_grad()`, as dynamo's guards fail under inference mode here); when
       compiling fails or is skipped (`--no-compile`) the reason is recorded instead.
 (b) rollout: `UStarModel.rollout` at batch 1 (eager, inference mode), per-step latency,
-    float64 and float32.
+    float64 and float32, the best of `--repeats` runs (as the Rust side).
 
 Run by the Rust bench; by hand: .venv/bin/python benches/replay_vs_torch.py --model DIR --data CSV.
 """
@@ -119,9 +119,8 @@ def main() -> None:
         w = torch.as_tensor(np.asarray(e.w[: H + k]), dtype=dt)[None]
         with torch.inference_mode():
             m.rollout(x0, u[:, : H + 2], w[:, : H + 2], 2)  # warm-up
-            t0 = time.perf_counter()
-            m.rollout(x0, u, w, k)
-            res[f"rollout_step_ms_{p}"] = (time.perf_counter() - t0) / k * 1e3
+            t = best_of(a.repeats, lambda m=m, x0=x0, u=u, w=w: m.rollout(x0, u, w, k))
+            res[f"rollout_step_ms_{p}"] = t / k * 1e3
     print(json.dumps(res))
 
 

@@ -4,7 +4,8 @@
 //! (a) one-step replay throughput: `Model::one_step_flight` over every window of the
 //!     flights, at float64 and at float32 (`Precision`), vs PyTorch at its best of the
 //!     same precision (benches/replay_vs_torch.py: inference mode, batch sweep 64..8192,
-//!     and `torch.compile` at float32), and vs `ustar-train evaluate`'s own float64 path;
+//!     `torch.compile` at float32, and at float64 `ustar-train evaluate`'s own path under
+//!     `no_grad` when that was faster), and vs that evaluate path alone;
 //! (b) rollout per-step latency at batch 1: `Model::rollout` vs `UStarModel.rollout`
 //!     (torch eager), at float64 and at float32 (`Precision` against the float32 model).
 //!
@@ -253,6 +254,9 @@ fn main() {
         ),
     }
     let t32 = compiled.map_or(t32_eager, |c| c.min(t32_eager));
+    // The best float64 configuration: the sweep's or the evaluate path's (`no_grad`,
+    // batch 256), whichever was faster in this run.
+    let t64 = t64.min(evaluate);
     let t_step = j["rollout_step_ms_f64"]
         .as_f64()
         .expect("rollout_step_ms_f64");
