@@ -10,7 +10,7 @@
 use rayon::prelude::*;
 
 use super::forward::HeadScratch;
-use super::gru_kernel::{Block, Lockstep, Real};
+use super::gru_kernel::{step_rows, Block, Lockstep, Real};
 use super::layers::{Gru, FEAT};
 use super::{Model, StepOutput};
 
@@ -34,6 +34,7 @@ impl Model {
         let (nh, g3) = (gru.nh, 3 * gru.nh);
         let pref = [x[0][9], x[0][10], x[0][11]];
         let (pt, qt) = self.project_transposed(gru, x, u, w, &pref);
+        let (p, pq) = step_rows::<T>(pt, qt);
         let l = k.lanes();
         let task = l * BLOCKS_PER_TASK;
         let starts: Vec<usize> = (0..nw).step_by(task).collect();
@@ -41,7 +42,7 @@ impl Model {
             .into_par_iter()
             .map(|t0| {
                 let mut out = Vec::with_capacity(task);
-                let mut base = vec![0.0; g3 * l];
+                let mut base = vec![T::ZERO; g3 * l];
                 let mut gi = vec![T::ZERO; g3 * l];
                 let mut h = vec![T::ZERO; nh * l];
                 let mut h2 = vec![T::ZERO; nh * l];
@@ -52,8 +53,8 @@ impl Model {
                     let used = l.min(nw - s0);
                     self.block_base(gru, x, &pref, s0, used, l, &mut base);
                     k.run_block(&mut Block {
-                        pt: &pt,
-                        qt: &qt,
+                        p: &p,
+                        pq: &pq,
                         n,
                         base: &base,
                         s0,
@@ -80,9 +81,10 @@ impl Model {
 
     /// Per-lane constant inputs of the block of windows starting at `s0 .. s0 + used`:
     /// `base[g][l] = [g < 2 nh] b_hh[g] - C_t[g]` with `C_t` the position shift of the
-    /// window ending at `t = s0 + l + H - 1`; unused lanes 0.
+    /// window ending at `t = s0 + l + H - 1` (formed in float64, rounded to `T`); unused
+    /// lanes 0.
     #[allow(clippy::too_many_arguments)]
-    fn block_base(
+    fn block_base<T: Real>(
         &self,
         gru: &Gru,
         x: &[[f64; 12]],
@@ -90,11 +92,11 @@ impl Model {
         s0: usize,
         used: usize,
         l: usize,
-        base: &mut [f64],
+        base: &mut [T],
     ) {
         let (nh, g3) = (gru.nh, 3 * gru.nh);
         let bh = gru.b_hh();
-        base.fill(0.0);
+        base.fill(T::ZERO);
         for lane in 0..used {
             let xt = &x[s0 + lane + self.history - 1];
             let v: [f64; 3] =
@@ -104,7 +106,7 @@ impl Model {
                 for (j, vj) in v.iter().enumerate() {
                     c += vj * gru.w_ih_t[(9 + j) * g3 + g];
                 }
-                base[g * l + lane] = if g < 2 * nh { bh[g] - c } else { -c };
+                base[g * l + lane] = T::of(if g < 2 * nh { bh[g] - c } else { -c });
             }
         }
     }

@@ -91,6 +91,8 @@ pub(crate) trait Real:
     fn units(isa: Isa) -> usize;
     /// Runs one block (see [`Lockstep::run_block`]) with the kernel for `isa`.
     fn run_block(k: &Lockstep<Self>, isa: Isa, b: &mut Block<'_, Self>);
+    /// `(P, P + Q)` rounded to this type, the sum in float64 (see [`step_rows`]).
+    fn step_rows(pt: Vec<f64>, qt: Vec<f64>) -> (Vec<Self>, Vec<Self>);
 }
 
 /// `a * b + c`, fused when `F` (FMA enabled in the calling context), else multiply then add.
@@ -177,6 +179,13 @@ impl Real for f64 {
             _ => run_generic::<f64, 4, 2, false>(k, b),
         }
     }
+    fn step_rows(pt: Vec<f64>, mut qt: Vec<f64>) -> (Vec<f64>, Vec<f64>) {
+        // In place: no copy of the flight's rows.
+        for (q, p) in qt.iter_mut().zip(&pt) {
+            *q += *p;
+        }
+        (pt, qt)
+    }
 }
 
 impl Real for f32 {
@@ -247,6 +256,10 @@ impl Real for f32 {
             _ => run_generic::<f32, 4, 2, false>(k, b),
         }
     }
+    fn step_rows(pt: Vec<f64>, qt: Vec<f64>) -> (Vec<f32>, Vec<f32>) {
+        let pq = pt.iter().zip(&qt).map(|(&p, &q)| (p + q) as f32).collect();
+        (pt.iter().map(|&p| p as f32).collect(), pq)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -309,26 +322,36 @@ pub(crate) struct Lockstep<T> {
 
 /// One block of lanes for [`Lockstep::run_block`].
 pub(crate) struct Block<'a, T> {
-    /// Per-sample input projections, transposed: `pt[g n + i]` (`3 nh` rows of `n`).
-    pub pt: &'a [f64],
-    /// The same for `Q` (the `dz` part, not used at a window's first step).
-    pub qt: &'a [f64],
-    /// Samples per row of `pt` and `qt`.
+    /// Per-sample input projections `P`, transposed, at `T`: `p[g n + i]` (`3 nh` rows
+    /// of `n`); a window's first step.
+    pub p: &'a [T],
+    /// `P + Q` (`Q` the `dz` part), the same layout; a window's later steps. See
+    /// [`step_rows`].
+    pub pq: &'a [T],
+    /// Samples per row of `p` and `pq`.
     pub n: usize,
     /// Per-lane constant input (`b_hh` of r and z minus the position shift), `[3 nh][L]`.
-    pub base: &'a [f64],
+    pub base: &'a [T],
     /// Lane `l` is the window that starts at sample `s0 + l`.
     pub s0: usize,
     /// Lanes in use (the rest get zero input).
     pub used: usize,
     /// Steps per window (H).
     pub steps: usize,
-    /// Working memory (`3 nh L` and twice `nh L`), any contents.
+    /// Working memory (`3 nh L`), any contents.
     pub gi: &'a mut [T],
     /// Hidden state `[nh][L]`, the result after the call.
     pub h: &'a mut [T],
     /// The other hidden-state buffer.
     pub h2: &'a mut [T],
+}
+
+/// The step-input rows of [`Block`] from the float64 projections (`[3 nh][n]` each):
+/// `(P, P + Q)` at `T`, the sum formed in float64 ([`Real::step_rows`]). At float64 a
+/// step input `(P + Q) + base` is then the sum it always was, bit for bit; at float32
+/// the kernel reads half the bytes, and one addition per lane and step is gone.
+pub(crate) fn step_rows<T: Real>(pt: Vec<f64>, qt: Vec<f64>) -> (Vec<T>, Vec<T>) {
+    T::step_rows(pt, qt)
 }
 
 impl<T: Real> Lockstep<T> {
@@ -381,8 +404,8 @@ impl<T: Real> Lockstep<T> {
                 && b.base.len() >= g3 * l
                 && b.used <= l
                 && (b.used == 0 || b.s0 + b.used - 1 + b.steps <= b.n)
-                && b.pt.len() >= g3 * b.n
-                && b.qt.len() >= g3 * b.n,
+                && b.p.len() >= g3 * b.n
+                && b.pq.len() >= g3 * b.n,
             "lockstep block: buffers do not match the kernel"
         );
         T::run_block(self, self.isa, b);
@@ -402,37 +425,30 @@ fn run_generic<T: Real, const L: usize, const J: usize, const F: bool>(
     let (mut ha, mut hb) = (&mut b.h[..nh * L], &mut b.h2[..nh * L]);
     ha.fill(T::ZERO);
     for step in 0..b.steps {
-        // Step inputs of every lane: P + [step > 0] Q + base.
+        // Step inputs of every lane: (P at the first step, else P + Q) + base.
         let s = b.s0 + step;
+        let src = if step == 0 { b.p } else { b.pq };
         for g in 0..g3 {
             let out = &mut gi[g * L..(g + 1) * L];
             let base = &b.base[g * L..(g + 1) * L];
-            let p = &b.pt[g * n + s..g * n + s + b.used];
-            let q = &b.qt[g * n + s..g * n + s + b.used];
+            let v = &src[g * n + s..g * n + s + b.used];
             if b.used == L {
-                // Fixed length: vectorised without a scalar remainder loop.
-                // Loaded into locals first: with loads and stores interleaved through
-                // the slices LLVM could not rule out that `out` overlaps them and left
-                // the loop scalar (a tenth of the kernel's time).
-                let (p, q, base): ([f64; L], [f64; L], [f64; L]) = (
-                    p.try_into().expect("L lanes"),
-                    q.try_into().expect("L lanes"),
+                // Fixed length: vectorised without a scalar remainder loop. Loaded into
+                // locals first: with loads and stores interleaved through the slices
+                // LLVM could not rule out that `out` overlaps them and left the loop
+                // scalar (a tenth of the kernel's time).
+                let (v, base): ([T; L], [T; L]) = (
+                    v.try_into().expect("L lanes"),
                     base.try_into().expect("L lanes"),
                 );
                 let mut o = [T::ZERO; L];
-                if step == 0 {
-                    for l in 0..L {
-                        o[l] = T::of(p[l] + base[l]);
-                    }
-                } else {
-                    for l in 0..L {
-                        o[l] = T::of(p[l] + q[l] + base[l]);
-                    }
+                for l in 0..L {
+                    o[l] = v[l] + base[l];
                 }
                 out.copy_from_slice(&o);
             } else {
                 for l in 0..b.used {
-                    out[l] = T::of(p[l] + if step == 0 { 0.0 } else { q[l] } + base[l]);
+                    out[l] = v[l] + base[l];
                 }
                 out[b.used..].fill(T::ZERO);
             }
@@ -669,10 +685,11 @@ mod tests {
                 let g3 = 3 * nh;
                 let k = Lockstep::<T>::new_for(isa, nh, w_hh_t, b_hh);
                 let l = k.lanes();
-                let mut base = vec![0.0; g3 * l];
+                let mut base = vec![T::ZERO; g3 * l];
                 for g in 0..2 * nh {
-                    base[g * l..(g + 1) * l].fill(b_hh[g]);
+                    base[g * l..(g + 1) * l].fill(T::of(b_hh[g]));
                 }
+                let (p, pq) = step_rows::<T>(pt.to_vec(), qt.to_vec());
                 let used = (l - 1).min(n - steps);
                 let (mut gi, mut h, mut h2) = (
                     vec![T::ZERO; g3 * l],
@@ -681,8 +698,8 @@ mod tests {
                 );
                 let s0 = 2;
                 k.run_block(&mut Block {
-                    pt,
-                    qt,
+                    p: &p,
+                    pq: &pq,
                     n,
                     base: &base,
                     s0,

@@ -8,7 +8,9 @@
 //! `w` on, and return the sum of the final hidden states (a checksum that keeps the work
 //! from being optimised away and lets the bench check that both agree).
 
-use super::gru_kernel::{isa, madd, sigmoid_lanes, tanh_lanes, Block, Isa, Lockstep, Real};
+use super::gru_kernel::{
+    isa, madd, sigmoid_lanes, step_rows, tanh_lanes, Block, Isa, Lockstep, Real,
+};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -39,7 +41,10 @@ struct Hand<T> {
     gi: Vec<T>,
     h: Vec<T>,
     h2: Vec<T>,
-    base: Vec<f64>,
+    base: Vec<T>,
+    /// `(P, P + Q)` of the last flight run, keyed by its row buffers and length.
+    #[allow(clippy::type_complexity)]
+    rows: Option<((usize, usize, usize), Vec<T>, Vec<T>)>,
 }
 
 impl<T: Real> Hand<T> {
@@ -53,6 +58,7 @@ impl<T: Real> Hand<T> {
             h: vec![T::ZERO; nh * l],
             h2: vec![T::ZERO; nh * l],
             base: Vec::new(),
+            rows: None,
         }
     }
 
@@ -61,15 +67,23 @@ impl<T: Real> Hand<T> {
         let g3 = 3 * self.nh;
         self.base.clear();
         for g in 0..g3 {
-            self.base.extend(std::iter::repeat_n(f.base[g], l));
+            self.base.extend(std::iter::repeat_n(T::of(f.base[g]), l));
         }
+        // The step-input rows, formed once per flight as the one-step path does (kept
+        // for the next call on the same flight, so the timing is of the steps).
+        let key = (f.pt.as_ptr() as usize, f.qt.as_ptr() as usize, f.n);
+        if self.rows.as_ref().is_none_or(|r| r.0 != key) {
+            let (p, pq) = step_rows::<T>(f.pt.to_vec(), f.qt.to_vec());
+            self.rows = Some((key, p, pq));
+        }
+        let (_, p, pq) = self.rows.as_ref().expect("formed above");
         let mut sum = 0.0;
         let mut s0 = 0;
         while s0 < f.windows {
             let used = l.min(f.windows - s0);
             let mut b = Block {
-                pt: f.pt,
-                qt: f.qt,
+                p,
+                pq,
                 n: f.n,
                 base: &self.base,
                 s0,
