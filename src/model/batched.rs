@@ -3,7 +3,8 @@
 //!
 //! The input projections of every sample are formed once for the flight, transposed
 //! (`Pᵀ`, `Qᵀ`: one row of N samples per gate row, float64; see `forward` for why a
-//! window's step input is `P - C + Q`), then the windows run in blocks of the kernel's
+//! window's step input is `P - C + Q`; the kernel reads `P` and `P + Q` at its precision),
+//! then the windows run in blocks of the kernel's
 //! lane count, in parallel over blocks, and each window's heads, physics and integration
 //! follow in float64 ([`Model::finish`]).
 

@@ -8,7 +8,8 @@
 //! hidden units: the `3 J` gate rows of units `j0 .. j0 + J` (`r`, `z` and `n` rows of
 //! each) accumulate in registers over the `nh` inputs and the gate update of those units
 //! follows at once, so `GH` is never stored. The step inputs (the per-sample projections
-//! `P`, `Q` of `forward`, formed in float64) start the `r` and `z` accumulators.
+//! `P` and `P + Q` of `forward`, formed in float64 and held at `T`: [`step_rows`]) start
+//! the `r` and `z` accumulators.
 //!
 //! Three code paths, chosen at run time ([`Isa`]): AVX-512F (+FMA), AVX2+FMA, and plain
 //! scalar code (multiply then add, no FMA) for other CPUs. The lane count per path:
