@@ -3,15 +3,15 @@
 //!
 //! The input projections of every sample are formed once for the flight, transposed
 //! (`Pᵀ`, `Qᵀ`: one row of N samples per gate row, float64; see `forward` for why a
-//! window's step input is `P - C + Q`; the kernel reads `P` and `P + Q` at its precision),
-//! then the windows run in blocks of the kernel's
-//! lane count, in parallel over blocks, and each window's heads, physics and integration
-//! follow in float64 ([`Model::finish`]).
+//! window's step input is `P - C + Q`; the kernel reads `P` and `P + Q` at its
+//! precision), then the windows run in blocks of the kernel's lane count, in parallel
+//! over blocks, and each window's heads, physics and integration follow in float64
+//! ([`Model::finish`]).
 
 use rayon::prelude::*;
 
 use super::forward::HeadScratch;
-use super::gru_kernel::{step_rows, Block, Lockstep, Real};
+use super::gru_kernel::{Block, Lockstep, Real};
 use super::layers::{Gru, FEAT};
 use super::{Model, StepOutput};
 
@@ -35,7 +35,7 @@ impl Model {
         let (nh, g3) = (gru.nh, 3 * gru.nh);
         let pref = [x[0][9], x[0][10], x[0][11]];
         let (pt, qt) = self.project_transposed(gru, x, u, w, &pref);
-        let (p, pq) = step_rows::<T>(pt, qt);
+        let (p, pq) = T::step_rows(pt, qt);
         let l = k.lanes();
         let task = l * BLOCKS_PER_TASK;
         let starts: Vec<usize> = (0..nw).step_by(task).collect();

@@ -8,8 +8,8 @@
 //! hidden units: the `3 J` gate rows of units `j0 .. j0 + J` (`r`, `z` and `n` rows of
 //! each) accumulate in registers over the `nh` inputs and the gate update of those units
 //! follows at once, so `GH` is never stored. The step inputs (the per-sample projections
-//! `P` and `P + Q` of `forward`, formed in float64 and held at `T`: [`step_rows`]) start
-//! the `r` and `z` accumulators.
+//! `P` and `P + Q` of `forward`, formed in float64 and held at `T`:
+//! [`Real::step_rows`]) start the `r` and `z` accumulators.
 //!
 //! Three code paths, chosen at run time ([`Isa`]): AVX-512F (+FMA), AVX2+FMA, and plain
 //! scalar code (multiply then add, no FMA) for other CPUs. The lane count per path:
@@ -92,7 +92,10 @@ pub(crate) trait Real:
     fn units(isa: Isa) -> usize;
     /// Runs one block (see [`Lockstep::run_block`]) with the kernel for `isa`.
     fn run_block(k: &Lockstep<Self>, isa: Isa, b: &mut Block<'_, Self>);
-    /// `(P, P + Q)` rounded to this type, the sum in float64 (see [`step_rows`]).
+    /// The step-input rows of [`Block`] from the float64 projections (`[3 nh][n]`
+    /// each): `(P, P + Q)` rounded to this type, the sum formed in float64. At float64 a
+    /// step input `(P + Q) + base` is then the sum it always was, bit for bit; at float32
+    /// the kernel reads half the bytes, and one addition per lane and step is gone.
     fn step_rows(pt: Vec<f64>, qt: Vec<f64>) -> (Vec<Self>, Vec<Self>);
 }
 
@@ -327,7 +330,7 @@ pub(crate) struct Block<'a, T> {
     /// of `n`); a window's first step.
     pub p: &'a [T],
     /// `P + Q` (`Q` the `dz` part), the same layout; a window's later steps. See
-    /// [`step_rows`].
+    /// [`Real::step_rows`].
     pub pq: &'a [T],
     /// Samples per row of `p` and `pq`.
     pub n: usize,
@@ -345,14 +348,6 @@ pub(crate) struct Block<'a, T> {
     pub h: &'a mut [T],
     /// The other hidden-state buffer.
     pub h2: &'a mut [T],
-}
-
-/// The step-input rows of [`Block`] from the float64 projections (`[3 nh][n]` each):
-/// `(P, P + Q)` at `T`, the sum formed in float64 ([`Real::step_rows`]). At float64 a
-/// step input `(P + Q) + base` is then the sum it always was, bit for bit; at float32
-/// the kernel reads half the bytes, and one addition per lane and step is gone.
-pub(crate) fn step_rows<T: Real>(pt: Vec<f64>, qt: Vec<f64>) -> (Vec<T>, Vec<T>) {
-    T::step_rows(pt, qt)
 }
 
 impl<T: Real> Lockstep<T> {
@@ -690,7 +685,7 @@ mod tests {
                 for g in 0..2 * nh {
                     base[g * l..(g + 1) * l].fill(T::of(b_hh[g]));
                 }
-                let (p, pq) = step_rows::<T>(pt.to_vec(), qt.to_vec());
+                let (p, pq) = T::step_rows(pt.to_vec(), qt.to_vec());
                 let used = (l - 1).min(n - steps);
                 let (mut gi, mut h, mut h2) = (
                     vec![T::ZERO; g3 * l],

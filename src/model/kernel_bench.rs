@@ -8,9 +8,7 @@
 //! `w` on, and return the sum of the final hidden states (a checksum that keeps the work
 //! from being optimised away and lets the bench check that both agree).
 
-use super::gru_kernel::{
-    isa, madd, sigmoid_lanes, step_rows, tanh_lanes, Block, Isa, Lockstep, Real,
-};
+use super::gru_kernel::{isa, madd, sigmoid_lanes, tanh_lanes, Block, Isa, Lockstep, Real};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -42,7 +40,9 @@ struct Hand<T> {
     h: Vec<T>,
     h2: Vec<T>,
     base: Vec<T>,
-    /// `(P, P + Q)` of the last flight run, keyed by its row buffers and length.
+    /// `(P, P + Q)` of the last flight run, keyed by its row buffers' addresses and
+    /// length: rows rewritten in place between runs would be served stale, which the
+    /// bench and the test never do (each flight's rows are built once).
     #[allow(clippy::type_complexity)]
     rows: Option<((usize, usize, usize), Vec<T>, Vec<T>)>,
 }
@@ -73,7 +73,7 @@ impl<T: Real> Hand<T> {
         // for the next call on the same flight, so the timing is of the steps).
         let key = (f.pt.as_ptr() as usize, f.qt.as_ptr() as usize, f.n);
         if self.rows.as_ref().is_none_or(|r| r.0 != key) {
-            let (p, pq) = step_rows::<T>(f.pt.to_vec(), f.qt.to_vec());
+            let (p, pq) = T::step_rows(f.pt.to_vec(), f.qt.to_vec());
             self.rows = Some((key, p, pq));
         }
         let (_, p, pq) = self.rows.as_ref().expect("formed above");
