@@ -187,3 +187,35 @@ def test_compiled_training_step_is_used_only_with_gradients_and_never_leaves_tra
         assert rec["compiled_step"] is False and "train_forward" not in model.__dict__
     with pytest.raises(TrainError, match="auto, on or off"):
         train_model("e6", "ci", groups, log=lambda s: None, compile_mode="yes")
+
+
+def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least():
+    eps = synth.make_episodes(3, 160, "id_train", seed=11) + synth.make_episodes(2, 160, "id_val", seed=12, first_id=3)
+    groups = {"id_train": eps[:3], "id_val": eps[3:]}
+    torch.set_num_threads(1)
+    prof = "ci"
+    from ustar_train import train as T
+
+    saved = T.PROFILES[prof]["epochs"]["e5"]
+    T.PROFILES[prof]["epochs"]["e5"] = [3, 1, 1, 1, 1, 1]
+    try:
+        model, rec = train_model("e5", prof, groups, seed=5, log=lambda s: None, select="rollout")
+    finally:
+        T.PROFILES[prof]["epochs"]["e5"] = saved
+    assert rec["select"] == "rollout"
+    for st in rec["stages"]:
+        if st["uncertainty_only"]:
+            assert st["selected_by"] == "loss" and "best_val_rollout_position_m" not in st
+            continue
+        assert st["selected_by"] == "rollout"
+        scores = [h["val_rollout_position_m"] for h in st["history"]]
+        assert all(len(h["val_rollout_position_m_per_flight"]) == 2 for h in st["history"])
+        best = min(range(len(scores)), key=scores.__getitem__)
+        assert st["best_epoch"] == best + 1 and st["best_val_rollout_position_m"] == scores[best]
+        assert st["best_val"] == st["history"][best]["val_total"]
+    # the kept weights are the selected epoch's: the final model's score is S4's best
+    score, _ = T.rollout_score(model, groups["id_val"])
+    s4 = [s for s in rec["stages"] if s["stage"] == "S4"][0]
+    assert score == pytest.approx(s4["best_val_rollout_position_m"], rel=1e-9)
+    with pytest.raises(TrainError, match="selection"):
+        train_model("e5", prof, groups, log=lambda s: None, select="best")

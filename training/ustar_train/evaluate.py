@@ -66,14 +66,17 @@ def rollout_predictions(model: UStarModel, episodes: list[Episode],
     x_{t+1} = physics_step(x_t, u_t, w_t) (checkpoint-format.md §9), as the Rust replay does.
     """
     H = model.cfg.history
+    par = next(model.parameters())  # the tensors follow the model's dtype and device
     res: list[tuple[np.ndarray, np.ndarray | None] | None] = [None] * len(episodes)
     by_len: dict[int, list[int]] = {}
     for i, ep in enumerate(episodes):
         by_len.setdefault(len(ep), []).append(i)
     for n, idx in by_len.items():
-        x0 = torch.as_tensor(np.stack([episodes[i].x[:H] for i in idx]), dtype=torch.float64)
-        u = torch.as_tensor(np.stack([episodes[i].u for i in idx]), dtype=torch.float64)
-        w = torch.as_tensor(np.stack([episodes[i].w for i in idx]), dtype=torch.float64)
+        def t(a: list[np.ndarray]) -> torch.Tensor:
+            return torch.as_tensor(np.stack(a), dtype=par.dtype, device=par.device)
+        x0 = t([episodes[i].x[:H] for i in idx])
+        u = t([episodes[i].u for i in idx])
+        w = t([episodes[i].w for i in idx])
         pred, _ = model.rollout(x0, u, w, n - H)
         phys = None
         if physics and model.comp["physics"]:
@@ -81,7 +84,8 @@ def rollout_predictions(model: UStarModel, episodes: list[Episode],
             for t in range(H - 1, n - 1):
                 xs = model.physics_step(xs, u[:, t], w[:, t])
                 steps.append(xs)
-            phys = torch.stack(steps, 1).numpy()
+            phys = torch.stack(steps, 1).cpu().numpy()
+        pred = pred.cpu()
         for j, i in enumerate(idx):
             res[i] = (pred[j].numpy(), None if phys is None else phys[j])
     return res  # type: ignore[return-value]

@@ -296,14 +296,21 @@ def model_card_markdown(card: dict) -> str:
               "and the other presets are not used for fitting or selection.", ""]
     splits = "" if fit == "id_train" and sel == "id_val" else f" --train-split {fit.replace(', ', ',')} " \
         f"--val-split {sel.replace(', ', ',')}"
+    if tr.get("select") == "rollout":
+        splits += " --select rollout"
     stages = tr.get("stages", [])
-    st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']})" for s in stages)
+    st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']}"
+                   + (f", val rollout {s['best_val_rollout_position_m']:.4g} m" if "best_val_rollout_position_m" in s
+                      else "") + ")" for s in stages)
     commit = tr.get("code_commit")
     lines += [f"**Training.** `ustar-train train --variant {variant} --profile {profile} --data {tr.get('data_dir')} "
               f"--name {name} --seed {tr.get('seed')}{splits}`. Profile `{profile}`: epochs per stage "
               f"{tr.get('epochs')} ({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per "
-              f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}. "
-              f"Seed {tr.get('seed')}, "
+              f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}; "
+              + ("each mean stage kept the epoch whose whole-flight rollouts of the selection flights drift "
+                 "least (geometric mean of their position RMSE), the uncertainty stages the lowest validation loss. "
+                 if tr.get("select") == "rollout" else "each stage kept its lowest-validation-loss epoch. ")
+              + f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",
                   "pytorch": " (GRU recurrence: PyTorch's nn.GRU)"}.get(tr.get("gru_recurrence"), ""))

@@ -4,7 +4,9 @@ Configs are data: `PROFILES` (paper / cpu / ci schedules), `STAGE_WEIGHTS` (the 
 Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path:
 - scalers S_x, S_u, S_w, S_xdot are fitted on `id_train` only;
 - training windows come from `id_train`, checkpoint selection from `id_val` (the stage's
-  weighted loss on a fixed validation subset, best epoch of each stage kept);
+  weighted loss on a fixed validation subset, best epoch of each stage kept; with
+  `select="rollout"` the mean stages keep the epoch whose whole-flight rollouts of the
+  id_val flights drift least, `SELECT_NOTE`);
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
@@ -101,6 +103,11 @@ PROFILES: dict[str, dict] = {
                          "e6": [6], "e7": [6], "e8": [6, 2]},
               "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
               "val_stride": 16, "max_batches": None},
+    # the same for three times the episodes (e.g. id_train + wind_train + id_train_nominal)
+    "cpu3x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
+                         "e6": [6], "e7": [6], "e8": [6, 2]},
+              "batch": 256, "window_stride": 12, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
+              "val_stride": 24, "max_batches": None},
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
     # time): the `cpu` schedule, measured to take about 107 min there (PROTOCOL.md "The study profile").
     "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
@@ -114,6 +121,12 @@ PROFILES: dict[str, dict] = {
            "val_stride": 64, "max_batches": 12},
 }
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
+
+SELECTIONS = ("loss", "rollout")
+SELECT_NOTE = ("loss: each stage keeps its epoch with the lowest weighted validation loss (the paper's "
+               "rule); rollout: the mean stages keep the epoch with the lowest geometric mean, over the "
+               "validation flights, of the whole-flight rollout position RMSE (the uncertainty-only "
+               "stages, which leave the mean alone, still select by loss)")
 
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
@@ -240,6 +253,24 @@ def _validate(model, vset, vidx, weights, stage_key, consts, K, device, batch, r
     return tot / max(n, 1)
 
 
+@torch.no_grad()
+def rollout_score(model: UStarModel, episodes: list[Episode]) -> tuple[float, list[float]]:
+    """(score, per-flight RMSE): the whole-flight rollout position RMSE (m) of each flight, as the
+    reports compute it, and their geometric mean, so that a calm flight's 10 m counts as much
+    as a gusty one's 100 m; inf when a rollout diverges (a non-finite state)."""
+    from .evaluate import rollout_predictions
+    from .metrics import SSE, state_error
+
+    H = model.cfg.history
+    rmse = []
+    for ep, (pred, _) in zip(episodes, rollout_predictions(model, episodes), strict=True):
+        v = SSE().add(state_error(pred, ep.x[H:])).groups()["position"]
+        rmse.append(math.inf if v is None else v)
+    if not all(math.isfinite(v) and v > 0 for v in rmse):
+        return math.inf, rmse
+    return math.exp(sum(math.log(v) for v in rmse) / len(rmse)), rmse
+
+
 def _init_uncertainty(model: UStarModel, tset: WindowSet, device, rng, n: int = 4096) -> list[float]:
     """Stage-5 start: logvar_offset = log of the mean squared one-step error on id_train windows,
     and a small last layer, so the head starts at the training residual level."""
@@ -295,7 +326,8 @@ COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s
 
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, log=print,
-                on_stage_end=None, progress: bool = False, compile_mode: str = "auto") -> tuple[UStarModel, dict]:
+                on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
+                select: str = "loss") -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
@@ -303,8 +335,12 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     numbers). `on_stage_end(stage_name, model)`, when given, is called after each stage's best
     epoch has been restored (the tests use it to check that stages 5-6 leave the mean
     predictor alone). `compile_mode` (auto, on, off): whether the training steps run a
-    `torch.compile` of the one-step forward (`COMPILE_NOTE`).
+    `torch.compile` of the one-step forward (`COMPILE_NOTE`). `select` (loss, rollout): how each
+    stage picks its epoch (`SELECT_NOTE`); rollout selection draws no random numbers, so the
+    training trajectory is the same as with loss selection until a stage keeps another epoch.
     """
+    if select not in SELECTIONS:
+        raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
     if compile_mode not in ("auto", "on", "off"):
         raise TrainError(f"compile mode must be auto, on or off, got {compile_mode!r}")
     if profile not in PROFILES:
@@ -354,7 +390,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
                     "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
-                    "val_windows": len(vidx), "stages": []}
+                    "val_windows": len(vidx), "select": select, "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
     record["compiled_step"] = compiled
@@ -380,7 +416,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
             p.requires_grad_(True)
         opt = torch.optim.Adam(params, lr=stage.lr)
         rollout_n = rollout_batch if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
-        best = (math.inf, -1, None)
+        by_rollout = select == "rollout" and not stage.uncertainty_only
+        best = (math.inf, -1, None, math.inf)  # (score, epoch, weights, validation loss)
         ts = time.time()
         hist = []
         for ep in range(n_ep):
@@ -417,17 +454,25 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                             128 if rollout_n else 0, gamma)
             avg = {k: v / nb for k, v in sums.items()}
             hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
-            if val < best[0]:
-                best = (val, ep + 1, copy.deepcopy(model.state_dict()))
-            log(f"[{variant} {profile}] {stage.name} epoch {ep + 1}/{n_ep}: train {avg['total']:.6g} val {val:.6g} "
-                f"({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
+            score, extra = val, ""
+            if by_rollout:
+                score, per_flight = rollout_score(model, groups["id_val"])
+                hist[-1]["val_rollout_position_m"] = score
+                hist[-1]["val_rollout_position_m_per_flight"] = per_flight
+                extra = f" rollout pos {score:.4g} m (geometric mean of {len(per_flight)} flights)"
+            if score < best[0]:
+                best = (score, ep + 1, copy.deepcopy(model.state_dict()), val)
+            log(f"[{variant} {profile}] {stage.name} epoch {ep + 1}/{n_ep}: train {avg['total']:.6g} val {val:.6g}"
+                f"{extra} ({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
         if best[2] is not None:
             model.load_state_dict(best[2])
         if on_stage_end is not None:
             on_stage_end(stage.name, model)
         record["stages"].append({"stage": stage.name, "weights_column": stage.weights, "weights": weights,
                                  "pos_subweights": list(POS_SUBWEIGHTS.get(stage.weights, (0.0, 0.0))),
-                                 "lr": stage.lr, "epochs": n_ep, "best_epoch": best[1], "best_val": best[0],
+                                 "lr": stage.lr, "epochs": n_ep, "best_epoch": best[1], "best_val": best[3],
+                                 "selected_by": "rollout" if by_rollout else "loss",
+                                 **({"best_val_rollout_position_m": best[0]} if by_rollout else {}),
                                  "uncertainty_only": stage.uncertainty_only, "wall_time_s": time.time() - ts,
                                  "rollout_K": K, "rollout_gamma": gamma, "rollout_batch": rollout_batch,
                                  "train_windows": len(tset), "val_windows": len(vidx),
@@ -470,6 +515,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
+    p.add_argument("--select", default="loss", choices=list(SELECTIONS),
+                   help=f"checkpoint selection per stage: {SELECT_NOTE} (default: loss)")
     p.add_argument("--no-eval", action="store_true",
                    help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
     p.add_argument("--no-progress", action="store_true",
@@ -534,7 +581,8 @@ def run(args: argparse.Namespace) -> int:
     commit, dirty = code_commit(), code_dirty()
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, log=say,
-                                progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile)
+                                progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
+                                select=args.select)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
