@@ -108,6 +108,12 @@ PROFILES: dict[str, dict] = {
                          "e6": [6], "e7": [6], "e8": [6, 2]},
               "batch": 256, "window_stride": 12, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
               "val_stride": 24, "max_batches": None},
+    # `cpu` with twice the epochs per stage, every 4th window whatever the training set's size:
+    # the robust recipes (issue 17) on two or three 40-episode presets.
+    "long": {"epochs": {"e5": [14, 18, 10, 10, 10, 6], "e4": [24], "e3": [24], "e2": [32], "e1": [120],
+                        "e6": [12], "e7": [12], "e8": [12, 4]},
+             "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
+             "val_stride": 8, "max_batches": None},
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
     # time): the `cpu` schedule, measured to take about 107 min there (PROTOCOL.md "The study profile").
     "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
