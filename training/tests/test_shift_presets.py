@@ -33,6 +33,15 @@ def test_every_factor_has_a_four_level_ladder_and_the_paper_presets_keep_their_p
     for k in ("mass_scale", "aero_scale", "density_scale"):
         assert ood_p[k][0] < nom[k][0] < 1.0 < nom[k][1] < ood_p[k][1], k
     assert nom["delay_steps"][1] < P.resolve("ood_delay")["delay_steps"][0]
+    # the wide family (the robust model's training data) too, and it contains the nominal ranges
+    for name in P.WIDE_PRESETS:
+        wide = P.resolve(name)
+        for k in ("mass_scale", "aero_scale", "density_scale"):
+            assert ood_p[k][0] < wide[k][0] <= nom[k][0] and nom[k][1] <= wide[k][1] < ood_p[k][1], (name, k)
+        assert wide["delay_steps"] == nom["delay_steps"]
+    assert P.resolve("wide_train")["dryden"] == P.resolve("wind_train")["dryden"]
+    assert P.resolve("wide_calm_train")["wind_model"] == P.resolve("id_train")["wind_model"]
+    assert P.first_episode_id("wide_calm_train") == P.first_episode_id(P.GRADED_PRESETS[-1]) + 10
     combo = P.resolve("combo_all")
     assert combo["wind_model"] == "dryden" and combo["delay_steps"] == [6, 12] and combo["obs_noise_multiplier"] == 3.0
 

@@ -203,6 +203,7 @@ def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least():
     finally:
         T.PROFILES[prof]["epochs"]["e5"] = saved
     assert rec["select"] == "rollout"
+    carried = None
     for st in rec["stages"]:
         if st["uncertainty_only"]:
             assert st["selected_by"] == "loss" and "best_val_rollout_position_m" not in st
@@ -210,9 +211,15 @@ def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least():
         assert st["selected_by"] == "rollout"
         scores = [h["val_rollout_position_m"] for h in st["history"]]
         assert all(len(h["val_rollout_position_m_per_flight"]) == 2 for h in st["history"])
-        best = min(range(len(scores)), key=scores.__getitem__)
-        assert st["best_epoch"] == best + 1 and st["best_val_rollout_position_m"] == scores[best]
-        assert st["best_val"] == st["history"][best]["val_total"]
+        if st["stage"] == "S1":
+            best = min(range(len(scores)), key=scores.__getitem__)
+            assert st["best_epoch"] == best + 1 and st["best_val"] == st["history"][best]["val_total"]
+        else:  # a later stage keeps its start (epoch 0, the previous stage's choice) unless it beats it
+            scores = [carried, *scores]
+            best = min(range(len(scores)), key=scores.__getitem__)
+            assert st["best_epoch"] == best
+        assert st["best_val_rollout_position_m"] == scores[best]
+        carried = st["best_val_rollout_position_m"]
     # the kept weights are the selected epoch's: the final model's score is S4's best
     score, _ = T.rollout_score(model, groups["id_val"])
     s4 = [s for s in rec["stages"] if s["stage"] == "S4"][0]

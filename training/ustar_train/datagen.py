@@ -359,7 +359,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", default="all",
                         help=f"preset or group to generate: `all` (the paper's Table 3), `nominal` "
                              f"({', '.join(P.NOMINAL_PRESETS)}), `graded` (severity ladders and combined "
-                             f"shifts), or one of {', '.join(P.PRESET_ORDER)} (default: all)")
+                             f"shifts), `wide` ({', '.join(P.WIDE_PRESETS)}), or one of "
+                             f"{', '.join(P.PRESET_ORDER)} (default: all)")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
     parser.add_argument("--seed", type=int, default=42, help="split seed driving every random draw (default: 42)")
     parser.add_argument("--threads", type=positive_int, default=None,

@@ -22,6 +22,12 @@ PAPER_PRESETS = ["id_train", "id_val", "id_test", "ood_wind", "ood_param", "ood_
 NOMINAL_RANDOMISATION: dict[str, Any] = {"mass_scale": [0.90, 1.10], "aero_scale": [0.92, 1.08],
                                          "density_scale": [0.96, 1.04], "delay_steps": [0, 2]}
 
+# Wide randomisation (the `wide_*` presets, for training the robust model): as far as Table 3's
+# OOD ranges allow while staying strictly inside them (margins 0.03 mass, 0.02 aero, 0.01
+# density), so that only ood_param's edges and the param_s4 level lie outside (PROTOCOL.md).
+WIDE_RANDOMISATION: dict[str, Any] = {"mass_scale": [0.85, 1.15], "aero_scale": [0.87, 1.13],
+                                      "density_scale": [0.93, 1.07], "delay_steps": [0, 2]}
+
 # The wider wind of training (`wind_train`, `wind_val`): mean wind of any direction and 0-6 m/s,
 # vertical mean +-1.5 m/s, Dryden turbulence sigma 0.1-2.5 m/s, up to 2 discrete gusts a minute;
 # the paper's small OU wind stays on top.
@@ -70,17 +76,18 @@ def _combine(*overs: dict[str, Any]) -> dict[str, Any]:
 
 NOMINAL_PRESETS = ["id_train_nominal", "id_val_nominal", "id_test_nominal", "wind_train", "wind_val"]
 GRADED_PRESETS = [f"{f}_s{i}" for f in SEVERITY for i in range(1, 5)] + list(COMBINED)
+WIDE_PRESETS = ["wide_calm_train", "wide_calm_val", "wide_train", "wide_val"]
 
 # Order fixes the global episode ids (docs/data-format.md) and the RNG spawn keys: new
 # presets are only ever appended.
-PRESET_ORDER = PAPER_PRESETS + NOMINAL_PRESETS + GRADED_PRESETS
+PRESET_ORDER = PAPER_PRESETS + NOMINAL_PRESETS + GRADED_PRESETS + WIDE_PRESETS
 # `--preset` also takes these group names.
 PRESET_GROUPS: dict[str, list[str]] = {"all": PAPER_PRESETS, "nominal": NOMINAL_PRESETS,
-                                       "graded": GRADED_PRESETS}
+                                       "graded": GRADED_PRESETS, "wide": WIDE_PRESETS}
 
 
 def expand(name: str) -> list[str]:
-    """The presets named by `name`: a group (`all`, `nominal`, `graded`) or one preset."""
+    """The presets named by `name`: a group (`all`, `nominal`, `graded`, `wide`) or one preset."""
     if name in PRESET_GROUPS:
         return list(PRESET_GROUPS[name])
     if name in PRESET_ORDER:
@@ -170,6 +177,12 @@ PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     "wind_train": {"episodes": 40, **NOMINAL_RANDOMISATION, **WIND_TRAIN},
     "wind_val": {"episodes": 8, **NOMINAL_RANDOMISATION, **WIND_TRAIN},
 }
+PRESET_OVERRIDES.update({
+    "wide_calm_train": {"episodes": 40, **WIDE_RANDOMISATION},
+    "wide_calm_val": {"episodes": 8, **WIDE_RANDOMISATION},
+    "wide_train": {"episodes": 40, **WIDE_RANDOMISATION, **WIND_TRAIN},
+    "wide_val": {"episodes": 8, **WIDE_RANDOMISATION, **WIND_TRAIN},
+})
 for _factor, _levels in SEVERITY.items():
     for _i, _over in enumerate(_levels, 1):
         PRESET_OVERRIDES[f"{_factor}_s{_i}"] = {"episodes": 10, **copy.deepcopy(_over)}

@@ -131,8 +131,9 @@ GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
 SELECTIONS = ("loss", "rollout")
 SELECT_NOTE = ("loss: each stage keeps its epoch with the lowest weighted validation loss (the paper's "
                "rule); rollout: the mean stages keep the epoch with the lowest geometric mean, over the "
-               "validation flights, of the whole-flight rollout position RMSE (the uncertainty-only "
-               "stages, which leave the mean alone, still select by loss)")
+               "validation flights, of the whole-flight rollout position RMSE, a later stage's weights "
+               "only where they beat those it started from (best epoch 0: it kept them); the "
+               "uncertainty-only stages, which leave the mean alone, still select by loss")
 
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
@@ -403,6 +404,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     if compiled:  # after _measure_batch: its deep copy must not share the compiled function
         model.train_forward = torch.compile(model.forward, dynamic=True)
     t0 = time.time()
+    carried = None  # rollout selection: (score, validation loss) of the weights the last mean stage kept
     for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
         K, gamma, rollout_batch = stage_rollout(stage, prof)
@@ -424,6 +426,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         rollout_n = rollout_batch if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
         by_rollout = select == "rollout" and not stage.uncertainty_only
         best = (math.inf, -1, None, math.inf)  # (score, epoch, weights, validation loss)
+        if by_rollout and carried is not None:  # epoch 0: the weights the stage started from
+            best = (carried[0], 0, copy.deepcopy(model.state_dict()), carried[1])
         ts = time.time()
         hist = []
         for ep in range(n_ep):
@@ -472,6 +476,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                 f"{extra} ({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
         if best[2] is not None:
             model.load_state_dict(best[2])
+        if by_rollout:
+            carried = (best[0], best[3])
         if on_stage_end is not None:
             on_stage_end(stage.name, model)
         record["stages"].append({"stage": stage.name, "weights_column": stage.weights, "weights": weights,
