@@ -189,7 +189,8 @@ def test_compiled_training_step_is_used_only_with_gradients_and_never_leaves_tra
         train_model("e6", "ci", groups, log=lambda s: None, compile_mode="yes")
 
 
-def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least():
+@pytest.mark.parametrize("mode", ["rollout", "balanced"])
+def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least(mode):
     eps = synth.make_episodes(3, 160, "id_train", seed=11) + synth.make_episodes(2, 160, "id_val", seed=12, first_id=3)
     groups = {"id_train": eps[:3], "id_val": eps[3:]}
     torch.set_num_threads(1)
@@ -197,30 +198,33 @@ def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least():
     from ustar_train import train as T
 
     saved = T.PROFILES[prof]["epochs"]["e5"]
-    T.PROFILES[prof]["epochs"]["e5"] = [3, 1, 1, 1, 1, 1]
+    T.PROFILES[prof]["epochs"]["e5"] = [3, 2, 1, 1, 1, 1]
     try:
-        model, rec = train_model("e5", prof, groups, seed=5, log=lambda s: None, select="rollout")
+        model, rec = train_model("e5", prof, groups, seed=5, log=lambda s: None, select=mode)
     finally:
         T.PROFILES[prof]["epochs"]["e5"] = saved
-    assert rec["select"] == "rollout"
+    assert rec["select"] == mode
     carried = None
     for st in rec["stages"]:
         if st["uncertainty_only"]:
             assert st["selected_by"] == "loss" and "best_val_rollout_position_m" not in st
             continue
-        assert st["selected_by"] == "rollout"
-        scores = [h["val_rollout_position_m"] for h in st["history"]]
+        assert st["selected_by"] == mode
         assert all(len(h["val_rollout_position_m_per_flight"]) == 2 for h in st["history"])
+        # the candidates: a later stage's start (epoch 0, the previous stage's choice), then its epochs
+        cands = [(h["epoch"], h["val_total"], h["val_rollout_position_m"]) for h in st["history"]]
         if st["stage"] == "S1":
-            best = min(range(len(scores)), key=scores.__getitem__)
-            assert st["best_epoch"] == best + 1 and st["best_val"] == st["history"][best]["val_total"]
-        else:  # a later stage keeps its start (epoch 0, the previous stage's choice) unless it beats it
-            scores = [carried, *scores]
-            best = min(range(len(scores)), key=scores.__getitem__)
-            assert st["best_epoch"] == best
-        assert st["best_val_rollout_position_m"] == scores[best]
+            assert "start" not in st
+        else:
+            assert st["start"]["val_rollout_position_m"] == carried
+            cands.insert(0, (0, st["start"]["val_total"], carried))
+        if mode == "balanced":
+            vmin = min(c[1] for c in cands)
+            cands = [c for c in cands if c[1] <= 1.1 * vmin]
+        want = min(cands, key=lambda c: c[2])
+        assert (st["best_epoch"], st["best_val"], st["best_val_rollout_position_m"]) == want
         carried = st["best_val_rollout_position_m"]
-    # the kept weights are the selected epoch's: the final model's score is S4's best
+    # the kept weights are the selected epoch's: the final model's score is S4's choice
     score, _ = T.rollout_score(model, groups["id_val"])
     s4 = [s for s in rec["stages"] if s["stage"] == "S4"][0]
     assert score == pytest.approx(s4["best_val_rollout_position_m"], rel=1e-9)

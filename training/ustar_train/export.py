@@ -296,8 +296,8 @@ def model_card_markdown(card: dict) -> str:
               "and the other presets are not used for fitting or selection.", ""]
     splits = "" if fit == "id_train" and sel == "id_val" else f" --train-split {fit.replace(', ', ',')} " \
         f"--val-split {sel.replace(', ', ',')}"
-    if tr.get("select") == "rollout":
-        splits += " --select rollout"
+    if tr.get("select", "loss") != "loss":
+        splits += f" --select {tr['select']}"
     stages = tr.get("stages", [])
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']}"
                    + (f", val rollout {s['best_val_rollout_position_m']:.4g} m" if "best_val_rollout_position_m" in s
@@ -308,8 +308,11 @@ def model_card_markdown(card: dict) -> str:
               f"{tr.get('epochs')} ({st}); batch {tr.get('batch')}, every {tr.get('window_stride')}th window per "
               f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}; "
               + ("each mean stage kept the epoch whose whole-flight rollouts of the selection flights drift "
-                 "least (geometric mean of their position RMSE), the uncertainty stages the lowest validation loss. "
-                 if tr.get("select") == "rollout" else "each stage kept its lowest-validation-loss epoch. ")
+                 "least (geometric mean of their position RMSE"
+                 + (", among the epochs within 10 % of the stage's lowest validation loss"
+                    if tr.get("select") == "balanced" else "")
+                 + "), the uncertainty stages the lowest validation loss. "
+                 if tr.get("select", "loss") != "loss" else "each stage kept its lowest-validation-loss epoch. ")
               + f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",

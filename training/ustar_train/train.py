@@ -128,12 +128,26 @@ PROFILES: dict[str, dict] = {
 }
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
 
-SELECTIONS = ("loss", "rollout")
+SELECTIONS = ("loss", "rollout", "balanced")
+BALANCED_TOL = 0.10  # `balanced`: candidates within 10 % of the stage's lowest validation loss
 SELECT_NOTE = ("loss: each stage keeps its epoch with the lowest weighted validation loss (the paper's "
                "rule); rollout: the mean stages keep the epoch with the lowest geometric mean, over the "
                "validation flights, of the whole-flight rollout position RMSE, a later stage's weights "
-               "only where they beat those it started from (best epoch 0: it kept them); the "
-               "uncertainty-only stages, which leave the mean alone, still select by loss")
+               "only where they beat those it started from (best epoch 0: it kept them); balanced: as "
+               "rollout, among the epochs whose validation loss is within 10 % of the stage's lowest; the "
+               "uncertainty-only stages, which leave the mean alone, always select by loss")
+
+
+def _choose(cands: list[tuple[int, float, float, dict]], mode: str) -> tuple[int, float, float, dict]:
+    """The kept candidate (epoch, validation loss, rollout score, weights) under `mode`
+    (SELECT_NOTE); the earliest wins a tie."""
+    if mode == "loss":
+        return min(cands, key=lambda c: c[1])
+    if mode == "balanced":
+        vmin = min(c[1] for c in cands)
+        cands = [c for c in cands if c[1] <= (1.0 + BALANCED_TOL) * vmin]
+    return min(cands, key=lambda c: c[2])
+
 
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
@@ -404,7 +418,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     if compiled:  # after _measure_batch: its deep copy must not share the compiled function
         model.train_forward = torch.compile(model.forward, dynamic=True)
     t0 = time.time()
-    carried = None  # rollout selection: (score, validation loss) of the weights the last mean stage kept
+    carried = None  # rollout selection: the rollout score of the weights the last mean stage kept
     for stage, n_ep in zip(stages, epochs, strict=True):
         weights = _stage_weights(stage, model)
         K, gamma, rollout_batch = stage_rollout(stage, prof)
@@ -424,10 +438,14 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
             p.requires_grad_(True)
         opt = torch.optim.Adam(params, lr=stage.lr)
         rollout_n = rollout_batch if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) else 0
-        by_rollout = select == "rollout" and not stage.uncertainty_only
-        best = (math.inf, -1, None, math.inf)  # (score, epoch, weights, validation loss)
-        if by_rollout and carried is not None:  # epoch 0: the weights the stage started from
-            best = (carried[0], 0, copy.deepcopy(model.state_dict()), carried[1])
+        mode = select if not stage.uncertainty_only else "loss"
+        by_rollout = mode != "loss"
+        cands: list[tuple[int, float, float, dict]] = []  # (epoch, validation loss, rollout score, weights)
+        start_score = carried if by_rollout else None
+        if start_score is not None:  # epoch 0: the weights the stage started from
+            v0 = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512,
+                           128 if rollout_n else 0, gamma)
+            cands.append((0, v0, carried, copy.deepcopy(model.state_dict())))
         ts = time.time()
         hist = []
         for ep in range(n_ep):
@@ -464,27 +482,31 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                             128 if rollout_n else 0, gamma)
             avg = {k: v / nb for k, v in sums.items()}
             hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
-            score, extra = val, ""
+            score, extra = math.nan, ""
             if by_rollout:
                 score, per_flight = rollout_score(model, groups["id_val"])
                 hist[-1]["val_rollout_position_m"] = score
                 hist[-1]["val_rollout_position_m_per_flight"] = per_flight
                 extra = f" rollout pos {score:.4g} m (geometric mean of {len(per_flight)} flights)"
-            if score < best[0]:
-                best = (score, ep + 1, copy.deepcopy(model.state_dict()), val)
+            cands.append((ep + 1, val, score, copy.deepcopy(model.state_dict())))
+            if mode != "balanced":  # only the running choice needs keeping
+                cands = [_choose(cands, mode)]
             log(f"[{variant} {profile}] {stage.name} epoch {ep + 1}/{n_ep}: train {avg['total']:.6g} val {val:.6g}"
                 f"{extra} ({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
-        if best[2] is not None:
-            model.load_state_dict(best[2])
+        chosen = _choose(cands, mode) if cands else (-1, math.inf, math.nan, None)
+        if chosen[3] is not None:
+            model.load_state_dict(chosen[3])
         if by_rollout:
-            carried = (best[0], best[3])
+            carried = chosen[2]
         if on_stage_end is not None:
             on_stage_end(stage.name, model)
         record["stages"].append({"stage": stage.name, "weights_column": stage.weights, "weights": weights,
                                  "pos_subweights": list(POS_SUBWEIGHTS.get(stage.weights, (0.0, 0.0))),
-                                 "lr": stage.lr, "epochs": n_ep, "best_epoch": best[1], "best_val": best[3],
-                                 "selected_by": "rollout" if by_rollout else "loss",
-                                 **({"best_val_rollout_position_m": best[0]} if by_rollout else {}),
+                                 "lr": stage.lr, "epochs": n_ep, "best_epoch": chosen[0], "best_val": chosen[1],
+                                 "selected_by": mode,
+                                 **({"best_val_rollout_position_m": chosen[2]} if by_rollout else {}),
+                                 **({"start": {"val_total": v0, "val_rollout_position_m": start_score}}
+                                    if start_score is not None else {}),
                                  "uncertainty_only": stage.uncertainty_only, "wall_time_s": time.time() - ts,
                                  "rollout_K": K, "rollout_gamma": gamma, "rollout_batch": rollout_batch,
                                  "train_windows": len(tset), "val_windows": len(vidx),
