@@ -114,6 +114,11 @@ PROFILES: dict[str, dict] = {
                         "e6": [12], "e7": [12], "e8": [12, 4]},
              "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
              "val_stride": 8, "max_batches": None},
+    # `long` with a 25-step (0.5 s) rollout loss on 32 windows of a batch, gamma 0.5^(1/24)
+    "long-k25": {"epochs": {"e5": [14, 18, 10, 10, 10, 6], "e4": [24], "e3": [24], "e2": [32], "e1": [120],
+                            "e6": [12], "e7": [12], "e8": [12, 4]},
+                 "batch": 256, "window_stride": 4, "rollout_batch": 32, "rollout_K": 25, "rollout_batch_long": 16,
+                 "val_stride": 8, "max_batches": None},
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
     # time): the `cpu` schedule, measured to take about 107 min there (PROTOCOL.md "The study profile").
     "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
@@ -153,14 +158,15 @@ def _choose(cands: list[tuple[int, float, float, dict]], mode: str) -> tuple[int
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
     """(K, gamma, rollout windows per batch) of a stage's rollout loss.
 
-    The profile's K (8) keeps GAMMA; a longer stage rollout (the operator variants' 50 and
-    250 steps) uses gamma = 0.5^(1/(K-1)), so that its last step weighs half its first, as
-    GAMMA does at K = 8 (0.9^7 = 0.48), and on `rollout_batch_long` windows.
+    K = 8 keeps GAMMA; a longer rollout (the operator variants' 50 and 250 steps, a profile's
+    own K) uses gamma = 0.5^(1/(K-1)), so that its last step weighs half its first, as GAMMA
+    does at K = 8 (0.9^7 = 0.48). A stage's own K runs on `rollout_batch_long` windows.
     """
     K = stage.rollout_K or prof["rollout_K"]
+    gamma = GAMMA if K == 8 else 0.5 ** (1.0 / (K - 1))
     if K == prof["rollout_K"]:
-        return K, GAMMA, prof["rollout_batch"]
-    return K, 0.5 ** (1.0 / (K - 1)), prof.get("rollout_batch_long", prof["rollout_batch"])
+        return K, gamma, prof["rollout_batch"]
+    return K, gamma, prof.get("rollout_batch_long", prof["rollout_batch"])
 
 
 class TrainError(UserError, RuntimeError):
@@ -319,7 +325,7 @@ def _batches_per_epoch(n_windows: int, prof: dict) -> int:
 
 
 def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, weights: dict, stage_key: str,
-                   consts: dict, rollout: tuple[int, float, int] | None = None) -> float:
+                   consts: dict, rollout: tuple[int, float, int]) -> float:
     """Seconds of one training batch (forward, backward) on a copy of the model.
 
     The copy and the fixed first windows draw no random numbers and change nothing, so the
@@ -328,7 +334,7 @@ def _measure_batch(model: UStarModel, tset: "WindowSet", device, prof: dict, wei
     m = copy.deepcopy(model)
     idx = np.arange(min(prof["batch"], len(tset)))
     t = time.perf_counter()
-    K, gamma, rb = rollout or (prof["rollout_K"], GAMMA, prof["rollout_batch"])
+    K, gamma, rb = rollout
     b = tset.batch(idx, device, rb)
     loss, _ = _losses(m, b, weights, stage_key, consts, K, gamma)
     loss.backward()
@@ -410,7 +416,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     record: dict = {"profile": profile, "seed": seed, "epochs": list(epochs), "device": str(device),
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
-                    "rollout_K": K, "rollout_gamma": GAMMA, "train_windows": len(tset),
+                    "rollout_K": K, "rollout_gamma": r0[1], "train_windows": len(tset),
                     "val_windows": len(vidx), "select": select, "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
