@@ -4,7 +4,9 @@
 For each model: id_test one-step RMSE (all states) and rollout position RMSE, each as a
 multiple of the reference's (target <= 1.25x), ood_wind rollout position RMSE (target <= 50 m)
 and ood_param one-step body-velocity RMSE as a multiple of the model's own id_test figure
-(target <= 1.5x). Pooled over each preset's flights, as the model cards report them.
+(target <= 1.5x). Pooled over each preset's flights, as the model cards report them. The last
+column, the shortfall, is the sum over the four targets of max(0, ln(figure / target)): 0 when
+all four are met; it ranks candidates that meet none (the e5-robust card's choice).
 
   .venv/bin/python scripts/shift-targets.py --work DATA [--reference models/e5-default] MODEL...
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -36,6 +39,16 @@ def figures(model: str, csv: dict[str, Path], tmp: Path) -> dict[str, float]:
             "param_bv": par["one_step"]["model"]["body_velocity"]}
 
 
+TARGETS = {"id_all": 1.25, "id_roll": 1.25, "wind_roll": 50.0, "param_ratio": 1.5}
+
+
+def shortfall(f: dict[str, float], ref: dict[str, float]) -> float:
+    """Sum over the targets of max(0, ln(figure / target)) (the module doc)."""
+    got = {"id_all": f["id_all"] / ref["id_all"], "id_roll": f["id_roll"] / ref["id_roll"],
+           "wind_roll": f["wind_roll"], "param_ratio": f["param_bv"] / f["id_bv"]}
+    return sum(max(0.0, math.log(got[k] / t)) for k, t in TARGETS.items())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("models", nargs="+", help="checkpoint folders")
@@ -47,13 +60,13 @@ def main() -> int:
         csv = study.ensure_data(Path(a.work))
         ref = figures(a.reference, csv, Path(tmp))
         print("| model | id_test one-step all (x ref) | id_test rollout m (x ref) | ood_wind rollout m "
-              "| ood_param body vel. (x own id_test) |")
-        print("|---|---|---|---|---|")
+              "| ood_param body vel. (x own id_test) | shortfall |")
+        print("|---|---|---|---|---|---|")
         for m in [a.reference, *a.models]:
             f = ref if m == a.reference else figures(m, csv, Path(tmp))
             print(f"| {Path(m).name} | {f['id_all']:.4g} ({f['id_all'] / ref['id_all']:.2f}x) "
                   f"| {f['id_roll']:.4g} ({f['id_roll'] / ref['id_roll']:.2f}x) | {f['wind_roll']:.4g} "
-                  f"| {f['param_bv']:.4g} ({f['param_bv'] / f['id_bv']:.2f}x) |", flush=True)
+                  f"| {f['param_bv']:.4g} ({f['param_bv'] / f['id_bv']:.2f}x) | {shortfall(f, ref):.3f} |", flush=True)
     return 0
 
 
