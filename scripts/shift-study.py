@@ -4,7 +4,8 @@
 Generates (or reuses) the paper presets, the nominal family and the graded ladders under
 WORK, replays each checkpoint on each preset's CSV (one-step and rollout, as the cards report
 them) and on all graded presets together (the severity tables), and prints Markdown tables:
-one row per preset with each model's figures side by side, then each model's severity tables.
+one row per preset with each model's figures side by side and the paper's E5 (Tables 5 and 8)
+where it reports that preset, then each model's severity tables.
 
   .venv/bin/python scripts/shift-study.py --models models/e5-default models/e5-robust [--work DIR] [--out FILE]
 
@@ -33,6 +34,13 @@ COLS = [("body vel.", lambda p: p["one_step"]["model"]["body_velocity"]),
         ("ang. rate", lambda p: p["one_step"]["model"]["angular_rate"]),
         ("rollout pos. m", lambda p: (p["rollout"] or {}).get("position_rmse")),
         ("PICP95", lambda p: (p["uncertainty"] or {}).get("picp95"))]
+
+
+# The paper's E5 (Table 5: body velocity, angular rate, rollout position; Table 8: PICP95), for
+# the presets it reports, in COLS order.
+PAPER = {"id_test": (0.00321, 0.000295, 18.82, 1.0000), "ood_wind": (0.02853, 0.001920, 72.76, 0.9668),
+         "ood_param": (0.00306, 0.000266, 15.31, 0.9999), "ood_noise": (0.00309, 0.000267, 12.97, 0.9999),
+         "ood_delay": (0.00295, 0.000348, 13.73, 0.9999)}
 
 
 def fmt(v) -> str:
@@ -67,13 +75,14 @@ def main() -> int:
         work.mkdir(parents=True, exist_ok=True)
         csv = ensure_data(work)
         names = [Path(m).name for m in a.models]
-        lines = ["| preset | " + " | ".join(f"{c} {n}" for n in names for c, _ in COLS) + " |",
-                 "|---|" + "---|" * (len(COLS) * len(names))]
+        lines = ["| preset | " + " | ".join(f"{c} {n}" for n in [*names, "paper"] for c, _ in COLS) + " |",
+                 "|---|" + "---|" * (len(COLS) * (len(names) + 1))]
         for preset in EVAL_PRESETS:
             cells = []
             for m in a.models:
                 doc = replay(m, [csv[preset]], Path(tmp) / "r")
                 cells += [fmt(get(doc["pooled"])) for _, get in COLS]
+            cells += [fmt(v) for v in PAPER.get(preset, (None,) * len(COLS))]
             lines.append(f"| {preset} | " + " | ".join(cells) + " |")
         text = "\n".join(lines) + "\n"
         for m in a.models:
