@@ -139,8 +139,8 @@ SELECT_NOTE = ("loss: each stage keeps its epoch with the lowest weighted valida
                "rule); rollout: the mean stages keep the epoch with the lowest geometric mean, over the "
                "validation flights, of the whole-flight rollout position RMSE, a later stage's weights "
                "only where they beat those it started from (best epoch 0: it kept them); balanced: as "
-               "rollout, among the epochs whose validation loss is within 10 % of the stage's lowest; the "
-               "uncertainty-only stages, which leave the mean alone, always select by loss")
+               f"rollout, among the epochs whose validation loss is within {BALANCED_TOL:.0%} of the stage's "
+               "lowest; the uncertainty-only stages, which leave the mean alone, always select by loss")
 
 
 def _choose(cands: list[tuple[int, float, float, dict]], mode: str) -> tuple[int, float, float, dict]:
@@ -556,7 +556,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
     p.add_argument("--select", default="loss", choices=list(SELECTIONS),
-                   help=f"checkpoint selection per stage: {SELECT_NOTE} (default: loss)")
+                   help=f"checkpoint selection per stage: {SELECT_NOTE.replace('%', '%%')} (default: loss)")
     p.add_argument("--no-eval", action="store_true",
                    help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
     p.add_argument("--no-progress", action="store_true",
