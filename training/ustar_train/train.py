@@ -79,6 +79,18 @@ SCHEDULES: dict[str, list[Stage]] = {
     "e8": [Stage("S", "single", 1e-3, rollout_K=50), Stage("FT", "single", 2.5e-4, rollout_K=250)],
 }
 
+# The `cpu` profile's epochs per stage and settings, the base of the CPU profiles below.
+CPU_EPOCHS: dict[str, list[int]] = {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
+                                    "e6": [6], "e7": [6], "e8": [6, 2]}
+CPU_SETTINGS: dict = {"batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8,
+                      "rollout_batch_long": 16, "val_stride": 8, "max_batches": None}
+
+
+def _cpu(times: int = 1, **over) -> dict:
+    """The `cpu` profile with `times` its epochs in every stage and the settings in `over`."""
+    return {"epochs": {v: [e * times for e in es] for v, es in CPU_EPOCHS.items()}, **CPU_SETTINGS, **over}
+
+
 PROFILES: dict[str, dict] = {
     # The paper's schedule (§4.1, Table 4): batch 256, every window, K = 8 rollout on the whole batch.
     # E6-E8: 45, 45, 45 + 10 epochs; their long rollouts on `rollout_batch_long` windows.
@@ -93,38 +105,20 @@ PROFILES: dict[str, dict] = {
     # average of 7-10 this machine had during the run, about 40 min.
     # E6-E8: an eighth of 45 (6) and 2 of E8's 10 fine-tuning epochs; the 50- and 250-step
     # rollouts on 16 windows of a batch (50 x 16 row-steps is about the 8 x 64 of E5).
-    "cpu": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
-                       "e6": [6], "e7": [6], "e8": [6, 2]},
-            "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
-            "val_stride": 8, "max_batches": None},
+    "cpu": _cpu(),
     # `cpu` for a training set twice the size (e.g. id_train + wind_train): every 8th window
     # per epoch, so an epoch costs what a `cpu` epoch on 40 episodes costs.
-    "cpu2x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
-                         "e6": [6], "e7": [6], "e8": [6, 2]},
-              "batch": 256, "window_stride": 8, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
-              "val_stride": 16, "max_batches": None},
+    "cpu2x": _cpu(window_stride=8, val_stride=16),
     # the same for three times the episodes (e.g. id_train + wind_train + id_train_nominal)
-    "cpu3x": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
-                         "e6": [6], "e7": [6], "e8": [6, 2]},
-              "batch": 256, "window_stride": 12, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
-              "val_stride": 24, "max_batches": None},
+    "cpu3x": _cpu(window_stride=12, val_stride=24),
     # `cpu` with twice the epochs per stage, every 4th window whatever the training set's size:
     # the robust recipes (issue 17) on two or three 40-episode presets.
-    "long": {"epochs": {"e5": [14, 18, 10, 10, 10, 6], "e4": [24], "e3": [24], "e2": [32], "e1": [120],
-                        "e6": [12], "e7": [12], "e8": [12, 4]},
-             "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
-             "val_stride": 8, "max_batches": None},
+    "long": _cpu(2),
     # `long` with a 25-step (0.5 s) rollout loss on 32 windows of a batch, gamma 0.5^(1/24)
-    "long-k25": {"epochs": {"e5": [14, 18, 10, 10, 10, 6], "e4": [24], "e3": [24], "e2": [32], "e1": [120],
-                            "e6": [12], "e7": [12], "e8": [12, 4]},
-                 "batch": 256, "window_stride": 4, "rollout_batch": 32, "rollout_K": 25, "rollout_batch_long": 16,
-                 "val_stride": 8, "max_batches": None},
+    "long-k25": _cpu(2, rollout_batch=32, rollout_K=25),
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
     # time): the `cpu` schedule, measured to take about 107 min there (PROTOCOL.md "The study profile").
-    "study": {"epochs": {"e5": [7, 9, 5, 5, 5, 3], "e4": [12], "e3": [12], "e2": [16], "e1": [60],
-                         "e6": [6], "e7": [6], "e8": [6, 2]},
-              "batch": 256, "window_stride": 4, "rollout_batch": 64, "rollout_K": 8, "rollout_batch_long": 16,
-              "val_stride": 8, "max_batches": None},
+    "study": _cpu(),
     # A few minutes, for tests.
     "ci": {"epochs": {"e5": [1, 1, 1, 1, 1, 1], "e4": [1], "e3": [1], "e2": [1], "e1": [1],
                       "e6": [1], "e7": [1], "e8": [1, 1]},
