@@ -114,6 +114,8 @@ PROFILES: dict[str, dict] = {
     # `cpu` with twice the epochs per stage, every 4th window whatever the training set's size:
     # the robust recipes (issue 17) on two or three 40-episode presets.
     "long": _cpu(2),
+    # `cpu` with three times the epochs: how far the robust recipe gains from a longer schedule
+    "long3": _cpu(3),
     # `long` with a 25-step (0.5 s) rollout loss on 32 windows of a batch, gamma 0.5^(1/24)
     "long-k25": _cpu(2, rollout_batch=32, rollout_K=25),
     # `ustar-train study` on 2 cores (E1 + E2-E8 x 5 seeds = 36 trials, one thread each, two at a
