@@ -274,6 +274,8 @@ def model_card_markdown(card: dict) -> str:
     Variant, architecture, data manifest, profile, seed, epochs, wall time and the metrics
     computed at training time, like the hand-written cards of models/*.
     """
+    from .train import BALANCED_TOL  # lazily, as train imports export lazily: no import cycle at load
+
     tr = card.get("training", {})
     arch = card.get("architecture", {})
     name, variant, profile = card.get("name"), card.get("variant"), tr.get("profile")
@@ -309,7 +311,7 @@ def model_card_markdown(card: dict) -> str:
               f"epoch, rollout loss on {tr.get('rollout_batch')} windows with K = {tr.get('rollout_K')}; "
               + ("each mean stage kept the epoch whose whole-flight rollouts of the selection flights drift "
                  "least (geometric mean of their position RMSE"
-                 + (", among the epochs within 10 % of the stage's lowest validation loss"
+                 + (f", among the epochs within {BALANCED_TOL:.0%} of the stage's lowest validation loss"
                     if tr.get("select") == "balanced" else "")
                  + "), the uncertainty stages the lowest validation loss. "
                  if tr.get("select", "loss") != "loss" else "each stage kept its lowest-validation-loss epoch. ")

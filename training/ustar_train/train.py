@@ -5,8 +5,8 @@ Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path
 - scalers S_x, S_u, S_w, S_xdot are fitted on `id_train` only;
 - training windows come from `id_train`, checkpoint selection from `id_val` (the stage's
   weighted loss on a fixed validation subset, best epoch of each stage kept; with
-  `select="rollout"` the mean stages keep the epoch whose whole-flight rollouts of the
-  id_val flights drift least, `SELECT_NOTE`);
+  `select` rollout or balanced the mean stages keep the epoch whose whole-flight rollouts of
+  the id_val flights drift least, `SELECT_NOTE`);
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
@@ -148,7 +148,6 @@ def _choose(cands: list[tuple[int, float, float, dict]], mode: str) -> tuple[int
         vmin = min(c[1] for c in cands)
         cands = [c for c in cands if c[1] <= (1.0 + BALANCED_TOL) * vmin]
     return min(cands, key=lambda c: c[2])
-
 
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
@@ -358,7 +357,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     numbers). `on_stage_end(stage_name, model)`, when given, is called after each stage's best
     epoch has been restored (the tests use it to check that stages 5-6 leave the mean
     predictor alone). `compile_mode` (auto, on, off): whether the training steps run a
-    `torch.compile` of the one-step forward (`COMPILE_NOTE`). `select` (loss, rollout): how each
+    `torch.compile` of the one-step forward (`COMPILE_NOTE`). `select` (loss, rollout, balanced): how each
     stage picks its epoch (`SELECT_NOTE`); rollout selection draws no random numbers, so the
     training trajectory is the same as with loss selection until a stage keeps another epoch.
     """
