@@ -29,6 +29,7 @@ from .episodes import Episode, read_dir
 from .errors import UserError
 from .model import ModelConfig, UStarModel
 from .physics import SCALE_NAMES
+from .selection import BALANCED_TOL
 
 FORMAT = "ustar-checkpoint"
 FORMAT_VERSION = 2
@@ -274,8 +275,6 @@ def model_card_markdown(card: dict) -> str:
     Variant, architecture, data manifest, profile, seed, epochs, wall time and the metrics
     computed at training time, like the hand-written cards of models/*.
     """
-    from .train import BALANCED_TOL  # lazily, as train imports export lazily: no import cycle at load
-
     tr = card.get("training", {})
     arch = card.get("architecture", {})
     name, variant, profile = card.get("name"), card.get("variant"), tr.get("profile")

@@ -34,6 +34,7 @@ from .episodes import Episode, read_dir
 from .errors import UserError, positive_int
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
 from .model import UStarModel, build_model, fit_scalers, reference_derivative
+from .selection import SELECT_NOTE, SELECTIONS, choose
 
 # Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
 # single values (gate, reg) as S3-4 and nll as S5-6 (see PROTOCOL.md "Model and training").
@@ -128,27 +129,6 @@ PROFILES: dict[str, dict] = {
            "val_stride": 64, "max_batches": 12},
 }
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
-
-SELECTIONS = ("loss", "rollout", "balanced")
-BALANCED_TOL = 0.10  # `balanced`: candidates within 10 % of the stage's lowest validation loss
-SELECT_NOTE = ("loss: each stage keeps its epoch with the lowest weighted validation loss (the paper's "
-               "rule); rollout: the mean stages keep the epoch with the lowest geometric mean, over the "
-               "validation flights, of the whole-flight rollout position RMSE, a later stage's weights "
-               "only where they beat those it started from (best epoch 0: it kept them); balanced: as "
-               f"rollout, among the epochs whose validation loss is within {BALANCED_TOL:.0%} of the stage's "
-               "lowest; the uncertainty-only stages, which leave the mean alone, always select by loss")
-
-
-def _choose(cands: list[tuple[int, float, float, dict]], mode: str) -> tuple[int, float, float, dict]:
-    """The kept candidate (epoch, validation loss, rollout score, weights) under `mode`
-    (SELECT_NOTE); the earliest wins a tie."""
-    if mode == "loss":
-        return min(cands, key=lambda c: c[1])
-    if mode == "balanced":
-        vmin = min(c[1] for c in cands)
-        cands = [c for c in cands if c[1] <= (1.0 + BALANCED_TOL) * vmin]
-    return min(cands, key=lambda c: c[2])
-
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
     """(K, gamma, rollout windows per batch) of a stage's rollout loss.
@@ -491,10 +471,10 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                 extra = f" rollout pos {score:.4g} m (geometric mean of {len(per_flight)} flights)"
             cands.append((ep + 1, val, score, copy.deepcopy(model.state_dict())))
             if mode != "balanced":  # only the running choice needs keeping
-                cands = [_choose(cands, mode)]
+                cands = [choose(cands, mode)]
             log(f"[{variant} {profile}] {stage.name} epoch {ep + 1}/{n_ep}: train {avg['total']:.6g} val {val:.6g}"
                 f"{extra} ({' '.join(f'{k}={avg[k]:.3g}' for k in TERMS if k in avg)}) {time.time() - t0:.0f}s")
-        chosen = _choose(cands, mode) if cands else (-1, math.inf, math.nan, None)
+        chosen = choose(cands, mode) if cands else (-1, math.inf, math.nan, None)
         if chosen[3] is not None:
             model.load_state_dict(chosen[3])
         if by_rollout:
