@@ -230,3 +230,68 @@ def test_rollout_selection_keeps_the_epoch_whose_rollouts_drift_least(mode):
     assert score == pytest.approx(s4["best_val_rollout_position_m"], rel=1e-9)
     with pytest.raises(TrainError, match="selection"):
         train_model("e5", prof, groups, log=lambda s: None, select="best")
+
+
+def test_oversample_draws_the_high_residual_windows_more_often():
+    import numpy as np
+
+    from ustar_train import train as T
+
+    res = np.random.default_rng(0).gamma(2.0, size=4000)
+    p, high = T.oversample_weights(res, 3.0)
+    assert high.sum() == 1000 and p[high][0] == pytest.approx(3 * p[~high][0])
+    a = T.epoch_windows(len(res), 4, np.random.default_rng(7), p)
+    b = T.epoch_windows(len(res), 4, np.random.default_rng(7), p)
+    assert np.array_equal(a, b) and len(np.unique(a)) == len(a) == 1000
+    # without replacement a quarter weighing 3 gets about 45 % of a quarter-size draw (uniform: 25 %)
+    share = high[a].mean()
+    assert 0.38 < share < 0.52, share
+    # no weights: the strided windows of the paper's sampling, shuffled
+    c = T.epoch_windows(len(res), 4, np.random.default_rng(7), None)
+    assert len(c) == 1000 and len(set(np.diff(np.sort(c)))) == 1
+    assert T.oversample_weights(res, 1.0)[0] == pytest.approx(np.full(len(res), 1 / len(res)))
+
+
+def test_prior_residual_is_the_window_mean_of_the_normalised_prior_error():
+    import numpy as np
+
+    from ustar_train import train as T
+    from ustar_train.model import build_model, fit_scalers
+
+    eps = synth.make_episodes(2, 120, "id_train", seed=3)
+    model = build_model("e5", hidden_size=8, head_hidden=8)
+    fit_scalers(model, eps, model.cfg.dt)
+    ws = T.WindowSet(eps, model.cfg.history, 8, model.cfg.dt)
+    scale = model.scaler.xdot_scale[:6].double().numpy()
+    got = ws.prior_residual(model.physics, scale)
+    assert got.shape == (len(ws),) and np.all(np.isfinite(got)) and np.all(got > 0)
+    phys = model.physics.double()
+    with torch.no_grad():
+        f = phys(*(torch.as_tensor(a, dtype=torch.float64) for a in (ws.x, ws.u, ws.w))).numpy()
+    e = (ws.xdot[:, :6] - f) / scale
+    offset = e.mean(0)  # the prior's constant offset over all samples is not a residual
+    for j in (0, len(ws) // 2, len(ws) - 1):
+        t = ws.ends[j]
+        want = np.mean([np.linalg.norm(e[i] - offset) for i in range(t - ws.H + 1, t + 1)])
+        assert got[j] == pytest.approx(want, rel=1e-12)
+
+
+def test_oversample_training_records_its_share_and_the_card_names_it():
+    from ustar_train.export import model_card_markdown
+
+    eps = synth.make_episodes(3, 160, "id_train", seed=11) + synth.make_episodes(1, 160, "id_val", seed=12, first_id=3)
+    groups = {"id_train": eps[:3], "id_val": eps[3:]}
+    torch.set_num_threads(1)
+    _, rec = train_model("e4", "ci", groups, seed=5, log=lambda s: None, oversample=4.0)
+    assert rec["oversample"] == 4.0
+    # a top quarter weighing 4 is more than a third of what is drawn (uniform: a quarter)
+    assert all(s["high_residual_share"] > 0.33 for s in rec["stages"]), rec["stages"]
+    text = model_card_markdown({"name": "x", "variant": "e4", "training": rec})
+    assert "--oversample 4" in text and "drawn 4 times as often" in text
+    _, plain = train_model("e4", "ci", groups, seed=5, log=lambda s: None)
+    assert plain["oversample"] == 1.0 and all("high_residual_share" not in s for s in plain["stages"])
+    for bad, msg in ((0.5, "factor >= 1"), (float("nan"), "factor >= 1")):
+        with pytest.raises(TrainError, match=msg):
+            train_model("e4", "ci", groups, log=lambda s: None, oversample=bad)
+    with pytest.raises(TrainError, match="no prior"):
+        train_model("e2", "ci", groups, log=lambda s: None, oversample=2.0)

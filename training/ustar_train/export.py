@@ -299,6 +299,9 @@ def model_card_markdown(card: dict) -> str:
         f"--val-split {sel.replace(', ', ',')}"
     if tr.get("select", "loss") != "loss":
         splits += f" --select {tr['select']}"
+    over = tr.get("oversample", 1.0)
+    if over > 1.0:
+        splits += f" --oversample {over:g}"
     stages = tr.get("stages", [])
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']}"
                    + (f", val rollout {s['best_val_rollout_position_m']:.4g} m" if "best_val_rollout_position_m" in s
@@ -314,6 +317,10 @@ def model_card_markdown(card: dict) -> str:
                     if tr.get("select") == "balanced" else "")
                  + "), the uncertainty stages the lowest validation loss. "
                  if tr.get("select", "loss") != "loss" else "each stage kept its lowest-validation-loss epoch. ")
+              + (f"Windows in the top quarter of the nominal prior's residual were drawn {over:g} times as often "
+                 "as the others (" + ", ".join(f"{s['stage']} {s['high_residual_share']:.0%}" for s in stages
+                                               if "high_residual_share" in s)
+                 + " of the drawn windows). " if over > 1.0 else "")
               + f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",

@@ -130,6 +130,13 @@ PROFILES: dict[str, dict] = {
 }
 GAMMA = 0.9  # rollout discount (Eq. 17; the paper does not give it)
 
+OVERSAMPLE_QUANTILE = 0.75  # `oversample`: the windows above this quantile of the prior residual are drawn more often
+OVERSAMPLE_NOTE = ("FACTOR > 1 draws each epoch's windows (as many as the stride gives) without replacement, a "
+                   "window in the top quarter of the prior residual FACTOR times as likely as another (the paper's "
+                   "idea of sampling high-residual wind segments more often, §5.2); a window's residual is the mean "
+                   "over its H samples of |xdot_ref - f6dof(x, u, w)| in S_xdot units less its mean over all "
+                   "samples, the prior at its nominal scales before training; 1 keeps the paper's strided windows")
+
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
     """(K, gamma, rollout windows per batch) of a stage's rollout loss.
 
@@ -186,6 +193,25 @@ class WindowSet:
     def __len__(self) -> int:
         return len(self.ends)
 
+    @torch.no_grad()
+    def prior_residual(self, physics: torch.nn.Module, xdot_scale: np.ndarray) -> np.ndarray:
+        """Per window: the mean over its H samples of |e - mean(e)|, e = (xdot_ref - f6dof(x, u, w)) / S_xdot
+        (body and angular accelerations), the prior evaluated in float64 on CPU.
+
+        The mean over all samples is taken out because it is the prior's constant offset (on the
+        c172x data a roll acceleration 6.5 scales off everywhere), which would otherwise rank
+        every window alike; what is left is where the prior fails unusually: gusts, shifted parameters.
+        """
+        phys = copy.deepcopy(physics).cpu().double()
+        e = np.empty((len(self.x), 6))
+        for s in range(0, len(self.x), 65536):
+            sl = slice(s, s + 65536)
+            f = phys(*(torch.as_tensor(a[sl], dtype=torch.float64) for a in (self.x, self.u, self.w))).numpy()
+            e[sl] = (self.xdot[sl, :6] - f) / xdot_scale
+        r = np.linalg.norm(e - e.mean(0), axis=1)
+        c = np.concatenate([[0.0], np.cumsum(r)])
+        return (c[self.ends + 1] - c[self.ends - self.H + 1]) / self.H
+
     def batch(self, idx: np.ndarray, device: torch.device, rollout_n: int) -> dict[str, torch.Tensor]:
         H, K = self.H, self.K
         t = self.ends[idx]
@@ -205,6 +231,26 @@ class WindowSet:
             tg[..., 9:12] -= pos0[r]
             b.update(rx0=b["xw"][r], ru=f(self.u[ru]), rw=f(self.w[ru]), rtgt=f(tg))
         return b
+
+
+def oversample_weights(residual: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """(draw probability per window, whether it is in the top quarter) for `oversample` FACTOR
+    (OVERSAMPLE_NOTE): the windows at or above the OVERSAMPLE_QUANTILE of `residual` weigh FACTOR, the others 1."""
+    high = residual >= np.quantile(residual, OVERSAMPLE_QUANTILE)
+    w = np.where(high, factor, 1.0)
+    return w / w.sum(), high
+
+
+def epoch_windows(n: int, stride: int, rng: np.random.Generator, p: np.ndarray | None = None) -> np.ndarray:
+    """One epoch's window indices, shuffled: every `stride`th window from a random phase, or, with draw
+    probabilities `p` (`oversample_weights`), as many windows drawn without replacement by `p`."""
+    phase = int(rng.integers(stride))
+    if p is None:
+        idx = np.arange(phase, n, stride)
+    else:
+        idx = rng.choice(n, size=len(range(phase, n, stride)), replace=False, p=p)
+    rng.shuffle(idx)
+    return idx
 
 
 def _seed_all(seed: int) -> None:
@@ -329,7 +375,7 @@ COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, log=print,
                 on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
-                select: str = "loss") -> tuple[UStarModel, dict]:
+                select: str = "loss", oversample: float = 1.0) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
@@ -340,9 +386,13 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     `torch.compile` of the one-step forward (`COMPILE_NOTE`). `select` (loss, rollout, balanced): how each
     stage picks its epoch (`SELECT_NOTE`); rollout selection draws no random numbers, so the
     training trajectory is the same as with loss selection until a stage keeps another epoch.
+    `oversample` (>= 1, default 1: off): how much more often the high-residual windows are drawn
+    (OVERSAMPLE_NOTE).
     """
     if select not in SELECTIONS:
         raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
+    if not (math.isfinite(oversample) and oversample >= 1.0):
+        raise TrainError(f"oversample must be a finite factor >= 1, got {oversample!r}")
     if compile_mode not in ("auto", "on", "off"):
         raise TrainError(f"compile mode must be auto, on or off, got {compile_mode!r}")
     if profile not in PROFILES:
@@ -355,6 +405,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     device = device or torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rng = np.random.default_rng(seed)
     model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size)
+    if oversample > 1.0 and not model.comp["physics"]:
+        raise TrainError(f"oversample ranks windows by the physics prior's residual; variant {variant} has no prior")
     H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
     fit_scalers(model, groups["id_train"], dt)
     model.to(device)
@@ -367,6 +419,17 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         if k not in sets:
             sets[k] = (WindowSet(groups["id_train"], H, k, dt), WindowSet(groups["id_val"], H, k, dt))
         return sets[k]
+
+    draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def draw_p(k: int) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """`oversample_weights` of the id_train windows with k rollout targets, (None, None) when off."""
+        if oversample <= 1.0:
+            return None, None
+        if k not in draws:
+            xs = model.scaler.xdot_scale[:6].double().cpu().numpy()
+            draws[k] = oversample_weights(windows(k)[0].prior_residual(model.physics, xs), oversample)
+        return draws[k]
 
     r0 = stage_rollout(stages[0], prof)
     tset, vset = windows(r0[0])
@@ -392,7 +455,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
                     "rollout_K": K, "rollout_gamma": r0[1], "train_windows": len(tset),
-                    "val_windows": len(vidx), "select": select, "stages": []}
+                    "val_windows": len(vidx), "select": select, "oversample": oversample, "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
     record["compiled_step"] = compiled
@@ -405,6 +468,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         K, gamma, rollout_batch = stage_rollout(stage, prof)
         tset, vset = windows(K)
         vidx = np.arange(0, len(vset), prof["val_stride"])
+        p_draw, high = draw_p(K)
+        drawn_high = drawn = 0
         if stage.uncertainty_only:
             for p in model.parameters():
                 p.requires_grad_(False)
@@ -430,13 +495,14 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         ts = time.time()
         hist = []
         for ep in range(n_ep):
-            stride = prof["window_stride"]
-            phase = int(rng.integers(stride))
-            idx = np.arange(phase, len(tset), stride)
-            rng.shuffle(idx)
+            idx = epoch_windows(len(tset), prof["window_stride"], rng, p_draw)
             nb = math.ceil(len(idx) / prof["batch"])
             if prof["max_batches"]:
                 nb = min(nb, prof["max_batches"])
+            if high is not None:
+                used = idx[:nb * prof["batch"]]
+                drawn_high += int(high[used].sum())
+                drawn += len(used)
             sums: dict[str, float] = {}
             bar = None
             if progress:
@@ -485,6 +551,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                                  "pos_subweights": list(POS_SUBWEIGHTS.get(stage.weights, (0.0, 0.0))),
                                  "lr": stage.lr, "epochs": n_ep, "best_epoch": chosen[0], "best_val": chosen[1],
                                  "selected_by": mode,
+                                 **({"high_residual_share": drawn_high / max(drawn, 1)} if high is not None else {}),
                                  **({"best_val_rollout_position_m": chosen[2]} if by_rollout else {}),
                                  **({"start": {"val_total": v0, "val_rollout_position_m": start_score}}
                                     if start_score is not None else {}),
@@ -532,6 +599,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
     p.add_argument("--select", default="loss", choices=list(SELECTIONS),
                    help=f"checkpoint selection per stage: {SELECT_NOTE.replace('%', '%%')} (default: loss)")
+    p.add_argument("--oversample", type=float, default=1.0, metavar="FACTOR",
+                   help=f"draw high-residual windows more often: {OVERSAMPLE_NOTE} (default: 1)")
     p.add_argument("--no-eval", action="store_true",
                    help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
     p.add_argument("--no-progress", action="store_true",
@@ -597,7 +666,7 @@ def run(args: argparse.Namespace) -> int:
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
-                                select=args.select)
+                                select=args.select, oversample=args.oversample)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
