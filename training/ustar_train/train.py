@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import json
 import math
 import sys
@@ -488,9 +489,12 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         by_rollout = mode != "loss"
         cands: list[tuple[int, float, float, dict]] = []  # (epoch, validation loss, rollout score, weights)
         start_score = carried if by_rollout else None
+
+        # the stage's weighted loss on its fixed validation windows (epoch 0 and every epoch)
+        validate = functools.partial(_validate, model, vset, vidx, weights, stage.weights, consts, K, device, 512,
+                                     128 if rollout_n else 0, gamma)
         if start_score is not None:  # epoch 0: the weights the stage started from
-            v0 = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512,
-                           128 if rollout_n else 0, gamma)
+            v0 = validate()
             cands.append((0, v0, carried, copy.deepcopy(model.state_dict())))
         ts = time.time()
         hist = []
@@ -525,8 +529,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     bar.set_postfix(loss=f"{sums['total'] / (bi + 1):.4g}", refresh=False)
             if bar is not None:
                 bar.close()
-            val = _validate(model, vset, vidx, weights, stage.weights, consts, K, device, 512,
-                            128 if rollout_n else 0, gamma)
+            val = validate()
             avg = {k: v / nb for k, v in sums.items()}
             hist.append({"epoch": ep + 1, "train_total": avg["total"], "val_total": val})
             score, extra = math.nan, ""
