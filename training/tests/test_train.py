@@ -295,3 +295,15 @@ def test_oversample_training_records_its_share_and_the_card_names_it():
             train_model("e4", "ci", groups, log=lambda s: None, oversample=bad)
     with pytest.raises(TrainError, match="no prior"):
         train_model("e2", "ci", groups, log=lambda s: None, oversample=2.0)
+
+
+def test_history_option_sets_the_window_length():
+    eps = synth.make_episodes(2, 160, "id_train", seed=11) + synth.make_episodes(1, 160, "id_val", seed=12, first_id=2)
+    groups = {"id_train": eps[:2], "id_val": eps[2:]}
+    torch.set_num_threads(1)
+    model, rec = train_model("e4", "ci", groups, seed=5, log=lambda s: None, history=20)
+    assert model.cfg.history == 20
+    # a window ends at t with t - H + 1 >= 0 and t + K <= N - 1
+    assert rec["train_windows"] == sum(len(e) - 1 - rec["rollout_K"] - 19 for e in groups["id_train"])
+    with pytest.raises(TrainError, match="at least 2"):
+        train_model("e4", "ci", groups, log=lambda s: None, history=1)

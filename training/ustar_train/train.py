@@ -34,7 +34,7 @@ from .angles import wrap, wrap_np
 from .episodes import Episode, read_dir
 from .errors import UserError, positive_int
 from .losses import TERMS, one_step_terms, rollout_terms, weighted_total
-from .model import UStarModel, build_model, fit_scalers, reference_derivative
+from .model import ModelConfig, UStarModel, build_model, fit_scalers, reference_derivative
 from .selection import SELECT_NOTE, SELECTIONS, choose
 
 # Table 2 columns. Three-value rows are read as S1, S2, S3-4; two-value rows as S1, S2;
@@ -374,7 +374,7 @@ COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s
 
 
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
-                device: torch.device | None = None, hidden_size: int = 64, log=print,
+                device: torch.device | None = None, hidden_size: int = 64, history: int | None = None, log=print,
                 on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
                 select: str = "loss", oversample: float = 1.0) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
@@ -387,6 +387,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     `torch.compile` of the one-step forward (`COMPILE_NOTE`). `select` (loss, rollout, balanced): how each
     stage picks its epoch (`SELECT_NOTE`); rollout selection draws no random numbers, so the
     training trajectory is the same as with loss selection until a stage keeps another epoch.
+    `history`: the window length H in samples (default: ModelConfig's 50, the paper's 1 s).
     `oversample` (>= 1, default 1: off): how much more often the high-residual windows are drawn
     (OVERSAMPLE_NOTE).
     """
@@ -405,7 +406,10 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     _seed_all(seed)
     device = device or torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rng = np.random.default_rng(seed)
-    model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size)
+    if history is not None and history < 2:
+        raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
+    model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size,
+                        **({} if history is None else {"history": history}))
     if oversample > 1.0 and not model.comp["physics"]:
         raise TrainError(f"oversample ranks windows by the physics prior's residual; variant {variant} has no prior")
     H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
@@ -597,6 +601,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=42, help="seed of every random draw (default: 42)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
+    p.add_argument("--history", type=positive_int, default=None, metavar="H",
+                   help=f"window length in samples (default: {ModelConfig.history}, the paper's H)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
@@ -667,7 +673,7 @@ def run(args: argparse.Namespace) -> int:
     # the code that trains: read before training, not at export (a checkout may move meanwhile)
     commit, dirty = code_commit(), code_dirty()
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
-                                hidden_size=args.hidden, log=say,
+                                hidden_size=args.hidden, history=args.history, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
                                 select=args.select, oversample=args.oversample)
     record.update(manifest)
