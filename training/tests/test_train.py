@@ -284,6 +284,8 @@ def test_oversample_training_records_its_share_and_the_card_names_it():
     torch.set_num_threads(1)
     _, rec = train_model("e4", "ci", groups, seed=5, log=lambda s: None, oversample=4.0)
     assert rec["oversample"] == 4.0
+    # one split here: a quarter of its windows are the top quarter
+    assert rec["high_residual_by_split"] == {"id_train": pytest.approx(0.25, abs=0.01)}
     # a top quarter weighing 4 is more than a third of what is drawn (uniform: a quarter)
     assert all(s["high_residual_share"] > 0.33 for s in rec["stages"]), rec["stages"]
     text = model_card_markdown({"name": "x", "variant": "e4", "training": rec})

@@ -164,7 +164,7 @@ class WindowSet:
     """
 
     def __init__(self, episodes: list[Episode], H: int, K: int, dt: float):
-        xs, us, ws, dxs, xds, ends = [], [], [], [], [], []
+        xs, us, ws, dxs, xds, ends, labels = [], [], [], [], [], [], []
         off = 0
         for ep in episodes:
             n = len(ep)
@@ -180,6 +180,7 @@ class WindowSet:
             dxs.append(dx)
             xds.append(reference_derivative(ep.x, dt))
             ends.append(off + np.arange(H - 1, n - 1 - K))
+            labels.append(np.full(len(ends[-1]), ep.split, dtype=object))
             off += n
         if not ends:
             raise TrainError(f"no episode has the {H + K + 1} samples a training window needs")
@@ -189,6 +190,7 @@ class WindowSet:
         self.dx = np.concatenate(dxs)
         self.xdot = np.concatenate(xds)
         self.ends = np.concatenate(ends)
+        self.split = np.concatenate(labels)  # the split label of each window's episode
         self.H, self.K = H, K
 
     def __len__(self) -> int:
@@ -474,6 +476,11 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         tset, vset = windows(K)
         vidx = np.arange(0, len(vset), prof["val_stride"])
         p_draw, high = draw_p(K)
+        if high is not None and "high_residual_by_split" not in record:
+            record["high_residual_by_split"] = {sp: float(high[tset.split == sp].mean())
+                                                for sp in sorted(set(tset.split))}
+            log(f"[{variant} {profile}] oversample {oversample:g}: share of each split's windows in the top quarter "
+                + ", ".join(f"{k} {v:.0%}" for k, v in record["high_residual_by_split"].items()))
         drawn_high = drawn = 0
         if stage.uncertainty_only:
             for p in model.parameters():
