@@ -309,3 +309,22 @@ def test_history_option_sets_the_window_length():
     assert rec["train_windows"] == sum(len(e) - 1 - rec["rollout_K"] - 19 for e in groups["id_train"])
     with pytest.raises(TrainError, match="at least 2"):
         train_model("e4", "ci", groups, log=lambda s: None, history=1)
+
+
+def test_prior_residual_script_prints_the_offset_and_the_split_shares(ci_data, capsys):
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "prior-residual.py"
+    spec = importlib.util.spec_from_file_location("prior_residual", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--data", str(ci_data), "--splits", "id_train"]) == 0
+    out = capsys.readouterr().out
+    assert "prior offset" in out and "dp " in out
+    # one split: a quarter of its windows are the top quarter
+    share = float(out.split("residual: id_train ")[1].split("%")[0])
+    assert 24.0 <= share <= 26.0, out
+    from ustar_train.errors import UserError
+
+    with pytest.raises(UserError, match="no nonexistent_split episodes"):
+        mod.main(["--data", str(ci_data), "--splits", "id_train,nonexistent_split"])

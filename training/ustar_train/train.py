@@ -197,20 +197,26 @@ class WindowSet:
         return len(self.ends)
 
     @torch.no_grad()
-    def prior_residual(self, physics: torch.nn.Module, xdot_scale: np.ndarray) -> np.ndarray:
-        """Per window: the mean over its H samples of |e - mean(e)|, e = (xdot_ref - f6dof(x, u, w)) / S_xdot
-        (body and angular accelerations), the prior evaluated in float64 on CPU.
-
-        The mean over all samples is taken out because it is the prior's constant offset (on the
-        c172x data a roll acceleration 6.5 scales off everywhere), which would otherwise rank
-        every window alike; what is left is where the prior fails unusually: gusts, shifted parameters.
-        """
+    def prior_error(self, physics: torch.nn.Module, xdot_scale: np.ndarray) -> np.ndarray:
+        """Per sample [N, 6]: (xdot_ref - f6dof(x, u, w)) / S_xdot for the body and angular
+        accelerations, the prior evaluated in float64 on CPU."""
         phys = copy.deepcopy(physics).cpu().double()
         e = np.empty((len(self.x), 6))
         for s in range(0, len(self.x), 65536):
             sl = slice(s, s + 65536)
             f = phys(*(torch.as_tensor(a[sl], dtype=torch.float64) for a in (self.x, self.u, self.w))).numpy()
             e[sl] = (self.xdot[sl, :6] - f) / xdot_scale
+        return e
+
+    def prior_residual(self, physics: torch.nn.Module, xdot_scale: np.ndarray) -> np.ndarray:
+        """Per window: the mean over its H samples of |e - mean(e)|, e = `prior_error`.
+
+        The mean over all samples is taken out because it is the prior's constant offset (on the
+        c172x data mostly the roll acceleration, `scripts/prior-residual.py` prints it), which
+        would otherwise rank every window alike; what is left is where the prior fails
+        unusually: gusts, shifted parameters.
+        """
+        e = self.prior_error(physics, xdot_scale)
         r = np.linalg.norm(e - e.mean(0), axis=1)
         c = np.concatenate([[0.0], np.cumsum(r)])
         return (c[self.ends + 1] - c[self.ends - self.H + 1]) / self.H
