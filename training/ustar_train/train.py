@@ -621,7 +621,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
     p.add_argument("--select", default="loss", choices=list(SELECTIONS),
                    help=f"checkpoint selection per stage: {SELECT_NOTE.replace('%', '%%')} (default: loss)")
-    p.add_argument("--oversample", type=float, default=1.0, metavar="FACTOR",
+    p.add_argument("--oversample", type=errors.factor, default=1.0, metavar="FACTOR",
                    help=f"draw high-residual windows more often: {OVERSAMPLE_NOTE} (default: 1)")
     p.add_argument("--no-eval", action="store_true",
                    help="skip the card metrics on id_val and id_test after training (faster; the card says so)")
