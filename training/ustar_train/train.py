@@ -6,7 +6,8 @@ Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path
 - training windows come from `id_train`, checkpoint selection from `id_val` (the stage's
   weighted loss on a fixed validation subset, best epoch of each stage kept; with
   `select` rollout or balanced the mean stages keep the epoch whose whole-flight rollouts of
-  the id_val flights drift least, `SELECT_NOTE`);
+  the id_val flights drift least, `SELECT_NOTE`); each epoch takes every 4th window (profile
+  `window_stride`), or with `oversample` draws the high-residual windows more often (`OVERSAMPLE_NOTE`);
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
@@ -137,6 +138,7 @@ OVERSAMPLE_NOTE = ("FACTOR > 1 draws each epoch's windows (as many as the stride
                    "idea of sampling high-residual wind segments more often, §5.2); a window's residual is the mean "
                    "over its H samples of |xdot_ref - f6dof(x, u, w)| in S_xdot units less its mean over all "
                    "samples, the prior at its nominal scales before training; 1 keeps the paper's strided windows")
+
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
     """(K, gamma, rollout windows per batch) of a stage's rollout loss.
