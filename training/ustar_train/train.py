@@ -6,8 +6,9 @@ Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path
 - training windows come from `id_train`, checkpoint selection from `id_val` (the stage's
   weighted loss on a fixed validation subset, best epoch of each stage kept; with
   `select` rollout or balanced the mean stages keep the epoch whose whole-flight rollouts of
-  the id_val flights drift least, `SELECT_NOTE`); each epoch takes every `window_stride`th window
-  (a profile setting) from a random phase, or with `oversample` draws the high-residual windows more often (`OVERSAMPLE_NOTE`);
+  the id_val flights drift least, `SELECT_NOTE`); each epoch takes every `window_stride`th
+  window (a profile setting) from a random phase, or with `oversample` draws the
+  high-residual windows more often (`OVERSAMPLE_NOTE`);
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
