@@ -21,7 +21,7 @@ import torch
 from ustar_train.episodes import read_dir
 from ustar_train.errors import UserError
 from ustar_train.model import build_model, fit_scalers
-from ustar_train.train import OVERSAMPLE_QUANTILE, WindowSet, oversample_weights
+from ustar_train.train import OVERSAMPLE_QUANTILE, WindowSet, high_residual
 
 DERIVATIVES = ("du", "dv", "dw", "dp", "dq", "dr")
 
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{n} {m:+.3g}" for n, m in zip(DERIVATIVES, e.mean(0), strict=True)))
     print("spread about it, std: " + ", ".join(f"{n} {v:.3g}" for n, v in zip(DERIVATIVES, e.std(0), strict=True)))
     r = ws.prior_residual(model.physics, scale)
-    _, high = oversample_weights(r, 2.0)
+    high = high_residual(r)
     print(f"share of each split's windows in the top {1 - OVERSAMPLE_QUANTILE:.0%} of the residual: "
           + ", ".join(f"{s} {high[ws.split == s].mean():.1%}" for s in splits))
     t = ws.ends

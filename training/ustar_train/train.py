@@ -245,10 +245,15 @@ class WindowSet:
         return b
 
 
+def high_residual(residual: np.ndarray) -> np.ndarray:
+    """Whether each window is in the top quarter: at or above the OVERSAMPLE_QUANTILE of `residual`."""
+    return residual >= np.quantile(residual, OVERSAMPLE_QUANTILE)
+
+
 def oversample_weights(residual: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray]:
-    """(draw probability per window, whether it is in the top quarter) for `oversample` FACTOR
-    (OVERSAMPLE_NOTE): the windows at or above the OVERSAMPLE_QUANTILE of `residual` weigh FACTOR, the others 1."""
-    high = residual >= np.quantile(residual, OVERSAMPLE_QUANTILE)
+    """(draw probability per window, `high_residual`) for `oversample` FACTOR (OVERSAMPLE_NOTE):
+    the top-quarter windows weigh FACTOR, the others 1."""
+    high = high_residual(residual)
     w = np.where(high, factor, 1.0)
     return w / w.sum(), high
 
