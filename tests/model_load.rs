@@ -383,3 +383,56 @@ fn wrong_dtype_is_named() {
     .unwrap();
     assert!(matches!(err(&dir), ModelError::Dtype { tensor, .. } if tensor == "logvar_offset"));
 }
+
+/// A card that turns the innovation inputs on or off must come with a GRU input of the
+/// matching width (44 or 38 columns); the loader names the tensor and both shapes.
+#[test]
+fn innovation_flag_without_matching_gru_width_is_named() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["architecture"]["innovation"] = serde_json::json!(true);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(
+        matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "encoder.weight_ih_l0" && expected == &vec![48, 44]),
+        "{e}"
+    );
+    let (_td2, dir2) = fixture(&FixtureSpec {
+        innovation: true,
+        ..Default::default()
+    });
+    let m = Model::load(&dir2).unwrap();
+    assert!(m.card().architecture.innovation);
+    let mut c = card(&dir2);
+    c["architecture"]
+        .as_object_mut()
+        .unwrap()
+        .remove("innovation");
+    write_card(&dir2, &c);
+    let e = err(&dir2);
+    assert!(
+        matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "encoder.weight_ih_l0" && expected == &vec![48, 38]),
+        "{e}"
+    );
+}
+
+/// Innovation inputs need the GRU and the physics prior: e1 (no encoder), e2 (no prior)
+/// and the FNO variants are refused by name, before any tensor is read.
+#[test]
+fn innovation_on_a_variant_without_gru_and_prior_is_refused() {
+    for v in ["e1", "e2", "e6", "e7"] {
+        let (_td, dir) = fixture(&FixtureSpec {
+            variant: v.into(),
+            ..Default::default()
+        });
+        let mut c = card(&dir);
+        c["architecture"]["innovation"] = serde_json::json!(true);
+        write_card(&dir, &c);
+        let e = err(&dir);
+        assert!(
+            matches!(&e, ModelError::Card { field, .. } if field == "architecture.innovation"),
+            "{v}: {e}"
+        );
+        assert!(e.to_string().contains("model.json"), "{v}: {e}");
+    }
+}

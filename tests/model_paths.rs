@@ -1,5 +1,6 @@
 //! The three forward paths (per-window `predict_one`, batched `one_step_flight`,
-//! incremental `rollout`) agree with each other on every variant and integrator.
+//! incremental `rollout`) agree with each other on every variant and integrator, with and
+//! without the innovation inputs.
 
 use ustar::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
 use ustar::model::Model;
@@ -11,7 +12,17 @@ fn close(a: f64, b: f64) -> bool {
 #[test]
 fn batched_and_incremental_paths_match_predict_one() {
     let (x, u, w) = synthetic_flight(50 + 150, 7);
-    for v in ["e1", "e2", "e3", "e4", "e5"] {
+    let variants = [
+        ("e1", false),
+        ("e2", false),
+        ("e3", false),
+        ("e4", false),
+        ("e5", false),
+        ("e3", true),
+        ("e4", true),
+        ("e5", true),
+    ];
+    for (v, innovation) in variants {
         for integ in ["euler", "rk4"] {
             let td = tempfile::tempdir().unwrap();
             write_fixture(
@@ -19,10 +30,16 @@ fn batched_and_incremental_paths_match_predict_one() {
                 &FixtureSpec {
                     variant: v.into(),
                     integrator: integ.into(),
+                    innovation,
                     ..Default::default()
                 },
             )
             .unwrap();
+            let v = if innovation {
+                format!("{v}+innovation")
+            } else {
+                v.to_string()
+            };
             let m = Model::load(td.path()).unwrap();
             let h = m.history();
             let flight = m.one_step_flight(&x, &u, &w);
@@ -50,15 +67,27 @@ fn batched_and_incremental_paths_match_predict_one() {
                 }
                 assert!(o.mean.iter().all(|v| v.is_finite()));
             }
-            // Rollout: step by step with predict_one on the growing buffer.
+            // Rollout: step by step with predict_one on the growing buffer; with the
+            // innovation inputs, whose predicted samples carry none, with the stream fed
+            // the predictions as predicted rows.
             let k = 30;
             let r = m.rollout(&x, &u, &w, Some(k));
             assert_eq!(r.mean.len(), k);
             let mut buf = x[..h].to_vec();
             let mut phys = x[h - 1];
+            let mut sp = m.stream();
+            for t in 0..h {
+                sp.push(&x[t], &u[t], &w[t]);
+            }
             for s in 0..k {
                 let t = h - 1 + s;
-                let o = m.predict_one(&buf[s..s + h], &u[s..s + h], &w[s..s + h]);
+                let o = if innovation {
+                    let o = sp.predict().unwrap();
+                    sp.push_predicted(&o.mean, &u[t + 1], &w[t + 1]);
+                    o
+                } else {
+                    m.predict_one(&buf[s..s + h], &u[s..s + h], &w[s..s + h])
+                };
                 buf.push(o.mean);
                 for j in 0..12 {
                     assert!(
@@ -85,4 +114,42 @@ fn short_flight_gives_no_windows() {
     let (x, u, w) = synthetic_flight(50, 1);
     assert!(m.one_step_flight(&x, &u, &w).mean.is_empty());
     assert!(m.rollout(&x, &u, &w, None).mean.is_empty());
+}
+
+/// A rollout's predicted samples carry no innovation inputs: with them, the rollout is
+/// not what predict_one gives on the buffer of predictions (which takes every sample for
+/// recorded), and the stream matches predict_one only while every row is recorded.
+#[test]
+fn predictions_carry_no_innovation() {
+    let (x, u, w) = synthetic_flight(50 + 40, 7);
+    let td = tempfile::tempdir().unwrap();
+    write_fixture(
+        td.path(),
+        &FixtureSpec {
+            innovation: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let m = Model::load(td.path()).unwrap();
+    let h = m.history();
+    let r = m.rollout(&x, &u, &w, Some(5));
+    let mut buf = x[..h].to_vec();
+    buf.extend_from_slice(&r.mean[..4]);
+    let o = m.predict_one(&buf[4..4 + h], &u[4..4 + h], &w[4..4 + h]);
+    let d = (0..6)
+        .map(|j| (o.mean[j] - r.mean[4][j]).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        d > 1e-9,
+        "the rollout's step 5 must differ from predict_one's: {d:e}"
+    );
+    let mut sp = m.stream();
+    for t in 0..h + 4 {
+        sp.push(&buf[t], &u[t], &w[t]);
+    }
+    let s = sp.predict().unwrap();
+    for j in 0..12 {
+        assert!(close(s.mean[j], o.mean[j]), "stream of recorded rows [{j}]");
+    }
 }

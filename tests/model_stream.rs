@@ -59,15 +59,27 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
         (1..n).any(|i| (x[i][8] - x[i - 1][8]).abs() > 6.0),
         "ψ must wrap in the test data"
     );
-    for v in ["e1", "e2", "e3", "e4", "e5", "e6", "e7", "e8"] {
+    let variants = [
+        "e1",
+        "e2",
+        "e3",
+        "e4",
+        "e5",
+        "e6",
+        "e7",
+        "e8",
+        "e5+innovation",
+    ];
+    for v in variants {
         for integ in ["euler", "rk4"] {
             for hidden in [16, 20] {
                 let td = tempfile::tempdir().unwrap();
                 let spec = FixtureSpec {
-                    variant: v.into(),
+                    variant: v.trim_end_matches("+innovation").into(),
                     integrator: integ.into(),
                     hidden,
                     seed: 3,
+                    innovation: v.ends_with("+innovation"),
                     ..Default::default()
                 };
                 write_fixture(td.path(), &spec).unwrap();

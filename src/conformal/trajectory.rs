@@ -137,7 +137,7 @@ pub fn mc_rollout(
                     std::array::from_fn(|j| o.mean[j] + (lv[j] / 2.0).exp() * normal(&mut rng));
                 out.push(xs);
                 if step + 1 < k {
-                    sp.push(&xs, &u[t + 1], &w[t + 1]);
+                    sp.push_predicted(&xs, &u[t + 1], &w[t + 1]);
                 }
             }
             out

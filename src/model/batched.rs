@@ -125,14 +125,16 @@ impl Model {
         let n = x.len();
         let g3 = 3 * gru.nh;
         let (za, dz) = super::forward::sample_features(self, x, u, w, pref);
+        let dl = self.dz_len();
         let mut pt = vec![0.0; g3 * n];
         for (row, b) in pt.chunks_exact_mut(n).zip(&gru.b_ih) {
             row.fill(*b);
         }
         let mut qt = vec![0.0; g3 * n];
-        // A = W_ih[:, cols] (g3 × 19) is w_ih_t read column-major; B = Zᵀ (19 × n).
-        // SAFETY: w_ih_t holds 38 × g3 values, za and dz n × 19, pt and qt g3 × n; the
-        // strides below stay inside them.
+        // A = W_ih[:, cols] (g3 × 19, then g3 × dl) is w_ih_t read column-major; B = Zᵀ
+        // (19 × n), then dZᵀ (dl × n).
+        // SAFETY: w_ih_t holds (19 + dl) × g3 values, za n × 19, dz n × dl, pt and qt
+        // g3 × n; the strides below stay inside them.
         unsafe {
             matrixmultiply::dgemm(
                 g3,
@@ -152,7 +154,7 @@ impl Model {
             );
             matrixmultiply::dgemm(
                 g3,
-                FEAT,
+                dl,
                 n,
                 1.0,
                 gru.w_ih_t.as_ptr().add(FEAT * g3),
@@ -160,7 +162,7 @@ impl Model {
                 g3 as isize,
                 dz.as_ptr(),
                 1,
-                FEAT as isize,
+                dl as isize,
                 0.0,
                 qt.as_mut_ptr(),
                 n as isize,

@@ -198,6 +198,10 @@ pub struct Architecture {
     /// FNO spectral layers (`encoder` = `fno`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fno_layers: Option<usize>,
+    /// The GRU also reads the prior's innovation (§3a; default false: cards before it
+    /// have no key, and it is written only when true).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub innovation: bool,
 }
 
 fn default_clip() -> [f64; 2] {
@@ -557,6 +561,18 @@ impl ModelCard {
                     "variant {} uses the {want:?} encoder, found {:?}",
                     self.variant.as_str(),
                     a.encoder
+                ),
+            ));
+        }
+        if a.innovation
+            && !(want == EncoderKind::Gru && a.components.physics && a.components.residual)
+        {
+            return Err(card_err(
+                path,
+                "architecture.innovation",
+                format!(
+                    "needs the GRU encoder and a physics prior, which variant {} has not both",
+                    self.variant.as_str()
                 ),
             ));
         }

@@ -19,7 +19,8 @@ fn is_operator(variant: &str) -> bool {
     matches!(variant, "e6" | "e7" | "e8")
 }
 
-/// What to build. Defaults: `e5`, Euler, hidden 16, head 16, history 50, seed 1.
+/// What to build. Defaults: `e5`, Euler, hidden 16, head 16, history 50, seed 1, a
+/// log-variance head, no innovation inputs.
 #[derive(Debug, Clone)]
 pub struct FixtureSpec {
     /// `e1` .. `e8` (e6-e8 with the FNO encoder of [`FIXTURE_FNO`]).
@@ -36,6 +37,8 @@ pub struct FixtureSpec {
     pub seed: u64,
     /// Include a log-variance head (e2-e5; never for e6-e8, which have none).
     pub logvar: bool,
+    /// The GRU also reads the innovation inputs (`architecture.innovation`; e3-e5).
+    pub innovation: bool,
 }
 
 impl Default for FixtureSpec {
@@ -48,6 +51,7 @@ impl Default for FixtureSpec {
             history: 50,
             seed: 1,
             logvar: true,
+            innovation: false,
         }
     }
 }
@@ -178,6 +182,8 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
             },
             nh,
         );
+    } else if spec.innovation {
+        layout = layout.with_innovation(nh);
     }
     for t in layout.all() {
         let len: usize = t.shape.iter().product();
@@ -253,6 +259,9 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
         a["fno_width"] = serde_json::json!(fw);
         a["fno_modes"] = serde_json::json!(fm);
         a["fno_layers"] = serde_json::json!(fl);
+    }
+    if spec.innovation {
+        card["architecture"]["innovation"] = serde_json::json!(true);
     }
     if comps.physics {
         card["physics"] = serde_json::json!({

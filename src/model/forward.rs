@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use super::card::{Integrator, Variant};
 use super::gru_one::{run_window, OneReal, WindowScratch};
 use super::gru_pair::{with_pair, Pair, Ring};
-use super::layers::{Gru, FEAT, GRU_IN};
+use super::layers::{Gru, DZ_MAX, FEAT, INNOV};
 use super::physics::h_kin;
 use super::simd::dispatch;
 use super::{Model, Precision, StepOutput};
@@ -123,7 +123,17 @@ impl Model {
         }
     }
 
-    /// `dz` between two consecutive samples (19 values), angles wrapped.
+    /// The width of a sample's difference part `[dz, i]` (19 without innovation inputs,
+    /// 25 with them): how many values [`Model::dz`] writes.
+    #[inline]
+    pub(crate) fn dz_len(&self) -> usize {
+        self.dz_len
+    }
+
+    /// `dz` between two consecutive samples (19 values), angles wrapped; with innovation
+    /// inputs then `i` (6 values): `((x - xp)[j] / dt - f6dof(xp, up, wp)[j]) / S_xdot[j]`
+    /// for the six dynamic states (checkpoint-format.md §3a). `d` has [`Model::dz_len`]
+    /// values.
     #[inline]
     #[allow(clippy::too_many_arguments)] // two samples of three parts each, and the output
     pub(crate) fn dz(
@@ -151,6 +161,16 @@ impl Model {
         }
         for j in 0..3 {
             d[16 + j] = (w[j] - n.w_mean[j]) / n.w_scale[j] - (wp[j] - n.w_mean[j]) / n.w_scale[j];
+        }
+        if self.dz_len > FEAT {
+            let f = self
+                .physics
+                .as_ref()
+                .expect("innovation inputs need physics (card check)")
+                .f6dof(xp, up, wp);
+            for j in 0..INNOV {
+                d[FEAT + j] = ((x[j] - xp[j]) / self.dt - f[j]) / n.xdot_scale[j];
+            }
         }
     }
 
@@ -304,8 +324,9 @@ pub(crate) fn predict_one(
         };
         let gru = &enc.gru;
         let pref = [x[t][9], x[t][10], x[t][11]];
-        let mut g = [0.0; GRU_IN];
-        // Step k projects the whole input g_k = [z_k, dz_k] (dz_0 = 0).
+        let mut buf = [0.0; FEAT + DZ_MAX];
+        let g = &mut buf[..FEAT + m.dz_len()];
+        // Step k projects the whole input g_k = [z_k, dz_k(, i_k)] (dz_0 = 0, i_0 = 0).
         let h = run_window(
             gru,
             m.precision,
@@ -327,15 +348,16 @@ pub(crate) fn predict_one(
                         &mut g[FEAT..],
                     );
                 }
-                gru.project(0, &g, gi, true);
+                gru.project(0, g, gi, true);
             },
         );
         m.finish(Some(h), &x[t], &u[t], &w[t], &mut s.heads)
     })
 }
 
-/// The per-sample GRU input features of a sequence, row-major `FEAT` per sample: `z_i`
-/// (positions relative to `pref`) and `dz_i` (zero for the first sample).
+/// The per-sample GRU input features of a sequence, row-major: `z_i` (`FEAT` per sample,
+/// positions relative to `pref`) and `dz_i` ([`Model::dz_len`] per sample, with the
+/// innovation inputs when the model has them; zero for the first sample).
 pub(crate) fn sample_features(
     m: &Model,
     x: &[[f64; 12]],
@@ -344,8 +366,9 @@ pub(crate) fn sample_features(
     pref: &[f64; 3],
 ) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();
+    let dl = m.dz_len();
     let mut za = vec![0.0; n * FEAT];
-    let mut dz = vec![0.0; n * FEAT];
+    let mut dz = vec![0.0; n * dl];
     for i in 0..n {
         m.z_rel(&x[i], &u[i], &w[i], pref, &mut za[i * FEAT..(i + 1) * FEAT]);
         if i > 0 {
@@ -356,7 +379,7 @@ pub(crate) fn sample_features(
                 &x[i],
                 &u[i],
                 &w[i],
-                &mut dz[i * FEAT..(i + 1) * FEAT],
+                &mut dz[i * dl..(i + 1) * dl],
             );
         }
     }
@@ -376,6 +399,7 @@ fn project_samples(
     let n = x.len();
     let g3 = 3 * gru.nh;
     let (za, dz) = sample_features(m, x, u, w, pref);
+    let dl = m.dz_len();
     let mut p = vec![0.0; n * g3];
     for row in p.chunks_exact_mut(g3) {
         row.copy_from_slice(&gru.b_ih);
@@ -401,11 +425,11 @@ fn project_samples(
         );
         matrixmultiply::dgemm(
             n,
-            FEAT,
+            dl,
             g3,
             1.0,
             dz.as_ptr(),
-            FEAT as isize,
+            dl as isize,
             1,
             gru.w_ih_t.as_ptr().add(FEAT * g3),
             g3 as isize,
@@ -527,7 +551,8 @@ impl Model {
         let g3 = 3 * gru.nh;
         let (u, w, pref) = (io.u, io.w, io.pref);
         let mut z = [0.0; FEAT];
-        let mut d = [0.0; FEAT];
+        let mut dbuf = [0.0; DZ_MAX];
+        let d = &mut dbuf[..self.dz_len()];
         for k in 0..io.kmax {
             let t = hlen - 1 + k;
             position_shift(self, gru, &io.buf[t], &pref, &mut win.ring().c);
@@ -540,21 +565,15 @@ impl Model {
                 let slot = i % hlen;
                 let buf = &*io.buf;
                 self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
-                self.dz(
-                    &buf[i - 1],
-                    &u[i - 1],
-                    &w[i - 1],
-                    &buf[i],
-                    &u[i],
-                    &w[i],
-                    &mut d,
-                );
+                self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], d);
+                // A prediction carries no innovation (§3a).
+                d[FEAT..].fill(0.0);
                 let ring = win.ring();
                 dispatch(
                     #[inline(always)]
                     || {
                         gru.project(0, &z, &mut ring.p[slot * g3..(slot + 1) * g3], true);
-                        gru.project(FEAT, &d, &mut ring.q[slot * g3..(slot + 1) * g3], false);
+                        gru.project(FEAT, d, &mut ring.q[slot * g3..(slot + 1) * g3], false);
                     },
                 );
             }

@@ -11,11 +11,15 @@ use super::gru_kernel::Lockstep;
 use super::gru_one::OneStep;
 use super::simd::{avx2, avx512, dispatch, tanh_fast};
 
-/// Input width of the GRU: `[z, dz]`.
+/// Input width of the GRU without innovation inputs: `[z, dz]` (and of the FNO's lift).
 pub(crate) const GRU_IN: usize = 38;
 /// Width of the per-sample feature vectors `z` and `dz`, and of the current-feature
 /// vector `c` the gate and log-variance heads read beside the embedding.
 pub(crate) const FEAT: usize = 19;
+/// Width of the innovation inputs `i` (§3a), read after `dz` when the card turns them on.
+pub(crate) const INNOV: usize = 6;
+/// Widest per-sample difference part `[dz, i]`: buffers for either width are this long.
+pub(crate) const DZ_MAX: usize = FEAT + INNOV;
 
 /// `w` (`rows × cols`, row-major) transposed.
 fn transpose(w: &[f64], rows: usize, cols: usize) -> Vec<f64> {

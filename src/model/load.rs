@@ -13,7 +13,7 @@ use sha2::{Digest, Sha256};
 use super::card::EncoderKind;
 use super::card::ModelCard;
 use super::fno::Fno;
-use super::layers::{Gru, Mlp};
+use super::layers::{Gru, Mlp, FEAT, INNOV};
 use super::physics::Physics;
 use super::tensors::{FnoSizes, Layout, Tensor, SCALERS};
 use super::{Encoder, Model, ModelError, Norm};
@@ -185,6 +185,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     });
     let layout = match fno_sizes {
         Some(f) => Layout::new(&c, nh, hh).with_fno(f, nh),
+        None if a.innovation => Layout::new(&c, nh, hh).with_innovation(nh),
         None => Layout::new(&c, nh, hh),
     };
     let names: BTreeSet<&str> = layout.all().map(|t| t.name.as_str()).collect();
@@ -317,6 +318,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         tau,
         physics,
         precision: super::Precision::F64,
+        dz_len: if a.innovation { FEAT + INNOV } else { FEAT },
         card_sha256,
         dir: dir.to_path_buf(),
         card,

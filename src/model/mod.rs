@@ -194,6 +194,9 @@ pub struct Model {
     tau: Option<f64>,
     physics: Option<Physics>,
     precision: Precision,
+    /// Width of a sample's difference part: `dz` (19), or `[dz, i]` (25) when the GRU
+    /// reads the innovation inputs (`architecture.innovation`).
+    dz_len: usize,
 }
 
 /// The float type the GRU encoder runs in (`ustar replay --precision`, `ustar shadow

@@ -5,7 +5,8 @@
 //! linear in `g_k`, so each sample's projection is computed once when it arrives and kept
 //! in a ring: `P_k = b_ih + W_ih z'_k` with `z'_k` the features of step 1 of
 //! `docs/checkpoint-format.md` with the three position entries set to 0, and
-//! `Q_k = W_ih[:, 19..38] dz_k` (angles wrapped, step 2). The only window-dependent input
+//! `Q_k = W_ih[:, 19..] [dz_k, i_k]` (angles wrapped, step 2; `i_k` with the innovation
+//! inputs, §3a). The only window-dependent input
 //! is the position relative to the current sample, `(p_k - p_t) / scale`: it is formed
 //! exactly as [`Model::predict_one`] forms it and added through the three position
 //! columns of `W_ih` (3 of 38 columns), and `dz` of the window's first sample is 0.
@@ -16,7 +17,7 @@
 
 use super::forward::HeadScratch;
 use super::gru_one::{run_window, WindowScratch};
-use super::layers::FEAT;
+use super::layers::{DZ_MAX, FEAT};
 use super::simd::dispatch;
 use super::{Model, StepOutput};
 
@@ -34,6 +35,8 @@ pub struct StreamPredictor<'m> {
     x: Vec<[f64; 12]>,
     u: Vec<[f64; 4]>,
     w: Vec<[f64; 3]>,
+    /// Whether each slot's row was recorded ([`StreamPredictor::push`]) or predicted.
+    recorded: Vec<bool>,
     /// `P_i` per slot (`3 nh` each); empty without an encoder.
     p: Vec<f64>,
     /// `Q_i` per slot (`3 nh` each; unused for the first row after a reset).
@@ -58,6 +61,7 @@ impl Model {
             x: vec![[0.0; 12]; hl],
             u: vec![[0.0; 4]; hl],
             w: vec![[0.0; 3]; hl],
+            recorded: vec![true; hl],
             p: vec![0.0; ring],
             q: vec![0.0; ring],
             gru: WindowScratch::new(nh),
@@ -82,8 +86,20 @@ impl StreamPredictor<'_> {
         self.n >= self.model.history
     }
 
-    /// Appends the next row (state, controls, wind) and projects it through `W_ih` once.
+    /// Appends the next row (state, controls, wind), a recorded one, and projects it
+    /// through `W_ih` once.
     pub fn push(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) {
+        self.push_row(x, u, w, true);
+    }
+
+    /// Appends a predicted row (a Monte Carlo rollout's draw): as [`StreamPredictor::push`],
+    /// but the row carries no innovation inputs (docs/checkpoint-format.md §3a), so a model
+    /// that reads them sees it as a rollout does. The same as `push` for other models.
+    pub fn push_predicted(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3]) {
+        self.push_row(x, u, w, false);
+    }
+
+    fn push_row(&mut self, x: &[f64; 12], u: &[f64; 4], w: &[f64; 3], recorded: bool) {
         let m = self.model;
         let hl = m.history;
         let slot = self.n % hl;
@@ -96,11 +112,16 @@ impl StreamPredictor<'_> {
             // Positions relative to themselves: the position entries of z' are 0.
             let mut z = [0.0; FEAT];
             m.z_rel(x, u, w, &[x[9], x[10], x[11]], &mut z);
-            let mut d = [0.0; FEAT];
+            let mut dbuf = [0.0; DZ_MAX];
+            let d = &mut dbuf[..m.dz_len()];
             let has_prev = self.n > 0;
             if has_prev {
                 let ps = (self.n - 1) % hl;
-                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, &mut d);
+                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, d);
+                // i_k needs both rows recorded (§3a).
+                if !(recorded && self.recorded[ps]) {
+                    d[FEAT..].fill(0.0);
+                }
             }
             let (p, q) = (
                 &mut self.p[slot * g3..(slot + 1) * g3],
@@ -111,11 +132,12 @@ impl StreamPredictor<'_> {
                 || {
                     gru.project(0, &z, p, true);
                     if has_prev {
-                        gru.project(FEAT, &d, q, false);
+                        gru.project(FEAT, d, q, false);
                     }
                 },
             );
         }
+        self.recorded[slot] = recorded;
         self.n += 1;
     }
 

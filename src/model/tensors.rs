@@ -5,7 +5,7 @@
 //! fixture writes a file from it. PyTorch's names are spelled here and nowhere else.
 
 use super::card::Components;
-use super::layers::{FEAT, GRU_IN};
+use super::layers::{FEAT, GRU_IN, INNOV};
 
 /// The scalers, in `scaler.<name>_mean` / `scaler.<name>_scale` order, with their widths.
 pub(crate) const SCALERS: [(&str, usize); 4] = [("x", 12), ("u", 4), ("w", 3), ("xdot", 12)];
@@ -40,12 +40,12 @@ fn tensor(name: String, shape: Vec<usize>, role: Role) -> Tensor {
     Tensor { name, shape, role }
 }
 
-/// The four tensors of a one-layer GRU with input width [`GRU_IN`] and hidden size
-/// `nh`: `weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0` (PyTorch's order).
-fn gru(prefix: &str, nh: usize) -> [Tensor; 4] {
+/// The four tensors of a one-layer GRU with input width `inp` and hidden size `nh`:
+/// `weight_ih_l0`, `weight_hh_l0`, `bias_ih_l0`, `bias_hh_l0` (PyTorch's order).
+fn gru(prefix: &str, nh: usize, inp: usize) -> [Tensor; 4] {
     let t = |n: &str, shape: Vec<usize>| tensor(format!("{prefix}.{n}"), shape, Role::Layer);
     [
-        t("weight_ih_l0", vec![3 * nh, GRU_IN]),
+        t("weight_ih_l0", vec![3 * nh, inp]),
         t("weight_hh_l0", vec![3 * nh, nh]),
         t("bias_ih_l0", vec![3 * nh]),
         t("bias_hh_l0", vec![3 * nh]),
@@ -134,7 +134,7 @@ impl Layout {
         };
         Layout {
             scalers: std::array::from_fn(|i| [scaler(i, true), scaler(i, false)]),
-            encoder: c.residual.then(|| gru("encoder", hidden)),
+            encoder: c.residual.then(|| gru("encoder", hidden, GRU_IN)),
             fno_encoder: None,
             residual_head: c.residual.then(|| mlp("residual_head", hidden, head, 6)),
             gate_head: c.gate.then(|| mlp("gate_head", hidden + FEAT, head, 6)),
@@ -158,6 +158,15 @@ impl Layout {
     pub fn with_fno(mut self, f: FnoSizes, hidden: usize) -> Layout {
         if self.encoder.take().is_some() {
             self.fno_encoder = Some(fno("encoder", f, hidden));
+        }
+        self
+    }
+
+    /// The same layout with a GRU that also reads the innovation inputs: `weight_ih_l0`
+    /// is `[3 nh, 44]` (nothing changes without the GRU encoder).
+    pub fn with_innovation(mut self, hidden: usize) -> Layout {
+        if self.encoder.is_some() {
+            self.encoder = Some(gru("encoder", hidden, GRU_IN + INNOV));
         }
         self
     }

@@ -328,3 +328,96 @@ def test_prior_residual_script_prints_the_offset_and_the_split_shares(ci_data, c
 
     with pytest.raises(UserError, match="no nonexistent_split episodes"):
         mod.main(["--data", str(ci_data), "--splits", "id_train,nonexistent_split"])
+
+
+def test_innovation_inputs_are_what_the_prior_missed_and_survive_export(tmp_path):
+    from ustar_train.export import build_card, load_checkpoint, write_checkpoint
+    from ustar_train.model import FEAT_DIM, INNOV_DIM, build_model
+
+    eps = synth.make_episodes(2, 160, "id_train", seed=21) + synth.make_episodes(1, 160, "id_val", seed=22, first_id=2)
+    groups = {"id_train": eps[:2], "id_val": eps[2:]}
+    torch.set_num_threads(1)
+    model, rec = train_model("e5", "ci", groups, seed=5, log=lambda s: None, innovation=True)
+    assert model.cfg.innovation and model.encoder.input_size == 2 * FEAT_DIM + INNOV_DIM
+    assert model.cfg.architecture()["innovation"] is True
+    assert "innovation" not in build_model("e5").cfg.architecture()  # cards without it keep their bytes
+    # i_k by hand from the definition (checkpoint-format.md §3a) on one recorded window
+    ep, H = eps[0], model.cfg.history
+    model = model.double()
+    X, U, W = (torch.as_tensor(a[None, 30:30 + H]) for a in (ep.x, ep.u, ep.w))
+    g = model.features(X, U, W)
+    i = g[0, :, 2 * FEAT_DIM:]
+    assert torch.all(i[0] == 0)
+    k = 17
+    with torch.no_grad():
+        f = model.physics(X[:, k - 1], U[:, k - 1], W[:, k - 1])[0]
+    want = ((X[0, k, :6] - X[0, k - 1, :6]) / model.cfg.dt - f) / model.scaler.xdot_scale[:6]
+    assert torch.allclose(i[k], want, rtol=1e-12, atol=1e-12)
+    # a checkpoint carries the flag and rebuilds the same model
+    out = write_checkpoint(model, tmp_path / "m", build_card(model, "m", rec, {}), eps[2:])
+    back, card = load_checkpoint(out)
+    assert card["architecture"]["innovation"] is True and back.cfg.innovation
+    with torch.no_grad():
+        a, b = model(X, U, W)["mean"], back.double()(X, U, W)["mean"]
+    assert torch.allclose(a, b, rtol=1e-6, atol=1e-9)  # the file holds F32
+    # variants without a GRU residual and a prior are refused before training
+    for v in ("e1", "e2", "e6"):
+        with pytest.raises(TrainError, match="innovation inputs need"):
+            train_model(v, "ci", groups, log=lambda s: None, innovation=True)
+
+
+def test_extrapolation_baseline_script_prints_persistence_extrapolation_and_the_model(ci_data, ci_model, capsys):
+    import importlib.util
+
+    import numpy as np
+
+    from ustar_train.errors import UserError
+    from ustar_train.evaluate import read_flights
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "extrapolation-baseline.py"
+    spec = importlib.util.spec_from_file_location("extrapolation_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--data", str(ci_data), "--model", str(ci_model), "--presets", "id_val"]) == 0
+    row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
+    per, lin, model = (float(c) for c in row.strip("|").split("|")[2:5])
+    # the two baselines by hand on the same windows
+    eps, _, _ = read_flights(ci_data, "id_val")
+    H = 50
+    v = [e.x[:, :3] for e in eps]
+    want_per = np.sqrt(np.concatenate([(a[H:] - a[H - 1:-1]) ** 2 for a in v]).mean())
+    want_lin = np.sqrt(np.concatenate([(a[H:] - 2 * a[H - 1:-1] + a[H - 2:-2]) ** 2 for a in v]).mean())
+    assert abs(per - want_per) <= 1e-6 and abs(lin - want_lin) <= 1e-6, row
+    assert model > 0
+    with pytest.raises(UserError, match="no nonexistent flights"):
+        mod.main(["--data", str(ci_data), "--presets", "nonexistent"])
+
+
+def test_innovation_is_hidden_where_a_sample_is_not_recorded():
+    import numpy as np
+
+    from ustar_train.model import FEAT_DIM, build_model
+    from ustar_train.train import innovation_mask
+
+    model = build_model("e5", innovation=True).double()
+    eps = synth.make_episodes(1, 120, "id_train", seed=23)
+    H = model.cfg.history
+    X, U, W = (torch.as_tensor(a[None, 10:10 + H]) for a in (eps[0].x, eps[0].u, eps[0].w))
+    m = torch.ones(1, H, dtype=torch.float64)
+    m[:, H - 3:] = 0  # the last three samples are predictions
+    full = model.innovation(X, U, W)
+    part = model.innovation(X, U, W, m)
+    assert torch.equal(part[:, :H - 3], full[:, :H - 3]) and torch.all(part[:, H - 3:] == 0)
+    assert torch.any(full[:, H - 3:] != 0)
+    assert torch.equal(model.features(X, U, W, m)[..., 2 * FEAT_DIM:], part)
+    # a rollout's window at step k hides its last k samples; none without innovation inputs
+    assert torch.equal(model.rollout_measured(2, 3), torch.cat([torch.ones(2, H - 3), torch.zeros(2, 3)], 1).double())
+    assert model.rollout_measured(2, 0) is None and build_model("e5").rollout_measured(2, 3) is None
+    # the training mask: warm starts whole; of the rest a third whole, a third empty, a third cut
+    rng = np.random.default_rng(0)
+    mk = innovation_mask(3000, H, 64, rng)
+    assert mk.shape == (3000, H) and np.all(mk[:64] == 1)
+    kept = mk[64:].sum(1)
+    for share in (np.mean(kept == H), np.mean(kept == 0), np.mean((kept > 0) & (kept < H))):
+        assert 0.28 < share < 0.39, share
+    assert np.all(np.diff(mk, axis=1) <= 0)  # a recorded prefix, then hidden samples

@@ -302,6 +302,10 @@ def model_card_markdown(card: dict) -> str:
     over = tr.get("oversample", 1.0)
     if over > 1.0:
         splits += f" --oversample {over:g}"
+    if arch.get("history", 50) != 50:
+        splits += f" --history {arch['history']}"
+    if arch.get("innovation"):
+        splits += " --innovation"
     stages = tr.get("stages", [])
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']}"
                    + (f", val rollout {s['best_val_rollout_position_m']:.4g} m" if "best_val_rollout_position_m" in s
@@ -321,6 +325,8 @@ def model_card_markdown(card: dict) -> str:
                  "as the others (" + ", ".join(f"{s['stage']} {s['high_residual_share']:.0%}" for s in stages
                                                if "high_residual_share" in s)
                  + " of the drawn windows). " if over > 1.0 else "")
+              + ("The encoder also read the prior's innovation (docs/checkpoint-format.md 3a), hidden on a share "
+                 "of each batch's samples as a rollout's predictions carry none. " if arch.get("innovation") else "")
               + f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",
@@ -409,6 +415,13 @@ def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
     return out_dir
 
 
+def _innovation(arch: dict, card_path: Path) -> bool:
+    v = arch.get("innovation", False)
+    if not isinstance(v, bool):
+        raise CheckpointError(f"{card_path}: architecture.innovation must be true or false, got {v!r}")
+    return v
+
+
 def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
     """Load a checkpoint folder; checks format, variant/components, tensors, scalers and tau."""
     path = Path(path)
@@ -430,6 +443,7 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
                           gate_floor=float(arch["gate_floor"]), logvar_clip=tuple(arch["logvar_clip"]),
                           integrator=arch["integrator"], tau_init=float(arch["tau_init"]),
                           nominal=dict(card.get("physics", {}).get("nominal", {})),
+                          innovation=_innovation(arch, card_path),
                           **{k: int(arch[k]) for k in ("fno_width", "fno_modes", "fno_layers") if k in arch})
     except KeyError as e:
         raise CheckpointError(f"{card_path}: missing field {e}") from None

@@ -29,6 +29,7 @@ from .physics import Physics, h_kin
 
 STATE_DIM, CONTROL_DIM, WIND_DIM = 12, 4, 3
 FEAT_DIM = STATE_DIM + CONTROL_DIM + WIND_DIM  # 19
+INNOV_DIM = 6  # the prior's innovation: body and angular accelerations (`UStarModel.innovation`)
 VARIANTS = ("e1", "e2", "e3", "e4", "e5", "e6", "e7", "e8")
 
 COMPONENTS = {
@@ -65,6 +66,9 @@ class ModelConfig:
     fno_width: int = 32
     fno_modes: int = 8
     fno_layers: int = 2
+    #: the encoder also reads the prior's innovation at every window step (GRU only; off:
+    #: the paper's inputs). Cards carry the key only when it is on.
+    innovation: bool = False
     nominal: dict[str, float] = field(default_factory=dict)
 
     def encoder(self) -> str:
@@ -88,6 +92,8 @@ class ModelConfig:
         else:
             for k in ("fno_width", "fno_modes", "fno_layers"):
                 d.pop(k)
+        if not self.innovation:
+            d.pop("innovation")
         d["logvar_clip"] = list(self.logvar_clip)
         return {"state_dim": STATE_DIM, "control_dim": CONTROL_DIM, "wind_dim": WIND_DIM, **d,
                 "components": self.components()}
@@ -126,12 +132,15 @@ class UStarModel(nn.Module):
         if cfg.integrator not in ("euler", "rk4"):
             raise ValueError(f"integrator must be 'euler' or 'rk4', got {cfg.integrator!r}")
         self.scaler = Scaler()
+        if cfg.innovation and not (comp["residual"] and comp["physics"] and cfg.encoder() == "gru"):
+            raise ValueError(f"innovation inputs need a GRU residual and a physics prior; {cfg.variant} has not both")
+        n_in = 2 * FEAT_DIM + (INNOV_DIM if cfg.innovation else 0)
         if comp["residual"] and cfg.encoder() == "fno":
             self.encoder = FNOEncoder(cfg.history, 2 * FEAT_DIM, cfg.fno_width, cfg.fno_modes, cfg.fno_layers,
                                       cfg.hidden_size)
             self.residual_head = _mlp(cfg.hidden_size, cfg.head_hidden, 6)
         elif comp["residual"]:
-            self.encoder = nn.GRU(2 * FEAT_DIM, cfg.hidden_size, batch_first=True)
+            self.encoder = nn.GRU(n_in, cfg.hidden_size, batch_first=True)
             self.residual_head = _mlp(cfg.hidden_size, cfg.head_hidden, 6)
         if comp["gate"]:
             self.gate_head = _mlp(cfg.hidden_size + FEAT_DIM, cfg.head_hidden, 6)
@@ -158,8 +167,10 @@ class UStarModel(nn.Module):
         return torch.sigmoid(self.tau_logit)
 
     # ---- forward ---------------------------------------------------------------------------
-    def features(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor) -> torch.Tensor:
-        """g_k = [z_k, dz_k] for every window step, shape [B, H, 38]."""
+    def features(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
+                 measured: torch.Tensor | None = None) -> torch.Tensor:
+        """g_k = [z_k, dz_k] for every window step, shape [B, H, 38]; with `innovation`,
+        [z_k, dz_k, i_k], shape [B, H, 44] (`innovation`; `measured` as there)."""
         s = self.scaler
         xt = xw[:, -1:, :]
         zx_a = (xw[..., :9] - s.x_mean[:9]) / s.x_scale[:9]
@@ -172,7 +183,29 @@ class UStarModel(nn.Module):
         ang = wrap(xw[:, 1:, 6:9] - xw[:, :-1, 6:9]) / s.x_scale[6:9]
         d = torch.cat([d[..., :6], ang, d[..., 9:]], -1)
         dz = torch.cat([dz[:, :1], d], 1)
-        return torch.cat([z, dz], -1)
+        if not self.cfg.innovation:
+            return torch.cat([z, dz], -1)
+        return torch.cat([z, dz, self.innovation(xw, uw, ww, measured)], -1)
+
+    def innovation(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
+                   measured: torch.Tensor | None = None) -> torch.Tensor:
+        """i_k = ((x_k - x_{k-1}) / dt - f6dof(x_{k-1}, u_{k-1}, w_{k-1}))[:6] / S_xdot[:6], zero at k = 0.
+
+        What the prior (with its learned scales, without tau) missed over each recorded step
+        of the window: the accelerations a disturbance observer would estimate. Shape [B, H, 6].
+        `measured` [B, H] (None: every sample) marks the recorded samples; i_k is zero unless
+        samples k-1 and k are both recorded, so a rollout's predictions carry none (they
+        would feed the model's own residual back as a measurement).
+        """
+        B, H = xw.shape[:2]
+        prev = (xw[:, :-1].reshape(-1, STATE_DIM), uw[:, :-1].reshape(-1, CONTROL_DIM),
+                ww[:, :-1].reshape(-1, WIND_DIM))
+        f = self.physics(*prev).reshape(B, H - 1, INNOV_DIM)
+        i = ((xw[:, 1:, :INNOV_DIM] - xw[:, :-1, :INNOV_DIM]) / self.cfg.dt - f) / self.scaler.xdot_scale[:INNOV_DIM]
+        if measured is not None:
+            both = (measured[:, 1:] * measured[:, :-1]).to(i.dtype)
+            i = i * both.unsqueeze(-1)
+        return torch.cat([torch.zeros_like(i[:, :1]), i], 1)
 
     def _F(self, x, u, w, res, alpha, phys=None):
         """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages).
@@ -207,16 +240,17 @@ class UStarModel(nn.Module):
         return mu, xdot
 
     def forward(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-                logvar: bool = True) -> dict[str, torch.Tensor]:
+                logvar: bool = True, measured: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """One step. Returns mean, xdot, and when present res, gate, gate_raw, logvar, phys, tau.
 
         `logvar=False` skips the log-variance head (the rollout loss does not use it).
+        `measured` [B, H]: which window samples are recorded (`innovation`; None: all).
         """
         xt, ut, wt = xw[:, -1], uw[:, -1], ww[:, -1]
         out: dict[str, torch.Tensor] = {}
         res = alpha = None
         if self.comp["residual"]:
-            g = self.features(xw, uw, ww)
+            g = self.features(xw, uw, ww, measured)
             if isinstance(self.encoder, FNOEncoder):
                 e = self.encoder(g)
             else:
@@ -242,13 +276,13 @@ class UStarModel(nn.Module):
         return out
 
     def step(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-             logvar: bool = True) -> dict[str, torch.Tensor]:
+             logvar: bool = True, measured: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """`forward`, through `train_forward` (train.py's `torch.compile` of it) when that is set
         and gradients are on; without gradients (validation, evaluation, export) always eager."""
         f = self.__dict__.get("train_forward")
         if f is not None and torch.is_grad_enabled():
-            return f(xw, uw, ww, logvar=logvar)
-        return self.forward(xw, uw, ww, logvar=logvar)
+            return f(xw, uw, ww, logvar=logvar, measured=measured)
+        return self.forward(xw, uw, ww, logvar=logvar, measured=measured)
 
     def physics_step(self, xt: torch.Tensor, ut: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
         """Physics-only baseline step (checkpoint-format.md §9): dyn = f6dof, learned scales, no tau."""
@@ -257,6 +291,17 @@ class UStarModel(nn.Module):
 
         mu, _ = self._integrate(F, xt)
         return mu
+
+    def rollout_measured(self, B: int, k: int) -> torch.Tensor | None:
+        """The `measured` mask of a rollout's window at step k (its last k samples are
+        predictions); None for a model without innovation inputs, or at k = 0."""
+        if not self.cfg.innovation or k == 0:
+            return None
+        H = self.cfg.history
+        par = next(self.parameters())
+        m = torch.ones(B, H, dtype=par.dtype, device=par.device)
+        m[:, max(H - k, 0):] = 0
+        return m
 
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, w: torch.Tensor, steps: int,
                 keep: tuple[str, ...] = (), first: dict[str, torch.Tensor] | None = None,
@@ -277,7 +322,8 @@ class UStarModel(nn.Module):
             if k == 0 and first is not None:
                 out = first
             else:
-                out = self.step(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep)
+                out = self.step(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep,
+                                measured=self.rollout_measured(len(buf), k))
             mu = out["mean"]
             for name in keep:
                 kept[name].append(out[name])

@@ -8,7 +8,8 @@ Table 2 columns) and `SCHEDULES` (which stages each variant runs). The data path
   `select` rollout or balanced the mean stages keep the epoch whose whole-flight rollouts of
   the id_val flights drift least, `SELECT_NOTE`); each epoch takes every `window_stride`th
   window (a profile setting) from a random phase, or with `oversample` draws the
-  high-residual windows more often (`OVERSAMPLE_NOTE`);
+  high-residual windows more often (`OVERSAMPLE_NOTE`); with `innovation` the encoder also
+  reads the prior's innovation, hidden on a share of each batch's samples (`INNOVATION_NOTE`);
 - `id_test` is read only after training, for the card's metrics and the golden windows;
   shift presets are never read.
 E5 runs six stages; in stages 5-6 only the log-variance head learns (every other parameter
@@ -139,6 +140,10 @@ OVERSAMPLE_NOTE = ("FACTOR > 1 draws each epoch's windows (as many as the stride
                    "idea of sampling high-residual wind segments more often, §5.2); a window's residual is the mean "
                    "over its H samples of |xdot_ref - f6dof(x, u, w)| in S_xdot units less its mean over all "
                    "samples, the prior at its nominal scales before training; 1 keeps the paper's strided windows")
+INNOVATION_NOTE = ("the encoder also reads, at every window step, what the prior (its learned scales) missed over the "
+                   "step before it (docs/checkpoint-format.md 3a); a rollout's predicted samples carry none, so in "
+                   "training a third of each batch's windows keep it on every sample, a third on none and a third "
+                   "on the first H - m (m uniform in 1..H-1), the rollout's warm starts on all")
 
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
@@ -245,6 +250,19 @@ class WindowSet:
         return b
 
 
+def innovation_mask(n: int, H: int, keep: int, rng: np.random.Generator) -> np.ndarray:
+    """`measured` [n, H] of a training batch for a model with innovation inputs (`INNOVATION_NOTE`).
+
+    The first `keep` windows (the rollout's warm starts) keep every sample; of the others,
+    a third keep every sample, a third none, and a third the first H - m, m uniform in 1..H-1.
+    """
+    kind = rng.integers(3, size=n)
+    part = rng.integers(1, max(H, 2), size=n)
+    m = np.where(kind == 1, H, np.where(kind == 2, part, 0))
+    m[:keep] = 0
+    return (np.arange(H)[None, :] < (H - m)[:, None]).astype(np.float32)
+
+
 def high_residual(residual: np.ndarray) -> np.ndarray:
     """Whether each window is in the top quarter: at or above the OVERSAMPLE_QUANTILE of `residual`."""
     return residual >= np.quantile(residual, OVERSAMPLE_QUANTILE)
@@ -282,7 +300,7 @@ def _seed_all(seed: int) -> None:
 
 def _losses(model: UStarModel, b: dict, weights: dict[str, float], stage_key: str, consts: dict,
             K: int, gamma: float = GAMMA) -> tuple[torch.Tensor, dict[str, float]]:
-    out = model.step(b["xw"], b["uw"], b["ww"])
+    out = model.step(b["xw"], b["uw"], b["ww"], measured=b.get("measured"))
     terms = one_step_terms(model, out, b, consts)
     if any(weights.get(k, 0) for k in ("roll", "pos", "gate")) and "rx0" in b:
         turn, band = POS_SUBWEIGHTS.get(stage_key, (0.0, 0.0))
@@ -392,7 +410,7 @@ COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, history: int | None = None, log=print,
                 on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
-                select: str = "loss", oversample: float = 1.0) -> tuple[UStarModel, dict]:
+                select: str = "loss", oversample: float = 1.0, innovation: bool = False) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
@@ -405,7 +423,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     training trajectory is the same as with loss selection until a stage keeps another epoch.
     `history`: the window length H in samples (default: ModelConfig's 50, the paper's 1 s).
     `oversample` (>= 1, default 1: off): how much more often the high-residual windows are drawn
-    (OVERSAMPLE_NOTE).
+    (OVERSAMPLE_NOTE). `innovation`: the encoder also reads the prior's innovation
+    (`UStarModel.innovation`, INNOVATION_NOTE; default off, the paper's inputs).
     """
     if select not in SELECTIONS:
         raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
@@ -424,8 +443,11 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     rng = np.random.default_rng(seed)
     if history is not None and history < 2:
         raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
-    model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size,
-                        **({} if history is None else {"history": history}))
+    try:
+        model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size, innovation=innovation,
+                            **({} if history is None else {"history": history}))
+    except ValueError as e:
+        raise TrainError(str(e)) from None
     if oversample > 1.0 and not model.comp["physics"]:
         raise TrainError(f"oversample ranks windows by the physics prior's residual; variant {variant} has no prior")
     H, dt, K = model.cfg.history, model.cfg.dt, prof["rollout_K"]
@@ -476,7 +498,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "torch_version": torch.__version__, "batch": prof["batch"],
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
                     "rollout_K": K, "rollout_gamma": r0[1], "train_windows": len(tset),
-                    "val_windows": len(vidx), "select": select, "oversample": oversample, "stages": []}
+                    "val_windows": len(vidx), "select": select, "oversample": oversample, "innovation": innovation,
+                    "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
     record["compiled_step"] = compiled
@@ -541,6 +564,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                            file=sys.stderr, dynamic_ncols=True)
             for bi in range(nb):
                 b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
+                if innovation:
+                    b["measured"] = torch.as_tensor(innovation_mask(len(b["xw"]), H, rollout_n, rng), device=device)
                 loss, terms = _losses(model, b, weights, stage.weights, consts, K, gamma)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -624,6 +649,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
     p.add_argument("--history", type=positive_int, default=None, metavar="H",
                    help=f"window length in samples (default: {ModelConfig.history}, the paper's H)")
+    p.add_argument("--innovation", action="store_true",
+                   help=f"{INNOVATION_NOTE} (GRU variants with a prior; default: off, the paper's inputs)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
@@ -696,7 +723,7 @@ def run(args: argparse.Namespace) -> int:
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, history=args.history, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
-                                select=args.select, oversample=args.oversample)
+                                select=args.select, oversample=args.oversample, innovation=args.innovation)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits

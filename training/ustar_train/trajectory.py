@@ -88,7 +88,8 @@ def mc_rollouts(model, slices: list[tuple[str, np.ndarray, np.ndarray, np.ndarra
     buf = X[:, :H]
     paths = np.empty((len(seeds), kmax, 12))
     for k in range(kmax):
-        o = model.forward(buf[:, -H:], U[:, k:k + H], W[:, k:k + H], logvar=True)
+        o = model.forward(buf[:, -H:], U[:, k:k + H], W[:, k:k + H], logvar=True,
+                          measured=model.rollout_measured(len(buf), k))
         mu, sd = o["mean"].numpy(), np.exp(o["logvar"].numpy() / 2.0)
         z = np.stack([rng.normal() for _ in range(12)], 1)
         xs = mu + sd * z

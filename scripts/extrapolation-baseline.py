@@ -1,0 +1,80 @@
+#!/usr/bin/env python3
+"""What the recorded history alone predicts: one-step body-velocity RMSE of Persistence and of
+linear extrapolation, per preset, beside a model's.
+
+A one-step prediction of the body velocity (u, v, w) at sample t+1 from the window ending at t:
+Persistence `v_t`; linear extrapolation `2 v_t - v_{t-1}` (the last acceleration held); and,
+with `--model`, the checkpoint's one-step mean (ustar_train.evaluate). The windows are the
+replay's (t = H-1 .. N-2, H from the model, else 50), so the figures compare with
+`ustar replay`'s one-step body-velocity RMSE. A model that loses to linear extrapolation is
+not reading the acceleration its window holds.
+
+  .venv/bin/python scripts/extrapolation-baseline.py --data DATA [--model DIR] [--presets id_test,ood_param]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ustar_train.errors import UserError
+from ustar_train.evaluate import one_step_predictions, read_flights
+from ustar_train.export import load_checkpoint
+from ustar_train.model import ModelConfig
+
+DEFAULT_PRESETS = "id_test,id_test_nominal,ood_wind,ood_param,param_s3,param_s4"
+
+
+def rmse(sq: list[np.ndarray]) -> float:
+    """Root of the mean over every pooled sample and component."""
+    return float(np.sqrt(np.concatenate(sq).mean()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="episode folder (ustar-train datagen output)")
+    ap.add_argument("--model", default=None, help="checkpoint folder to compare (default: none)")
+    ap.add_argument("--presets", default=DEFAULT_PRESETS, help=f"presets, comma-separated (default: {DEFAULT_PRESETS})")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    model = None
+    H = ModelConfig.history
+    if args.model:
+        model, _ = load_checkpoint(args.model)
+        model = model.double().eval()
+        H = model.cfg.history
+    print(f"one-step body-velocity RMSE, m/s (windows of H = {H}, flights pooled)")
+    print("| preset | flights | Persistence | linear extrapolation |" + (" model |" if model else ""))
+    print("|---|---|---|---|" + ("---|" if model else ""))
+    for preset in [p for p in args.presets.split(",") if p]:
+        eps, _, found = read_flights(Path(args.data), preset)
+        if not eps:
+            raise UserError(f"{args.data}: no {preset} flights (found {', '.join(found) or 'none'})")
+        per, lin, mod = [], [], []
+        for ep in eps:
+            if len(ep) <= H:
+                raise UserError(f"{args.data}: {preset} flight {ep.id} has {len(ep)} samples, "
+                                f"not more than H = {H}")
+            v = ep.x[:, :3]
+            tgt, now, before = v[H:], v[H - 1:-1], v[H - 2:-2]
+            per.append((tgt - now) ** 2)
+            lin.append((tgt - (2 * now - before)) ** 2)
+            if model is not None:
+                with torch.no_grad():
+                    pred = one_step_predictions(model, ep)["mean"][:, :3]
+                mod.append((pred - tgt) ** 2)
+        row = f"| {preset} | {len(eps)} | {rmse(per):.6f} | {rmse(lin):.6f} |"
+        print(row + (f" {rmse(mod):.6f} |" if model else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except UserError as e:
+        print(f"extrapolation-baseline: {e}", file=sys.stderr)
+        sys.exit(2)
