@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ustar_train.cli import run_script
 from ustar_train.errors import UserError
 from ustar_train.evaluate import one_step_predictions, read_flights
 from ustar_train.export import load_checkpoint
@@ -73,8 +74,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except UserError as e:
-        print(f"extrapolation-baseline: {e}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(run_script(main, "extrapolation-baseline"))

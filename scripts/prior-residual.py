@@ -18,6 +18,7 @@ import sys
 import numpy as np
 import torch
 
+from ustar_train.cli import run_script
 from ustar_train.episodes import read_dir
 from ustar_train.errors import UserError
 from ustar_train.model import build_model, fit_scalers
@@ -61,8 +62,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except UserError as err:
-        print(f"prior-residual: {err}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(run_script(main, "prior-residual"))

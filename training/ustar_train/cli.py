@@ -36,6 +36,16 @@ SUBCOMMANDS = {
 # names the file, row and column of a malformed episode CSV.
 USER_ERRORS = (UserError, EpisodeFormatError)
 
+def run_script(main, name: str) -> int:
+    """Exit status of a repository script's `main()`: its own, or 2 after one line
+    `name: message` on stderr for a user error (`USER_ERRORS`, as the commands do)."""
+    try:
+        return main()
+    except USER_ERRORS as e:
+        print(f"{name}: {_one_line(e)}", file=sys.stderr)
+        return 2
+
+
 EXIT_CODES = "exit status: 0 success, 2 user error (one line on stderr naming the file or flag), 1 other failure"
 
 

@@ -50,6 +50,7 @@ from .train import (
     _seed_all,
     _stage_weights,
     _validate,
+    training_batch,
 )
 
 MODES = ("heads", "residual", "full")
@@ -189,7 +190,8 @@ def finetune(model: UStarModel, train_eps: list[Episode], hold_eps: list[Episode
             nb = math.ceil(len(idx) / prof["batch"])
             tot = 0.0
             for bi in range(nb):
-                b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
+                b = training_batch(model, tset, idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n,
+                                   rng)
                 loss, _ = _losses(model, b, weights, stage.weights, consts, K)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -263,6 +263,17 @@ def innovation_mask(n: int, H: int, keep: int, rng: np.random.Generator) -> np.n
     return (np.arange(H)[None, :] < (H - m)[:, None]).astype(np.float32)
 
 
+def training_batch(model: UStarModel, tset: WindowSet, idx: np.ndarray, device: torch.device, rollout_n: int,
+                   rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    """`WindowSet.batch` for a training step; for a model with innovation inputs, with the
+    `measured` mask of `innovation_mask` drawn from `rng` (train and finetune alike)."""
+    b = tset.batch(idx, device, rollout_n)
+    if model.cfg.innovation:
+        m = innovation_mask(len(b["xw"]), model.cfg.history, rollout_n, rng)
+        b["measured"] = torch.as_tensor(m, dtype=b["xw"].dtype, device=device)
+    return b
+
+
 def high_residual(residual: np.ndarray) -> np.ndarray:
     """Whether each window is in the top quarter: at or above the OVERSAMPLE_QUANTILE of `residual`."""
     return residual >= np.quantile(residual, OVERSAMPLE_QUANTILE)
@@ -563,9 +574,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                 bar = tqdm(total=nb, desc=f"{stage.name} epoch {ep + 1}/{n_ep}", unit="batch", leave=False,
                            file=sys.stderr, dynamic_ncols=True)
             for bi in range(nb):
-                b = tset.batch(idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n)
-                if innovation:
-                    b["measured"] = torch.as_tensor(innovation_mask(len(b["xw"]), H, rollout_n, rng), device=device)
+                b = training_batch(model, tset, idx[bi * prof["batch"]:(bi + 1) * prof["batch"]], device, rollout_n,
+                                   rng)
                 loss, terms = _losses(model, b, weights, stage.weights, consts, K, gamma)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
