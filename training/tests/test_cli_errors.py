@@ -81,6 +81,8 @@ CASES = [
     ("train-oversample-below-1", lambda b, m, data: ["train", "--variant", "e5", "--data", str(data),
                                                      "--oversample", "0.5"],
      lambda b, data: ["--oversample", "at least 1"]),
+    ("train-history-below-2", lambda b, m, data: ["train", "--variant", "e5", "--data", str(data), "--history", "1"],
+     lambda b, data: ["--history", "at least 2"]),
     ("evaluate-threads-0", lambda b, m, data: ["evaluate", "--model", str(m), "--data", str(data),
                                                "--preset", "id_test", "--threads", "0"],
      lambda b, data: ["--threads", "at least 1"]),

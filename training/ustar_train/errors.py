@@ -29,6 +29,14 @@ def positive_int(text: str) -> int:
     return v
 
 
+def window_length(text: str) -> int:
+    """argparse type: a window length of at least 2 samples (--history: a window needs one increment)."""
+    v = positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"must be at least 2 (a window needs one increment), got {v}")
+    return v
+
+
 def factor(text: str) -> float:
     """argparse type: a finite number of at least 1 (e.g. --oversample)."""
     try:

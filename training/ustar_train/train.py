@@ -657,7 +657,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=42, help="seed of every random draw (default: 42)")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads (default: 2)")
     p.add_argument("--hidden", type=positive_int, default=64, help="GRU and head hidden size (default: 64)")
-    p.add_argument("--history", type=positive_int, default=None, metavar="H",
+    p.add_argument("--history", type=errors.window_length, default=None, metavar="H",
                    help=f"window length in samples (default: {ModelConfig.history}, the paper's H)")
     p.add_argument("--innovation", action="store_true",
                    help=f"{INNOVATION_NOTE} (GRU variants with a prior; default: off, the paper's inputs)")
