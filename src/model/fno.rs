@@ -244,7 +244,7 @@ impl Model {
                     gk[FEAT..].fill(0.0);
                 } else {
                     let (xp, up, wp) = at(k - 1);
-                    self.dz(xp, up, wp, x, u, w, &mut gk[FEAT..]);
+                    self.dz(xp, up, wp, x, u, w, true, &mut gk[FEAT..]);
                 }
             }
             f.encode(s);

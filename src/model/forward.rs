@@ -132,10 +132,10 @@ impl Model {
 
     /// `dz` between two consecutive samples (19 values), angles wrapped; with innovation
     /// inputs then `i` (6 values): `((x - xp)[j] / dt - f6dof(xp, up, wp)[j]) / S_xdot[j]`
-    /// for the six dynamic states (checkpoint-format.md §3a). `d` has [`Model::dz_len`]
-    /// values.
+    /// for the six dynamic states (checkpoint-format.md §3a), zero unless both samples are
+    /// `recorded` (a prediction carries none). `d` has [`Model::dz_len`] values.
     #[inline]
-    #[allow(clippy::too_many_arguments)] // two samples of three parts each, and the output
+    #[allow(clippy::too_many_arguments)] // two samples of three parts each, a flag, the output
     pub(crate) fn dz(
         &self,
         xp: &[f64; 12],
@@ -144,6 +144,7 @@ impl Model {
         x: &[f64; 12],
         u: &[f64; 4],
         w: &[f64; 3],
+        recorded: bool,
         d: &mut [f64],
     ) {
         let n = &self.norm;
@@ -162,7 +163,9 @@ impl Model {
         for j in 0..3 {
             d[16 + j] = (w[j] - n.w_mean[j]) / n.w_scale[j] - (wp[j] - n.w_mean[j]) / n.w_scale[j];
         }
-        if self.dz_len > FEAT {
+        if self.dz_len > FEAT && !recorded {
+            d[FEAT..].fill(0.0);
+        } else if self.dz_len > FEAT {
             let f = self
                 .physics
                 .as_ref()
@@ -345,6 +348,7 @@ pub(crate) fn predict_one(
                         &x[k],
                         &u[k],
                         &w[k],
+                        true,
                         &mut g[FEAT..],
                     );
                 }
@@ -379,6 +383,7 @@ pub(crate) fn sample_features(
                 &x[i],
                 &u[i],
                 &w[i],
+                true,
                 &mut dz[i * dl..(i + 1) * dl],
             );
         }
@@ -565,9 +570,17 @@ impl Model {
                 let slot = i % hlen;
                 let buf = &*io.buf;
                 self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
-                self.dz(&buf[i - 1], &u[i - 1], &w[i - 1], &buf[i], &u[i], &w[i], d);
-                // A prediction carries no innovation (§3a).
-                d[FEAT..].fill(0.0);
+                // sample i is a prediction: no innovation (§3a)
+                self.dz(
+                    &buf[i - 1],
+                    &u[i - 1],
+                    &w[i - 1],
+                    &buf[i],
+                    &u[i],
+                    &w[i],
+                    false,
+                    d,
+                );
                 let ring = win.ring();
                 dispatch(
                     #[inline(always)]

@@ -117,11 +117,9 @@ impl StreamPredictor<'_> {
             let has_prev = self.n > 0;
             if has_prev {
                 let ps = (self.n - 1) % hl;
-                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, d);
-                // i_k needs both rows recorded (§3a).
-                if !(recorded && self.recorded[ps]) {
-                    d[FEAT..].fill(0.0);
-                }
+                // i_k needs both rows recorded (§3a)
+                let both = recorded && self.recorded[ps];
+                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, both, d);
             }
             let (p, q) = (
                 &mut self.p[slot * g3..(slot + 1) * g3],

@@ -36,6 +36,7 @@ SUBCOMMANDS = {
 # names the file, row and column of a malformed episode CSV.
 USER_ERRORS = (UserError, EpisodeFormatError)
 
+
 def run_script(main, name: str) -> int:
     """Exit status of a repository script's `main()`: its own, or 2 after one line
     `name: message` on stderr for a user error (`USER_ERRORS`, as the commands do)."""

@@ -102,4 +102,3 @@ def model_dir(path: str | os.PathLike, flag: str = "--model") -> Path:
         if not (p / name).is_file():
             raise UserError(f"{p / name}: missing (not a checkpoint folder?)")
     return p
-
