@@ -304,7 +304,9 @@ def model_card_markdown(card: dict) -> str:
         splits += f" --oversample {over:g}"
     if arch.get("history", 50) != 50:
         splits += f" --history {arch['history']}"
-    if arch.get("innovation"):
+    if arch.get("innovation_hold"):
+        splits += " --innovation-hold"
+    elif arch.get("innovation"):
         splits += " --innovation"
     stages = tr.get("stages", [])
     st = ", ".join(f"{s['stage']} {s['epochs']} (best {s['best_epoch']}"
@@ -326,7 +328,9 @@ def model_card_markdown(card: dict) -> str:
                                                if "high_residual_share" in s)
                  + " of the drawn windows). " if over > 1.0 else "")
               + ("The encoder also read the prior's innovation (docs/checkpoint-format.md 3a), hidden on a share "
-                 "of each batch's samples as a rollout's predictions carry none. " if arch.get("innovation") else "")
+                 "of each batch's samples as a rollout's predictions carry none"
+                 + ("; the last sample's innovation also entered the derivative through a learned gain (3a). "
+                    if arch.get("innovation_hold") else ". ") if arch.get("innovation") else "")
               + f"Seed {tr.get('seed')}, "
               f"device {tr.get('device')}, torch {tr.get('torch_version')}"
               + ({"c-kernel": " (GRU recurrence: the C kernel gru_fused.c)",
@@ -415,10 +419,11 @@ def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
     return out_dir
 
 
-def _innovation(arch: dict, card_path: Path) -> bool:
-    v = arch.get("innovation", False)
+def _flag(arch: dict, key: str, card_path: Path) -> bool:
+    """An optional boolean of the architecture block (absent: false)."""
+    v = arch.get(key, False)
     if not isinstance(v, bool):
-        raise CheckpointError(f"{card_path}: architecture.innovation must be true or false, got {v!r}")
+        raise CheckpointError(f"{card_path}: architecture.{key} must be true or false, got {v!r}")
     return v
 
 
@@ -443,7 +448,8 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
                           gate_floor=float(arch["gate_floor"]), logvar_clip=tuple(arch["logvar_clip"]),
                           integrator=arch["integrator"], tau_init=float(arch["tau_init"]),
                           nominal=dict(card.get("physics", {}).get("nominal", {})),
-                          innovation=_innovation(arch, card_path),
+                          innovation=_flag(arch, "innovation", card_path),
+                          innovation_hold=_flag(arch, "innovation_hold", card_path),
                           **{k: int(arch[k]) for k in ("fno_width", "fno_modes", "fno_layers") if k in arch})
     except KeyError as e:
         raise CheckpointError(f"{card_path}: missing field {e}") from None

@@ -69,6 +69,10 @@ class ModelConfig:
     #: the encoder also reads the prior's innovation at every window step (GRU only; off:
     #: the paper's inputs). Cards carry the key only when it is on.
     innovation: bool = False
+    #: with `innovation`, the last window sample's innovation also enters the derivative
+    #: through a learned per-state gain, `innovation_gain` (a disturbance held over one
+    #: step; off: none). Cards carry the key only when it is on.
+    innovation_hold: bool = False
     nominal: dict[str, float] = field(default_factory=dict)
 
     def encoder(self) -> str:
@@ -92,8 +96,9 @@ class ModelConfig:
         else:
             for k in ("fno_width", "fno_modes", "fno_layers"):
                 d.pop(k)
-        if not self.innovation:
-            d.pop("innovation")
+        for k in ("innovation", "innovation_hold"):
+            if not d[k]:
+                d.pop(k)
         d["logvar_clip"] = list(self.logvar_clip)
         return {"state_dim": STATE_DIM, "control_dim": CONTROL_DIM, "wind_dim": WIND_DIM, **d,
                 "components": self.components()}
@@ -134,6 +139,8 @@ class UStarModel(nn.Module):
         self.scaler = Scaler()
         if cfg.innovation and not (comp["residual"] and comp["physics"] and cfg.encoder() == "gru"):
             raise ValueError(f"innovation inputs need a GRU residual and a physics prior; {cfg.variant} has not both")
+        if cfg.innovation_hold and not cfg.innovation:
+            raise ValueError("innovation_hold needs innovation inputs")
         n_in = 2 * FEAT_DIM + (INNOV_DIM if cfg.innovation else 0)
         if comp["residual"] and cfg.encoder() == "fno":
             self.encoder = FNOEncoder(cfg.history, 2 * FEAT_DIM, cfg.fno_width, cfg.fno_modes, cfg.fno_layers,
@@ -152,6 +159,8 @@ class UStarModel(nn.Module):
             self.tau_logit = nn.Parameter(torch.tensor(math.log(t / (1 - t))))
         if comp["physics"]:
             self.physics = Physics(cfg.nominal)
+        if cfg.innovation_hold:
+            self.innovation_gain = nn.Parameter(torch.ones(INNOV_DIM))
 
     # ---- parameter groups -------------------------------------------------------------
     def mean_parameters(self) -> list[nn.Parameter]:
@@ -207,10 +216,11 @@ class UStarModel(nn.Module):
             i = i * both.unsqueeze(-1)
         return torch.cat([torch.zeros_like(i[:, :1]), i], 1)
 
-    def _F(self, x, u, w, res, alpha, phys=None):
-        """Fused derivative F(x) [B, 12] with res, alpha held fixed (for RK4 stages).
+    def _F(self, x, u, w, res, alpha, phys=None, hold=None):
+        """Fused derivative F(x) [B, 12] with res, alpha (and `hold`) held fixed (for RK4 stages).
 
-        `phys`, when given, is `self.physics(x, u, w)` already computed (at x = x_t).
+        `phys`, when given, is `self.physics(x, u, w)` already computed (at x = x_t). `hold`
+        (`innovation_hold`): `innovation_gain * i_t` [B, 6], added to the dynamic states.
         """
         v = FUSION[self.cfg.variant]
         if v != "e2" and phys is None:
@@ -223,6 +233,8 @@ class UStarModel(nn.Module):
             dyn = self.tau() * phys + res
         else:
             dyn = self.tau() * phys + alpha * res
+        if hold is not None:
+            dyn = dyn + hold
         return torch.cat([dyn, h_kin(x)], -1)
 
     def _integrate(self, F, xt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -248,9 +260,12 @@ class UStarModel(nn.Module):
         """
         xt, ut, wt = xw[:, -1], uw[:, -1], ww[:, -1]
         out: dict[str, torch.Tensor] = {}
-        res = alpha = None
+        res = alpha = hold = None
         if self.comp["residual"]:
             g = self.features(xw, uw, ww, measured)
+            if self.cfg.innovation_hold:  # i_t unscaled: zero unless samples t-1 and t are recorded
+                hold = self.innovation_gain * g[:, -1, 2 * FEAT_DIM:] * self.scaler.xdot_scale[:INNOV_DIM]
+                out["hold"] = hold
             if isinstance(self.encoder, FNOEncoder):
                 e = self.encoder(g)
             else:
@@ -271,7 +286,7 @@ class UStarModel(nn.Module):
         if self.comp["tau"]:
             out["tau"] = self.tau()
         phys = out.get("phys")  # the prior at x_t: the first (Euler: only) stage reuses it
-        mu, xdot = self._integrate(lambda x: self._F(x, ut, wt, res, alpha, phys if x is xt else None), xt)
+        mu, xdot = self._integrate(lambda x: self._F(x, ut, wt, res, alpha, phys if x is xt else None, hold), xt)
         out["mean"], out["xdot"] = mu, xdot
         return out
 

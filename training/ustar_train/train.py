@@ -145,6 +145,10 @@ INNOVATION_NOTE = ("the encoder also reads, at every window step, what the prior
                    "training a third of each batch's windows keep it on every sample, a third on none and a third "
                    "on the first H - m (m uniform in 1..H-1), the rollout's warm starts on all")
 
+HOLD_NOTE = ("the last window sample's innovation also enters the derivative, times a learned per-state gain "
+             "(innovation_gain, starting at 1): the disturbance it measured is held over the next step, and a "
+             "linear path carries it beyond the range the training data spanned (docs/checkpoint-format.md 3a)")
+
 
 def stage_rollout(stage: Stage, prof: dict) -> tuple[int, float, int]:
     """(K, gamma, rollout windows per batch) of a stage's rollout loss.
@@ -421,7 +425,8 @@ COMPILE_NOTE = ("auto: on for E6-E8 on CPU when the run is estimated above 120 s
 def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], seed: int = 42,
                 device: torch.device | None = None, hidden_size: int = 64, history: int | None = None, log=print,
                 on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
-                select: str = "loss", oversample: float = 1.0, innovation: bool = False) -> tuple[UStarModel, dict]:
+                select: str = "loss", oversample: float = 1.0, innovation: bool = False,
+                innovation_hold: bool = False) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
@@ -436,6 +441,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     `oversample` (>= 1, default 1: off): how much more often the high-residual windows are drawn
     (OVERSAMPLE_NOTE). `innovation`: the encoder also reads the prior's innovation
     (`UStarModel.innovation`, INNOVATION_NOTE; default off, the paper's inputs).
+    `innovation_hold` (needs `innovation`): the last sample's innovation also enters the
+    derivative through a learned gain (HOLD_NOTE; default off).
     """
     if select not in SELECTIONS:
         raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
@@ -456,7 +463,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
     try:
         model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size, innovation=innovation,
-                            **({} if history is None else {"history": history}))
+                            innovation_hold=innovation_hold, **({} if history is None else {"history": history}))
     except ValueError as e:
         raise TrainError(str(e)) from None
     if oversample > 1.0 and not model.comp["physics"]:
@@ -510,6 +517,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "window_stride": prof["window_stride"], "rollout_batch": prof["rollout_batch"],
                     "rollout_K": K, "rollout_gamma": r0[1], "train_windows": len(tset),
                     "val_windows": len(vidx), "select": select, "oversample": oversample, "innovation": innovation,
+                    **({"innovation_hold": True} if innovation_hold else {}),
                     "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
@@ -661,6 +669,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"window length in samples (default: {ModelConfig.history}, the paper's H)")
     p.add_argument("--innovation", action="store_true",
                    help=f"{INNOVATION_NOTE} (GRU variants with a prior; default: off, the paper's inputs)")
+    p.add_argument("--innovation-hold", action="store_true",
+                   help=f"implies --innovation; {HOLD_NOTE} (default: off)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
@@ -733,7 +743,9 @@ def run(args: argparse.Namespace) -> int:
     model, record = train_model(args.variant, args.profile, groups, seed=args.seed, device=device,
                                 hidden_size=args.hidden, history=args.history, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
-                                select=args.select, oversample=args.oversample, innovation=args.innovation)
+                                select=args.select, oversample=args.oversample,
+                                innovation=args.innovation or args.innovation_hold,
+                                innovation_hold=args.innovation_hold)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
