@@ -57,11 +57,14 @@ def one_step_terms(model: UStarModel, out: dict, batch: dict, consts: dict) -> d
     t["slope"] = slope[:, SLOPE].mean()
     if "res" in out and "phys" in out:
         # E3 (no gate) fuses tau*phys + res: its residual targets what that prior leaves
-        # (PROTOCOL.md "L_res of E3"); the gated variants keep the paper's x_dot - x_dot_phys.
+        # (PROTOCOL.md "L_res of E3"); the gated variants keep the paper's x_dot - x_dot_phys,
+        # less the held innovation where there is one (it takes that share of the residual).
         phys = out["phys"].detach()
         if model.cfg.variant == "e3":
             phys = out["tau"].detach() * phys
         target = xdot_ref[:, :6] - phys
+        if "hold" in out:
+            target = target - out["hold"].detach()
         t["res"] = (((out["res"] - target) / xds[:6]) ** 2).mean()
     t["kin"] = (((out["xdot"][:, 6:] - h_kin(xt)) / xds[6:]) ** 2).mean()
     t["freq"] = (((d_pred[:, SLOPE] - d_ref[:, SLOPE]) / consts["s_delta_H"]) ** 2).mean()
