@@ -436,3 +436,123 @@ fn innovation_on_a_variant_without_gru_and_prior_is_refused() {
         assert!(e.to_string().contains("model.json"), "{v}: {e}");
     }
 }
+
+/// `architecture.innovation_hold` needs the innovation it holds: without
+/// `architecture.innovation` the card is refused by name.
+#[test]
+fn innovation_hold_without_innovation_is_refused() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["architecture"]["innovation_hold"] = serde_json::json!(true);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(
+        matches!(&e, ModelError::Card { field, .. } if field == "architecture.innovation_hold"),
+        "{e}"
+    );
+}
+
+/// The held innovation's gain is a tensor of its own: a card with `innovation_hold` and
+/// no `innovation_gain` names the missing tensor, a gain of the wrong length is named with
+/// its shape, and a gain without the flag is an unexpected tensor.
+#[test]
+fn innovation_gain_tensor_is_checked_against_the_flag() {
+    let spec = FixtureSpec {
+        innovation: true,
+        innovation_hold: true,
+        ..Default::default()
+    };
+    let (_td, dir) = fixture(&spec);
+    let m = Model::load(&dir).unwrap();
+    assert!(m.card().architecture.innovation_hold);
+    edit_tensors(
+        &dir,
+        |n, s, v| (n != "innovation_gain").then_some((s, v)),
+        None,
+    );
+    let e = err(&dir);
+    assert!(e.to_string().contains("innovation_gain"), "{e}");
+    edit_tensors(
+        &dir,
+        |_, s, v| Some((s, v)),
+        Some(("innovation_gain", vec![5], vec![1.0; 5])),
+    );
+    let e = err(&dir);
+    assert!(
+        matches!(&e, ModelError::Shape { tensor, expected, .. } if tensor == "innovation_gain" && expected == &vec![6]),
+        "{e}"
+    );
+    let (_td2, dir2) = fixture(&FixtureSpec {
+        innovation: true,
+        ..Default::default()
+    });
+    edit_tensors(
+        &dir2,
+        |_, s, v| Some((s, v)),
+        Some(("innovation_gain", vec![6], vec![1.0; 6])),
+    );
+    let e = err(&dir2);
+    assert!(
+        matches!(&e, ModelError::UnexpectedTensor { tensor, .. } if tensor == "innovation_gain"),
+        "{e}"
+    );
+}
+
+/// With Euler, the held innovation moves the one-step mean by exactly
+/// `dt * gain ⊙ ((x_t - x_{t-1}) / dt - f6dof(x_{t-1}))` on the dynamic states: the same
+/// checkpoint with its gain zeroed differs from it by that, and by nothing elsewhere.
+#[test]
+fn held_innovation_moves_the_mean_by_dt_gain_innovation() {
+    let spec = FixtureSpec {
+        innovation: true,
+        innovation_hold: true,
+        ..Default::default()
+    };
+    let (_td, dir) = fixture(&spec);
+    let m1 = Model::load(&dir).unwrap();
+    let mut gain = Vec::new();
+    let (_td0, dir0) = fixture(&spec);
+    edit_tensors(
+        &dir0,
+        |n, s, v| {
+            if n == "innovation_gain" {
+                Some((s, vec![0.0; 6]))
+            } else {
+                Some((s, v))
+            }
+        },
+        None,
+    );
+    let bytes = std::fs::read(dir.join("model.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    for c in st.tensor("innovation_gain").unwrap().data().chunks_exact(4) {
+        gain.push(f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64);
+    }
+    let m0 = Model::load(&dir0).unwrap();
+    let (x, u, w) = ustar::model::fixture::synthetic_flight(80, 5);
+    let h = m1.history();
+    let dt = m1.dt();
+    for t in [h - 1, h + 7, 79 - 1] {
+        let s = t + 1 - h;
+        let o1 = m1.predict_one(&x[s..=t], &u[s..=t], &w[s..=t]);
+        let o0 = m0.predict_one(&x[s..=t], &u[s..=t], &w[s..=t]);
+        let p = m1.physics_step(&x[t - 1], &u[t - 1], &w[t - 1]).unwrap();
+        for j in 0..12 {
+            let want = if j < 6 {
+                let f = (p[j] - x[t - 1][j]) / dt;
+                dt * gain[j] * ((x[t][j] - x[t - 1][j]) / dt - f)
+            } else {
+                0.0
+            };
+            let got = o1.mean[j] - o0.mean[j];
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs() + 1e-12 * x[t][j].abs().max(1.0),
+                "t {t} state {j}: moved {got:e}, expected {want:e}"
+            );
+        }
+        assert!(
+            (0..6).any(|j| (o1.mean[j] - o0.mean[j]).abs() > 1e-8),
+            "t {t}: the hold changed nothing"
+        );
+    }
+}

@@ -1,6 +1,6 @@
 //! The three forward paths (per-window `predict_one`, batched `one_step_flight`,
 //! incremental `rollout`) agree with each other on every variant and integrator, with and
-//! without the innovation inputs.
+//! without the innovation inputs and their hold.
 
 use ustar::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
 use ustar::model::Model;
@@ -13,16 +13,18 @@ fn close(a: f64, b: f64) -> bool {
 fn batched_and_incremental_paths_match_predict_one() {
     let (x, u, w) = synthetic_flight(50 + 150, 7);
     let variants = [
-        ("e1", false),
-        ("e2", false),
-        ("e3", false),
-        ("e4", false),
-        ("e5", false),
-        ("e3", true),
-        ("e4", true),
-        ("e5", true),
+        ("e1", false, false),
+        ("e2", false, false),
+        ("e3", false, false),
+        ("e4", false, false),
+        ("e5", false, false),
+        ("e3", true, false),
+        ("e4", true, false),
+        ("e5", true, false),
+        ("e3", true, true),
+        ("e5", true, true),
     ];
-    for (v, innovation) in variants {
+    for (v, innovation, innovation_hold) in variants {
         for integ in ["euler", "rk4"] {
             let td = tempfile::tempdir().unwrap();
             write_fixture(
@@ -31,11 +33,14 @@ fn batched_and_incremental_paths_match_predict_one() {
                     variant: v.into(),
                     integrator: integ.into(),
                     innovation,
+                    innovation_hold,
                     ..Default::default()
                 },
             )
             .unwrap();
-            let v = if innovation {
+            let v = if innovation_hold {
+                format!("{v}+innovation+hold")
+            } else if innovation {
                 format!("{v}+innovation")
             } else {
                 v.to_string()
@@ -118,15 +123,23 @@ fn short_flight_gives_no_windows() {
 
 /// A rollout's predicted samples carry no innovation inputs: with them, the rollout is
 /// not what predict_one gives on the buffer of predictions (which takes every sample for
-/// recorded), and the stream matches predict_one only while every row is recorded.
+/// recorded), and the stream matches predict_one only while every row is recorded; with
+/// and without the held innovation.
 #[test]
 fn predictions_carry_no_innovation() {
+    for innovation_hold in [false, true] {
+        predictions_carry_no_innovation_with(innovation_hold);
+    }
+}
+
+fn predictions_carry_no_innovation_with(innovation_hold: bool) {
     let (x, u, w) = synthetic_flight(50 + 40, 7);
     let td = tempfile::tempdir().unwrap();
     write_fixture(
         td.path(),
         &FixtureSpec {
             innovation: true,
+            innovation_hold,
             ..Default::default()
         },
     )

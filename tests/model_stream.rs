@@ -69,17 +69,19 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
         "e7",
         "e8",
         "e5+innovation",
+        "e5+innovation+hold",
     ];
     for v in variants {
         for integ in ["euler", "rk4"] {
             for hidden in [16, 20] {
                 let td = tempfile::tempdir().unwrap();
                 let spec = FixtureSpec {
-                    variant: v.trim_end_matches("+innovation").into(),
+                    variant: v.split('+').next().unwrap().into(),
                     integrator: integ.into(),
                     hidden,
                     seed: 3,
-                    innovation: v.ends_with("+innovation"),
+                    innovation: v.contains("+innovation"),
+                    innovation_hold: v.ends_with("+hold"),
                     ..Default::default()
                 };
                 write_fixture(td.path(), &spec).unwrap();

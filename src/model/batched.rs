@@ -70,7 +70,8 @@ impl Model {
                             *v = h[j * l + lane].to_f64();
                         }
                         let t = s0 + lane + hlen - 1;
-                        out.push(self.finish(Some(&e), &x[t], &u[t], &w[t], &mut heads));
+                        let prev = Some((&x[t - 1], &u[t - 1], &w[t - 1]));
+                        out.push(self.finish(Some(&e), &x[t], &u[t], &w[t], prev, &mut heads));
                     }
                     s0 += used;
                 }

@@ -202,6 +202,10 @@ pub struct Architecture {
     /// have no key, and it is written only when true).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub innovation: bool,
+    /// The last sample's innovation also enters the derivative, times the learned gain
+    /// `innovation_gain` (§3a; needs `innovation`; default false, written only when true).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub innovation_hold: bool,
 }
 
 fn default_clip() -> [f64; 2] {
@@ -574,6 +578,13 @@ impl ModelCard {
                     "needs the GRU encoder and a physics prior, which variant {} has not both",
                     self.variant.as_str()
                 ),
+            ));
+        }
+        if a.innovation_hold && !a.innovation {
+            return Err(card_err(
+                path,
+                "architecture.innovation_hold",
+                "needs architecture.innovation (the innovation it holds)".to_string(),
             ));
         }
         if want != EncoderKind::Fno {

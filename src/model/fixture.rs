@@ -39,6 +39,9 @@ pub struct FixtureSpec {
     pub logvar: bool,
     /// The GRU also reads the innovation inputs (`architecture.innovation`; e3-e5).
     pub innovation: bool,
+    /// The last sample's innovation is held through `innovation_gain`
+    /// (`architecture.innovation_hold`; with `innovation`).
+    pub innovation_hold: bool,
 }
 
 impl Default for FixtureSpec {
@@ -52,6 +55,7 @@ impl Default for FixtureSpec {
             seed: 1,
             logvar: true,
             innovation: false,
+            innovation_hold: false,
         }
     }
 }
@@ -185,6 +189,9 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     } else if spec.innovation {
         layout = layout.with_innovation(nh);
     }
+    if spec.innovation_hold {
+        layout = layout.with_innovation_gain();
+    }
     for t in layout.all() {
         let len: usize = t.shape.iter().product();
         let vals: Vec<f32> = match t.role {
@@ -195,6 +202,9 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
             Role::TauLogit => vec![tau_logit],
             Role::PhysicsLogScales => log_scales.clone(),
             Role::LogvarOffset => (0..len).map(|_| rng.uniform() as f32).collect(),
+            Role::InnovationGain => (0..len)
+                .map(|_| (1.0 + 0.5 * rng.uniform()) as f32)
+                .collect(),
             Role::Layer => {
                 let fan_in = match t.shape.len() {
                     2 => t.shape[1],
@@ -262,6 +272,9 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     }
     if spec.innovation {
         card["architecture"]["innovation"] = serde_json::json!(true);
+    }
+    if spec.innovation_hold {
+        card["architecture"]["innovation_hold"] = serde_json::json!(true);
     }
     if comps.physics {
         card["physics"] = serde_json::json!({

@@ -248,7 +248,7 @@ impl Model {
                 }
             }
             f.encode(s);
-            self.finish(Some(&s.e), xt, ut, wt, hs)
+            self.finish(Some(&s.e), xt, ut, wt, None, hs)
         })
     }
 

@@ -93,9 +93,13 @@ enum Dyn {
     Physics,
     /// `res` alone (e2).
     Learned([f64; 6]),
-    /// `τ f6dof + add` (e3: add = res; e4/e5: add = α ⊙ res).
-    Fused(f64, [f64; 6]),
+    /// `τ f6dof + add + hold` (e3: add = res; e4/e5: add = α ⊙ res; hold: the held
+    /// innovation, zero without one).
+    Fused(f64, [f64; 6], [f64; 6]),
 }
+
+/// The sample before a window's last, when both are recorded (the held innovation's).
+pub(crate) type Prev<'a> = Option<(&'a [f64; 12], &'a [f64; 4], &'a [f64; 3])>;
 
 impl Model {
     /// `z` of one sample with positions taken relative to `pref` (19 values).
@@ -187,13 +191,13 @@ impl Model {
                 .expect("physics variant")
                 .f6dof(x, u, w),
             Dyn::Learned(r) => r,
-            Dyn::Fused(tau, add) => {
+            Dyn::Fused(tau, add, hold) => {
                 let f = self
                     .physics
                     .as_ref()
                     .expect("fused variant has physics")
                     .f6dof(x, u, w);
-                std::array::from_fn(|j| tau * f[j] + add[j])
+                std::array::from_fn(|j| tau * f[j] + add[j] + hold[j])
             }
         };
         let k = h_kin(x);
@@ -237,13 +241,27 @@ impl Model {
         Some(self.integrate(x, u, w, Dyn::Physics).0)
     }
 
-    /// Heads, physics and integration from the embedding `e` (None without encoder).
+    /// The held innovation `innovation_gain ⊙ ((x - xp) / dt - f6dof(xp, up, wp))[..6]`
+    /// (§3a): zero without `architecture.innovation_hold` or without `prev`.
+    fn hold(&self, x: &[f64; 12], prev: Prev<'_>) -> [f64; 6] {
+        match (&self.innovation_gain, prev, &self.physics) {
+            (Some(g), Some((xp, up, wp)), Some(ph)) => {
+                let f = ph.f6dof(xp, up, wp);
+                std::array::from_fn(|j| g[j] * ((x[j] - xp[j]) / self.dt - f[j]))
+            }
+            _ => [0.0; 6],
+        }
+    }
+
+    /// Heads, physics and integration from the embedding `e` (None without encoder);
+    /// `prev` the sample before `x` when both are recorded ([`Prev`]).
     pub(super) fn finish(
         &self,
         e: Option<&[f64]>,
         x: &[f64; 12],
         u: &[f64; 4],
         w: &[f64; 3],
+        prev: Prev<'_>,
         hs: &mut HeadScratch,
     ) -> StepOutput {
         let mut res = [0.0; 6];
@@ -286,12 +304,13 @@ impl Model {
         let d = match self.variant {
             Variant::E1 => Dyn::Physics,
             Variant::E2 | Variant::E6 => Dyn::Learned(res),
-            Variant::E3 => Dyn::Fused(self.tau.expect("e3 has tau"), res),
+            Variant::E3 => Dyn::Fused(self.tau.expect("e3 has tau"), res, self.hold(x, prev)),
             Variant::E4 | Variant::E5 | Variant::E7 | Variant::E8 => {
                 let a = gate.expect("gated variant has a gate");
                 Dyn::Fused(
                     self.tau.expect("gated variant has tau"),
                     std::array::from_fn(|j| a[j] * res[j]),
+                    self.hold(x, prev),
                 )
             }
         };
@@ -323,7 +342,7 @@ pub(crate) fn predict_one(
         let mut s = cell.borrow_mut();
         let s = &mut *s;
         let Some(enc) = m.encoder.as_ref() else {
-            return m.finish(None, &x[t], &u[t], &w[t], &mut s.heads);
+            return m.finish(None, &x[t], &u[t], &w[t], None, &mut s.heads);
         };
         let gru = &enc.gru;
         let pref = [x[t][9], x[t][10], x[t][11]];
@@ -355,7 +374,8 @@ pub(crate) fn predict_one(
                 gru.project(0, g, gi, true);
             },
         );
-        m.finish(Some(h), &x[t], &u[t], &w[t], &mut s.heads)
+        let prev = (t > 0).then(|| (&x[t - 1], &u[t - 1], &w[t - 1]));
+        m.finish(Some(h), &x[t], &u[t], &w[t], prev, &mut s.heads)
     })
 }
 
@@ -562,7 +582,9 @@ impl Model {
             let t = hlen - 1 + k;
             position_shift(self, gru, &io.buf[t], &pref, &mut win.ring().c);
             let h = win.window(k);
-            let o = self.finish(Some(h), &io.buf[t], &u[t], &w[t], io.hs);
+            // only the first window ends on two recorded samples (§3a)
+            let prev = (k == 0).then(|| (&io.buf[t - 1], &u[t - 1], &w[t - 1]));
+            let o = self.finish(Some(h), &io.buf[t], &u[t], &w[t], prev, io.hs);
             io.buf.push(o.mean);
             // Project the new sample into the slot of the one leaving the window.
             let i = t + 1;
@@ -622,7 +644,7 @@ impl Model {
                 .into_par_iter()
                 .map_init(HeadScratch::default, |hs, i| {
                     let t = hlen - 1 + i;
-                    self.finish(None, &x[t], &u[t], &w[t], hs)
+                    self.finish(None, &x[t], &u[t], &w[t], None, hs)
                 })
                 .collect(),
             Some(enc) => {
@@ -687,7 +709,7 @@ impl Model {
             None => {
                 for k in 0..kmax {
                     let t = hlen - 1 + k;
-                    let o = self.finish(None, &buf[t], &u[t], &w[t], &mut hs);
+                    let o = self.finish(None, &buf[t], &u[t], &w[t], None, &mut hs);
                     buf.push(o.mean);
                 }
             }

@@ -231,12 +231,35 @@ fn keep_worst(
     }
 }
 
+/// Rows with every value rounded to float32 (and widened back, exactly).
+fn round_f32<const D: usize>(v: &[[f64; D]]) -> Vec<[f64; D]> {
+    v.iter()
+        .map(|r| std::array::from_fn(|j| r[j] as f32 as f64))
+        .collect()
+}
+
+/// The golden inputs rounded to float32, as PyTorch read them for its `f32.*` outputs: a
+/// difference of two samples over dt (the held innovation, §3a) would otherwise carry the
+/// rounding of the inputs, up to `ulp(x) / dt`, into `xdot`.
+fn inputs_as_f32(g: &Golden) -> Golden {
+    Golden {
+        x: g.x.iter().map(|v| round_f32(v)).collect(),
+        u: g.u.iter().map(|v| round_f32(v)).collect(),
+        w: g.w.iter().map(|v| round_f32(v)).collect(),
+        rollout_x: round_f32(&g.rollout_x),
+        rollout_u: round_f32(&g.rollout_u),
+        rollout_w: round_f32(&g.rollout_w),
+        ..g.clone()
+    }
+}
+
 /// Compares [`batched_outputs`] of the model (run it at [`Precision::F32`](super::Precision))
-/// with the file's PyTorch float32 outputs, and the model's rollout with the float32
-/// rollout; the worst case per output (`mean`, `xdot`, `logvar`, `gate`, `rollout`).
-/// None when the file has no `f32.*` outputs.
+/// on the inputs rounded to float32 with the file's PyTorch float32 outputs, and the
+/// model's rollout with the float32 rollout; the worst case per output (`mean`, `xdot`,
+/// `logvar`, `gate`, `rollout`). None when the file has no `f32.*` outputs.
 pub fn compare_f32(model: &Model, g: &Golden, floor: f64) -> Option<Vec<Worst>> {
     let r = g.f32.as_ref()?;
+    let g = &inputs_as_f32(g);
     let outs = batched_outputs(model, g);
     let mut worst: Vec<Worst> = Vec::new();
     let mut track = |name: &str, idx: usize, comp: usize, a: f64, b: f64, angle: bool| {

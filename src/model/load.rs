@@ -183,11 +183,14 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         modes: a.fno_modes.expect("checked by the card parser"),
         layers: a.fno_layers.expect("checked by the card parser"),
     });
-    let layout = match fno_sizes {
+    let mut layout = match fno_sizes {
         Some(f) => Layout::new(&c, nh, hh).with_fno(f, nh),
         None if a.innovation => Layout::new(&c, nh, hh).with_innovation(nh),
         None => Layout::new(&c, nh, hh),
     };
+    if a.innovation_hold {
+        layout = layout.with_innovation_gain();
+    }
     let names: BTreeSet<&str> = layout.all().map(|t| t.name.as_str()).collect();
     for name in tf.tensors.keys() {
         if !names.contains(name.as_str()) {
@@ -303,6 +306,11 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         None
     };
 
+    let innovation_gain = match &layout.innovation_gain {
+        Some(t) => Some(arr(tf.tensor(t)?)),
+        None => None,
+    };
+
     Ok(Model {
         history: a.history,
         dt: a.dt,
@@ -319,6 +327,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         physics,
         precision: super::Precision::F64,
         dz_len: if a.innovation { FEAT + INNOV } else { FEAT },
+        innovation_gain,
         card_sha256,
         dir: dir.to_path_buf(),
         card,

@@ -197,6 +197,8 @@ pub struct Model {
     /// Width of a sample's difference part: `dz` (19), or `[dz, i]` (25) when the GRU
     /// reads the innovation inputs (`architecture.innovation`).
     dz_len: usize,
+    /// The gain of the held innovation (`architecture.innovation_hold`, §3a).
+    innovation_gain: Option<[f64; 6]>,
 }
 
 /// The float type the GRU encoder runs in (`ustar replay --precision`, `ustar shadow

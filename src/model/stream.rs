@@ -157,7 +157,7 @@ impl StreamPredictor<'_> {
             }));
         }
         let Some(enc) = m.encoder.as_ref() else {
-            return Some(m.finish(None, &xt, &ut, &wt, &mut self.heads));
+            return Some(m.finish(None, &xt, &ut, &wt, None, &mut self.heads));
         };
         let gru = &enc.gru;
         let g3 = 3 * gru.nh;
@@ -194,6 +194,10 @@ impl StreamPredictor<'_> {
                 }
             },
         );
-        Some(m.finish(Some(h), &xt, &ut, &wt, &mut self.heads))
+        // the row before the last, when the window holds it and both are recorded (§3a)
+        let ps = (self.n + hl - 2) % hl;
+        let prev = (hl >= 2 && self.recorded[t] && self.recorded[ps])
+            .then(|| (&self.x[ps], &self.u[ps], &self.w[ps]));
+        Some(m.finish(Some(h), &xt, &ut, &wt, prev, &mut self.heads))
     }
 }

@@ -23,6 +23,8 @@ pub(crate) enum Role {
     TauLogit,
     /// `physics.log_scales`, the logs of the seven physics scales.
     PhysicsLogScales,
+    /// `innovation_gain`, the per-state gain of the held innovation (§3a).
+    InnovationGain,
 }
 
 /// One tensor: its name in the file, its shape, and what it holds.
@@ -118,6 +120,8 @@ pub(crate) struct Layout {
     pub tau_logit: Option<Tensor>,
     /// `physics.log_scales` (`components.physics`).
     pub physics_log_scales: Option<Tensor>,
+    /// `innovation_gain` [6] (`architecture.innovation_hold`).
+    pub innovation_gain: Option<Tensor>,
 }
 
 impl Layout {
@@ -150,6 +154,7 @@ impl Layout {
             physics_log_scales: c
                 .physics
                 .then(|| tensor("physics.log_scales".into(), vec![7], Role::PhysicsLogScales)),
+            innovation_gain: None,
         }
     }
 
@@ -171,8 +176,20 @@ impl Layout {
         self
     }
 
+    /// The same layout with the held innovation's gain `innovation_gain` [6]
+    /// (`architecture.innovation_hold`, which the card allows only beside `innovation`).
+    pub fn with_innovation_gain(mut self) -> Layout {
+        self.innovation_gain = Some(tensor(
+            "innovation_gain".into(),
+            vec![INNOV],
+            Role::InnovationGain,
+        ));
+        self
+    }
+
     /// Every tensor, in a fixed order: scalers, encoder (GRU or FNO), residual head, gate
-    /// head, log-variance head and offset, `tau_logit`, `physics.log_scales`.
+    /// head, log-variance head and offset, `tau_logit`, `physics.log_scales`,
+    /// `innovation_gain`.
     pub fn all(&self) -> impl Iterator<Item = &Tensor> {
         let layers = [
             &self.encoder,
@@ -190,6 +207,7 @@ impl Layout {
                     &self.logvar_offset,
                     &self.tau_logit,
                     &self.physics_log_scales,
+                    &self.innovation_gain,
                 ]
                 .into_iter()
                 .flatten(),

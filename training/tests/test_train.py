@@ -421,3 +421,45 @@ def test_innovation_is_hidden_where_a_sample_is_not_recorded():
     for share in (np.mean(kept == H), np.mean(kept == 0), np.mean((kept > 0) & (kept < H))):
         assert 0.28 < share < 0.39, share
     assert np.all(np.diff(mk, axis=1) <= 0)  # a recorded prefix, then hidden samples
+
+
+def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_export(tmp_path):
+    from ustar_train.export import build_card, load_checkpoint, model_card_markdown, write_checkpoint
+    from ustar_train.model import build_model
+
+    eps = synth.make_episodes(2, 160, "id_train", seed=31) + synth.make_episodes(1, 160, "id_val", seed=32, first_id=2)
+    groups = {"id_train": eps[:2], "id_val": eps[2:]}
+    torch.set_num_threads(1)
+    model, rec = train_model("e5", "ci", groups, seed=6, log=lambda s: None, innovation=True, innovation_hold=True)
+    assert model.cfg.architecture()["innovation_hold"] is True and rec["innovation_hold"] is True
+    assert "innovation_hold" not in build_model("e5", innovation=True).cfg.architecture()
+    model = model.double()
+    with torch.no_grad():
+        model.innovation_gain.copy_(torch.tensor([0.5, 1.0, 1.5, 0.8, 1.2, 0.9]))
+    ep, H, dt = eps[0], model.cfg.history, model.cfg.dt
+    X, U, W = (torch.as_tensor(a[None, 40:40 + H]) for a in (ep.x, ep.u, ep.w))
+    with torch.no_grad():
+        out = model(X, U, W)
+        f = model.physics(X[:, -2], U[:, -2], W[:, -2])[0]
+        want = model.innovation_gain * ((X[0, -1, :6] - X[0, -2, :6]) / dt - f)
+        assert torch.allclose(out["hold"][0], want, rtol=1e-12, atol=1e-12)
+        # Euler: the hold moves the mean by dt * hold on the dynamic states, nothing else
+        g = model.innovation_gain.clone()
+        model.innovation_gain.zero_()
+        base = model(X, U, W)
+        model.innovation_gain.copy_(g)
+        d = out["mean"][0] - base["mean"][0]
+        assert torch.allclose(d[:6], dt * want, rtol=1e-9, atol=1e-12) and torch.all(d[6:] == 0)
+        # no hold once the last sample is a prediction
+        m = torch.ones(1, H, dtype=torch.float64)
+        m[:, -1] = 0
+        assert torch.all(model(X, U, W, measured=m)["hold"] == 0)
+    out_dir = write_checkpoint(model, tmp_path / "m", build_card(model, "m", rec, {}), eps[2:])
+    back, card = load_checkpoint(out_dir)
+    assert card["architecture"]["innovation_hold"] is True and back.cfg.innovation_hold
+    text = model_card_markdown(card)
+    assert "--innovation-hold" in text and "learned gain" in text
+    with torch.no_grad():
+        assert torch.allclose(back.double()(X, U, W)["mean"], out["mean"], rtol=1e-6, atol=1e-9)
+    with pytest.raises(TrainError, match="innovation_hold needs innovation"):
+        train_model("e5", "ci", groups, log=lambda s: None, innovation_hold=True)
