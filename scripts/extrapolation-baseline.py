@@ -4,10 +4,14 @@ linear extrapolation, per preset, beside a model's.
 
 A one-step prediction of the body velocity (u, v, w) at sample t+1 from the window ending at t:
 Persistence `v_t`; linear extrapolation `2 v_t - v_{t-1}` (the last acceleration held); and,
-with `--model`, the checkpoint's one-step mean (ustar_train.evaluate). The windows are the
+with `--model`, the checkpoint's one-step mean (ustar_train.evaluate) and, for a checkpoint
+with a physics prior, the prior with its last innovation held (a disturbance observer with
+no learning): `v_t + dt (f6dof(x_t) + i_t)`, `i_t = (v_t - v_{t-1}) / dt - f6dof(x_{t-1})`,
+with the checkpoint's learned scales (docs/checkpoint-format.md 3a). The windows are the
 replay's (t = H-1 .. N-2, H from the model, else 50), so the figures compare with
 `ustar replay`'s one-step body-velocity RMSE. A model that loses to linear extrapolation is
-not reading the acceleration its window holds.
+not reading the acceleration its window holds; one that loses to the held prior is not
+reading what its prior misses.
 
   .venv/bin/python scripts/extrapolation-baseline.py --data DATA [--model DIR] [--presets id_test,ood_param]
 """
@@ -35,6 +39,17 @@ def rmse(sq: list[np.ndarray]) -> float:
     return float(np.sqrt(np.concatenate(sq).mean()))
 
 
+def held_prior(model, ep, H: int) -> np.ndarray:
+    """`v_t + dt (f6dof(x_t) + i_t)` for t = H-1 .. N-2 (body velocity, [N-H, 3])."""
+    dt = model.cfg.dt
+    with torch.no_grad():
+        f = model.physics(*(torch.as_tensor(a, dtype=torch.float64) for a in (ep.x, ep.u, ep.w)))[:, :3].numpy()
+    v = ep.x[:, :3]
+    t = np.arange(H - 1, len(ep) - 1)
+    innov = (v[t] - v[t - 1]) / dt - f[t - 1]
+    return v[t] + dt * (f[t] + innov)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="episode folder (ustar-train datagen output)")
@@ -49,13 +64,15 @@ def main(argv: list[str] | None = None) -> int:
         model = model.double().eval()
         H = model.cfg.history
     print(f"one-step body-velocity RMSE, m/s (windows of H = {H}, flights pooled)")
-    print("| preset | flights | Persistence | linear extrapolation |" + (" model |" if model else ""))
-    print("|---|---|---|---|" + ("---|" if model else ""))
+    held = model is not None and model.comp["physics"]
+    print("| preset | flights | Persistence | linear extrapolation |" + (" prior, innovation held |" if held else "")
+          + (" model |" if model else ""))
+    print("|---|---|---|---|" + ("---|" if held else "") + ("---|" if model else ""))
     for preset in [p for p in args.presets.split(",") if p]:
         eps, _, found = read_flights(Path(args.data), preset)
         if not eps:
             raise UserError(f"{args.data}: no {preset} flights (found {', '.join(found) or 'none'})")
-        per, lin, mod = [], [], []
+        per, lin, hold, mod = [], [], [], []
         for ep in eps:
             if len(ep) <= H:
                 raise UserError(f"{args.data}: {preset} flight {ep.id} has {len(ep)} samples, "
@@ -64,12 +81,14 @@ def main(argv: list[str] | None = None) -> int:
             tgt, now, before = v[H:], v[H - 1:-1], v[H - 2:-2]
             per.append((tgt - now) ** 2)
             lin.append((tgt - (2 * now - before)) ** 2)
+            if held:
+                hold.append((tgt - held_prior(model, ep, H)) ** 2)
             if model is not None:
                 with torch.no_grad():
                     pred = one_step_predictions(model, ep)["mean"][:, :3]
                 mod.append((pred - tgt) ** 2)
         row = f"| {preset} | {len(eps)} | {rmse(per):.6f} | {rmse(lin):.6f} |"
-        print(row + (f" {rmse(mod):.6f} |" if model else ""))
+        print(row + (f" {rmse(hold):.6f} |" if held else "") + (f" {rmse(mod):.6f} |" if model else ""))
     return 0
 
 

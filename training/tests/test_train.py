@@ -380,7 +380,7 @@ def test_extrapolation_baseline_script_prints_persistence_extrapolation_and_the_
     spec.loader.exec_module(mod)
     assert mod.main(["--data", str(ci_data), "--model", str(ci_model), "--presets", "id_val"]) == 0
     row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
-    per, lin, model = (float(c) for c in row.strip("|").split("|")[2:5])
+    per, lin, held, model = (float(c) for c in row.strip("|").split("|")[2:6])
     # the two baselines by hand on the same windows
     eps, _, _ = read_flights(ci_data, "id_val")
     H = 50
@@ -388,6 +388,16 @@ def test_extrapolation_baseline_script_prints_persistence_extrapolation_and_the_
     want_per = np.sqrt(np.concatenate([(a[H:] - a[H - 1:-1]) ** 2 for a in v]).mean())
     want_lin = np.sqrt(np.concatenate([(a[H:] - 2 * a[H - 1:-1] + a[H - 2:-2]) ** 2 for a in v]).mean())
     assert abs(per - want_per) <= 1e-6 and abs(lin - want_lin) <= 1e-6, row
+    # the held prior: v_t + dt (f(x_t) + (v_t - v_{t-1}) / dt - f(x_{t-1})), the model's learned scales
+    m = load_checkpoint(ci_model)[0].double()
+    sq = []
+    for e in eps:
+        with torch.no_grad():
+            f = m.physics(*(torch.as_tensor(a) for a in (e.x, e.u, e.w)))[:, :3].numpy()
+        a = e.x[:, :3]
+        pred = a[H - 1:-1] + m.cfg.dt * (f[H - 1:-1] - f[H - 2:-2]) + (a[H - 1:-1] - a[H - 2:-2])
+        sq.append((a[H:] - pred) ** 2)
+    assert abs(held - np.sqrt(np.concatenate(sq).mean())) <= 1e-6, row
     assert model > 0
     with pytest.raises(UserError, match="no nonexistent flights"):
         mod.main(["--data", str(ci_data), "--presets", "nonexistent"])
