@@ -452,16 +452,21 @@ fn innovation_hold_without_innovation_is_refused() {
     );
 }
 
+/// A fixture with the innovation inputs and their hold.
+fn held_spec() -> FixtureSpec {
+    FixtureSpec {
+        innovation: true,
+        innovation_hold: true,
+        ..Default::default()
+    }
+}
+
 /// The held innovation's gain is a tensor of its own: a card with `innovation_hold` and
 /// no `innovation_gain` names the missing tensor, a gain of the wrong length is named with
 /// its shape, and a gain without the flag is an unexpected tensor.
 #[test]
 fn innovation_gain_tensor_is_checked_against_the_flag() {
-    let spec = FixtureSpec {
-        innovation: true,
-        innovation_hold: true,
-        ..Default::default()
-    };
+    let spec = held_spec();
     let (_td, dir) = fixture(&spec);
     let m = Model::load(&dir).unwrap();
     assert!(m.card().architecture.innovation_hold);
@@ -503,11 +508,7 @@ fn innovation_gain_tensor_is_checked_against_the_flag() {
 /// checkpoint with its gain zeroed differs from it by that, and by nothing elsewhere.
 #[test]
 fn held_innovation_moves_the_mean_by_dt_gain_innovation() {
-    let spec = FixtureSpec {
-        innovation: true,
-        innovation_hold: true,
-        ..Default::default()
-    };
+    let spec = held_spec();
     let (_td, dir) = fixture(&spec);
     let m1 = Model::load(&dir).unwrap();
     let mut gain = Vec::new();
