@@ -29,7 +29,7 @@ from ustar_train.cli import run_script
 from ustar_train.errors import UserError
 from ustar_train.evaluate import one_step_predictions, read_flights
 from ustar_train.export import load_checkpoint
-from ustar_train.model import ModelConfig
+from ustar_train.model import INNOV_DIM, ModelConfig
 
 DEFAULT_PRESETS = "id_test,id_test_nominal,ood_wind,ood_param,param_s3,param_s4"
 
@@ -40,14 +40,14 @@ def rmse(sq: list[np.ndarray]) -> float:
 
 
 def held_prior(model, ep, H: int) -> np.ndarray:
-    """`v_t + dt (f6dof(x_t) + i_t)` for t = H-1 .. N-2 (body velocity, [N-H, 3])."""
-    dt = model.cfg.dt
+    """`v_t + dt (f6dof(x_t) + i_t)` for t = H-1 .. N-2 (body velocity, [N-H, 3]), with
+    `UStarModel.innovation` over the whole flight as one window (unscaled)."""
+    x, u, w = (torch.as_tensor(a, dtype=torch.float64) for a in (ep.x, ep.u, ep.w))
     with torch.no_grad():
-        f = model.physics(*(torch.as_tensor(a, dtype=torch.float64) for a in (ep.x, ep.u, ep.w)))[:, :3].numpy()
-    v = ep.x[:, :3]
+        f = model.physics(x, u, w)[:, :3].numpy()
+        i = (model.innovation(x[None], u[None], w[None])[0] * model.scaler.xdot_scale[:INNOV_DIM])[:, :3].numpy()
     t = np.arange(H - 1, len(ep) - 1)
-    innov = (v[t] - v[t - 1]) / dt - f[t - 1]
-    return v[t] + dt * (f[t] + innov)
+    return ep.x[t, :3] + model.cfg.dt * (f[t] + i[t])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -170,15 +170,24 @@ impl Model {
         if self.dz_len > FEAT && !recorded {
             d[FEAT..].fill(0.0);
         } else if self.dz_len > FEAT {
-            let f = self
-                .physics
-                .as_ref()
-                .expect("innovation inputs need physics (card check)")
-                .f6dof(xp, up, wp);
+            let i = self.innovation(xp, up, wp, x);
             for j in 0..INNOV {
-                d[FEAT + j] = ((x[j] - xp[j]) / self.dt - f[j]) / n.xdot_scale[j];
+                d[FEAT + j] = i[j] / n.xdot_scale[j];
             }
         }
+    }
+
+    /// What the prior missed over the step from `xp` to `x`, unscaled (§3a):
+    /// `(x - xp)[j] / dt - f6dof(xp, up, wp)[j]` for the six dynamic states. Read by the
+    /// innovation inputs ([`Model::dz`]) and the held innovation.
+    #[inline]
+    fn innovation(&self, xp: &[f64; 12], up: &[f64; 4], wp: &[f64; 3], x: &[f64; 12]) -> [f64; 6] {
+        let f = self
+            .physics
+            .as_ref()
+            .expect("innovation inputs need physics (card check)")
+            .f6dof(xp, up, wp);
+        std::array::from_fn(|j| (x[j] - xp[j]) / self.dt - f[j])
     }
 
     /// `F(x) = [ẋ_dyn, h_kin]`.
@@ -241,13 +250,13 @@ impl Model {
         Some(self.integrate(x, u, w, Dyn::Physics).0)
     }
 
-    /// The held innovation `innovation_gain ⊙ ((x - xp) / dt - f6dof(xp, up, wp))[..6]`
+    /// The held innovation `innovation_gain ⊙` [`Model::innovation`] from `prev` to `x`
     /// (§3a): zero without `architecture.innovation_hold` or without `prev`.
     fn hold(&self, x: &[f64; 12], prev: Prev<'_>) -> [f64; 6] {
-        match (&self.innovation_gain, prev, &self.physics) {
-            (Some(g), Some((xp, up, wp)), Some(ph)) => {
-                let f = ph.f6dof(xp, up, wp);
-                std::array::from_fn(|j| g[j] * ((x[j] - xp[j]) / self.dt - f[j]))
+        match (&self.innovation_gain, prev) {
+            (Some(g), Some((xp, up, wp))) => {
+                let i = self.innovation(xp, up, wp, x);
+                std::array::from_fn(|j| g[j] * i[j])
             }
             _ => [0.0; 6],
         }

@@ -306,10 +306,11 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         None
     };
 
-    let innovation_gain = match &layout.innovation_gain {
-        Some(t) => Some(arr(tf.tensor(t)?)),
-        None => None,
-    };
+    let innovation_gain = layout
+        .innovation_gain
+        .as_ref()
+        .map(|t| tf.tensor(t).map(arr))
+        .transpose()?;
 
     Ok(Model {
         history: a.history,
