@@ -11,7 +11,9 @@ with the checkpoint's learned scales (docs/checkpoint-format.md 3a). The windows
 replay's (t = H-1 .. N-2, H from the model, else 50), so the figures compare with
 `ustar replay`'s one-step body-velocity RMSE. A model that loses to linear extrapolation is
 not reading the acceleration its window holds; one that loses to the held prior is not
-reading what its prior misses.
+reading what its prior misses. For a checkpoint with the held innovation
+(`architecture.innovation_hold`), a last column gives the same checkpoint with its
+`innovation_gain` zeroed: how much of the model's one-step accuracy the hold carries.
 
   .venv/bin/python scripts/extrapolation-baseline.py --data DATA [--model DIR] [--presets id_test,ood_param]
 """
@@ -19,6 +21,7 @@ reading what its prior misses.
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 
@@ -50,6 +53,12 @@ def held_prior(model, ep, H: int) -> np.ndarray:
     return ep.x[t, :3] + model.cfg.dt * (f[t] + i[t])
 
 
+def one_step_velocity(model, ep) -> np.ndarray:
+    """The checkpoint's one-step body-velocity means, [N-H, 3]."""
+    with torch.no_grad():
+        return one_step_predictions(model, ep)["mean"][:, :3]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="episode folder (ustar-train datagen output)")
@@ -65,14 +74,19 @@ def main(argv: list[str] | None = None) -> int:
         H = model.cfg.history
     print(f"one-step body-velocity RMSE, m/s (windows of H = {H}, flights pooled)")
     held = model is not None and model.comp["physics"]
+    off = None
+    if model is not None and model.cfg.innovation_hold:
+        off = copy.deepcopy(model)
+        with torch.no_grad():
+            off.innovation_gain.zero_()
     print("| preset | flights | Persistence | linear extrapolation |" + (" prior, innovation held |" if held else "")
-          + (" model |" if model else ""))
-    print("|---|---|---|---|" + ("---|" if held else "") + ("---|" if model else ""))
+          + (" model |" if model else "") + (" model, hold gain 0 |" if off else ""))
+    print("|---|---|---|---|" + ("---|" if held else "") + ("---|" if model else "") + ("---|" if off else ""))
     for preset in [p for p in args.presets.split(",") if p]:
         eps, _, found = read_flights(Path(args.data), preset)
         if not eps:
             raise UserError(f"{args.data}: no {preset} flights (found {', '.join(found) or 'none'})")
-        per, lin, hold, mod = [], [], [], []
+        per, lin, hold, mod, mod_off = [], [], [], [], []
         for ep in eps:
             if len(ep) <= H:
                 raise UserError(f"{args.data}: {preset} flight {ep.id} has {len(ep)} samples, "
@@ -84,11 +98,12 @@ def main(argv: list[str] | None = None) -> int:
             if held:
                 hold.append((tgt - held_prior(model, ep, H)) ** 2)
             if model is not None:
-                with torch.no_grad():
-                    pred = one_step_predictions(model, ep)["mean"][:, :3]
-                mod.append((pred - tgt) ** 2)
+                mod.append((one_step_velocity(model, ep) - tgt) ** 2)
+            if off is not None:
+                mod_off.append((one_step_velocity(off, ep) - tgt) ** 2)
         row = f"| {preset} | {len(eps)} | {rmse(per):.6f} | {rmse(lin):.6f} |"
-        print(row + (f" {rmse(hold):.6f} |" if held else "") + (f" {rmse(mod):.6f} |" if model else ""))
+        print(row + (f" {rmse(hold):.6f} |" if held else "") + (f" {rmse(mod):.6f} |" if model else "")
+              + (f" {rmse(mod_off):.6f} |" if off else ""))
     return 0
 
 

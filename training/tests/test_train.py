@@ -433,7 +433,7 @@ def test_innovation_is_hidden_where_a_sample_is_not_recorded():
     assert np.all(np.diff(mk, axis=1) <= 0)  # a recorded prefix, then hidden samples
 
 
-def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_export(tmp_path):
+def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_export(tmp_path, ci_data, capsys):
     from ustar_train.export import build_card, load_checkpoint, model_card_markdown, write_checkpoint
     from ustar_train.model import build_model
 
@@ -473,3 +473,33 @@ def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_expor
         assert torch.allclose(back.double()(X, U, W)["mean"], out["mean"], rtol=1e-6, atol=1e-9)
     with pytest.raises(TrainError, match="innovation_hold needs innovation"):
         train_model("e5", "ci", groups, log=lambda s: None, innovation_hold=True)
+    # extrapolation-baseline's last column: the same checkpoint with its gain zeroed
+    import importlib.util
+
+    import numpy as np
+
+    from ustar_train.evaluate import one_step_predictions, read_flights
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "extrapolation-baseline.py"
+    spec = importlib.util.spec_from_file_location("extrapolation_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    capsys.readouterr()
+    assert mod.main(["--data", str(ci_data), "--model", str(out_dir), "--presets", "id_val"]) == 0
+    out = capsys.readouterr().out
+    assert "model, hold gain 0" in out
+    row = [r for r in out.splitlines() if r.startswith("| id_val ")][0]
+    got_on, got_off = (float(c) for c in row.strip("|").split("|")[5:7])
+    flights, _, _ = read_flights(ci_data, "id_val")
+    back = back.double().eval()
+    g_file = back.innovation_gain.detach().clone()
+    sq_on, sq_off = [], []
+    for e in flights:
+        with torch.no_grad():
+            sq_on.append((one_step_predictions(back, e)["mean"][:, :3] - e.x[H:, :3]) ** 2)
+            back.innovation_gain.zero_()
+            sq_off.append((one_step_predictions(back, e)["mean"][:, :3] - e.x[H:, :3]) ** 2)
+            back.innovation_gain.copy_(g_file)
+    want_on, want_off = (float(np.sqrt(np.concatenate(s).mean())) for s in (sq_on, sq_off))
+    assert abs(got_on - want_on) <= 1e-6 and abs(got_off - want_off) <= 1e-6, row
+    assert abs(got_on - got_off) > 1e-6, row  # the gain moves the figure
