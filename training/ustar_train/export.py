@@ -304,6 +304,8 @@ def model_card_markdown(card: dict) -> str:
         splits += f" --oversample {over:g}"
     if arch.get("history", 50) != 50:
         splits += f" --history {arch['history']}"
+    if arch.get("innovation_context"):
+        splits += " --innovation-context"
     if arch.get("innovation_hold"):
         splits += " --innovation-hold"
     elif arch.get("innovation"):
@@ -450,6 +452,7 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
                           nominal=dict(card.get("physics", {}).get("nominal", {})),
                           innovation=_flag(arch, "innovation", card_path),
                           innovation_hold=_flag(arch, "innovation_hold", card_path),
+                          innovation_context=_flag(arch, "innovation_context", card_path),
                           **{k: int(arch[k]) for k in ("fno_width", "fno_modes", "fno_layers") if k in arch})
     except KeyError as e:
         raise CheckpointError(f"{card_path}: missing field {e}") from None

@@ -73,6 +73,10 @@ class ModelConfig:
     #: through a learned per-state gain, `innovation_gain` (a disturbance held over one
     #: step; off: none). Cards carry the key only when it is on.
     innovation_hold: bool = False
+    #: with `innovation`, a window sample with no innovation of its own (a prediction, or a
+    #: hidden one) carries the warm start's: the mean over the window's measured steps, or in a
+    #: rollout over its warm start's (off: zero). Cards carry the key only when it is on.
+    innovation_context: bool = False
     nominal: dict[str, float] = field(default_factory=dict)
 
     def encoder(self) -> str:
@@ -96,7 +100,7 @@ class ModelConfig:
         else:
             for k in ("fno_width", "fno_modes", "fno_layers"):
                 d.pop(k)
-        for k in ("innovation", "innovation_hold"):
+        for k in ("innovation", "innovation_hold", "innovation_context"):
             if not d[k]:
                 d.pop(k)
         d["logvar_clip"] = list(self.logvar_clip)
@@ -141,6 +145,8 @@ class UStarModel(nn.Module):
             raise ValueError(f"innovation inputs need a GRU residual and a physics prior; {cfg.variant} has not both")
         if cfg.innovation_hold and not cfg.innovation:
             raise ValueError("innovation_hold needs innovation inputs")
+        if cfg.innovation_context and not cfg.innovation:
+            raise ValueError("innovation_context needs innovation inputs")
         n_in = 2 * FEAT_DIM + (INNOV_DIM if cfg.innovation else 0)
         if comp["residual"] and cfg.encoder() == "fno":
             self.encoder = FNOEncoder(cfg.history, 2 * FEAT_DIM, cfg.fno_width, cfg.fno_modes, cfg.fno_layers,
@@ -177,7 +183,7 @@ class UStarModel(nn.Module):
 
     # ---- forward ---------------------------------------------------------------------------
     def features(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-                 measured: torch.Tensor | None = None) -> torch.Tensor:
+                 measured: torch.Tensor | None = None, context: torch.Tensor | None = None) -> torch.Tensor:
         """g_k = [z_k, dz_k] for every window step, shape [B, H, 38]; with `innovation`,
         [z_k, dz_k, i_k], shape [B, H, 44] (`innovation`; `measured` as there)."""
         s = self.scaler
@@ -194,17 +200,20 @@ class UStarModel(nn.Module):
         dz = torch.cat([dz[:, :1], d], 1)
         if not self.cfg.innovation:
             return torch.cat([z, dz], -1)
-        return torch.cat([z, dz, self.innovation(xw, uw, ww, measured)], -1)
+        return torch.cat([z, dz, self.innovation(xw, uw, ww, measured, context)], -1)
 
     def innovation(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-                   measured: torch.Tensor | None = None) -> torch.Tensor:
+                   measured: torch.Tensor | None = None, context: torch.Tensor | None = None) -> torch.Tensor:
         """i_k = ((x_k - x_{k-1}) / dt - f6dof(x_{k-1}, u_{k-1}, w_{k-1}))[:6] / S_xdot[:6], zero at k = 0.
 
         What the prior (with its learned scales, without tau) missed over each recorded step
         of the window: the accelerations a disturbance observer would estimate. Shape [B, H, 6].
         `measured` [B, H] (None: every sample) marks the recorded samples; i_k is zero unless
         samples k-1 and k are both recorded, so a rollout's predictions carry none (they
-        would feed the model's own residual back as a measurement).
+        would feed the model's own residual back as a measurement). With `innovation_context`
+        those steps carry `context` [B, 6] when given (a rollout's: `warm_context`), else the
+        mean of the window's measured steps, or where it has none (training's hidden windows)
+        of all its steps: the estimate a rollout's warm start would have handed on.
         """
         B, H = xw.shape[:2]
         prev = (xw[:, :-1].reshape(-1, STATE_DIM), uw[:, :-1].reshape(-1, CONTROL_DIM),
@@ -212,8 +221,13 @@ class UStarModel(nn.Module):
         f = self.physics(*prev).reshape(B, H - 1, INNOV_DIM)
         i = ((xw[:, 1:, :INNOV_DIM] - xw[:, :-1, :INNOV_DIM]) / self.cfg.dt - f) / self.scaler.xdot_scale[:INNOV_DIM]
         if measured is not None:
-            both = (measured[:, 1:] * measured[:, :-1]).to(i.dtype)
-            i = i * both.unsqueeze(-1)
+            both = (measured[:, 1:] * measured[:, :-1]).to(i.dtype).unsqueeze(-1)
+            if self.cfg.innovation_context and context is None:
+                n = both.sum(1)
+                context = torch.where(n > 0, (i * both).sum(1) / n.clamp(min=1.0), i.mean(1))
+            i = i * both
+            if self.cfg.innovation_context:
+                i = i + (1.0 - both) * context.unsqueeze(1)
         return torch.cat([torch.zeros_like(i[:, :1]), i], 1)
 
     def _F(self, x, u, w, res, alpha, phys=None, hold=None):
@@ -252,17 +266,19 @@ class UStarModel(nn.Module):
         return mu, xdot
 
     def forward(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-                logvar: bool = True, measured: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                logvar: bool = True, measured: torch.Tensor | None = None,
+                context: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """One step. Returns mean, xdot, and when present res, gate, gate_raw, logvar, phys, tau.
 
         `logvar=False` skips the log-variance head (the rollout loss does not use it).
-        `measured` [B, H]: which window samples are recorded (`innovation`; None: all).
+        `measured` [B, H]: which window samples are recorded (`innovation`; None: all);
+        `context` [B, 6]: what the others carry (`innovation_context`; `innovation`).
         """
         xt, ut, wt = xw[:, -1], uw[:, -1], ww[:, -1]
         out: dict[str, torch.Tensor] = {}
         res = alpha = hold = None
         if self.comp["residual"]:
-            g = self.features(xw, uw, ww, measured)
+            g = self.features(xw, uw, ww, measured, context)
             if self.cfg.innovation_hold:  # i_t unscaled: zero unless samples t-1 and t are recorded
                 hold = self.innovation_gain * g[:, -1, 2 * FEAT_DIM:] * self.scaler.xdot_scale[:INNOV_DIM]
                 out["hold"] = hold
@@ -291,13 +307,14 @@ class UStarModel(nn.Module):
         return out
 
     def step(self, xw: torch.Tensor, uw: torch.Tensor, ww: torch.Tensor,
-             logvar: bool = True, measured: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+             logvar: bool = True, measured: torch.Tensor | None = None,
+             context: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """`forward`, through `train_forward` (train.py's `torch.compile` of it) when that is set
         and gradients are on; without gradients (validation, evaluation, export) always eager."""
         f = self.__dict__.get("train_forward")
         if f is not None and torch.is_grad_enabled():
-            return f(xw, uw, ww, logvar=logvar, measured=measured)
-        return self.forward(xw, uw, ww, logvar=logvar, measured=measured)
+            return f(xw, uw, ww, logvar=logvar, measured=measured, context=context)
+        return self.forward(xw, uw, ww, logvar=logvar, measured=measured, context=context)
 
     def physics_step(self, xt: torch.Tensor, ut: torch.Tensor, wt: torch.Tensor) -> torch.Tensor:
         """Physics-only baseline step (checkpoint-format.md §9): dyn = f6dof, learned scales, no tau."""
@@ -318,6 +335,13 @@ class UStarModel(nn.Module):
         m[:, max(H - k, 0):] = 0
         return m
 
+    def warm_context(self, x0: torch.Tensor, u0: torch.Tensor, w0: torch.Tensor) -> torch.Tensor | None:
+        """The innovation a rollout's predictions carry (`innovation_context`): the mean over the
+        warm start's H - 1 steps, [B, 6]; None for a model without the option."""
+        if not self.cfg.innovation_context:
+            return None
+        return self.innovation(x0, u0, w0)[:, 1:].mean(1)
+
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, w: torch.Tensor, steps: int,
                 keep: tuple[str, ...] = (), first: dict[str, torch.Tensor] | None = None,
                 ) -> tuple[torch.Tensor, dict[str, list[torch.Tensor]]]:
@@ -332,13 +356,14 @@ class UStarModel(nn.Module):
         H = self.cfg.history
         buf = x0
         preds = []
+        ctx = self.warm_context(x0, u[:, :H], w[:, :H])
         kept: dict[str, list[torch.Tensor]] = {k: [] for k in keep}
         for k in range(steps):
             if k == 0 and first is not None:
                 out = first
             else:
                 out = self.step(buf[:, -H:], u[:, k:k + H], w[:, k:k + H], logvar="logvar" in keep,
-                                measured=self.rollout_measured(len(buf), k))
+                                measured=self.rollout_measured(len(buf), k), context=ctx)
             mu = out["mean"]
             for name in keep:
                 kept[name].append(out[name])

@@ -254,6 +254,13 @@ class WindowSet:
         return b
 
 
+CONTEXT_NOTE = ("implies --innovation; a window sample without an innovation of its own (a rollout's prediction, a "
+                "hidden one in training) carries the mean innovation of the window's measured steps, in a rollout "
+                "of its warm start's, in training of all the window's steps where it has no measured one: the "
+                "disturbance the warm start measured stays in view after the window has slid past it "
+                "(docs/checkpoint-format.md 3a)")
+
+
 def innovation_mask(n: int, H: int, keep: int, rng: np.random.Generator) -> np.ndarray:
     """`measured` [n, H] of a training batch for a model with innovation inputs (`INNOVATION_NOTE`).
 
@@ -426,7 +433,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                 device: torch.device | None = None, hidden_size: int = 64, history: int | None = None, log=print,
                 on_stage_end=None, progress: bool = False, compile_mode: str = "auto",
                 select: str = "loss", oversample: float = 1.0, innovation: bool = False,
-                innovation_hold: bool = False) -> tuple[UStarModel, dict]:
+                innovation_hold: bool = False, innovation_context: bool = False) -> tuple[UStarModel, dict]:
     """Run the variant's schedule; returns the selected model and the training record.
 
     `log` gets the start-up line (data, threads, device, profile and its expected cost) and
@@ -442,7 +449,9 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     (OVERSAMPLE_NOTE). `innovation`: the encoder also reads the prior's innovation
     (`UStarModel.innovation`, INNOVATION_NOTE; default off, the paper's inputs).
     `innovation_hold` (needs `innovation`): the last sample's innovation also enters the
-    derivative through a learned gain (HOLD_NOTE; default off).
+    derivative through a learned gain (HOLD_NOTE; default off). `innovation_context` (needs
+    `innovation`): samples without an innovation of their own carry the warm start's
+    (CONTEXT_NOTE; default off).
     """
     if select not in SELECTIONS:
         raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
@@ -463,7 +472,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
     try:
         model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size, innovation=innovation,
-                            innovation_hold=innovation_hold, **({} if history is None else {"history": history}))
+                            innovation_hold=innovation_hold, innovation_context=innovation_context, **({} if history is None else {"history": history}))
     except ValueError as e:
         raise TrainError(str(e)) from None
     if oversample > 1.0 and not model.comp["physics"]:
@@ -518,6 +527,7 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
                     "rollout_K": K, "rollout_gamma": r0[1], "train_windows": len(tset),
                     "val_windows": len(vidx), "select": select, "oversample": oversample, "innovation": innovation,
                     **({"innovation_hold": True} if innovation_hold else {}),
+                    **({"innovation_context": True} if innovation_context else {}),
                     "stages": []}
     if uses_gru:  # which implementation ran the training recurrence (gru_fused.py)
         record["gru_recurrence"] = "c-kernel" if gru_fused._load() is not None else "pytorch"
@@ -671,6 +681,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"{INNOVATION_NOTE} (GRU variants with a prior; default: off, the paper's inputs)")
     p.add_argument("--innovation-hold", action="store_true",
                    help=f"implies --innovation; {HOLD_NOTE} (default: off)")
+    p.add_argument("--innovation-context", action="store_true", help=f"{CONTEXT_NOTE} (default: off)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     p.add_argument("--compile", default="auto", choices=["auto", "on", "off"],
                    help=f"torch.compile the training step: {COMPILE_NOTE} (default: auto)")
@@ -744,8 +755,8 @@ def run(args: argparse.Namespace) -> int:
                                 hidden_size=args.hidden, history=args.history, log=say,
                                 progress=not args.no_progress and sys.stderr.isatty(), compile_mode=args.compile,
                                 select=args.select, oversample=args.oversample,
-                                innovation=args.innovation or args.innovation_hold,
-                                innovation_hold=args.innovation_hold)
+                                innovation=args.innovation or args.innovation_hold or args.innovation_context,
+                                innovation_hold=args.innovation_hold, innovation_context=args.innovation_context)
     record.update(manifest)
     record["train_splits"] = train_splits
     record["val_splits"] = val_splits
