@@ -452,6 +452,21 @@ fn innovation_hold_without_innovation_is_refused() {
     );
 }
 
+/// `architecture.innovation_context` needs the innovation it carries: without
+/// `innovation` the card is refused, naming the field.
+#[test]
+fn innovation_context_without_innovation_is_refused() {
+    let (_td, dir) = fixture(&FixtureSpec::default());
+    let mut c = card(&dir);
+    c["architecture"]["innovation_context"] = serde_json::json!(true);
+    write_card(&dir, &c);
+    let e = err(&dir);
+    assert!(
+        matches!(&e, ModelError::Card { field, .. } if field == "architecture.innovation_context"),
+        "{e}"
+    );
+}
+
 /// A fixture with the innovation inputs and their hold.
 fn held_spec() -> FixtureSpec {
     FixtureSpec {

@@ -1,6 +1,6 @@
 //! The three forward paths (per-window `predict_one`, batched `one_step_flight`,
 //! incremental `rollout`) agree with each other on every variant and integrator, with and
-//! without the innovation inputs and their hold.
+//! without the innovation inputs, their hold and their context.
 
 use ustar::model::fixture::{synthetic_flight, write_fixture, FixtureSpec};
 use ustar::model::Model;
@@ -13,18 +13,21 @@ fn close(a: f64, b: f64) -> bool {
 fn batched_and_incremental_paths_match_predict_one() {
     let (x, u, w) = synthetic_flight(50 + 150, 7);
     let variants = [
-        ("e1", false, false),
-        ("e2", false, false),
-        ("e3", false, false),
-        ("e4", false, false),
-        ("e5", false, false),
-        ("e3", true, false),
-        ("e4", true, false),
-        ("e5", true, false),
-        ("e3", true, true),
-        ("e5", true, true),
+        ("e1", false, false, false),
+        ("e2", false, false, false),
+        ("e3", false, false, false),
+        ("e4", false, false, false),
+        ("e5", false, false, false),
+        ("e3", true, false, false),
+        ("e4", true, false, false),
+        ("e5", true, false, false),
+        ("e3", true, true, false),
+        ("e5", true, true, false),
+        ("e5", true, false, true),
+        ("e3", true, true, true),
+        ("e5", true, true, true),
     ];
-    for (v, innovation, innovation_hold) in variants {
+    for (v, innovation, innovation_hold, innovation_context) in variants {
         for integ in ["euler", "rk4"] {
             let td = tempfile::tempdir().unwrap();
             write_fixture(
@@ -34,11 +37,17 @@ fn batched_and_incremental_paths_match_predict_one() {
                     integrator: integ.into(),
                     innovation,
                     innovation_hold,
+                    innovation_context,
                     ..Default::default()
                 },
             )
             .unwrap();
-            let v = if innovation_hold {
+            let v = if innovation_context {
+                format!(
+                    "{v}+innovation+context{}",
+                    if innovation_hold { "+hold" } else { "" }
+                )
+            } else if innovation_hold {
                 format!("{v}+innovation+hold")
             } else if innovation {
                 format!("{v}+innovation")
@@ -73,8 +82,8 @@ fn batched_and_incremental_paths_match_predict_one() {
                 assert!(o.mean.iter().all(|v| v.is_finite()));
             }
             // Rollout: step by step with predict_one on the growing buffer; with the
-            // innovation inputs, whose predicted samples carry none, with the stream fed
-            // the predictions as predicted rows.
+            // innovation inputs, whose predicted samples carry none (or the context), with
+            // the stream fed the predictions as predicted rows.
             let k = 30;
             let r = m.rollout(&x, &u, &w, Some(k));
             assert_eq!(r.mean.len(), k);
@@ -164,5 +173,43 @@ fn predictions_carry_no_innovation_with(innovation_hold: bool) {
     let s = sp.predict().unwrap();
     for j in 0..12 {
         assert!(close(s.mean[j], o.mean[j]), "stream of recorded rows [{j}]");
+    }
+}
+
+/// With `architecture.innovation_context` a rollout's predictions carry the warm start's
+/// mean innovation: the rollout differs from the same weights without it from its second
+/// step on (the first window is all recorded); with and without the hold.
+#[test]
+fn predictions_carry_the_warm_context() {
+    for innovation_hold in [false, true] {
+        let (x, u, w) = synthetic_flight(50 + 40, 7);
+        let rollouts: Vec<Vec<[f64; 12]>> = [false, true]
+            .into_iter()
+            .map(|innovation_context| {
+                let td = tempfile::tempdir().unwrap();
+                write_fixture(
+                    td.path(),
+                    &FixtureSpec {
+                        innovation: true,
+                        innovation_hold,
+                        innovation_context,
+                        ..Default::default()
+                    },
+                )
+                .unwrap();
+                Model::load(td.path())
+                    .unwrap()
+                    .rollout(&x, &u, &w, Some(5))
+                    .mean
+            })
+            .collect();
+        assert_eq!(rollouts[0][0], rollouts[1][0], "step 1 is all recorded");
+        let d = (0..6)
+            .map(|j| (rollouts[0][1][j] - rollouts[1][1][j]).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            d > 1e-9,
+            "hold {innovation_hold}: step 2 must carry the context: {d:e}"
+        );
     }
 }

@@ -70,6 +70,7 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
         "e8",
         "e5+innovation",
         "e5+innovation+hold",
+        "e5+innovation+context+hold",
     ];
     for v in variants {
         for integ in ["euler", "rk4"] {
@@ -82,6 +83,7 @@ fn stream_matches_predict_one_across_a_reset_on_every_variant() {
                     seed: 3,
                     innovation: v.contains("+innovation"),
                     innovation_hold: v.ends_with("+hold"),
+                    innovation_context: v.contains("+context"),
                     ..Default::default()
                 };
                 write_fixture(td.path(), &spec).unwrap();

@@ -10,7 +10,7 @@
 
 use rayon::prelude::*;
 
-use super::forward::HeadScratch;
+use super::forward::{HeadScratch, Prev};
 use super::gru_kernel::{Block, Lockstep, Real};
 use super::layers::{Gru, FEAT};
 use super::{Model, StepOutput};
@@ -70,7 +70,7 @@ impl Model {
                             *v = h[j * l + lane].to_f64();
                         }
                         let t = s0 + lane + hlen - 1;
-                        let prev = Some((&x[t - 1], &u[t - 1], &w[t - 1]));
+                        let prev = Prev::Recorded(&x[t - 1], &u[t - 1], &w[t - 1]);
                         out.push(self.finish(Some(&e), &x[t], &u[t], &w[t], prev, &mut heads));
                     }
                     s0 += used;

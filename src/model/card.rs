@@ -206,6 +206,10 @@ pub struct Architecture {
     /// `innovation_gain` (§3a; needs `innovation`; default false, written only when true).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub innovation_hold: bool,
+    /// A sample without an innovation of its own (a prediction) carries the warm start's
+    /// mean innovation (§3a; needs `innovation`; default false, written only when true).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub innovation_context: bool,
 }
 
 fn default_clip() -> [f64; 2] {
@@ -585,6 +589,13 @@ impl ModelCard {
                 path,
                 "architecture.innovation_hold",
                 "needs architecture.innovation (the innovation it holds)".to_string(),
+            ));
+        }
+        if a.innovation_context && !a.innovation {
+            return Err(card_err(
+                path,
+                "architecture.innovation_context",
+                "needs architecture.innovation (the innovation it carries)".to_string(),
             ));
         }
         if want != EncoderKind::Fno {

@@ -42,6 +42,9 @@ pub struct FixtureSpec {
     /// The last sample's innovation is held through `innovation_gain`
     /// (`architecture.innovation_hold`; with `innovation`).
     pub innovation_hold: bool,
+    /// Predictions carry the warm start's mean innovation
+    /// (`architecture.innovation_context`; with `innovation`).
+    pub innovation_context: bool,
 }
 
 impl Default for FixtureSpec {
@@ -56,6 +59,7 @@ impl Default for FixtureSpec {
             logvar: true,
             innovation: false,
             innovation_hold: false,
+            innovation_context: false,
         }
     }
 }
@@ -275,6 +279,9 @@ pub fn write_fixture(dir: &Path, spec: &FixtureSpec) -> std::io::Result<()> {
     }
     if spec.innovation_hold {
         card["architecture"]["innovation_hold"] = serde_json::json!(true);
+    }
+    if spec.innovation_context {
+        card["architecture"]["innovation_context"] = serde_json::json!(true);
     }
     if comps.physics {
         card["physics"] = serde_json::json!({

@@ -15,7 +15,7 @@ use std::cell::RefCell;
 
 use rayon::prelude::*;
 
-use super::forward::{FlightOneStep, HeadScratch, RolloutOutput};
+use super::forward::{FlightOneStep, HeadScratch, Prev, RolloutOutput};
 use super::layers::{Mlp, FEAT, GRU_IN};
 use super::load::TensorFile;
 use super::tensors::{FnoSizes, Tensor};
@@ -244,11 +244,11 @@ impl Model {
                     gk[FEAT..].fill(0.0);
                 } else {
                     let (xp, up, wp) = at(k - 1);
-                    self.dz(xp, up, wp, x, u, w, true, &mut gk[FEAT..]);
+                    self.dz(xp, up, wp, x, u, w, true, None, &mut gk[FEAT..]);
                 }
             }
             f.encode(s);
-            self.finish(Some(&s.e), xt, ut, wt, None, hs)
+            self.finish(Some(&s.e), xt, ut, wt, Prev::None, hs)
         })
     }
 

@@ -98,8 +98,18 @@ enum Dyn {
     Fused(f64, [f64; 6], [f64; 6]),
 }
 
-/// The sample before a window's last, when both are recorded (the held innovation's).
-pub(crate) type Prev<'a> = Option<(&'a [f64; 12], &'a [f64; 4], &'a [f64; 3])>;
+/// Where the innovation of a window's last step comes from (the held innovation's, §3a).
+#[derive(Clone, Copy)]
+pub(crate) enum Prev<'a> {
+    /// None: the window has one sample, or the step is not both recorded and nothing is
+    /// carried.
+    None,
+    /// The sample before the last, both recorded: the innovation is measured.
+    Recorded(&'a [f64; 12], &'a [f64; 4], &'a [f64; 3]),
+    /// The step is not both recorded and carries this scaled innovation (the context,
+    /// `architecture.innovation_context`).
+    Carried(&'a [f64; 6]),
+}
 
 impl Model {
     /// `z` of one sample with positions taken relative to `pref` (19 values).
@@ -137,9 +147,10 @@ impl Model {
     /// `dz` between two consecutive samples (19 values), angles wrapped; with innovation
     /// inputs then `i` (6 values): `((x - xp)[j] / dt - f6dof(xp, up, wp)[j]) / S_xdot[j]`
     /// for the six dynamic states (checkpoint-format.md §3a), zero unless both samples are
-    /// `recorded` (a prediction carries none). `d` has [`Model::dz_len`] values.
+    /// `recorded`; otherwise `carried` (a prediction's context, scaled, for a model with
+    /// `architecture.innovation_context`) or zero. `d` has [`Model::dz_len`] values.
     #[inline]
-    #[allow(clippy::too_many_arguments)] // two samples of three parts each, a flag, the output
+    #[allow(clippy::too_many_arguments)] // two samples of three parts each, flags, the output
     pub(crate) fn dz(
         &self,
         xp: &[f64; 12],
@@ -149,6 +160,7 @@ impl Model {
         u: &[f64; 4],
         w: &[f64; 3],
         recorded: bool,
+        carried: Option<&[f64; 6]>,
         d: &mut [f64],
     ) {
         let n = &self.norm;
@@ -168,7 +180,10 @@ impl Model {
             d[16 + j] = (w[j] - n.w_mean[j]) / n.w_scale[j] - (wp[j] - n.w_mean[j]) / n.w_scale[j];
         }
         if self.dz_len > FEAT && !recorded {
-            d[FEAT..].fill(0.0);
+            match carried.filter(|_| self.innovation_context) {
+                Some(c) => d[FEAT..FEAT + INNOV].copy_from_slice(c),
+                None => d[FEAT..].fill(0.0),
+            }
         } else if self.dz_len > FEAT {
             let i = self.innovation(xp, up, wp, x);
             for j in 0..INNOV {
@@ -250,20 +265,49 @@ impl Model {
         Some(self.integrate(x, u, w, Dyn::Physics).0)
     }
 
-    /// The held innovation `innovation_gain ⊙` [`Model::innovation`] from `prev` to `x`
-    /// (§3a): zero without `architecture.innovation_hold` or without `prev`.
+    /// The held innovation `innovation_gain ⊙ i` (§3a), `i` the [`Model::innovation`] from
+    /// `prev` to `x` or the carried context (unscaled): zero without
+    /// `architecture.innovation_hold` or with [`Prev::None`].
     fn hold(&self, x: &[f64; 12], prev: Prev<'_>) -> [f64; 6] {
-        match (&self.innovation_gain, prev) {
-            (Some(g), Some((xp, up, wp))) => {
+        let Some(g) = &self.innovation_gain else {
+            return [0.0; 6];
+        };
+        match prev {
+            Prev::Recorded(xp, up, wp) => {
                 let i = self.innovation(xp, up, wp, x);
                 std::array::from_fn(|j| g[j] * i[j])
+            }
+            Prev::Carried(c) if self.innovation_context => {
+                std::array::from_fn(|j| g[j] * c[j] * self.norm.xdot_scale[j])
             }
             _ => [0.0; 6],
         }
     }
 
+    /// The context a rollout's predictions carry (`architecture.innovation_context`, §3a):
+    /// the mean scaled innovation over the warm start's H - 1 steps; None without it.
+    pub(crate) fn warm_context(
+        &self,
+        x: &[[f64; 12]],
+        u: &[[f64; 4]],
+        w: &[[f64; 3]],
+    ) -> Option<[f64; 6]> {
+        if !self.innovation_context || x.len() < 2 {
+            return None;
+        }
+        let mut c = [0.0; 6];
+        for k in 1..x.len() {
+            let i = self.innovation(&x[k - 1], &u[k - 1], &w[k - 1], &x[k]);
+            for j in 0..INNOV {
+                c[j] += i[j] / self.norm.xdot_scale[j];
+            }
+        }
+        let n = (x.len() - 1) as f64;
+        Some(c.map(|v| v / n))
+    }
+
     /// Heads, physics and integration from the embedding `e` (None without encoder);
-    /// `prev` the sample before `x` when both are recorded ([`Prev`]).
+    /// `prev` where the last step's innovation comes from ([`Prev`]).
     pub(super) fn finish(
         &self,
         e: Option<&[f64]>,
@@ -351,7 +395,7 @@ pub(crate) fn predict_one(
         let mut s = cell.borrow_mut();
         let s = &mut *s;
         let Some(enc) = m.encoder.as_ref() else {
-            return m.finish(None, &x[t], &u[t], &w[t], None, &mut s.heads);
+            return m.finish(None, &x[t], &u[t], &w[t], Prev::None, &mut s.heads);
         };
         let gru = &enc.gru;
         let pref = [x[t][9], x[t][10], x[t][11]];
@@ -377,13 +421,18 @@ pub(crate) fn predict_one(
                         &u[k],
                         &w[k],
                         true,
+                        None,
                         &mut g[FEAT..],
                     );
                 }
                 gru.project(0, g, gi, true);
             },
         );
-        let prev = (t > 0).then(|| (&x[t - 1], &u[t - 1], &w[t - 1]));
+        let prev = if t > 0 {
+            Prev::Recorded(&x[t - 1], &u[t - 1], &w[t - 1])
+        } else {
+            Prev::None
+        };
         m.finish(Some(h), &x[t], &u[t], &w[t], prev, &mut s.heads)
     })
 }
@@ -413,6 +462,7 @@ pub(crate) fn sample_features(
                 &u[i],
                 &w[i],
                 true,
+                None,
                 &mut dz[i * dl..(i + 1) * dl],
             );
         }
@@ -571,6 +621,8 @@ struct RolloutIo<'a> {
     w: &'a [[f64; 3]],
     pref: [f64; 3],
     kmax: usize,
+    /// What the predictions carry ([`Model::warm_context`]).
+    context: Option<[f64; 6]>,
     /// The warm-start states, then each prediction.
     buf: &'a mut Vec<[f64; 12]>,
     hs: &'a mut HeadScratch,
@@ -592,7 +644,11 @@ impl Model {
             position_shift(self, gru, &io.buf[t], &pref, &mut win.ring().c);
             let h = win.window(k);
             // only the first window ends on two recorded samples (§3a)
-            let prev = (k == 0).then(|| (&io.buf[t - 1], &u[t - 1], &w[t - 1]));
+            let prev = match (k, &io.context) {
+                (0, _) => Prev::Recorded(&io.buf[t - 1], &u[t - 1], &w[t - 1]),
+                (_, Some(c)) => Prev::Carried(c),
+                _ => Prev::None,
+            };
             let o = self.finish(Some(h), &io.buf[t], &u[t], &w[t], prev, io.hs);
             io.buf.push(o.mean);
             // Project the new sample into the slot of the one leaving the window.
@@ -601,7 +657,7 @@ impl Model {
                 let slot = i % hlen;
                 let buf = &*io.buf;
                 self.z_rel(&buf[i], &u[i], &w[i], &pref, &mut z);
-                // sample i is a prediction: no innovation (§3a)
+                // sample i is a prediction: no innovation of its own (§3a)
                 self.dz(
                     &buf[i - 1],
                     &u[i - 1],
@@ -610,6 +666,7 @@ impl Model {
                     &u[i],
                     &w[i],
                     false,
+                    io.context.as_ref(),
                     d,
                 );
                 let ring = win.ring();
@@ -653,7 +710,7 @@ impl Model {
                 .into_par_iter()
                 .map_init(HeadScratch::default, |hs, i| {
                     let t = hlen - 1 + i;
-                    self.finish(None, &x[t], &u[t], &w[t], None, hs)
+                    self.finish(None, &x[t], &u[t], &w[t], Prev::None, hs)
                 })
                 .collect(),
             Some(enc) => {
@@ -718,7 +775,7 @@ impl Model {
             None => {
                 for k in 0..kmax {
                     let t = hlen - 1 + k;
-                    let o = self.finish(None, &buf[t], &u[t], &w[t], None, &mut hs);
+                    let o = self.finish(None, &buf[t], &u[t], &w[t], Prev::None, &mut hs);
                     buf.push(o.mean);
                 }
             }
@@ -737,6 +794,7 @@ impl Model {
                     w,
                     pref,
                     kmax,
+                    context: self.warm_context(&x[..hlen], &u[..hlen], &w[..hlen]),
                     buf: &mut buf,
                     hs: &mut hs,
                 };

@@ -329,6 +329,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         precision: super::Precision::F64,
         dz_len: if a.innovation { FEAT + INNOV } else { FEAT },
         innovation_gain,
+        innovation_context: a.innovation_context,
         card_sha256,
         dir: dir.to_path_buf(),
         card,

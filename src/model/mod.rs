@@ -199,6 +199,9 @@ pub struct Model {
     dz_len: usize,
     /// The gain of the held innovation (`architecture.innovation_hold`, §3a).
     innovation_gain: Option<[f64; 6]>,
+    /// Predictions carry the warm start's mean innovation (`architecture.innovation_context`,
+    /// §3a) instead of none.
+    innovation_context: bool,
 }
 
 /// The float type the GRU encoder runs in (`ustar replay --precision`, `ustar shadow

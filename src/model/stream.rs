@@ -15,9 +15,9 @@
 //! Results equal `predict_one` up to the order of the floating-point sums (~1e-15
 //! relative).
 
-use super::forward::HeadScratch;
+use super::forward::{HeadScratch, Prev};
 use super::gru_one::{run_window, WindowScratch};
-use super::layers::{DZ_MAX, FEAT};
+use super::layers::{DZ_MAX, FEAT, INNOV};
 use super::simd::dispatch;
 use super::{Model, StepOutput};
 
@@ -37,6 +37,13 @@ pub struct StreamPredictor<'m> {
     w: Vec<[f64; 3]>,
     /// Whether each slot's row was recorded ([`StreamPredictor::push`]) or predicted.
     recorded: Vec<bool>,
+    /// Each slot's scaled innovation, when its row and the one before are both recorded
+    /// (models with innovation inputs).
+    pair: Vec<Option<[f64; 6]>>,
+    /// What rows that are not both recorded carry (`architecture.innovation_context`):
+    /// the mean of the window's measured innovations when a prediction follows a recorded
+    /// row, kept over the predictions after it.
+    context: Option<[f64; 6]>,
     /// `P_i` per slot (`3 nh` each); empty without an encoder.
     p: Vec<f64>,
     /// `Q_i` per slot (`3 nh` each; unused for the first row after a reset).
@@ -62,6 +69,8 @@ impl Model {
             u: vec![[0.0; 4]; hl],
             w: vec![[0.0; 3]; hl],
             recorded: vec![true; hl],
+            pair: vec![None; hl],
+            context: None,
             p: vec![0.0; ring],
             q: vec![0.0; ring],
             gru: WindowScratch::new(nh),
@@ -74,6 +83,7 @@ impl StreamPredictor<'_> {
     /// Forgets every row; the next [`StreamPredictor::push`] starts a new window.
     pub fn reset(&mut self) {
         self.n = 0;
+        self.context = None;
     }
 
     /// Rows available to the next window (at most H).
@@ -115,12 +125,31 @@ impl StreamPredictor<'_> {
             let mut dbuf = [0.0; DZ_MAX];
             let d = &mut dbuf[..m.dz_len()];
             let has_prev = self.n > 0;
+            let mut pair = None;
             if has_prev {
                 let ps = (self.n - 1) % hl;
                 // i_k needs both rows recorded (§3a)
                 let both = recorded && self.recorded[ps];
-                m.dz(&self.x[ps], &self.u[ps], &self.w[ps], x, u, w, both, d);
+                if !both && m.innovation_context && (self.recorded[ps] || self.context.is_none()) {
+                    self.context = self.window_context().or(self.context);
+                }
+                let carried = self.context;
+                m.dz(
+                    &self.x[ps],
+                    &self.u[ps],
+                    &self.w[ps],
+                    x,
+                    u,
+                    w,
+                    both,
+                    carried.as_ref(),
+                    d,
+                );
+                if both && d.len() > FEAT {
+                    pair = Some(std::array::from_fn(|j| d[FEAT + j]));
+                }
             }
+            self.pair[slot] = pair;
             let (p, q) = (
                 &mut self.p[slot * g3..(slot + 1) * g3],
                 &mut self.q[slot * g3..(slot + 1) * g3],
@@ -137,6 +166,24 @@ impl StreamPredictor<'_> {
         }
         self.recorded[slot] = recorded;
         self.n += 1;
+    }
+
+    /// The mean scaled innovation over the window's measured steps (the steps whose both
+    /// rows lie in the last H rows), None where it has none.
+    fn window_context(&self) -> Option<[f64; 6]> {
+        let hl = self.model.history;
+        let rows = self.n.min(hl);
+        let mut c = [0.0; 6];
+        let mut k = 0usize;
+        for r in self.n + 1 - rows..self.n {
+            if let Some(i) = &self.pair[r % hl] {
+                for j in 0..INNOV {
+                    c[j] += i[j];
+                }
+                k += 1;
+            }
+        }
+        (k > 0).then(|| c.map(|v| v / k as f64))
     }
 
     /// The one-step prediction from the last H rows (`None` until H rows are in): the
@@ -157,7 +204,7 @@ impl StreamPredictor<'_> {
             }));
         }
         let Some(enc) = m.encoder.as_ref() else {
-            return Some(m.finish(None, &xt, &ut, &wt, None, &mut self.heads));
+            return Some(m.finish(None, &xt, &ut, &wt, Prev::None, &mut self.heads));
         };
         let gru = &enc.gru;
         let g3 = 3 * gru.nh;
@@ -194,10 +241,16 @@ impl StreamPredictor<'_> {
                 }
             },
         );
-        // the row before the last, when the window holds it and both are recorded (§3a)
+        // the row before the last, when the window holds it and both are recorded, else
+        // the context the last row carries (§3a)
         let ps = (self.n + hl - 2) % hl;
-        let prev = (hl >= 2 && self.recorded[t] && self.recorded[ps])
-            .then(|| (&self.x[ps], &self.u[ps], &self.w[ps]));
+        let prev = match &self.context {
+            _ if hl >= 2 && self.recorded[t] && self.recorded[ps] => {
+                Prev::Recorded(&self.x[ps], &self.u[ps], &self.w[ps])
+            }
+            Some(c) if hl >= 2 => Prev::Carried(c),
+            _ => Prev::None,
+        };
         Some(m.finish(Some(h), &xt, &ut, &wt, prev, &mut self.heads))
     }
 }

@@ -503,3 +503,60 @@ def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_expor
     want_on, want_off = (float(np.sqrt(np.concatenate(s).mean())) for s in (sq_on, sq_off))
     assert abs(got_on - want_on) <= 1e-6 and abs(got_off - want_off) <= 1e-6, row
     assert abs(got_on - got_off) > 1e-6, row  # the gain moves the figure
+
+
+def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_path):
+    from ustar_train.export import build_card, model_card_markdown, write_checkpoint
+    from ustar_train.model import FEAT_DIM, build_model
+
+    eps = synth.make_episodes(2, 160, "id_train", seed=41) + synth.make_episodes(1, 160, "id_val", seed=42, first_id=2)
+    groups = {"id_train": eps[:2], "id_val": eps[2:]}
+    torch.set_num_threads(1)
+    model, rec = train_model("e5", "ci", groups, seed=7, log=lambda s: None, innovation=True,
+                             innovation_hold=True, innovation_context=True)
+    assert model.cfg.architecture()["innovation_context"] is True and rec["innovation_context"] is True
+    assert "innovation_context" not in build_model("e5", innovation=True).cfg.architecture()
+    model = model.double().eval()
+    ep, H = eps[0], model.cfg.history
+    X, U, W = (torch.as_tensor(a[None, :H + 6]) for a in (ep.x, ep.u, ep.w))
+    with torch.no_grad():
+        full = model.innovation(X[:, :H], U[:, :H], W[:, :H])
+        ctx = model.warm_context(X[:, :H], U[:, :H], W[:, :H])
+        assert torch.allclose(ctx, full[:, 1:].mean(1), rtol=0, atol=0)
+        # the training rule: hidden steps carry the mean of the window's measured ones ...
+        m = torch.ones(1, H, dtype=torch.float64)
+        m[:, 30:] = 0
+        got = model.innovation(X[:, :H], U[:, :H], W[:, :H], m)
+        assert torch.allclose(got[0, 1:30], full[0, 1:30]) and torch.allclose(
+            got[0, 30:], full[0, 1:30].mean(0).expand(H - 30, -1), rtol=1e-12, atol=1e-15)
+        # ... or of all of them where none is measured; a given context wins
+        none = torch.zeros(1, H, dtype=torch.float64)
+        assert torch.allclose(model.innovation(X[:, :H], U[:, :H], W[:, :H], none)[0, 1:],
+                              full[0, 1:].mean(0).expand(H - 1, -1), rtol=1e-12, atol=1e-15)
+        c = torch.full((1, 6), 0.25, dtype=torch.float64)
+        assert torch.all(model.innovation(X[:, :H], U[:, :H], W[:, :H], none, c)[0, 1:] == 0.25)
+        # the rollout: every step after the first carries the warm context, in the
+        # features and (with the hold) in the derivative
+        pred, _ = model.rollout(X[:, :H], U, W, 4)
+        buf = torch.cat([X[:, :H], pred[:, :2]], 1)
+        mk = model.rollout_measured(1, 2)
+        out = model(buf[:, 2:2 + H], U[:, 2:2 + H], W[:, 2:2 + H], measured=mk, context=ctx)
+        assert torch.allclose(out["mean"], pred[:, 2], rtol=1e-12, atol=1e-12)
+        g = model.features(buf[:, 2:2 + H], U[:, 2:2 + H], W[:, 2:2 + H], mk, ctx)
+        assert torch.allclose(g[0, -2:, 2 * FEAT_DIM:], ctx.expand(2, -1), rtol=0, atol=0)
+        want = model.innovation_gain * ctx[0] * model.scaler.xdot_scale[:6]
+        assert torch.allclose(out["hold"][0], want, rtol=1e-12, atol=1e-15)
+        # without the context the same weights roll out otherwise
+        model.cfg.innovation_context = False
+        other, _ = model.rollout(X[:, :H], U, W, 4)
+        model.cfg.innovation_context = True
+        assert torch.equal(other[:, 0], pred[:, 0]) and not torch.allclose(other[:, 1:], pred[:, 1:])
+    out_dir = write_checkpoint(model, tmp_path / "m", build_card(model, "m", rec, {}), eps[2:])
+    back, card = load_checkpoint(out_dir)
+    assert card["architecture"]["innovation_context"] is True and back.cfg.innovation_context
+    assert "--innovation-context" in model_card_markdown(card)
+    with torch.no_grad():
+        again, _ = back.double().rollout(X[:, :H], U, W, 4)
+    assert torch.allclose(again, pred, rtol=1e-6, atol=1e-9)
+    with pytest.raises(TrainError, match="innovation_context needs innovation"):
+        train_model("e5", "ci", groups, log=lambda s: None, innovation_context=True)

@@ -472,7 +472,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
         raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
     try:
         model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size, innovation=innovation,
-                            innovation_hold=innovation_hold, innovation_context=innovation_context, **({} if history is None else {"history": history}))
+                            innovation_hold=innovation_hold, innovation_context=innovation_context,
+                            **({} if history is None else {"history": history}))
     except ValueError as e:
         raise TrainError(str(e)) from None
     if oversample > 1.0 and not model.comp["physics"]:
