@@ -505,7 +505,7 @@ def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_expor
     assert abs(got_on - got_off) > 1e-6, row  # the gain moves the figure
 
 
-def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_path):
+def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_path, ci_data, capsys):
     from ustar_train.export import build_card, model_card_markdown, write_checkpoint
     from ustar_train.model import FEAT_DIM, build_model
 
@@ -560,3 +560,15 @@ def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_pa
     assert torch.allclose(again, pred, rtol=1e-6, atol=1e-9)
     with pytest.raises(TrainError, match="innovation_context needs innovation"):
         train_model("e5", "ci", groups, log=lambda s: None, innovation_context=True)
+    # scripts/rollout-innovation.py: the checkpoint's own rule is the warm mean, not none
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "rollout-innovation.py"
+    spec = importlib.util.spec_from_file_location("rollout_innovation", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    capsys.readouterr()
+    assert mod.main(["--data", str(ci_data), "--model", str(out_dir), "--presets", "id_val"]) == 0
+    row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
+    own, none, warm, measured = (float(c) for c in row.strip("|").split("|")[2:6])
+    assert own == warm and own != none and measured > 0
