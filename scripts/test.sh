@@ -19,11 +19,11 @@ for v in e6 e7 e8; do
     --no-eval --threads 1 --no-progress
 done
 # E5 with the innovation inputs, their hold and their carried context (checkpoint-format.md §3a), for the same parity test
-.venv/bin/ustar-train train --variant e5 --profile ci --data target/ci/data --out target/ci/models --name e5-hold-ci \
+.venv/bin/ustar-train train --variant e5 --profile ci --data target/ci/data --out target/ci/models --name e5-hold-ctx-ci \
   --innovation-hold --innovation-context --no-eval --threads 1 --no-progress
 export USTAR_CI_DATA="$PWD/target/ci/data" USTAR_CI_MODEL="$PWD/target/ci/models/e5-ci"
 export USTAR_ID_TEST_DATA="$PWD/target/ci/id_test/id_test.csv"
-export USTAR_PARITY_EXTRA="$PWD/target/ci/models/e6-ci:$PWD/target/ci/models/e7-ci:$PWD/target/ci/models/e8-ci:$PWD/target/ci/models/e5-hold-ci"
+export USTAR_PARITY_EXTRA="$PWD/target/ci/models/e6-ci:$PWD/target/ci/models/e7-ci:$PWD/target/ci/models/e8-ci:$PWD/target/ci/models/e5-hold-ctx-ci"
 echo "== Python tests (generator, model, CI-profile training and export)"
 .venv/bin/python -m pytest -q training/tests
 echo "== Rust tests (episode format, importer, predictor parity, replay, shadow)"
