@@ -14,6 +14,17 @@ from ustar_train.export import CheckpointError, load_checkpoint
 from ustar_train.train import TrainError, train_model
 
 
+def script_module(name: str):
+    """A repository script under scripts/ loaded as a module (its `main` callable)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / name
+    spec = importlib.util.spec_from_file_location(name.removesuffix(".py").replace("-", "_"), path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_stages_5_6_leave_mean_predictor_unchanged():
     eps = synth.make_episodes(3, 160, "id_train", seed=11) + synth.make_episodes(1, 160, "id_val", seed=12, first_id=3)
     groups = {"id_train": eps[:3], "id_val": eps[3:]}
@@ -312,12 +323,7 @@ def test_history_option_sets_the_window_length():
 
 
 def test_prior_residual_script_prints_the_offset_and_the_split_shares(ci_data, capsys):
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[2] / "scripts" / "prior-residual.py"
-    spec = importlib.util.spec_from_file_location("prior_residual", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = script_module("prior-residual.py")
     assert mod.main(["--data", str(ci_data), "--splits", "id_train"]) == 0
     out = capsys.readouterr().out
     assert "prior offset" in out and "dp " in out
@@ -367,17 +373,12 @@ def test_innovation_inputs_are_what_the_prior_missed_and_survive_export(tmp_path
 
 
 def test_extrapolation_baseline_script_prints_persistence_extrapolation_and_the_model(ci_data, ci_model, capsys):
-    import importlib.util
-
     import numpy as np
 
     from ustar_train.errors import UserError
     from ustar_train.evaluate import read_flights
 
-    path = Path(__file__).resolve().parents[2] / "scripts" / "extrapolation-baseline.py"
-    spec = importlib.util.spec_from_file_location("extrapolation_baseline", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = script_module("extrapolation-baseline.py")
     assert mod.main(["--data", str(ci_data), "--model", str(ci_model), "--presets", "id_val"]) == 0
     row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
     per, lin, held, model = (float(c) for c in row.strip("|").split("|")[2:6])
@@ -474,16 +475,11 @@ def test_held_innovation_moves_the_step_by_dt_gain_innovation_and_survives_expor
     with pytest.raises(TrainError, match="innovation_hold needs innovation"):
         train_model("e5", "ci", groups, log=lambda s: None, innovation_hold=True)
     # extrapolation-baseline's last column: the same checkpoint with its gain zeroed
-    import importlib.util
-
     import numpy as np
 
     from ustar_train.evaluate import one_step_predictions, read_flights
 
-    path = Path(__file__).resolve().parents[2] / "scripts" / "extrapolation-baseline.py"
-    spec = importlib.util.spec_from_file_location("extrapolation_baseline", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = script_module("extrapolation-baseline.py")
     capsys.readouterr()
     assert mod.main(["--data", str(ci_data), "--model", str(out_dir), "--presets", "id_val"]) == 0
     out = capsys.readouterr().out
@@ -561,12 +557,7 @@ def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_pa
     with pytest.raises(TrainError, match="innovation_context needs innovation"):
         train_model("e5", "ci", groups, log=lambda s: None, innovation_context=True)
     # scripts/rollout-innovation.py: the checkpoint's own rule is the warm mean, not none
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[2] / "scripts" / "rollout-innovation.py"
-    spec = importlib.util.spec_from_file_location("rollout_innovation", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = script_module("rollout-innovation.py")
     capsys.readouterr()
     assert mod.main(["--data", str(ci_data), "--model", str(out_dir), "--presets", "id_val"]) == 0
     row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
