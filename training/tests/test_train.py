@@ -177,7 +177,7 @@ def test_compiled_training_step_is_used_only_with_gradients_and_never_leaves_tra
     m = build_model("e6")
     calls = []
 
-    def fake(xw, uw, ww, logvar=True, measured=None):
+    def fake(xw, uw, ww, logvar=True, measured=None, context=None):
         calls.append(torch.is_grad_enabled())
         return m.forward(xw, uw, ww, logvar=logvar)
 
