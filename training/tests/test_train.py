@@ -303,7 +303,7 @@ def test_oversample_training_records_its_share_and_the_card_names_it():
     assert "--oversample 4" in text and "drawn 4 times as often" in text
     _, plain = train_model("e4", "ci", groups, seed=5, log=lambda s: None)
     assert plain["oversample"] == 1.0 and all("high_residual_share" not in s for s in plain["stages"])
-    for bad, msg in ((0.5, "factor >= 1"), (float("nan"), "factor >= 1")):
+    for bad, msg in ((0.5, "oversample: must be a finite number of at least 1"), (float("nan"), "got nan")):
         with pytest.raises(TrainError, match=msg):
             train_model("e4", "ci", groups, log=lambda s: None, oversample=bad)
     with pytest.raises(TrainError, match="no prior"):

@@ -29,22 +29,34 @@ def positive_int(text: str) -> int:
     return v
 
 
+def window_length_problem(v: int) -> str | None:
+    """What is wrong with `v` as a window length (at least 2 samples: a window needs one
+    increment), or None; the one rule behind `--history` and `train_model(history=...)`."""
+    return None if v >= 2 else f"must be at least 2 (a window needs one increment), got {v}"
+
+
 def window_length(text: str) -> int:
-    """argparse type: a window length of at least 2 samples (--history: a window needs one increment)."""
+    """argparse type: a window length of at least 2 samples (`window_length_problem`)."""
     v = positive_int(text)
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"must be at least 2 (a window needs one increment), got {v}")
+    if (problem := window_length_problem(v)) is not None:
+        raise argparse.ArgumentTypeError(problem)
     return v
 
 
+def factor_problem(v: float) -> str | None:
+    """What is wrong with `v` as a factor (a finite number of at least 1), or None; the one
+    rule behind `--oversample` and `train_model(oversample=...)`."""
+    return None if math.isfinite(v) and v >= 1.0 else f"must be a finite number of at least 1, got {v!r}"
+
+
 def factor(text: str) -> float:
-    """argparse type: a finite number of at least 1 (e.g. --oversample)."""
+    """argparse type: a finite number of at least 1 (`factor_problem`; e.g. --oversample)."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v >= 1.0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of at least 1, got {text}")
+    if (problem := factor_problem(v)) is not None:
+        raise argparse.ArgumentTypeError(problem)
     return v
 
 

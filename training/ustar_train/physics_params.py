@@ -281,8 +281,9 @@ def _compute() -> tuple[tuple[tuple[str, float], ...], str]:
                   "under this prior at JSBSim's 50 m/s trim "
                   "(absorbs the propeller pitching moment, the aero-reference-point-to-CG transfer "
                   "and the |de|, |beta| drag terms the compact form lacks; "
-                  "the propeller rolling and yawing moments have no term in the compact form "
-                  "and are left to the residual)")
+                  "the rolling and yawing moments of the propeller and of the lateral CG offset "
+                  "(the c172x's 80 lb point mass at y = 144 in puts the CG 0.107 m right of the aero "
+                  "reference point) have no term in the compact form and are left to the residual)")
     missing = [k for k in NOMINAL_KEYS if k not in p]
     if missing:
         raise PhysicsParamsError(f"nominal parameters missing: {missing}")

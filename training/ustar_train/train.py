@@ -119,6 +119,10 @@ PROFILES: dict[str, dict] = {
     # `cpu` with twice the epochs per stage, every 4th window whatever the training set's size:
     # the robust recipes (issue 17) on two or three 40-episode presets.
     "long": _cpu(2),
+    # `long` on about 2.3 times the episodes (id_train + wide_train and wide_calm_train at 120
+    # episodes each: 280): every 9th window per epoch, so an epoch costs about a `long` epoch
+    # on 120 episodes; how far the robust recipe gains from more randomised flights
+    "long-wide3": _cpu(2, window_stride=9),
     # `cpu` with three times the epochs: how far the robust recipe gains from a longer schedule
     "long3": _cpu(3),
     # `long` with a 25-step (0.5 s) rollout loss on 32 windows of a batch, gamma 0.5^(1/24)
@@ -455,8 +459,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     """
     if select not in SELECTIONS:
         raise TrainError(f"selection must be one of {', '.join(SELECTIONS)}, got {select!r}")
-    if not (math.isfinite(oversample) and oversample >= 1.0):
-        raise TrainError(f"oversample must be a finite factor >= 1, got {oversample!r}")
+    if (problem := errors.factor_problem(oversample)) is not None:
+        raise TrainError(f"oversample: {problem}")
     if compile_mode not in ("auto", "on", "off"):
         raise TrainError(f"compile mode must be auto, on or off, got {compile_mode!r}")
     if profile not in PROFILES:
@@ -468,8 +472,8 @@ def train_model(variant: str, profile: str, groups: dict[str, list[Episode]], se
     _seed_all(seed)
     device = device or torch.device("cuda" if torch.cuda.is_available() else "cpu")
     rng = np.random.default_rng(seed)
-    if history is not None and history < 2:
-        raise TrainError(f"history must be at least 2 samples (a window needs one increment), got {history}")
+    if history is not None and (problem := errors.window_length_problem(history)) is not None:
+        raise TrainError(f"history: {problem}")
     try:
         model = build_model(variant, hidden_size=hidden_size, head_hidden=hidden_size, innovation=innovation,
                             innovation_hold=innovation_hold, innovation_context=innovation_context,
