@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -563,3 +564,24 @@ def test_innovation_context_is_carried_by_predictions_and_survives_export(tmp_pa
     row = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| id_val ")][0]
     own, none, warm, measured = (float(c) for c in row.strip("|").split("|")[2:6])
     assert own == warm and own != none and measured > 0
+
+
+def test_rollout_by_excitation_pools_each_profile_over_its_rollout_steps():
+    mod = script_module("rollout-by-excitation.py")
+    manifest = {"episodes": [{"episode_id": 1, "excitation": {"profile": "chirp"}},
+                             {"episode_id": 2, "excitation": {"profile": "chirp"}},
+                             {"episode_id": 3, "excitation": {"profile": "throttle_step"}}]}
+    report = {"model": {"history": 50}, "flights": [
+        {"name": "a#1", "episode_id": 1, "samples": 150, "rollout": {"position_rmse": 3.0}},
+        {"name": "a#2", "episode_id": 2, "samples": 350, "rollout": {"position_rmse": 6.0}},
+        {"name": "a#3", "episode_id": 3, "samples": 150, "rollout": {"position_rmse": 10.0}},
+        {"name": "a#9", "episode_id": 9, "samples": 40, "rollout": None}]}  # too short: no rollout
+    g = mod.by_profile(report, mod.profiles(manifest))
+    # chirp: steps 100 and 300, sqrt((100*9 + 300*36) / 400)
+    assert g["chirp"][0] == 2 and g["chirp"][1] == pytest.approx(math.sqrt((900 + 10800) / 400))
+    assert g["throttle_step"] == (1, 10.0, 10000.0)
+    rows = mod.table(["m"], [g])
+    assert rows[2].startswith("| chirp | 2 | 5.41 |") and rows[3] == "| throttle_step | 1 | 10.00 | 46% |"
+    report["flights"].append({"name": "a#7", "episode_id": 7, "samples": 150, "rollout": {"position_rmse": 1.0}})
+    with pytest.raises(KeyError, match="a#7"):
+        mod.by_profile(report, mod.profiles(manifest))
