@@ -123,6 +123,9 @@ PROFILES: dict[str, dict] = {
     # episodes each: 280): every 9th window per epoch, so an epoch costs about a `long` epoch
     # on 120 episodes; how far the robust recipe gains from more randomised flights
     "long-wide3": _cpu(2, window_stride=9),
+    # the same for three times the episodes (360: id_train listed three times, to keep the
+    # nominal flights' share at a third, + the two 120-episode wide splits): every 12th window
+    "long-wide3-id3": _cpu(2, window_stride=12),
     # `cpu` with three times the epochs: how far the robust recipe gains from a longer schedule
     "long3": _cpu(3),
     # `long` with a 25-step (0.5 s) rollout loss on 32 windows of a batch, gamma 0.5^(1/24)
