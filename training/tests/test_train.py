@@ -585,3 +585,26 @@ def test_rollout_by_excitation_pools_each_profile_over_its_rollout_steps():
     report["flights"].append({"name": "a#7", "episode_id": 7, "samples": 150, "rollout": {"position_rmse": 1.0}})
     with pytest.raises(KeyError, match="a#7"):
         mod.by_profile(report, mod.profiles(manifest))
+
+
+def test_rollout_error_script_reads_the_rollout_at_the_times_asked():
+    import numpy as np
+
+    from ustar_train.errors import UserError
+    from ustar_train.model import build_model, fit_scalers
+
+    mod = script_module("rollout-error.py")
+    ep = synth.make_episodes(1, 120, "id_test", seed=3)[0]
+    torch.manual_seed(0)
+    model = build_model("e5", history=20)
+    fit_scalers(model, [ep], 0.02)
+    model = model.double().eval()
+    got = mod.errors_at(model, ep.x, ep.u, ep.w, [0.4, 1.0, 2.38])
+    x, u, w = (torch.as_tensor(a)[None] for a in (ep.x, ep.u, ep.w))
+    with torch.no_grad():
+        pred, _ = model.rollout(x[:, :20], u, w, 100)
+    want = (pred[0] - x[0, 20:]).numpy()[[0, 30, 99]]  # samples 20, 50, 119
+    assert got.shape == (3, 12) and np.array_equal(got, want)
+    for t in (0.38, 2.4):  # inside the warm start; past the last sample
+        with pytest.raises(UserError, match=f"--at {t:g} s: outside the rollout, 0.4 to 2.38 s"):
+            mod.errors_at(model, ep.x, ep.u, ep.w, [t])
