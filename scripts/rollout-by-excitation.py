@@ -16,14 +16,17 @@ DATA holds `<preset>.csv` and its manifest `<preset>.json` (`ustar-train datagen
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("shift_study", ROOT / "scripts" / "shift-study.py")
+study = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(study)  # type: ignore[union-attr]  # its `replay`: `ustar replay --json`
 
 
 def profiles(manifest: dict) -> dict[int, str]:
@@ -49,13 +52,6 @@ def by_profile(report: dict, profile_of: dict[int, str]) -> dict[str, tuple[int,
         a[1] += steps
         a[2] += steps * roll["position_rmse"] ** 2
     return {p: (int(n), math.sqrt(sse / steps), sse) for p, (n, steps, sse) in sorted(acc.items())}
-
-
-def replay(model: str, csv: Path, out: Path) -> dict:
-    """`ustar replay --json` of one input (the built binary)."""
-    r = subprocess.run([str(ROOT / "target" / "release" / "ustar"), "replay", "--model", model, "--out", str(out),
-                        "--no-diagnostics", "--json", str(csv)], check=True, capture_output=True, text=True)
-    return json.loads(r.stdout)
 
 
 def table(names: list[str], groups: list[dict[str, tuple[int, float, float]]]) -> list[str]:
@@ -85,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     profile_of = profiles(json.loads(man.read_text(encoding="utf-8")))
     with tempfile.TemporaryDirectory() as tmp:
-        groups = [by_profile(replay(m, csv, Path(tmp) / "r"), profile_of) for m in a.models]
+        groups = [by_profile(study.replay(m, [csv], Path(tmp) / "r"), profile_of) for m in a.models]
     names = [Path(m).name for m in a.models]
     if len(set(names)) < len(names):  # two folders of one name: name them by their paths
         names = list(a.models)
