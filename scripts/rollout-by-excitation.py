@@ -23,6 +23,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ustar_train.cli import run_script
+from ustar_train.errors import UserError
+
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("shift_study", ROOT / "scripts" / "shift-study.py")
 study = importlib.util.module_from_spec(_spec)
@@ -76,9 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     csv, man = Path(a.data) / f"{a.preset}.csv", Path(a.data) / f"{a.preset}.json"
     for p in (csv, man):
         if not p.is_file():
-            print(f"rollout-by-excitation: {p}: no such file (ustar-train datagen --preset {a.preset})",
-                  file=sys.stderr)
-            return 2
+            raise UserError(f"{p}: no such file (ustar-train datagen --preset {a.preset})")
     profile_of = profiles(json.loads(man.read_text(encoding="utf-8")))
     with tempfile.TemporaryDirectory() as tmp:
         groups = [by_profile(study.replay(m, [csv], Path(tmp) / "r"), profile_of) for m in a.models]
@@ -90,4 +91,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script(main, "rollout-by-excitation"))
