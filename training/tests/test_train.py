@@ -608,3 +608,35 @@ def test_rollout_error_script_reads_the_rollout_at_the_times_asked():
     for t in (0.38, 2.4):  # inside the warm start; past the last sample
         with pytest.raises(UserError, match=f"--at {t:g} s: outside the rollout, 0.4 to 2.38 s"):
             mod.errors_at(model, ep.x, ep.u, ep.w, [t])
+
+
+def test_warm_context_script_reads_the_airframe_a_warm_start_fixes():
+    import numpy as np
+
+    from ustar_train.model import build_model, fit_scalers
+
+    mod = script_module("warm-context.py")
+    # R^2: an exact line is 1, a constant is 0, a second column that explains nothing adds nothing
+    x = np.arange(6.0)
+    assert mod.r2(2 * x + 1, [x]) == pytest.approx(1.0)
+    assert mod.r2(np.ones(6), [x]) == 0.0
+    y = np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0])
+    assert mod.r2(y, [x, y]) == pytest.approx(1.0) and mod.r2(y, [x]) < 0.2
+    def ep(i, m, a, d):
+        return {"episode_id": i, "params": {"mass_scale": m, "aero_scale": a, "density_scale": d}}
+
+    manifest = {"episodes": [ep(4, 1.1, 0.9, 1.0), ep(5, 1.0, 1.0, 0.95)]}
+    assert mod.airframes(manifest, [5, 4]).tolist() == [[1.0, 1.0, 0.95], [1.1, 0.9, 1.0]]
+    with pytest.raises(KeyError, match="episode 6"):
+        mod.airframes(manifest, [6])
+    # the context of each flight is the model's own warm_context over its first H samples
+    eps = synth.make_episodes(2, 60, "id_test", seed=5)
+    torch.manual_seed(0)
+    model = build_model("e5", history=20, innovation=True, innovation_context=True)
+    fit_scalers(model, eps, 0.02)
+    model = model.double().eval()
+    got = mod.contexts(model, eps)
+    x, u, w = (torch.as_tensor(np.stack([getattr(e, k)[:20] for e in eps])) for k in ("x", "u", "w"))
+    with torch.no_grad():
+        want = model.warm_context(x, u, w).numpy()
+    assert got.shape == (2, 6) and np.allclose(got, want, rtol=0, atol=1e-12) and np.abs(got).max() > 0
