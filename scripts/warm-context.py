@@ -34,13 +34,11 @@ COMPONENTS = ["u_dot", "v_dot", "w_dot", "p_dot", "q_dot", "r_dot"]
 
 
 def contexts(model, eps) -> np.ndarray:
-    """The warm-start context of every flight, [flights, 6] (the model's own rule)."""
-    H, out = model.cfg.history, []
-    for ep in eps:
-        x, u, w = (torch.as_tensor(getattr(ep, k)[None, :H]) for k in ("x", "u", "w"))
-        with torch.no_grad():
-            out.append(model.warm_context(x, u, w)[0].numpy())
-    return np.stack(out)
+    """The warm-start context of every flight, [flights, 6] (the model's own rule), in one batch."""
+    H = model.cfg.history
+    x, u, w = (torch.as_tensor(np.stack([getattr(ep, k)[:H] for ep in eps])) for k in ("x", "u", "w"))
+    with torch.no_grad():
+        return model.warm_context(x, u, w).numpy()
 
 
 def airframes(manifest: dict, ids: list[int]) -> np.ndarray:
