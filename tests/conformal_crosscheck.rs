@@ -162,6 +162,7 @@ fn calibrated_and_adaptive_replay_match_ustar_train_evaluate() {
                 adaptive: Some(0.05),
                 mc: None,
                 ensemble: None,
+                switch: None,
             },
             &|_| {},
         );

@@ -36,7 +36,7 @@ fn flight(h: usize, k: usize) -> Series {
 #[test]
 fn mixture_matches_the_formula_on_the_members_outputs() {
     let a = model("e5-default");
-    let b = model("e5-robust");
+    let b = model("e5-robust/robust");
     let (x, u, w) = flight(a.history(), 6);
     let oa = a.one_step_flight(&x, &u, &w);
     let ob = b.one_step_flight(&x, &u, &w);
@@ -130,8 +130,8 @@ fn replay_ensemble_names_the_members_and_scores_the_rollout_spread() {
     // A folder of checkpoints counts as all of them.
     let fleet = tmp.path().join("fleet");
     std::fs::create_dir(&fleet).unwrap();
-    for m in ["e5-default", "e5-robust"] {
-        let d = fleet.join(m);
+    for m in ["e5-default", "e5-robust/robust"] {
+        let d = fleet.join(m.replace('/', "-"));
         std::fs::create_dir(&d).unwrap();
         for f in ["model.json", "model.safetensors"] {
             std::fs::copy(root().join("models").join(m).join(f), d.join(f)).unwrap();

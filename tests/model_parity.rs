@@ -20,6 +20,12 @@ fn checkpoints() -> Vec<PathBuf> {
             if e.path().join("golden.safetensors").is_file() {
                 out.push(e.path());
             }
+            // A switch's experts are checkpoints of their own (tests/switch.rs: its rule).
+            if ustar::model::switch::is_switch(&e.path()) {
+                for x in ["nominal", "robust"] {
+                    out.push(e.path().join(x));
+                }
+            }
         }
     }
     for var in ["USTAR_CI_MODEL", "USTAR_PARITY_EXTRA"] {

@@ -194,11 +194,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             bail!("--ensemble does not combine with --calibration, --adaptive, --rollout-samples, --cache or --shard in this version");
         }
     }
+    let mut switch_dir = None;
     for m in args.model.iter().filter(|_| member_dirs.is_empty()) {
         let given = m != Path::new(DEFAULT_MODEL);
-        for d in checkpoint_dirs(&resolve_default(m, given)) {
+        let m = resolve_default(m, given);
+        if ustar::model::switch::is_switch(&m) {
+            switch_dir = Some(m);
+            continue;
+        }
+        for d in checkpoint_dirs(&m) {
             check_model_dir(&d, given)?;
             model_dirs.push(d);
+        }
+    }
+    if let Some(d) = &switch_dir {
+        if args.model.len() > 1 {
+            bail!("--model {}: a switch replays alone; give it as the only --model", d.display());
+        }
+        if args.calibration.is_some()
+            || args.adaptive
+            || args.mc.rollout_samples.is_some()
+            || args.cache.is_some()
+            || args.shard.is_some()
+            || !args.wind.is_empty()
+            || args.wind_sweep
+        {
+            bail!("--model {}: a switch does not combine with --calibration, --adaptive, --rollout-samples, --cache, --shard, --wind or --wind-sweep in this version", d.display());
         }
     }
     let inputs: Vec<PathBuf> = if args.inputs.is_empty() {
@@ -273,6 +294,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("--model {}", d.display()))?;
         models.push(model);
     }
+    // A switch replays as its nominal expert carrying the switch in the options.
+    let switch = match &switch_dir {
+        None => None,
+        Some(d) => {
+            let mut sw = ustar::model::switch::Switch::load(d)
+                .with_context(|| format!("loading the switch {}", d.display()))?;
+            if args.precision == "f32" {
+                sw.set_precision(ustar::model::Precision::F32);
+            }
+            ustar::replay::check_model_dt(sw.nominal())
+                .with_context(|| format!("--model {}", d.display()))?;
+            models.push(sw.nominal().clone());
+            Some(std::sync::Arc::new(sw))
+        }
+    };
     // An ensemble replays as its first member carrying the ensemble in the options.
     let ensemble = if member_dirs.is_empty() {
         None
@@ -287,6 +323,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         eprintln!(
             "ustar replay: ensemble of {} member(s); the diagnostics are the first member's",
             e.members().len()
+        );
+    }
+    if let Some(sw) = &switch {
+        let i = sw.info();
+        checkpoints[0].info.name = i.name.clone();
+        checkpoints[0].info.dir = i.dir.clone();
+        checkpoints[0].info.switch = Some(i.clone());
+        eprintln!(
+            "ustar replay: switch {}: nominal expert {}, robust expert {}, threshold {:.4}; the diagnostics are not computed for a switch in this version",
+            i.name, i.nominal.name, i.robust.name, i.threshold
         );
     }
     let infos: Vec<_> = checkpoints.iter().map(|c| c.info.clone()).collect();
@@ -318,14 +364,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             adaptive: settings.adaptive,
             mc: settings.mc,
             ensemble,
+            switch: switch.clone(),
         },
         cache: args.cache.clone(),
         several: files.len() > 1,
     };
-    let names: Vec<String> = models
-        .iter()
-        .map(|m| format!("{} ({})", m.card().name, m.card().variant.as_str()))
-        .collect();
+    let names: Vec<String> = match &switch {
+        Some(sw) => vec![format!("switch {}", sw.info().name)],
+        None => models
+            .iter()
+            .map(|m| format!("{} ({})", m.card().name, m.card().variant.as_str()))
+            .collect(),
+    };
     eprintln!(
         "ustar replay: {} on {} input file(s){}{}",
         names.join(", "),
@@ -398,13 +448,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     // The diagnostics need each flight's per-sample outputs, which cached files and shard
     // parts do not carry: with --cache or --shard they are not computed (said on stderr).
-    let diag = (!args.no_diagnostics && args.cache.is_none()).then(|| Diagnostics {
+    // A switch's flights have two checkpoints; the diagnostics read one (said above).
+    let diag = (!args.no_diagnostics && args.cache.is_none() && switch.is_none()).then(|| Diagnostics {
         model: &models[0],
         inputs: &inputs,
         wind_runs,
         wind_seed: args.wind_seed,
     });
-    if !args.no_diagnostics && diag.is_none() {
+    if !args.no_diagnostics && diag.is_none() && switch.is_none() {
         eprintln!("ustar replay: diagnostics not computed with --cache (the cache keeps no per-sample series); run without it for them");
     }
     publish(&args.out, &b, &done, args.json, &timing, diag.as_ref())

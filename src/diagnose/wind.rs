@@ -265,6 +265,7 @@ pub fn run(
         adaptive: None,
         mc: None,
         ensemble: None,
+        switch: None,
     };
     let dt = model.dt();
     let n = inputs.flights.len();

@@ -42,6 +42,38 @@ pub struct MemberInfo {
     pub card_sha256: String,
 }
 
+/// What `m` does not share with `first` of what one replay fixes for all its checkpoints
+/// (history length, dt, integrator, the log-variance head), as (what, m's value, first's);
+/// None when they agree. Ensembles and switches (`super::switch`) check it.
+pub(crate) fn unshared(m: &Model, first: &Model) -> Option<(&'static str, String, String)> {
+    if m.history() != first.history() {
+        return Some((
+            "history length",
+            m.history().to_string(),
+            first.history().to_string(),
+        ));
+    }
+    if (m.dt() - first.dt()).abs() > 1e-9 * first.dt().abs() {
+        return Some(("dt", m.dt().to_string(), first.dt().to_string()));
+    }
+    if m.integrator != first.integrator {
+        return Some((
+            "the integrator",
+            format!("{:?}", m.integrator),
+            format!("{:?}", first.integrator),
+        ));
+    }
+    if m.has_logvar() != first.has_logvar() {
+        let say = |b: bool| if b { "present" } else { "absent" }.to_string();
+        return Some((
+            "the log-variance head",
+            say(m.has_logvar()),
+            say(first.has_logvar()),
+        ));
+    }
+    None
+}
+
 /// Checkpoints combined into one predictor.
 #[derive(Debug, Clone)]
 pub struct Ensemble {
@@ -80,30 +112,8 @@ impl Ensemble {
                 got,
                 want,
             };
-            if m.history() != first.history() {
-                return Err(mismatch(
-                    "history length",
-                    m.history().to_string(),
-                    first.history().to_string(),
-                ));
-            }
-            if (m.dt() - first.dt()).abs() > 1e-9 * first.dt().abs() {
-                return Err(mismatch("dt", m.dt().to_string(), first.dt().to_string()));
-            }
-            if m.integrator != first.integrator {
-                return Err(mismatch(
-                    "the integrator",
-                    format!("{:?}", m.integrator),
-                    format!("{:?}", first.integrator),
-                ));
-            }
-            if m.has_logvar() != first.has_logvar() {
-                let say = |b: bool| if b { "present" } else { "absent" }.to_string();
-                return Err(mismatch(
-                    "the log-variance head",
-                    say(m.has_logvar()),
-                    say(first.has_logvar()),
-                ));
+            if let Some((what, got, want)) = unshared(m, first) {
+                return Err(mismatch(what, got, want));
             }
         }
         Ok(Ensemble { members })

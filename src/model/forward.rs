@@ -292,18 +292,40 @@ impl Model {
         u: &[[f64; 4]],
         w: &[[f64; 3]],
     ) -> Option<[f64; 6]> {
-        if !self.innovation_context || x.len() < 2 {
+        if !self.innovation_context {
             return None;
         }
+        let steps = self.warm_innovations(x, u, w)?;
         let mut c = [0.0; 6];
-        for k in 1..x.len() {
-            let i = self.innovation(&x[k - 1], &u[k - 1], &w[k - 1], &x[k]);
+        for i in &steps {
             for j in 0..INNOV {
-                c[j] += i[j] / self.norm.xdot_scale[j];
+                c[j] += i[j];
             }
         }
-        let n = (x.len() - 1) as f64;
+        let n = steps.len() as f64;
         Some(c.map(|v| v / n))
+    }
+
+    /// The scaled innovation of each step of a warm start (`x`, `u`, `w` its samples):
+    /// `x.len() - 1` rows; None without physics or with fewer than two samples. The
+    /// context above and a switch's rule (`super::switch`) read it.
+    pub(crate) fn warm_innovations(
+        &self,
+        x: &[[f64; 12]],
+        u: &[[f64; 4]],
+        w: &[[f64; 3]],
+    ) -> Option<Vec<[f64; 6]>> {
+        if self.physics.is_none() || x.len() < 2 {
+            return None;
+        }
+        Some(
+            (1..x.len())
+                .map(|k| {
+                    let i = self.innovation(&x[k - 1], &u[k - 1], &w[k - 1], &x[k]);
+                    std::array::from_fn(|j| i[j] / self.norm.xdot_scale[j])
+                })
+                .collect(),
+        )
     }
 
     /// Heads, physics and integration from the embedding `e` (None without encoder);

@@ -158,6 +158,9 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
     if !dir.is_dir() {
         return Err(ModelError::NotADir { path: dir.into() });
     }
+    if super::switch::is_switch(dir) {
+        return Err(ModelError::IsSwitch { path: dir.into() });
+    }
     let card_path = dir.join("model.json");
     let st_path = dir.join("model.safetensors");
     let card_bytes = std::fs::read(&card_path).map_err(|e| ModelError::Io {

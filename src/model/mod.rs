@@ -44,6 +44,7 @@ mod load;
 pub mod physics;
 mod simd;
 mod stream;
+pub mod switch;
 mod tensors;
 
 use std::path::PathBuf;
@@ -133,6 +134,9 @@ pub enum ModelError {
     /// The checkpoint folder does not exist or is not a folder.
     #[error("{path}: not a checkpoint folder (expected model.safetensors and model.json in it)")]
     NotADir { path: PathBuf },
+    /// The folder is a switch of two checkpoints ([`switch`]), not one.
+    #[error("{path}: a switch (switch.json) of two checkpoints, not one; `ustar replay --model {path}` replays it, elsewhere name an expert ({path}/nominal or {path}/robust)")]
+    IsSwitch { path: PathBuf },
 }
 
 /// The outputs of one step (docs/checkpoint-format.md §8-9).

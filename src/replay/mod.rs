@@ -41,6 +41,9 @@ pub struct ReplayOptions {
     /// Replay this ensemble instead of the model passed (`--ensemble`; the model is then
     /// its first member). Default none.
     pub ensemble: Option<Arc<crate::model::ensemble::Ensemble>>,
+    /// Replay each flight by the expert this switch picks from its warm start (`--model`
+    /// of a switch folder; the model passed is then its nominal expert). Default none.
+    pub switch: Option<Arc<crate::model::switch::Switch>>,
 }
 
 impl Default for ReplayOptions {
@@ -52,6 +55,7 @@ impl Default for ReplayOptions {
             adaptive: None,
             mc: None,
             ensemble: None,
+            switch: None,
         }
     }
 }
@@ -104,6 +108,9 @@ pub struct FlightResult {
     /// Mean gate over the windows, when the checkpoint has a gate.
     #[serde(with = "crate::batch::bits")]
     pub gate_mean: Option<[f64; 6]>,
+    /// The expert a switch replayed the flight by, and the score (None without a switch).
+    #[serde(default)]
+    pub switch: Option<crate::model::switch::SwitchChoice>,
     /// Per-sample data for plots (when `keep_traces`; never serialised).
     #[serde(skip)]
     pub traces: Option<Traces>,
@@ -150,8 +157,30 @@ pub fn check_model_dt(model: &Model) -> Result<(), ustar_episode::DtMismatch> {
     ustar_episode::check_dt(model.dt(), ustar_episode::DT)
 }
 
-/// Runs one flight.
+/// Runs one flight; with a switch in `opts`, by the expert it picks (the rollout's
+/// normalised errors then on the nominal expert's state scale, one scale for the pool).
 pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> FlightResult {
+    let Some(sw) = opts.switch.as_deref() else {
+        return replay_flight_with(model, f, opts, model.x_scale());
+    };
+    let ep = &f.episode;
+    let (expert, choice) = sw.choose(&ep.state, &ep.controls, &ep.wind);
+    let inner = ReplayOptions {
+        switch: None,
+        ..opts.clone()
+    };
+    let mut r = replay_flight_with(expert, f, &inner, sw.nominal().x_scale());
+    r.switch = choice;
+    r
+}
+
+/// [`replay_flight`] by `model`, the rollout's normalised errors on `scale`.
+fn replay_flight_with(
+    model: &Model,
+    f: &InputFlight,
+    opts: &ReplayOptions,
+    scale: [f64; 12],
+) -> FlightResult {
     let ep = &f.episode;
     let h = model.history();
     let dt = model.dt();
@@ -270,7 +299,6 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
             },
             None => model.rollout(&ep.state, &ep.controls, &ep.wind, None),
         };
-        let scale = model.x_scale();
         let pers = vec![ep.state[h - 1]; r.mean.len()];
         let accs = RolloutAccs {
             model: RolloutAcc::from_flight(&ep.state, h, dt, &scale, &r.mean),
@@ -294,6 +322,7 @@ pub fn replay_flight(model: &Model, f: &InputFlight, opts: &ReplayOptions) -> Fl
         one_step: acc,
         rollout,
         gate_mean,
+        switch: None,
         traces: opts.keep_traces.then(|| Traces {
             t: ep.t.clone(),
             recorded: ep.state.clone(),

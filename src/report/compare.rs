@@ -707,6 +707,7 @@ mod tests {
             training_profile: None,
             calibration_sha256: None,
             ensemble: None,
+            switch: None,
         }
     }
 

@@ -64,6 +64,9 @@ th{{background:#f0f0f0}}td:first-child,th:first-child{{text-align:left}}
         r.model.dt,
         esc(&r.model.integrator)
     );
+    if let Some(l) = super::switch_line(r) {
+        let _ = write!(o, "<p class=\"note\">{}</p>", esc(&l));
+    }
     if let Some(c) = &r.comparison {
         o.push_str(&super::compare::html(c));
     }

@@ -76,6 +76,11 @@ pub struct ModelInfo {
     /// the first member's. Else null.
     #[serde(default)]
     pub ensemble: Option<Vec<crate::model::ensemble::MemberInfo>>,
+    /// With a switch (`--model` of a switch folder): the switch and its experts; `name`
+    /// and `dir` are then the switch's, the other keys its nominal expert's. Absent
+    /// otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switch: Option<crate::model::switch::SwitchInfo>,
 }
 
 /// One flight in report.json: its metrics plus where it came from.
@@ -96,6 +101,12 @@ pub struct FlightEntry {
     pub t_end: f64,
     /// Mean gate over the windows (null without a gate).
     pub gate_mean: Option<[f64; 6]>,
+    /// With a switch: the expert that replayed the flight (absent otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expert: Option<crate::model::switch::Expert>,
+    /// With a switch: the rule's score of the flight's warm start (absent otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub switch_score: Option<f64>,
     /// True when the model's one-step all-state RMSE is below Persistence's.
     pub beats_persistence: Option<bool>,
     /// The diagnostics (src/diagnose), when run.
@@ -181,6 +192,7 @@ impl ModelInfo {
                 .map(str::to_string),
             calibration_sha256: None,
             ensemble: None,
+            switch: None,
         }
     }
 }
@@ -222,6 +234,8 @@ impl Report {
                 t_start: f.t_range.0,
                 t_end: f.t_range.1,
                 gate_mean: f.gate_mean,
+                expert: f.switch.map(|c| c.expert),
+                switch_score: f.switch.map(|c| c.score),
                 diagnostics: None,
             })
             .collect::<Vec<FlightEntry>>();
@@ -386,6 +400,12 @@ pub fn flights_csv(r: &Report) -> String {
     ] {
         head.push(k.into());
     }
+    // A switch's replay adds which expert replayed each flight, and the rule's score.
+    let switched = r.model.switch.is_some();
+    if switched {
+        head.push("expert".into());
+        head.push("switch_score".into());
+    }
     head.push("warnings".into());
     let mut out = head.join(",");
     out.push('\n');
@@ -441,6 +461,10 @@ pub fn flights_csv(r: &Report) -> String {
             }
             None => row.extend(std::iter::repeat_n(String::new(), 6)),
         }
+        if switched {
+            row.push(f.expert.map(|e| e.as_str().to_string()).unwrap_or_default());
+            row.push(num(f.switch_score));
+        }
         let w: Vec<&str> = r
             .warnings
             .iter()
@@ -455,6 +479,22 @@ pub fn flights_csv(r: &Report) -> String {
         out.push('\n');
     }
     out
+}
+
+/// The switch line of report.md and report.html: which expert replayed how many flights.
+pub fn switch_line(r: &Report) -> Option<String> {
+    let s = r.model.switch.as_ref()?;
+    let n = |e| r.flights.iter().filter(|f| f.expert == Some(e)).count();
+    Some(format!(
+        "Switch {} (switch.json sha256 {}): the nominal expert {} replayed {} flight(s), the robust expert {} {}; a flight keeps the nominal expert when its warm-start score is at most {:.4} (docs/checkpoint-format.md, \"Switch\"); flights.csv `expert`, `switch_score`.",
+        s.name,
+        s.switch_sha256,
+        s.nominal.name,
+        n(crate::model::switch::Expert::Nominal),
+        s.robust.name,
+        n(crate::model::switch::Expert::Robust),
+        s.threshold
+    ))
 }
 
 /// One table of the summary: title, header, rows, and a note under it.
@@ -671,6 +711,9 @@ pub fn markdown(r: &Report) -> String {
             "; rollout not run (--no-rollout)"
         }
     );
+    if let Some(l) = switch_line(r) {
+        let _ = writeln!(o, "{}\n", escape::md_text(&l));
+    }
     if let Some(c) = &r.comparison {
         md_tables(&mut o, &compare::tables(c));
     }

@@ -225,6 +225,7 @@ mod tests {
             one_step: Default::default(),
             rollout: None,
             gate_mean: None,
+            switch: None,
             traces: None,
             conformal: None,
             rollout_uncertainty: None,

@@ -110,6 +110,8 @@ def model_dir(path: str | os.PathLike, flag: str = "--model") -> Path:
         raise UserError(f"{p}: {flag} folder does not exist")
     if not p.is_dir():
         raise UserError(f"{p}: {flag} is not a folder (a checkpoint folder holds model.json and model.safetensors)")
+    if (p / "switch.json").is_file():  # a switch folder (switch.py): its loader checks the experts
+        return p
     for name in ("model.json", "model.safetensors"):
         if not (p / name).is_file():
             raise UserError(f"{p / name}: missing (not a checkpoint folder?)")

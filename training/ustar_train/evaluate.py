@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import conformal, errors, trajectory
+from . import conformal, errors, switch, trajectory
 from .episodes import Episode, read_episodes
 from .errors import UserError, positive_int
 from .export import sha256_file
@@ -137,7 +137,7 @@ def _summary(name: str, samples: int, windows: int, acc: dict, uncertainty: Unce
 def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool = True,
                       sources: list[str] | None = None, physics_rollout: bool = True,
                       calibration: dict | None = None, gamma: float | None = None,
-                      mc: tuple[int, int] | None = None) -> dict:
+                      mc: tuple[int, int] | None = None, route: list[UStarModel] | None = None) -> dict:
     """All metrics of docs/metrics.md for some flights, in the layout of the Rust report.json
     (docs/report-schema.md): {'warnings', 'flights', 'pooled', 'paired'}.
 
@@ -150,8 +150,21 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     `mc` = (samples, seed) adds `rollout.uncertainty`: the Monte Carlo rollout of
     `ustar replay --rollout-samples N --seed S` with the same draws, calibrated by the
     calibration's `trajectory` part when it has one (trajectory.py).
+    `route[i]`, when given, is the checkpoint that replays episode i (a switch's choice,
+    switch.py); `model` then sets H, dt and the rollout's state scale (a switch's nominal
+    expert), and `mc` is not allowed.
     """
+    if route is not None and mc is not None:
+        raise ValueError("evaluate_episodes: a routed evaluation has no Monte Carlo rollout")
     m = copy.deepcopy(model).double().eval().cpu()
+    copies = {id(model): m}
+
+    def own(i: int) -> UStarModel:
+        r = model if route is None else route[i]
+        if id(r) not in copies:
+            copies[id(r)] = copy.deepcopy(r).double().eval().cpu()
+        return copies[id(r)]
+
     H, dt = m.cfg.history, m.cfg.dt
     x_scale = m.scaler.x_scale.double().numpy()
     sources = sources if sources is not None else [""] * len(episodes)
@@ -180,11 +193,19 @@ def evaluate_episodes(model: UStarModel, episodes: list[Episode], rollout: bool 
     traj_cal = calibration.get("trajectory") if calibration is not None else None
     pooled_mc = trajectory.RolloutUncSums(*mc) if mc_on else None
     flights = []
-    rp_all = rollout_predictions(m, usable, physics=physics_rollout) if rollout else [None] * len(usable)
+    rp_all: list = [None] * len(usable)
+    if rollout:
+        by_model: dict[int, list[int]] = {}
+        for j, i in enumerate(keep):
+            by_model.setdefault(id(own(i)), []).append(j)
+        for js in by_model.values():
+            rps = rollout_predictions(own(keep[js[0]]), [usable[j] for j in js], physics=physics_rollout)
+            for j, rp in zip(js, rps, strict=True):
+                rp_all[j] = rp
     pers_all, model_all = [], []
     samples = windows = 0
     for i, ep, rp in zip(keep, usable, rp_all, strict=True):
-        pr = one_step_predictions(m, ep)
+        pr = one_step_predictions(own(i), ep)
         tgt = ep.x[H:]
         cur = ep.x[H - 1:-1]
         e_m = state_error(pr["mean"], tgt)
@@ -380,23 +401,30 @@ def run(args: argparse.Namespace) -> int:
     data = errors.data_dir(args.data)
     out = errors.out_file(args.out) if args.out is not None else None
     torch.set_num_threads(args.threads)
-    model, card = load_checkpoint(mdir)
+    sw = None
+    if switch.is_switch(mdir):
+        sw = switch.load_switch(mdir)
+        model, card = sw[1]["nominal"]
+        if args.calibration is not None or args.adaptive or getattr(args, "rollout_samples", None) is not None:
+            raise UserError(f"--model {mdir}: a switch does not combine with --calibration, --adaptive or "
+                            "--rollout-samples in this version")
+    else:
+        model, card = load_checkpoint(mdir)
     if args.preset == "graded":
-        return _run_graded(args, model, card, data, out)
+        return _run_graded(args, model, card, data, out, sw)
     eps, sources, found = read_flights(data, args.preset)
     if not eps:
         raise UserError(f"{data}: --preset: no episodes with split {args.preset!r} (found {found})")
-    card_sha = sha256_file(Path(mdir) / "model.json")
-    cal = conformal.read_calibration(args.calibration, card_sha) if args.calibration is not None else None
+    cal = (conformal.read_calibration(args.calibration, sha256_file(Path(mdir) / "model.json"))
+           if args.calibration is not None else None)
     if args.gamma is not None and not args.adaptive:
         raise UserError("--gamma needs --adaptive")
     gamma = (args.gamma if args.gamma is not None else conformal.DEFAULT_GAMMA) if args.adaptive else None
     if gamma is not None and not (math.isfinite(gamma) and gamma > 0):
         raise UserError(f"--gamma must be a positive number, got {gamma}")
     mc = _mc_settings(args, model)
-    res = evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources, calibration=cal, gamma=gamma,
-                            mc=mc)
-    info = model_info(model, card, Path(args.model))
+    res, names = _evaluate(model, eps, sources, not args.no_rollout, sw, calibration=cal, gamma=gamma, mc=mc)
+    info = _info(model, card, mdir, sw, names)
     info["calibration_sha256"] = sha256_file(Path(args.calibration)) if cal is not None else None
     doc = {"schema": "ustar-evaluate-report", "schema_version": 3, "tool_version": __version__,
            "model": info, "inputs": [str(args.data)], "preset": args.preset,
@@ -439,7 +467,33 @@ def _write(out: Path | None, text: str) -> None:
         os.replace(tmp, out)
 
 
-def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: Path, out: Path | None) -> int:
+def _info(model: UStarModel, card: dict, mdir: Path, sw: tuple | None, names: list[str]) -> dict:
+    """The report's model block; for a switch the nominal expert's, named after the switch,
+    with `switch` (switch.report_info) added, as `ustar replay` writes it."""
+    if sw is None:
+        return model_info(model, card, mdir)
+    info = model_info(model, card, Path(mdir) / sw[0]["experts"]["nominal"])
+    info["name"] = sw[0].get("name") or info["name"]
+    info["switch"] = switch.report_info(sw[0], mdir, names)
+    return info
+
+
+def _evaluate(model: UStarModel, eps: list[Episode], sources: list[str], rollout: bool, sw: tuple | None,
+              **kw) -> tuple[dict, list[str]]:
+    """evaluate_episodes of a checkpoint, or of a switch `sw` (switch.load_switch): each flight
+    by the expert the rule picks, its record then naming the expert and the score."""
+    if sw is None:
+        return evaluate_episodes(model, eps, rollout=rollout, sources=sources, **kw), []
+    route, names, scores = switch.route(sw[0], sw[1], eps)
+    res = evaluate_episodes(model, eps, rollout=rollout, sources=sources, route=route, **kw)
+    kept = [i for i, ep in enumerate(eps) if len(ep) >= model.cfg.history + 1]
+    for rec, i in zip(res["flights"], kept, strict=True):
+        rec["expert"], rec["switch_score"] = names[i], scores[i]
+    return res, [names[i] for i in kept]
+
+
+def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: Path, out: Path | None,
+                sw: tuple | None = None) -> int:
     """`--preset graded`: every ladder level present in `data` (and id_test as level 0), one
     summary each, as metric-versus-severity tables (severity.py)."""
     from . import __version__, severity
@@ -450,12 +504,13 @@ def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: P
         eps, sources = by_split.get(split, ([], []))
         if eps:
             print(f"evaluating {split} ({len(eps)} flights) ...", file=sys.stderr, flush=True)
-            results[split] = summary(evaluate_episodes(model, eps, rollout=not args.no_rollout, sources=sources))
+            results[split] = summary(_evaluate(model, eps, sources, not args.no_rollout, sw)[0])
     if not any(severity.ladder_position(s) not in (None, ("*", 0)) or s.startswith("combo_") for s in results):
         raise UserError(f"{data}: --preset graded: no graded episodes (found {found}); "
                         f"make them with `ustar-train datagen --preset graded --out {data}`")
     doc = {"schema": "ustar-severity-report", "schema_version": 1, "tool_version": __version__,
-           "model": model_info(model, card, Path(args.model)), "inputs": [str(args.data)],
+           "model": _info(model, card, Path(args.model), sw, []),
+           "inputs": [str(args.data)],
            "rollout": not args.no_rollout, **severity.table(results)}
     text = json.dumps(doc, indent=1, allow_nan=False)
     _write(out, text)

@@ -407,18 +407,23 @@ def write_checkpoint(model: UStarModel, out_dir: str | os.PathLike, card: dict,
                     or not p.read_text(encoding="utf-8", errors="replace").startswith(GENERATED_MARK)]
         for p in keep:  # a hand-written MODEL_CARD.md survives a re-export
             shutil.copy2(p, tmp / p.name)
-        os.chmod(tmp, 0o755)
-        old = None
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old{os.getpid()}")
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        replace_folder(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+def replace_folder(tmp: Path, out_dir: Path) -> None:
+    """Put the finished folder `tmp` (a sibling of `out_dir`) in `out_dir`'s place by renames."""
+    os.chmod(tmp, 0o755)
+    old = None
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old{os.getpid()}")
+        os.replace(out_dir, old)
+    os.replace(tmp, out_dir)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def _flag(arch: dict, key: str, card_path: Path) -> bool:
@@ -432,6 +437,10 @@ def _flag(arch: dict, key: str, card_path: Path) -> bool:
 def load_checkpoint(path: str | os.PathLike) -> tuple[UStarModel, dict]:
     """Load a checkpoint folder; checks format, variant/components, tensors, scalers and tau."""
     path = Path(path)
+    if (path / "switch.json").is_file():
+        raise CheckpointError(f"{path}: a switch (switch.json) of two checkpoints, not one; "
+                              f"name an expert ({path / 'nominal'} or {path / 'robust'}), "
+                              "or replay the switch with `ustar replay` or `ustar-train evaluate`")
     card_path, st_path = path / "model.json", path / "model.safetensors"
     for p in (card_path, st_path):
         if not p.exists():

@@ -335,12 +335,16 @@ class UStarModel(nn.Module):
         m[:, max(H - k, 0):] = 0
         return m
 
+    def warm_innovations(self, x0: torch.Tensor, u0: torch.Tensor, w0: torch.Tensor) -> torch.Tensor:
+        """The scaled innovation over a warm start's H - 1 steps, [B, H - 1, 6] (needs physics)."""
+        return self.innovation(x0, u0, w0)[:, 1:]
+
     def warm_context(self, x0: torch.Tensor, u0: torch.Tensor, w0: torch.Tensor) -> torch.Tensor | None:
         """The innovation a rollout's predictions carry (`innovation_context`): the mean over the
         warm start's H - 1 steps, [B, 6]; None for a model without the option."""
         if not self.cfg.innovation_context:
             return None
-        return self.innovation(x0, u0, w0)[:, 1:].mean(1)
+        return self.warm_innovations(x0, u0, w0).mean(1)
 
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, w: torch.Tensor, steps: int,
                 keep: tuple[str, ...] = (), first: dict[str, torch.Tensor] | None = None,
