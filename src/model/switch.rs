@@ -2,8 +2,8 @@
 //! checkpoint and the rule that picks one of them per flight from its warm start alone.
 //!
 //! The rule's features are, per dynamic component, the mean and the population standard
-//! deviation of the nominal expert's scaled innovation over the warm start's H - 1 steps
-//! (12 values); the score is their squared Mahalanobis distance from the calibration
+//! deviation of the nominal expert's scaled innovation over the warm start's H - 1 steps,
+//! and the mean wind speed over its H samples (13 values); the score is their squared Mahalanobis distance from the calibration
 //! flights' (`rule.mean`, `rule.inv_cov`); score <= `rule.threshold` keeps the nominal
 //! expert. `ustar-train switch` (training/ustar_train/switch.py) fits the rule; the file is
 //! in docs/checkpoint-format.md, "Switch".
@@ -22,7 +22,7 @@ pub const SWITCH_FORMAT: &str = "ustar-switch";
 /// The `format_version` this reader knows.
 pub const SWITCH_VERSION: u64 = 1;
 /// Number of features of the rule.
-pub const FEATURES: usize = 12;
+pub const FEATURES: usize = 13;
 
 /// True when `dir` is a switch folder (holds switch.json).
 pub fn is_switch(dir: &Path) -> bool {
@@ -328,8 +328,8 @@ impl Switch {
     }
 
     /// The rule's features of a warm start (its H samples): per dynamic component the mean,
-    /// then the population standard deviation, of the nominal expert's scaled innovation.
-    /// None with fewer than two samples.
+    /// then the population standard deviation, of the nominal expert's scaled innovation,
+    /// then the mean wind speed (m/s). None with fewer than two samples.
     pub fn features(
         &self,
         x: &[[f64; 12]],
@@ -342,7 +342,13 @@ impl Switch {
         let sd: [f64; 6] = std::array::from_fn(|j| {
             (steps.iter().map(|i| (i[j] - mean[j]).powi(2)).sum::<f64>() / n).sqrt()
         });
-        Some(std::array::from_fn(|k| if k < 6 { mean[k] } else { sd[k - 6] }))
+        let wind = w.iter().map(|v| v.iter().map(|c| c * c).sum::<f64>().sqrt()).sum::<f64>()
+            / w.len() as f64;
+        Some(std::array::from_fn(|k| match k {
+            0..6 => mean[k],
+            6..12 => sd[k - 6],
+            _ => wind,
+        }))
     }
 
     /// The squared Mahalanobis distance of features `f` from the calibration flights'.

@@ -29,7 +29,7 @@ SUBCOMMANDS = {
     "fleet": ("ustar_train.fleet", "replay many flights with several checkpoints on Ray shards, then merge"),
     "finetune": ("ustar_train.finetune", "adapt a checkpoint to a target vehicle's flights (scalers, heads, residual)"),
     "study": ("ustar_train.study", "the E1-E8 x seeds study on Ray Tune: train, replay, Tables 9-10 beside the paper"),
-    "switch": ("ustar_train.switch", "pair a nominal and a robust checkpoint with the warm-start rule that picks one per flight"),
+    "switch": ("ustar_train.switch", "pair a nominal and a robust checkpoint with the rule that picks one per flight"),
     "envelope": ("ustar_train.envelope_cmd", "add the training envelope to an existing checkpoint's model.json"),
 }
 

@@ -423,8 +423,8 @@ def run(args: argparse.Namespace) -> int:
     if gamma is not None and not (math.isfinite(gamma) and gamma > 0):
         raise UserError(f"--gamma must be a positive number, got {gamma}")
     mc = _mc_settings(args, model)
-    res, names = _evaluate(model, eps, sources, not args.no_rollout, sw, calibration=cal, gamma=gamma, mc=mc)
-    info = _info(model, card, mdir, sw, names)
+    res = _evaluate(model, eps, sources, not args.no_rollout, sw, calibration=cal, gamma=gamma, mc=mc)
+    info = _info(model, card, mdir, sw)
     info["calibration_sha256"] = sha256_file(Path(args.calibration)) if cal is not None else None
     doc = {"schema": "ustar-evaluate-report", "schema_version": 3, "tool_version": __version__,
            "model": info, "inputs": [str(args.data)], "preset": args.preset,
@@ -467,29 +467,29 @@ def _write(out: Path | None, text: str) -> None:
         os.replace(tmp, out)
 
 
-def _info(model: UStarModel, card: dict, mdir: Path, sw: tuple | None, names: list[str]) -> dict:
+def _info(model: UStarModel, card: dict, mdir: Path, sw: tuple | None) -> dict:
     """The report's model block; for a switch the nominal expert's, named after the switch,
     with `switch` (switch.report_info) added, as `ustar replay` writes it."""
     if sw is None:
         return model_info(model, card, mdir)
     info = model_info(model, card, Path(mdir) / sw[0]["experts"]["nominal"])
     info["name"] = sw[0].get("name") or info["name"]
-    info["switch"] = switch.report_info(sw[0], mdir, names)
+    info["switch"] = switch.report_info(sw[0], mdir)
     return info
 
 
 def _evaluate(model: UStarModel, eps: list[Episode], sources: list[str], rollout: bool, sw: tuple | None,
-              **kw) -> tuple[dict, list[str]]:
+              **kw) -> dict:
     """evaluate_episodes of a checkpoint, or of a switch `sw` (switch.load_switch): each flight
     by the expert the rule picks, its record then naming the expert and the score."""
     if sw is None:
-        return evaluate_episodes(model, eps, rollout=rollout, sources=sources, **kw), []
+        return evaluate_episodes(model, eps, rollout=rollout, sources=sources, **kw)
     route, names, scores = switch.route(sw[0], sw[1], eps)
     res = evaluate_episodes(model, eps, rollout=rollout, sources=sources, route=route, **kw)
     kept = [i for i, ep in enumerate(eps) if len(ep) >= model.cfg.history + 1]
     for rec, i in zip(res["flights"], kept, strict=True):
         rec["expert"], rec["switch_score"] = names[i], scores[i]
-    return res, [names[i] for i in kept]
+    return res
 
 
 def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: Path, out: Path | None,
@@ -504,12 +504,12 @@ def _run_graded(args: argparse.Namespace, model: UStarModel, card: dict, data: P
         eps, sources = by_split.get(split, ([], []))
         if eps:
             print(f"evaluating {split} ({len(eps)} flights) ...", file=sys.stderr, flush=True)
-            results[split] = summary(_evaluate(model, eps, sources, not args.no_rollout, sw)[0])
+            results[split] = summary(_evaluate(model, eps, sources, not args.no_rollout, sw))
     if not any(severity.ladder_position(s) not in (None, ("*", 0)) or s.startswith("combo_") for s in results):
         raise UserError(f"{data}: --preset graded: no graded episodes (found {found}); "
                         f"make them with `ustar-train datagen --preset graded --out {data}`")
     doc = {"schema": "ustar-severity-report", "schema_version": 1, "tool_version": __version__,
-           "model": _info(model, card, Path(args.model), sw, []),
+           "model": _info(model, card, Path(args.model), sw),
            "inputs": [str(args.data)],
            "rollout": not args.no_rollout, **severity.table(results)}
     text = json.dumps(doc, indent=1, allow_nan=False)

@@ -4,7 +4,8 @@ A switch folder holds a nominal expert (`nominal/`, trained on the airframe and 
 knows), a robust expert (`robust/`, trained for the shifts) and `switch.json`. The rule
 reads only a rollout's warm start, the first H recorded samples: its features are, per
 dynamic component, the mean and the standard deviation of the nominal expert's scaled
-innovation over those H - 1 steps (what its prior missed; 12 values). The score is their
+innovation over those H - 1 steps (what its prior missed), and the mean wind speed over the
+H samples (a steady wind the prior models leaves little innovation; 13 values). The score is their
 squared Mahalanobis distance from the calibration flights' features (covariance shrunk
 towards its diagonal by `shrinkage`). A flight whose score is at most the threshold is
 replayed, one-step and recursively, by the nominal expert, any other by the robust one.
@@ -38,7 +39,8 @@ EXPERTS = ("nominal", "robust")
 DEFAULT_SHRINKAGE = 0.2
 DEFAULT_ALPHA = 0.05
 DEFAULT_SPLITS = "id_train,id_val"
-FEATURES = [f"{s}_{c}" for s in ("mean", "sd") for c in ("u_dot", "v_dot", "w_dot", "p_dot", "q_dot", "r_dot")]
+FEATURES = [f"{s}_{c}" for s in ("mean", "sd") for c in ("u_dot", "v_dot", "w_dot", "p_dot", "q_dot", "r_dot")] + [
+    "mean_wind_speed"]
 
 EXAMPLES = [
     "ustar-train switch --nominal runs/e5-nominal --robust runs/e5-wide --data data/ --out models/e5-robust",
@@ -52,15 +54,17 @@ def is_switch(path: str | os.PathLike) -> bool:
 
 @torch.no_grad()
 def warm_features(model, x0: np.ndarray, u0: np.ndarray, w0: np.ndarray) -> np.ndarray:
-    """The rule's features of warm starts x0 [B, H, 12], u0 [B, H, 4], w0 [B, H, 3]: [B, 12],
-    the mean then the population SD of the scaled innovation over the H - 1 steps."""
+    """The rule's features of warm starts x0 [B, H, 12], u0 [B, H, 4], w0 [B, H, 3]: [B, 13],
+    the mean then the population SD of the scaled innovation over the H - 1 steps, then the
+    mean wind speed (m/s) over the H samples."""
     m = model.double().eval()
-    i = m.warm_innovations(*(torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (x0, u0, w0)))
-    return torch.cat([i.mean(1), i.std(1, unbiased=False)], 1).numpy()
+    x, u, w = (torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (x0, u0, w0))
+    i = m.warm_innovations(x, u, w)
+    return torch.cat([i.mean(1), i.std(1, unbiased=False), w.norm(dim=2).mean(1, keepdim=True)], 1).numpy()
 
 
 def flight_features(model, episodes: list[Episode]) -> np.ndarray:
-    """[flights, 12] features of each flight's warm start (every flight has >= H samples)."""
+    """[flights, 13] features of each flight's warm start (every flight has >= H samples)."""
     H = model.cfg.history
     return warm_features(model, *(np.stack([getattr(e, k)[:H] for e in episodes]) for k in ("x", "u", "w")))
 
@@ -78,7 +82,7 @@ def scores(F: np.ndarray, mean: np.ndarray, inv_cov: np.ndarray) -> np.ndarray:
 
 
 def fit(F: np.ndarray, shrinkage: float, alpha: float) -> dict:
-    """The rule's parameters from calibration features F [n, 12] (module doc)."""
+    """The rule's parameters from calibration features F [n, 13] (module doc)."""
     n = len(F)
     k = math.ceil((n + 1) * (1.0 - alpha))
     if k > n:
@@ -125,9 +129,10 @@ def load_switch(path: str | os.PathLike) -> tuple[dict, dict]:
         thr = float(rule["threshold"])
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"{spath}: rule: missing or malformed field ({e})") from None
-    if mean.shape != (12,) or inv.shape != (12, 12) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(inv))
+    k = len(FEATURES)
+    if mean.shape != (k,) or inv.shape != (k, k) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(inv))
                                                            and math.isfinite(thr)):
-        raise CheckpointError(f"{spath}: rule.mean must be 12 finite numbers, rule.inv_cov 12 x 12, "
+        raise CheckpointError(f"{spath}: rule.mean must be {k} finite numbers, rule.inv_cov {k} x {k}, "
                               "rule.threshold finite")
     experts = {}
     for e in EXPERTS:
@@ -135,6 +140,11 @@ def load_switch(path: str | os.PathLike) -> tuple[dict, dict]:
         if not isinstance(sub, str) or "/" in sub or sub in ("", ".", ".."):
             raise CheckpointError(f"{spath}: experts.{e} must name a sub-folder")
         experts[e] = load_checkpoint(path / sub)
+        want = doc.get("expert_cards", {}).get(e, {}).get("card_sha256")
+        got = sha256_file(path / sub / "model.json")
+        if want is not None and want != got:
+            raise CheckpointError(f"{spath}: expert_cards.{e}.card_sha256 is {want} but {path / sub}/model.json has "
+                                  f"{got}: the rule was fitted for another checkpoint; rebuild the switch")
     check_experts(experts["nominal"][0], experts["robust"][0], str(spath))
     return doc, experts
 
@@ -227,8 +237,8 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    print(f"switch {doc['name']}: {len(eps)} calibration flights ({', '.join(splits)}); threshold {r['threshold']:.4g}; "
-          f"{kept} of {len(eps)} keep the nominal expert left out; wrote {out}")
+    print(f"switch {doc['name']}: {len(eps)} calibration flights ({', '.join(splits)}); "
+          f"threshold {r['threshold']:.4g}; {kept} of {len(eps)} keep the nominal expert left out; wrote {out}")
     return 0
 
 
@@ -247,9 +257,14 @@ def route(doc: dict, experts: dict, episodes: list[Episode]) -> tuple[list, list
     return [experts[n][0] for n in names], names, sc
 
 
-def report_info(doc: dict, path: str | os.PathLike, names: list[str]) -> dict:
-    """The `model.switch` block of a report: the rule and how many flights each expert took."""
-    return {"name": doc.get("name"), "dir": str(path), "switch_sha256": sha256_file(Path(path) / SWITCH_FILE),
-            "threshold": doc["rule"]["threshold"],
-            "experts": {e: {**doc.get("expert_cards", {}).get(e, {}), "dir": str(Path(path) / doc["experts"][e]),
-                            "flights": names.count(e)} for e in EXPERTS}}
+def report_info(doc: dict, path: str | os.PathLike) -> dict:
+    """The `model.switch` block of a report, as `ustar replay` writes it (docs/report-schema.md)."""
+    path = Path(path)
+
+    def expert(e: str) -> dict:
+        d = path / doc["experts"][e]
+        card = json.loads((d / "model.json").read_text(encoding="utf-8"))
+        return {"name": card.get("name"), "card_sha256": sha256_file(d / "model.json"), "dir": str(d)}
+
+    return {"name": doc.get("name") or path.name, "dir": str(path), "switch_sha256": sha256_file(path / SWITCH_FILE),
+            "threshold": doc["rule"]["threshold"], "nominal": expert("nominal"), "robust": expert("robust")}
