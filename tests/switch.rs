@@ -74,7 +74,12 @@ fn shipped_switch_keeps_a_nominal_flight_and_hands_a_windy_one_on() {
     };
     let (id, wind) = (pick(0), pick(2));
     assert_eq!(id.expert, Expert::Nominal, "id_test#48 score {}", id.score);
-    assert_eq!(wind.expert, Expert::Robust, "ood_wind#58 score {}", wind.score);
+    assert_eq!(
+        wind.expert,
+        Expert::Robust,
+        "ood_wind#58 score {}",
+        wind.score
+    );
     assert!(wind.score > id.score);
 }
 
@@ -111,7 +116,10 @@ fn a_switched_flight_is_its_experts_replay() {
         for (g, w) in got.flights.iter().zip(&want.flights) {
             assert_eq!(g.switch.unwrap().expert, expert, "{}", g.name);
             assert_eq!(g.one_step, w.one_step, "{}", g.name);
-            let (rg, rw) = (&g.rollout.as_ref().unwrap().model, &w.rollout.as_ref().unwrap().model);
+            let (rg, rw) = (
+                &g.rollout.as_ref().unwrap().model,
+                &w.rollout.as_ref().unwrap().model,
+            );
             assert_eq!(rg.whole, rw.whole, "{}", g.name);
             assert_eq!(rg.horizons, rw.horizons, "{}", g.name);
         }
@@ -119,11 +127,17 @@ fn a_switched_flight_is_its_experts_replay() {
     }
 }
 
+/// An edit of switch.json.
+type Edit = Box<dyn FnOnce(&mut serde_json::Value)>;
+
 #[test]
 fn bad_switch_files_name_the_file_and_the_field() {
     let tmp = tempfile::tempdir().unwrap();
-    let cases: Vec<(Box<dyn FnOnce(&mut serde_json::Value)>, &str)> = vec![
-        (Box::new(|v| v["format_version"] = 2.into()), "format_version"),
+    let cases: Vec<(Edit, &str)> = vec![
+        (
+            Box::new(|v| v["format_version"] = 2.into()),
+            "format_version",
+        ),
         (Box::new(|v| v["format"] = "other".into()), "`format`"),
         (
             Box::new(|v| {
@@ -220,11 +234,17 @@ fn replay_of_a_switch_names_each_flights_expert() {
     assert_eq!(experts[2], "robust");
     let csv = std::fs::read_to_string(out.join("flights.csv")).unwrap();
     let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let col = head.iter().position(|c| *c == "expert").expect("expert column");
+    let col = head
+        .iter()
+        .position(|c| *c == "expert")
+        .expect("expert column");
     assert_eq!(head[col + 1], "switch_score");
     assert_eq!(*head.last().unwrap(), "warnings");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("the nominal expert") && md.contains("replayed"), "{md}");
+    assert!(
+        md.contains("the nominal expert") && md.contains("replayed"),
+        "{md}"
+    );
 
     // A switch replays alone and without the options it does not support yet.
     let out2 = tmp.path().join("o2");

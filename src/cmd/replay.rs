@@ -209,7 +209,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     if let Some(d) = &switch_dir {
         if args.model.len() > 1 {
-            bail!("--model {}: a switch replays alone; give it as the only --model", d.display());
+            bail!(
+                "--model {}: a switch replays alone; give it as the only --model",
+                d.display()
+            );
         }
         if args.calibration.is_some()
             || args.adaptive
@@ -449,12 +452,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // The diagnostics need each flight's per-sample outputs, which cached files and shard
     // parts do not carry: with --cache or --shard they are not computed (said on stderr).
     // A switch's flights have two checkpoints; the diagnostics read one (said above).
-    let diag = (!args.no_diagnostics && args.cache.is_none() && switch.is_none()).then(|| Diagnostics {
-        model: &models[0],
-        inputs: &inputs,
-        wind_runs,
-        wind_seed: args.wind_seed,
-    });
+    let diag =
+        (!args.no_diagnostics && args.cache.is_none() && switch.is_none()).then(|| Diagnostics {
+            model: &models[0],
+            inputs: &inputs,
+            wind_runs,
+            wind_seed: args.wind_seed,
+        });
     if !args.no_diagnostics && diag.is_none() && switch.is_none() {
         eprintln!("ustar replay: diagnostics not computed with --cache (the cache keeps no per-sample series); run without it for them");
     }

@@ -65,8 +65,8 @@ pub enum SwitchError {
         path: PathBuf,
         /// `nominal` or `robust`.
         expert: &'static str,
-        /// The loader's error.
-        source: ModelError,
+        /// The loader's error (boxed: it is large).
+        source: Box<ModelError>,
     },
 }
 
@@ -203,12 +203,12 @@ impl Switch {
                 ),
             ));
         }
-        let mean: [f64; FEATURES] = f
-            .rule
-            .mean
-            .as_slice()
-            .try_into()
-            .map_err(|_| field("rule.mean", format!("{} values, expected {FEATURES}", f.rule.mean.len())))?;
+        let mean: [f64; FEATURES] = f.rule.mean.as_slice().try_into().map_err(|_| {
+            field(
+                "rule.mean",
+                format!("{} values, expected {FEATURES}", f.rule.mean.len()),
+            )
+        })?;
         if f.rule.inv_cov.len() != FEATURES || f.rule.inv_cov.iter().any(|r| r.len() != FEATURES) {
             return Err(field(
                 "rule.inv_cov",
@@ -217,7 +217,11 @@ impl Switch {
         }
         let inv_cov: [[f64; FEATURES]; FEATURES] =
             std::array::from_fn(|i| std::array::from_fn(|j| f.rule.inv_cov[i][j]));
-        if mean.iter().chain(inv_cov.iter().flatten()).any(|v| !v.is_finite()) {
+        if mean
+            .iter()
+            .chain(inv_cov.iter().flatten())
+            .any(|v| !v.is_finite())
+        {
             return Err(field(
                 "rule",
                 "mean and inv_cov must be finite numbers".into(),
@@ -246,7 +250,7 @@ impl Switch {
             let m = Model::load(&dir.join(sub)).map_err(|source| SwitchError::Expert {
                 path: path.clone(),
                 expert: key,
-                source,
+                source: Box::new(source),
             })?;
             if let Some(c) = f.expert_cards.get(key) {
                 if c.card_sha256 != m.card_sha256() {
@@ -342,7 +346,10 @@ impl Switch {
         let sd: [f64; 6] = std::array::from_fn(|j| {
             (steps.iter().map(|i| (i[j] - mean[j]).powi(2)).sum::<f64>() / n).sqrt()
         });
-        let wind = w.iter().map(|v| v.iter().map(|c| c * c).sum::<f64>().sqrt()).sum::<f64>()
+        let wind = w
+            .iter()
+            .map(|v| v.iter().map(|c| c * c).sum::<f64>().sqrt())
+            .sum::<f64>()
             / w.len() as f64;
         Some(std::array::from_fn(|k| match k {
             0..6 => mean[k],
@@ -355,7 +362,11 @@ impl Switch {
     pub fn score_of(&self, f: &[f64; FEATURES]) -> f64 {
         let z: [f64; FEATURES] = std::array::from_fn(|i| f[i] - self.mean[i]);
         (0..FEATURES)
-            .map(|i| z[i] * (0..FEATURES).map(|j| self.inv_cov[i][j] * z[j]).sum::<f64>())
+            .map(|i| {
+                z[i] * (0..FEATURES)
+                    .map(|j| self.inv_cov[i][j] * z[j])
+                    .sum::<f64>()
+            })
             .sum()
     }
 
