@@ -26,8 +26,8 @@ import numpy as np
 import torch
 
 from ustar_train.cli import run_script
-from ustar_train.episodes import read_episodes
 from ustar_train.errors import UserError
+from ustar_train.evaluate import read_split_file
 from ustar_train.export import load_checkpoint
 
 COMPONENTS = ["u_dot", "v_dot", "w_dot", "p_dot", "q_dot", "r_dot"]
@@ -76,15 +76,7 @@ def main(argv: list[str] | None = None) -> int:
              "mean (SD) over each preset's flights",
              "| preset | flights | " + " | ".join(COMPONENTS) + " |", "|---|---|" + "---|" * len(COMPONENTS)]
     for preset in [p for p in args.presets.split(",") if p]:
-        cpath = Path(args.data) / f"{preset}.csv"
-        if not cpath.is_file():
-            raise UserError(f"{cpath}: no such file (the preset {preset}'s episodes)")
-        eps = [e for e in read_episodes(cpath) if e.split == preset]
-        if not eps:
-            raise UserError(f"{cpath}: no episode of split {preset}")
-        short = [e.id for e in eps if len(e) < H]
-        if short:
-            raise UserError(f"{args.data}: {preset} flight {short[0]} has fewer samples than H = {H}")
+        eps = read_split_file(args.data, preset, H)
         mpath = Path(args.data) / f"{preset}.json"
         try:
             manifest = json.loads(mpath.read_text())

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from . import errors
-from .episodes import Episode, read_episodes
+from .episodes import Episode
 from .errors import UserError
 from .export import CheckpointError, load_checkpoint, replace_folder, sha256_file
 
@@ -156,22 +156,6 @@ def choose(doc: dict, nominal, episodes: list[Episode]) -> tuple[list[str], np.n
     return ["nominal" if v <= r["threshold"] else "robust" for v in s], s
 
 
-def _read_splits(data: Path, splits: list[str], H: int) -> list[Episode]:
-    eps = []
-    for s in splits:
-        f = data / f"{s}.csv"
-        if not f.is_file():
-            raise UserError(f"{f}: no such file (the calibration split {s}'s episodes, as datagen writes them)")
-        got = [e for e in read_episodes(f) if e.split == s]
-        if not got:
-            raise UserError(f"{f}: no episode of split {s}")
-        short = [e.id for e in got if len(e) < H]
-        if short:
-            raise UserError(f"{f}: flight {short[0]} has fewer samples than H = {H}")
-        eps += got
-    return eps
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of `ustar-train switch`."""
     p.add_argument("--nominal", required=True, help="checkpoint folder of the nominal expert (with physics)")
@@ -205,7 +189,10 @@ def run(args: argparse.Namespace) -> int:
     splits = [s for s in args.splits.split(",") if s]
     if not splits:
         raise UserError("--splits: no split named")
-    eps = _read_splits(errors.data_dir(args.data), splits, nominal.cfg.history)
+    from .evaluate import read_split_file  # evaluate imports this module
+
+    data = errors.data_dir(args.data)
+    eps = [e for s in splits for e in read_split_file(data, s, nominal.cfg.history)]
     F = flight_features(nominal, eps)
     r = fit(F, args.shrinkage, args.alpha)
     from safetensors.numpy import load_file
