@@ -26,8 +26,8 @@ import numpy as np
 import torch
 
 from ustar_train.cli import run_script
+from ustar_train.episodes import read_split_file
 from ustar_train.errors import UserError
-from ustar_train.evaluate import read_split_file
 from ustar_train.export import load_checkpoint
 
 COMPONENTS = ["u_dot", "v_dot", "w_dot", "p_dot", "q_dot", "r_dot"]

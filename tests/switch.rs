@@ -1,7 +1,7 @@
 //! Switches (`models/e5-robust`, `ustar replay --model` of a switch folder): the rule's
 //! scores match PyTorch's, a switched flight is exactly its expert's replay, a bad
 //! switch.json is refused naming the file and the field, and the CLI names the expert of
-//! every flight.
+//! every flight and compares a switch with other checkpoints.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -246,28 +246,67 @@ fn replay_of_a_switch_names_each_flights_expert() {
         "{md}"
     );
 
-    // A switch replays alone and without the options it does not support yet.
+    // Beside other checkpoints it is compared on the same windows, each flight still by
+    // its expert: its pooled figures are those of the switch replayed alone.
+    let cmp = tmp.path().join("cmp");
+    let mut a = vec![
+        "replay",
+        "--model",
+        "models/e5-default",
+        "--model",
+        "models/e5-robust",
+        "--out",
+        cmp.to_str().unwrap(),
+        "--threads",
+        "1",
+    ];
+    a.extend(FLIGHTS);
+    let o = ustar(&a);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cmp.join("report.json")).unwrap()).unwrap();
+    let models = c["comparison"]["models"].as_array().unwrap();
+    assert_eq!(models[1]["name"], "e5-robust");
+    assert_eq!(models[1]["switch"]["switch_sha256"], sw["switch_sha256"]);
+    let body = &c["comparison"]["pooled"]["groups"][0];
+    assert_eq!(body["group"], "body_velocity");
+    let rmse = body["one_step"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["predictor"] == "e5-robust")
+        .unwrap()["rmse"]
+        .as_f64()
+        .unwrap();
+    let alone = r["pooled"]["one_step"]["model"]["body_velocity"]
+        .as_f64()
+        .unwrap();
+    assert!((rmse - alone).abs() <= 1e-12 * alone, "{rmse} vs {alone}");
+
+    // Options a switch does not support yet are refused, as is mixing it in an ensemble.
     let out2 = tmp.path().join("o2");
     let cache = tmp.path().join("c");
-    for extra in [
-        &["--model", "models/e5-default"][..],
-        &["--cache", cache.to_str().unwrap()][..],
+    for (extra, says) in [
+        (
+            &[
+                "--model",
+                "models/e5-robust",
+                "--cache",
+                cache.to_str().unwrap(),
+            ][..],
+            "a switch does not combine",
+        ),
+        (
+            &["--ensemble", "models/e5-robust"][..],
+            "is a switch, not a checkpoint to mix",
+        ),
     ] {
-        let mut a = vec![
-            "replay",
-            "--model",
-            "models/e5-robust",
-            "--out",
-            out2.to_str().unwrap(),
-        ];
+        let mut a = vec!["replay", "--out", out2.to_str().unwrap()];
         a.extend(extra);
         a.push(FLIGHTS[0]);
         let o = ustar(&a);
         assert_eq!(o.status.code(), Some(2), "{extra:?}");
-        assert!(
-            String::from_utf8_lossy(&o.stderr).contains("a switch"),
-            "{}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{err}");
     }
 }

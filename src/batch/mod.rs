@@ -68,6 +68,9 @@ pub struct FileResult {
 pub struct BatchOptions {
     /// Replay options (rollout, traces).
     pub replay: ReplayOptions,
+    /// Per checkpoint, the switch it stands for (the checkpoint is then the switch's
+    /// nominal expert; `ReplayOptions::switch` is set for it); missing or None: none.
+    pub switches: Vec<Option<std::sync::Arc<crate::model::switch::Switch>>>,
     /// Cache folder (`--cache DIR`), when given.
     pub cache: Option<PathBuf>,
     /// More than one input file in the whole batch: a failing file is skipped with a
@@ -179,12 +182,22 @@ fn one_file(
     };
     let mut flights = Vec::with_capacity(models.len());
     for (m, model) in models.iter().enumerate() {
+        let switched = opts
+            .switches
+            .get(m)
+            .cloned()
+            .flatten()
+            .map(|sw| ReplayOptions {
+                switch: Some(sw),
+                ..opts.replay.clone()
+            });
+        let ro = switched.as_ref().unwrap_or(&opts.replay);
         let fl = match hits[m].take() {
             Some(e) => e.flights,
             None => {
                 let fl: Vec<FlightResult> = read
                     .par_iter()
-                    .map(|f| replay_flight(model, f, &opts.replay))
+                    .map(|f| replay_flight(model, f, ro))
                     .collect();
                 if let Some(s) = &store {
                     s.put(&keys[m], &warnings, &error, &fl)?;

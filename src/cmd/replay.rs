@@ -120,17 +120,18 @@ fn resolve_default(p: &Path, given: bool) -> PathBuf {
 }
 
 /// The checkpoint folders of one `--model` argument: the folder itself when it holds
-/// model.json, else its sub-folders that do (sorted); none: the folder as given (the
-/// check that follows names what is missing).
+/// model.json or is a switch, else its sub-folders that are either (sorted); none: the
+/// folder as given (the check that follows names what is missing).
 fn checkpoint_dirs(dir: &Path) -> Vec<PathBuf> {
-    if dir.join("model.json").exists() || !dir.is_dir() {
+    let one = |d: &Path| d.join("model.json").exists() || ustar::model::switch::is_switch(d);
+    if one(dir) || !dir.is_dir() {
         return vec![dir.to_path_buf()];
     }
     let mut subs: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|rd| {
             rd.flatten()
                 .map(|e| e.path())
-                .filter(|p| p.is_dir() && p.join("model.json").exists())
+                .filter(|p| p.is_dir() && one(p))
                 .collect()
         })
         .unwrap_or_default();
@@ -177,6 +178,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut member_dirs = Vec::new();
     for m in &args.ensemble {
         for d in checkpoint_dirs(m) {
+            if ustar::model::switch::is_switch(&d) {
+                bail!("--ensemble {}: {} is a switch, not a checkpoint to mix; name its experts ({}/nominal, {}/robust) or replay it with --model", m.display(), d.display(), d.display(), d.display());
+            }
             check_model_dir(&d, true).with_context(|| format!("--ensemble {}", m.display()))?;
             member_dirs.push(d);
         }
@@ -194,26 +198,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             bail!("--ensemble does not combine with --calibration, --adaptive, --rollout-samples, --cache or --shard in this version");
         }
     }
-    let mut switch_dir = None;
     for m in args.model.iter().filter(|_| member_dirs.is_empty()) {
         let given = m != Path::new(DEFAULT_MODEL);
-        let m = resolve_default(m, given);
-        if ustar::model::switch::is_switch(&m) {
-            switch_dir = Some(m);
-            continue;
-        }
-        for d in checkpoint_dirs(&m) {
-            check_model_dir(&d, given)?;
+        for d in checkpoint_dirs(&resolve_default(m, given)) {
+            // A switch folder is checked by its loader (both experts and the rule).
+            if !ustar::model::switch::is_switch(&d) {
+                check_model_dir(&d, given)?;
+            }
             model_dirs.push(d);
         }
     }
-    if let Some(d) = &switch_dir {
-        if args.model.len() > 1 {
-            bail!(
-                "--model {}: a switch replays alone; give it as the only --model",
-                d.display()
-            );
-        }
+    if let Some(d) = model_dirs
+        .iter()
+        .find(|d| ustar::model::switch::is_switch(d))
+    {
         if args.calibration.is_some()
             || args.adaptive
             || args.mc.rollout_samples.is_some()
@@ -286,38 +284,40 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(_) => None,
     };
 
+    // A switch replays as its nominal expert, the switch riding along per checkpoint.
     let mut models = Vec::new();
+    let mut switches = Vec::new();
     for d in model_dirs.iter().chain(&member_dirs) {
-        let mut model =
-            Model::load(d).with_context(|| format!("loading the checkpoint {}", d.display()))?;
+        let (mut model, switch) = if ustar::model::switch::is_switch(d) {
+            let sw = ustar::model::switch::Switch::load(d)
+                .with_context(|| format!("loading the switch {}", d.display()))?;
+            (sw.nominal().clone(), Some(sw))
+        } else {
+            let m = Model::load(d)
+                .with_context(|| format!("loading the checkpoint {}", d.display()))?;
+            (m, None)
+        };
+        let switch = switch.map(|mut sw| {
+            if args.precision == "f32" {
+                sw.set_precision(ustar::model::Precision::F32);
+            }
+            std::sync::Arc::new(sw)
+        });
         if args.precision == "f32" {
             model.set_precision(ustar::model::Precision::F32);
         }
         ustar::replay::check_model_dt(&model)
             .with_context(|| format!("--model {}", d.display()))?;
         models.push(model);
+        switches.push(switch);
     }
-    // A switch replays as its nominal expert carrying the switch in the options.
-    let switch = match &switch_dir {
-        None => None,
-        Some(d) => {
-            let mut sw = ustar::model::switch::Switch::load(d)
-                .with_context(|| format!("loading the switch {}", d.display()))?;
-            if args.precision == "f32" {
-                sw.set_precision(ustar::model::Precision::F32);
-            }
-            ustar::replay::check_model_dt(sw.nominal())
-                .with_context(|| format!("--model {}", d.display()))?;
-            models.push(sw.nominal().clone());
-            Some(std::sync::Arc::new(sw))
-        }
-    };
     // An ensemble replays as its first member carrying the ensemble in the options.
     let ensemble = if member_dirs.is_empty() {
         None
     } else {
         let e = ustar::model::ensemble::Ensemble::new(std::mem::take(&mut models))?;
         models.push(e.members()[0].clone());
+        switches.truncate(1);
         Some(std::sync::Arc::new(e))
     };
     let mut checkpoints: Vec<Checkpoint> = models.iter().map(Checkpoint::of).collect();
@@ -328,15 +328,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             e.members().len()
         );
     }
-    if let Some(sw) = &switch {
+    for (c, sw) in checkpoints.iter_mut().zip(&switches) {
+        let Some(sw) = sw else { continue };
         let i = sw.info();
-        checkpoints[0].info.name = i.name.clone();
-        checkpoints[0].info.dir = i.dir.clone();
-        checkpoints[0].info.switch = Some(i.clone());
+        c.info.name = i.name.clone();
+        c.info.dir = i.dir.clone();
+        c.info.switch = Some(i.clone());
         eprintln!(
-            "ustar replay: switch {}: nominal expert {}, robust expert {}, threshold {:.4}; the diagnostics are not computed for a switch in this version",
+            "ustar replay: switch {}: nominal expert {}, robust expert {}, threshold {:.4}",
             i.name, i.nominal.name, i.robust.name, i.threshold
         );
+    }
+    let first_is_switch = switches.first().is_some_and(Option::is_some);
+    if first_is_switch && !args.no_diagnostics {
+        eprintln!("ustar replay: the diagnostics are not computed when the first --model is a switch (its flights have two checkpoints) in this version");
     }
     let infos: Vec<_> = checkpoints.iter().map(|c| c.info.clone()).collect();
     ustar::report::compare::check_same_windows(&infos)?;
@@ -367,18 +372,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             adaptive: settings.adaptive,
             mc: settings.mc,
             ensemble,
-            switch: switch.clone(),
+            switch: None,
         },
+        switches: switches.clone(),
         cache: args.cache.clone(),
         several: files.len() > 1,
     };
-    let names: Vec<String> = match &switch {
-        Some(sw) => vec![format!("switch {}", sw.info().name)],
-        None => models
-            .iter()
-            .map(|m| format!("{} ({})", m.card().name, m.card().variant.as_str()))
-            .collect(),
-    };
+    let names: Vec<String> = models
+        .iter()
+        .zip(&switches)
+        .map(|(m, sw)| match sw {
+            Some(sw) => format!("switch {}", sw.info().name),
+            None => format!("{} ({})", m.card().name, m.card().variant.as_str()),
+        })
+        .collect();
     eprintln!(
         "ustar replay: {} on {} input file(s){}{}",
         names.join(", "),
@@ -453,13 +460,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // parts do not carry: with --cache or --shard they are not computed (said on stderr).
     // A switch's flights have two checkpoints; the diagnostics read one (said above).
     let diag =
-        (!args.no_diagnostics && args.cache.is_none() && switch.is_none()).then(|| Diagnostics {
+        (!args.no_diagnostics && args.cache.is_none() && !first_is_switch).then(|| Diagnostics {
             model: &models[0],
             inputs: &inputs,
             wind_runs,
             wind_seed: args.wind_seed,
         });
-    if !args.no_diagnostics && diag.is_none() && switch.is_none() {
+    if !args.no_diagnostics && diag.is_none() && !first_is_switch {
         eprintln!("ustar replay: diagnostics not computed with --cache (the cache keeps no per-sample series); run without it for them");
     }
     publish(&args.out, &b, &done, args.json, &timing, diag.as_ref())

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import errors
+
 DT = 0.02
 STATE_NAMES = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "pn", "pe", "pd"]
 CONTROL_NAMES = ["ctrl_elevator", "ctrl_aileron", "ctrl_rudder", "ctrl_throttle"]
@@ -229,3 +231,18 @@ def read_dir(directory: str | os.PathLike) -> dict[str, list[Episode]]:
         for ep in read_episodes(f):
             groups.setdefault(ep.split, []).append(ep)
     return groups
+
+
+def read_split_file(data: str | os.PathLike, split: str, min_samples: int) -> list[Episode]:
+    """The episodes of split `split` in `data/<split>.csv` (datagen's layout), each at least
+    `min_samples` long, else UserError naming the file."""
+    f = Path(data) / f"{split}.csv"
+    if not f.is_file():
+        raise errors.UserError(f"{f}: no such file (the {split} episodes, as datagen writes them)")
+    eps = [e for e in read_episodes(f) if e.split == split]
+    if not eps:
+        raise errors.UserError(f"{f}: no episode of split {split}")
+    short = [e.id for e in eps if len(e) < min_samples]
+    if short:
+        raise errors.UserError(f"{f}: flight {short[0]} has fewer than {min_samples} samples")
+    return eps

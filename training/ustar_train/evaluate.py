@@ -312,21 +312,6 @@ def read_flights(data: Path, preset: str) -> tuple[list[Episode], list[str], lis
     return eps, srcs, sorted(by_split)
 
 
-def read_split_file(data: str | os.PathLike, split: str, min_samples: int) -> list[Episode]:
-    """The episodes of split `split` in `data/<split>.csv` (datagen's layout), each at least
-    `min_samples` long, else UserError naming the file."""
-    f = Path(data) / f"{split}.csv"
-    if not f.is_file():
-        raise UserError(f"{f}: no such file (the {split} episodes, as datagen writes them)")
-    eps = [e for e in read_episodes(f) if e.split == split]
-    if not eps:
-        raise UserError(f"{f}: no episode of split {split}")
-    short = [e.id for e in eps if len(e) < min_samples]
-    if short:
-        raise UserError(f"{f}: flight {short[0]} has fewer than {min_samples} samples")
-    return eps
-
-
 def model_info(model: UStarModel, card: dict, model_dir: Path) -> dict:
     """The `model` block of report.json."""
     arch = card.get("architecture", {})

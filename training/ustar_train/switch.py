@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from . import errors
-from .episodes import Episode
+from .episodes import Episode, read_split_file
 from .errors import UserError
 from .export import CheckpointError, load_checkpoint, replace_folder, sha256_file
 
@@ -189,8 +189,6 @@ def run(args: argparse.Namespace) -> int:
     splits = [s for s in args.splits.split(",") if s]
     if not splits:
         raise UserError("--splits: no split named")
-    from .evaluate import read_split_file  # evaluate imports this module
-
     data = errors.data_dir(args.data)
     eps = [e for s in splits for e in read_split_file(data, s, nominal.cfg.history)]
     F = flight_features(nominal, eps)
