@@ -310,3 +310,42 @@ fn replay_of_a_switch_names_each_flights_expert() {
         assert!(err.contains(says), "{err}");
     }
 }
+
+/// The live shadow runs a switch one expert per history segment: on the PX4 capture (one
+/// segment, far from the nominal airframe) it is the robust expert's own shadow.
+#[test]
+fn shadow_of_a_switch_is_its_chosen_experts_shadow() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |model: &str, name: &str| -> serde_json::Value {
+        let summary = tmp.path().join(name);
+        let o = ustar(&[
+            "shadow",
+            "--connect",
+            "file:tests/data/mavlink/fw_sitl_sih_px4v1.16_gcslink_60s.tlog",
+            "--model",
+            model,
+            "--airframe",
+            "airframes/px4_sih_airplane.toml",
+            "--summary",
+            summary.to_str().unwrap(),
+            "--plain",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap()
+    };
+    let sw = run("models/e5-robust", "sw.json");
+    let robust = run("models/e5-robust/robust", "robust.json");
+    let choices = sw["switch"].as_array().expect("summary.switch");
+    assert_eq!(
+        choices.len() as f64,
+        sw["history_restarts"].as_f64().unwrap() + 1.0
+    );
+    assert!(
+        choices.iter().all(|c| c["expert"] == "robust"),
+        "{choices:?}"
+    );
+    assert!(robust.get("switch").is_none());
+    assert!(sw["scored_steps"].as_f64().unwrap() > 2000.0);
+    assert_eq!(sw["scored_steps"], robust["scored_steps"]);
+    assert_eq!(sw["model_rmse"], robust["model_rmse"]);
+}

@@ -151,8 +151,29 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .as_deref()
         .map(super::read_airframe)
         .transpose()?;
-    let mut model = Model::load(&args.model)
-        .with_context(|| format!("loading the model from {}", args.model.display()))?;
+    // A switch (`models/e5-robust`): its nominal expert stands for it in the checks below,
+    // and the session picks an expert per history segment (shadow/switched.rs).
+    let switch = if ustar::model::switch::is_switch(&args.model) {
+        if args.calibration.is_some() || args.adaptive {
+            bail!(
+                "--model {}: a switch does not combine with --calibration or --adaptive in this version",
+                args.model.display()
+            );
+        }
+        let mut sw = ustar::model::switch::Switch::load(&args.model)
+            .with_context(|| format!("loading the switch {}", args.model.display()))?;
+        if args.precision == "f32" {
+            sw.set_precision(ustar::model::Precision::F32);
+        }
+        Some(shadow::switched::SwitchPredictor::new(sw))
+    } else {
+        None
+    };
+    let mut model = match &switch {
+        Some(sp) => sp.switch().nominal().clone(),
+        None => Model::load(&args.model)
+            .with_context(|| format!("loading the model from {}", args.model.display()))?,
+    };
     if args.precision == "f32" {
         model.set_precision(ustar::model::Precision::F32);
     }
@@ -221,10 +242,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // come first; live sessions and --realtime show their lines as they happen.
     let buffered = cfg.connect.starts_with("file:") && !cfg.realtime;
     let mut buf: Vec<u8> = Vec::new();
+    let predictor: &dyn shadow::Predictor = match &switch {
+        Some(sp) => sp,
+        None => &model,
+    };
     let summary = if buffered {
-        shadow::run(&cfg, &model, &mut buf, stop)
+        shadow::run(&cfg, predictor, &mut buf, stop)
     } else {
-        shadow::run(&cfg, &model, &mut stdout, stop)
+        shadow::run(&cfg, predictor, &mut stdout, stop)
     }
     .with_context(|| format!("shadow on {}", args.connect))?;
     if let Some(reason) = &summary.failure {

@@ -220,6 +220,21 @@ pub fn print_summary(s: &Summary, out: &mut dyn Write) -> std::io::Result<()> {
         "link: frames {}, lost {}, out of sequence {}, malformed {}, unknown id {}, outages {} (longest {:.1} s)",
         l.decode.frames, l.lost_frames, l.out_of_sequence, l.decode.malformed, l.decode.unknown_id, l.outages, l.longest_outage_s
     )?;
+    if let Some(c) = &s.switch {
+        let part: Vec<String> = c
+            .iter()
+            .map(|c| format!("{} (score {:.4})", c.expert.as_str(), c.score))
+            .collect();
+        writeln!(
+            out,
+            "switch: the expert of each history segment: {}",
+            if part.is_empty() {
+                "none chosen (no segment reached H rows)".to_string()
+            } else {
+                part.join(", ")
+            }
+        )?;
+    }
     if let Some(r) = &s.recorded {
         writeln!(out, "recorded {} rows to {}", s.recorded_rows, r.display())?;
     }

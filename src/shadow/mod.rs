@@ -7,7 +7,8 @@
 //! messages into measurements for [`assemble`], which builds 50 Hz rows on the vehicle's
 //! clock; [`score`] predicts and scores each next row against Persistence; [`session`]
 //! runs the loop, with the console (`display`), republishing (`republish`), the episode
-//! CSV recording (`recorder`) and the end-of-session [`Summary`].
+//! CSV recording (`recorder`) and the end-of-session [`Summary`]; [`switched`] runs a
+//! switch, one expert per history segment.
 
 pub mod airframe;
 mod alerts;
@@ -21,6 +22,7 @@ mod republish;
 pub mod score;
 pub mod session;
 mod summary;
+pub mod switched;
 mod vehicle;
 
 pub use display::print_summary;

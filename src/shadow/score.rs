@@ -39,6 +39,11 @@ pub trait Predictor {
     fn stream(&self) -> Option<Box<dyn PredictorStream + '_>> {
         None
     }
+    /// For a switch ([`super::switched`]): each history segment's expert so far, for the
+    /// summary. Default: `None` (one checkpoint).
+    fn switch_choices(&self) -> Option<Vec<crate::model::switch::SwitchChoice>> {
+        None
+    }
 }
 
 /// The incremental form of a [`Predictor`] (see [`Predictor::stream`]).

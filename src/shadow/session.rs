@@ -471,6 +471,7 @@ impl<P: Predictor + ?Sized> Session<'_, P> {
             warnings: std::mem::take(&mut self.display.warnings),
             failure: None,
             airframe_written: None,
+            switch: self.predictor.switch_choices(),
         };
         let mut summary = summary;
         summary.failure = super::summary::failure_reason(&summary, &self.vehicle.params_missing());

@@ -111,6 +111,9 @@ pub struct Summary {
     pub failure: Option<String>,
     /// The airframe file written with `--write-airframe`, if any.
     pub airframe_written: Option<PathBuf>,
+    /// With a switch: each history segment's expert and score, in order (absent otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub switch: Option<Vec<crate::model::switch::SwitchChoice>>,
 }
 
 impl Summary {
