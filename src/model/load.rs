@@ -8,7 +8,6 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use safetensors::{Dtype, SafeTensors};
-use sha2::{Digest, Sha256};
 
 use super::card::EncoderKind;
 use super::card::ModelCard;
@@ -172,10 +171,7 @@ pub(crate) fn load(dir: &Path) -> Result<Model, ModelError> {
         message: format!("not UTF-8: {e}"),
     })?;
     let card = ModelCard::parse(&card_path, card_text)?;
-    let card_sha256 = Sha256::digest(&card_bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect::<String>();
+    let card_sha256 = crate::conformal::file::sha256_bytes(&card_bytes);
     let tf = TensorFile::read(&st_path, &[Dtype::F32, Dtype::F64])?;
 
     let a = &card.architecture;

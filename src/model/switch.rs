@@ -11,7 +11,6 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use super::{Model, ModelError};
 
@@ -294,10 +293,7 @@ impl Switch {
                     .unwrap_or_default()
             }),
             dir: dir.display().to_string(),
-            switch_sha256: Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect(),
+            switch_sha256: crate::conformal::file::sha256_bytes(&bytes),
             threshold: f.rule.threshold,
             nominal: info_of(&nominal),
             robust: info_of(&robust),
