@@ -474,7 +474,7 @@ def _info(model: UStarModel, card: dict, mdir: Path, sw: tuple | None) -> dict:
         return model_info(model, card, mdir)
     info = model_info(model, card, Path(mdir) / sw[0]["experts"]["nominal"])
     info["name"] = sw[0].get("name") or info["name"]
-    info["switch"] = switch.report_info(sw[0], mdir)
+    info["switch"] = switch.report_info(sw, mdir)
     return info
 
 

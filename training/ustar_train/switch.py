@@ -242,14 +242,15 @@ def route(doc: dict, experts: dict, episodes: list[Episode]) -> tuple[list, list
     return [experts[n][0] for n in names], names, sc
 
 
-def report_info(doc: dict, path: str | os.PathLike) -> dict:
-    """The `model.switch` block of a report, as `ustar replay` writes it (docs/report-schema.md)."""
+def report_info(sw: tuple[dict, dict], path: str | os.PathLike) -> dict:
+    """The `model.switch` block of a report of the loaded switch `sw` (load_switch), as
+    `ustar replay` writes it (docs/report-schema.md)."""
+    doc, experts = sw
     path = Path(path)
 
     def expert(e: str) -> dict:
         d = path / doc["experts"][e]
-        card = json.loads((d / "model.json").read_text(encoding="utf-8"))
-        return {"name": card.get("name"), "card_sha256": sha256_file(d / "model.json"), "dir": str(d)}
+        return {"name": experts[e][1].get("name"), "card_sha256": sha256_file(d / "model.json"), "dir": str(d)}
 
     return {"name": doc.get("name") or path.name, "dir": str(path), "switch_sha256": sha256_file(path / SWITCH_FILE),
             "threshold": doc["rule"]["threshold"], "nominal": expert("nominal"), "robust": expert("robust")}
